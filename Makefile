@@ -1,0 +1,56 @@
+# hidem: the two commands a new user needs are `make demo` and `make test`.
+# Each does its own set-up: gfortran (apt-get, when root), a virtual environment in .venv,
+# and a build + install of hidem into it with meson-python.
+
+PYTHON ?= python3
+VENV   := .venv
+VPY    := $(VENV)/bin/python
+STAMP  := $(VENV)/.hidem-installed
+SOURCES := $(shell find fortran hidem -type f \( -name '*.f90' -o -name '*.py' -o -name 'meson.build' \) 2>/dev/null) meson.build meson.options pyproject.toml
+PIP_DEPS := numpy h5py matplotlib tqdm pytest hypothesis psutil meson-python meson ninja
+
+.PHONY: demo test test-all bench gfortran install clean help
+
+help:
+	@echo "make demo      run the lottery drum, outputs under out/lottery/"
+	@echo "make test      run the test suite (fast cases)"
+	@echo "make test-all  run every test, slow ones included"
+	@echo "make bench     print Cundall numbers (bench/cundall.py)"
+
+gfortran:
+	@if ! command -v gfortran >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "== installing gfortran with apt-get"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gfortran; \
+	  else \
+	    echo "error: gfortran is missing. Install it first (Debian/Ubuntu: sudo apt-get install gfortran;"; \
+	    echo "       Fedora: sudo dnf install gcc-gfortran; macOS: brew install gcc), then run make again."; \
+	    exit 1; \
+	  fi; \
+	fi
+
+$(VPY):
+	$(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+
+$(STAMP): $(VPY) $(SOURCES) | gfortran
+	$(VPY) -m pip install -q $(PIP_DEPS)
+	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VPY) -m pip install -q --no-build-isolation --no-deps .
+	@touch $(STAMP)
+
+install: gfortran $(STAMP)
+
+demo: install
+	$(VPY) examples/lottery_drum.py --out out/lottery
+
+test: install
+	cd tests && ../$(VPY) -m pytest -q -ra
+
+test-all: install
+	cd tests && ../$(VPY) -m pytest -q -ra -m "slow or not slow"
+
+bench: install
+	$(VPY) bench/cundall.py --n 10000
+
+clean:
+	rm -rf build builddir out $(STAMP)

@@ -1,0 +1,254 @@
+!> Contact candidate cards: HiDEM's pointer-based linked list.
+!!
+!! A card stands for one candidate pair (particle-particle or particle-wall) and carries
+!! that pair's contact history. Cards come from a pool of preallocated blocks with a free
+!! list (never one allocate per card) and are chained per owner particle, sorted by
+!! partner. At a candidate rebuild, chain_merge walks a chain beside the new sorted
+!! candidate list: cards whose pair left the candidate range go back to the free list,
+!! new pairs take a card from the pool, and every other card is kept untouched with its
+!! history.
+!!
+!! Partner encoding: card%j > 0 is a particle (global index), card%j < 0 is wall -card%j.
+!! The history of a card lives in its block, hist(:, k), with nhist values per card
+!! (0 for a frictionless scene, 3 for the tangential spring, 6 with the rolling spring),
+!! so a scene pays only for the history it uses.
+module hidem_cards
+    use hidem_kinds, only: dp, i4, i8
+    implicit none
+    private
+
+    public :: card_type, card_ptr_type, card_block_type, card_pool_type
+    public :: pool_init, pool_free, pool_get, pool_put, pool_bytes, card_bytes
+    public :: chain_merge, chain_release, chain_length
+    public :: flag_touch
+
+    integer(i4), parameter :: flag_touch = 1   !< card%flags bit: the pair overlaps
+
+    type :: card_type
+        integer(i4) :: j = 0        !< partner: particle index (> 0) or -wall index (< 0)
+        integer(i4) :: jl = 0       !< partner's index in the owner region's working buffer
+        integer(i4) :: slot = 0     !< history slot, fixed for the card's life in the pool
+        integer(i4) :: flags = 0    !< bit 0: touching
+        type(card_type), pointer :: next => null()
+    end type card_type
+
+    type :: card_ptr_type
+        type(card_type), pointer :: p => null()
+    end type card_ptr_type
+
+    type :: card_block_type
+        type(card_type), pointer :: cards(:) => null()
+        real(dp), pointer, contiguous :: hist(:, :) => null()   !< (nhist, block size)
+    end type card_block_type
+
+    type :: card_pool_type
+        integer :: shift = 12                      !< log2 of the block size
+        integer :: nhist = 0                       !< history values per card
+        integer :: nblocks = 0
+        integer(i8) :: nused = 0                   !< cards out of the pool
+        type(card_block_type), allocatable :: blocks(:)
+        type(card_type), pointer :: free => null() !< head of the free list
+    end type card_pool_type
+
+contains
+
+    !> Start an empty pool whose cards hold nhist history values each.
+    subroutine pool_init(pool, nhist, shift)
+        type(card_pool_type), intent(inout) :: pool
+        integer, intent(in) :: nhist
+        integer, intent(in), optional :: shift
+        call pool_free(pool)
+        pool%nhist = nhist
+        if (present(shift)) pool%shift = shift
+        allocate(pool%blocks(8))
+    end subroutine pool_init
+
+    !> Return every block to the system.
+    subroutine pool_free(pool)
+        type(card_pool_type), intent(inout) :: pool
+        integer :: b
+        if (allocated(pool%blocks)) then
+            do b = 1, pool%nblocks
+                deallocate(pool%blocks(b)%cards)
+                if (associated(pool%blocks(b)%hist)) deallocate(pool%blocks(b)%hist)
+            end do
+            deallocate(pool%blocks)
+        end if
+        pool%nblocks = 0
+        pool%nused = 0
+        pool%free => null()
+    end subroutine pool_free
+
+    !> Add one block and thread its cards onto the free list.
+    subroutine pool_grow(pool, stat)
+        type(card_pool_type), intent(inout) :: pool
+        integer, intent(out) :: stat
+        type(card_block_type), allocatable :: tmp(:)
+        integer :: bs, k, b
+        bs = ishft(1, pool%shift)
+        if (pool%nblocks == size(pool%blocks)) then
+            allocate(tmp(2 * size(pool%blocks)), stat=stat)
+            if (stat /= 0) return
+            tmp(1:pool%nblocks) = pool%blocks(1:pool%nblocks)   ! pointer copies only
+            call move_alloc(tmp, pool%blocks)
+        end if
+        b = pool%nblocks + 1
+        allocate(pool%blocks(b)%cards(bs), stat=stat)
+        if (stat /= 0) return
+        allocate(pool%blocks(b)%hist(max(pool%nhist, 1), bs), stat=stat)
+        if (stat /= 0) then
+            deallocate(pool%blocks(b)%cards)
+            return
+        end if
+        pool%nblocks = b
+        do k = bs, 1, -1
+            pool%blocks(b)%cards(k)%slot = (b - 1) * bs + k
+            pool%blocks(b)%cards(k)%next => pool%free
+            pool%free => pool%blocks(b)%cards(k)
+        end do
+    end subroutine pool_grow
+
+    !> Take a card from the free list (growing the pool when empty); history zeroed.
+    subroutine pool_get(pool, c, stat)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_type), pointer, intent(out) :: c
+        integer, intent(out) :: stat
+        integer :: b, k
+        stat = 0
+        if (.not. associated(pool%free)) then
+            call pool_grow(pool, stat)
+            if (stat /= 0) then
+                c => null()
+                return
+            end if
+        end if
+        c => pool%free
+        pool%free => c%next
+        c%next => null()
+        c%flags = 0
+        if (pool%nhist > 0) then
+            b = ishft(c%slot - 1, -pool%shift) + 1
+            k = iand(c%slot - 1, ishft(1, pool%shift) - 1) + 1
+            pool%blocks(b)%hist(:, k) = 0.0_dp
+        end if
+        pool%nused = pool%nused + 1
+    end subroutine pool_get
+
+    !> Return a card to the free list.
+    subroutine pool_put(pool, c)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_type), pointer, intent(inout) :: c
+        c%j = 0
+        c%next => pool%free
+        pool%free => c
+        pool%nused = pool%nused - 1
+    end subroutine pool_put
+
+    !> Bytes of one card: the card itself plus its history.
+    pure function card_bytes(pool) result(b)
+        type(card_pool_type), intent(in) :: pool
+        integer(i8) :: b
+        b = 24_i8 + 8_i8 * pool%nhist
+    end function card_bytes
+
+    !> Bytes held by the pool's blocks.
+    pure function pool_bytes(pool) result(b)
+        type(card_pool_type), intent(in) :: pool
+        integer(i8) :: b
+        b = int(pool%nblocks, i8) * ishft(1_i8, pool%shift) * (24_i8 + 8_i8 * max(pool%nhist, 1))
+    end function pool_bytes
+
+    !> Merge the chain starting at head with the new candidates cand(1:ncand), which must
+    !! be sorted ascending and unique (with their buffer indices candl). Vanished pairs go
+    !! back to the pool, new pairs get fresh cards, surviving cards keep their history.
+    subroutine chain_merge(pool, head, ncand, cand, candl, nremoved, nadded, stat)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(inout) :: head
+        integer, intent(in) :: ncand
+        integer(i4), intent(in) :: cand(:), candl(:)
+        integer, intent(inout) :: nremoved, nadded
+        integer, intent(out) :: stat
+        type(card_type), pointer :: c, prev, nxt, fresh
+        integer :: k
+        integer(i4) :: cj, ck
+        integer(i4), parameter :: none = huge(1_i4)
+
+        stat = 0
+        prev => null()
+        c => head%p
+        k = 1
+        do
+            if (associated(c)) then
+                cj = c%j
+            else
+                cj = none
+            end if
+            if (k <= ncand) then
+                ck = cand(k)
+            else
+                ck = none
+            end if
+            if (cj == none .and. ck == none) exit
+            if (cj < ck) then
+                ! the pair left the candidate range: unlink, return the card
+                nxt => c%next
+                if (associated(prev)) then
+                    prev%next => nxt
+                else
+                    head%p => nxt
+                end if
+                call pool_put(pool, c)
+                nremoved = nremoved + 1
+                c => nxt
+            else if (ck < cj) then
+                ! a new pair: insert a fresh card before c
+                call pool_get(pool, fresh, stat)
+                if (stat /= 0) return
+                fresh%j = ck
+                fresh%jl = candl(k)
+                fresh%next => c
+                if (associated(prev)) then
+                    prev%next => fresh
+                else
+                    head%p => fresh
+                end if
+                prev => fresh
+                nadded = nadded + 1
+                k = k + 1
+            else
+                ! the pair survives: keep the card and its history
+                c%jl = candl(k)
+                prev => c
+                c => c%next
+                k = k + 1
+            end if
+        end do
+    end subroutine chain_merge
+
+    !> Return every card of a chain to the pool.
+    subroutine chain_release(pool, head)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(inout) :: head
+        type(card_type), pointer :: c, nxt
+        c => head%p
+        do while (associated(c))
+            nxt => c%next
+            call pool_put(pool, c)
+            c => nxt
+        end do
+        head%p => null()
+    end subroutine chain_release
+
+    !> Number of cards in a chain.
+    function chain_length(head) result(m)
+        type(card_ptr_type), intent(in) :: head
+        integer :: m
+        type(card_type), pointer :: c
+        m = 0
+        c => head%p
+        do while (associated(c))
+            m = m + 1
+            c => c%next
+        end do
+    end function chain_length
+end module hidem_cards

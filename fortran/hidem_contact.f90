@@ -1,0 +1,104 @@
+!> One contact, composed of its normal, tangential and rolling parts; the same routine
+!! serves particle-particle and particle-wall contacts (a wall is a partner of infinite
+!! mass and radius: R* = r_i, m* = m_i).
+module hidem_contact
+    use hidem_kinds, only: dp
+    use hidem_materials, only: pair_type, law_linear, law_hertz
+    use hidem_contact_normal, only: linear_normal, hertz_normal, linear_normal_energy, &
+        hertz_normal_energy
+    use hidem_contact_tangential, only: tangential_force
+    use hidem_contact_rolling, only: rolling_torque, rolling_stiffness
+    implicit none
+    private
+
+    public :: contact_model_type, contact_force, contact_energy
+
+    !> What the scene's contacts use; parts a scene does not use cost nothing.
+    type :: contact_model_type
+        integer :: law = law_hertz
+        logical :: tangential = .true.   !< any pair with friction: keep the spring xi
+        logical :: rolling = .false.     !< any pair with rolling friction: keep theta
+        integer :: nhist = 3             !< history values per card
+        integer :: it = 1                !< offset of xi in the history
+        integer :: ir = 4                !< offset of theta in the history
+    end type contact_model_type
+
+contains
+
+    !> Force and torque of one contact on particle i.
+    !! delta overlap [m] (> 0), nrm unit normal from partner to i, vrel velocity of i's
+    !! contact point relative to the partner's [m/s], wrel = w_i - w_j [rad/s], reff R* [m],
+    !! meff m* [kg], dt [s], incr: advance the history (false for a force-only evaluation).
+    !! Out: fn normal force along nrm [N], ft tangential force [N], mr rolling torque [N m],
+    !! edamp, efric energy dissipated this step by the dashpots and by sliding/rolling [J].
+    pure subroutine contact_force(m, pr, delta, nrm, vrel, wrel, reff, meff, dt, incr, hist, &
+            fn, ft, mr, edamp, efric)
+        type(contact_model_type), intent(in) :: m
+        type(pair_type), intent(in) :: pr
+        real(dp), intent(in) :: delta, nrm(3), vrel(3), wrel(3), reff, meff, dt
+        logical, intent(in) :: incr
+        real(dp), intent(inout), contiguous :: hist(:)
+        real(dp), intent(out) :: fn, ft(3), mr(3), edamp, efric
+        real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, fn_pos, kr, e1, e2
+
+        vn = vrel(1) * nrm(1) + vrel(2) * nrm(2) + vrel(3) * nrm(3)
+        if (m%law == law_hertz) then
+            call hertz_normal(pr%estar, reff, meff, pr%damp, delta, vn, fn, k_tan, gamma)
+        else
+            call linear_normal(pr%kn, pr%damp, meff, delta, vn, fn, k_tan, gamma)
+        end if
+        if (incr) then
+            edamp = gamma * vn * vn * dt
+        else
+            edamp = 0.0_dp
+        end if
+        fn_pos = max(fn, 0.0_dp)
+        efric = 0.0_dp
+        ft = 0.0_dp
+        mr = 0.0_dp
+        if (m%tangential .and. pr%mu > 0.0_dp) then
+            vt = vrel - vn * nrm
+            if (m%law == law_hertz) then
+                kt = 8.0_dp * pr%gstar * sqrt(reff * delta)
+                gt = (2.0_dp / sqrt(6.0_dp)) * pr%damp * sqrt(kt * meff)
+            else
+                kt = pr%kt
+                gt = 2.0_dp * pr%damp * sqrt(meff * kt)
+            end if
+            call tangential_force(kt, gt, pr%mu, fn_pos, vt, nrm, dt, incr, &
+                hist(m%it:m%it + 2), ft, e1)
+            efric = e1
+        end if
+        if (m%rolling .and. pr%mur > 0.0_dp) then
+            kr = rolling_stiffness(k_tan, pr%mur, reff)
+            call rolling_torque(kr, pr%mur, reff, fn_pos, wrel, nrm, dt, incr, &
+                hist(m%ir:m%ir + 2), mr, e2)
+            efric = efric + e2
+        end if
+    end subroutine contact_force
+
+    !> Elastic energy stored in one contact [J]: normal, tangential spring, rolling spring.
+    pure function contact_energy(m, pr, delta, reff, hist) result(u)
+        type(contact_model_type), intent(in) :: m
+        type(pair_type), intent(in) :: pr
+        real(dp), intent(in) :: delta, reff
+        real(dp), intent(in) :: hist(:)
+        real(dp) :: u, kt, k_tan, kr
+        if (m%law == law_hertz) then
+            u = hertz_normal_energy(pr%estar, reff, delta)
+            kt = 8.0_dp * pr%gstar * sqrt(reff * delta)
+            k_tan = 2.0_dp * pr%estar * sqrt(reff * delta)
+        else
+            u = linear_normal_energy(pr%kn, delta)
+            kt = pr%kt
+            k_tan = pr%kn
+        end if
+        if (m%tangential .and. pr%mu > 0.0_dp) then
+            u = u + 0.5_dp * kt * sum(hist(m%it:m%it + 2)**2)
+        end if
+        if (m%rolling .and. pr%mur > 0.0_dp) then
+            kr = rolling_stiffness(k_tan, pr%mur, reff)
+            u = u + 0.5_dp * kr * sum(hist(m%ir:m%ir + 2)**2)
+        end if
+    end function contact_energy
+end module hidem_contact

@@ -1,0 +1,63 @@
+!> Rolling resistance: the elastic-plastic spring model (EPSD2 of Iwashita & Oda 1998,
+!! as in LIGGGHTS rolling_friction epsd2).
+!!
+!! The rolling angle theta [rad] is history. Each step it is turned into the tangent
+!! plane and advanced by the rolling part of the relative angular velocity,
+!! w_r = (w_i - w_j) - ((w_i - w_j) . n) n. The torque on i is mr = -kr theta with
+!! kr = 2.25 k_tan mu_r^2 R*^2, limited to |mr| <= mu_r R* fn.
+module hidem_contact_rolling
+    use hidem_kinds, only: dp
+    implicit none
+    private
+
+    public :: rolling_torque, rolling_stiffness
+
+contains
+
+    !> Rolling stiffness kr [N m / rad] from the normal tangent stiffness k_tan [N/m].
+    pure function rolling_stiffness(k_tan, mur, reff) result(kr)
+        real(dp), intent(in) :: k_tan, mur, reff
+        real(dp) :: kr
+        kr = 2.25_dp * k_tan * mur**2 * reff**2
+    end function rolling_stiffness
+
+    !> Torque mr on particle i [N m]; ediss the energy dissipated by rolling slip [J].
+    pure subroutine rolling_torque(kr, mur, reff, fn_pos, wrel, nrm, dt, incr, theta, mr, ediss)
+        real(dp), intent(in) :: kr, mur, reff, fn_pos, wrel(3), nrm(3), dt
+        logical, intent(in) :: incr
+        real(dp), intent(inout) :: theta(3)
+        real(dp), intent(out) :: mr(3), ediss
+        real(dp) :: wr(3), tn, old2, new2, mlim, m2, u0
+        wr = wrel - (wrel(1) * nrm(1) + wrel(2) * nrm(2) + wrel(3) * nrm(3)) * nrm
+        tn = theta(1) * nrm(1) + theta(2) * nrm(2) + theta(3) * nrm(3)
+        if (tn /= 0.0_dp) then
+            old2 = theta(1)**2 + theta(2)**2 + theta(3)**2
+            theta = theta - tn * nrm
+            new2 = theta(1)**2 + theta(2)**2 + theta(3)**2
+            if (new2 > 0.0_dp) theta = theta * sqrt(old2 / new2)
+        end if
+        u0 = 0.5_dp * kr * (theta(1)**2 + theta(2)**2 + theta(3)**2)
+        if (incr) theta = theta + wr * dt
+        mr = -kr * theta
+        mlim = mur * reff * fn_pos
+        m2 = mr(1)**2 + mr(2)**2 + mr(3)**2
+        if (m2 > mlim * mlim) then
+            if (m2 > 0.0_dp) then
+                mr = mr * (mlim / sqrt(m2))
+            else
+                mr = 0.0_dp
+            end if
+            if (kr > 0.0_dp) then
+                theta = -mr / kr
+            else
+                theta = 0.0_dp
+            end if
+        end if
+        if (incr) then
+            ediss = -(mr(1) * wr(1) + mr(2) * wr(2) + mr(3) * wr(3)) * dt &
+                - (0.5_dp * kr * (theta(1)**2 + theta(2)**2 + theta(3)**2) - u0)
+        else
+            ediss = 0.0_dp
+        end if
+    end subroutine rolling_torque
+end module hidem_contact_rolling

@@ -1,0 +1,602 @@
+!> The whole Python contract: flat subroutines over integer handles, explicit-shape
+!! arrays of C kinds, and a status (ierr, errmsg) from every call. The only file f2py reads.
+!!
+!! Arrays of vectors are (3, n): the memory of a C-ordered NumPy (n, 3) array, so Python
+!! passes arr.T without a copy. Indices are 1-based here; the Python layer shifts them.
+
+subroutine hd_create(h, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_new
+    implicit none
+    integer(c_int), intent(out) :: h, ierr
+    character(len=1024), intent(out) :: errmsg
+    integer :: hh
+    call handle_new(hh)
+    h = hh
+    ierr = 0
+    errmsg = ''
+end subroutine hd_create
+
+subroutine hd_destroy(h, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_free
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    call handle_free(h)
+    ierr = 0
+    errmsg = ''
+end subroutine hd_destroy
+
+subroutine hd_set_materials(h, nmat, props, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_materials
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, nmat
+    real(c_double), intent(in) :: props(8, nmat)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_materials(sim, nmat, props, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_materials
+
+subroutine hd_set_law(h, law, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_law
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, law
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_law(sim, law, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_law
+
+!> Scalar settings: dt [s], skin [m], guard overlap limit and initial overlap tolerance
+!! (fractions of the smaller radius), check_dt (1: refuse dt above the critical step).
+subroutine hd_set_settings(h, dt, skin, max_overlap, initial_overlap, check_dt, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, check_dt
+    real(c_double), intent(in) :: dt, skin, max_overlap, initial_overlap
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        sim%dt = dt
+        if (skin /= sim%skin) sim%cards_valid = .false.
+        sim%skin = skin
+        sim%max_overlap = max_overlap
+        sim%initial_overlap = initial_overlap
+        sim%check_dt = check_dt /= 0
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_settings
+
+!> Body forces: uniform gravity g [m/s^2]; central gravity towards center [m] with
+!! mu = G M [m^3/s^2] when central /= 0.
+subroutine hd_set_body_forces(h, g, central, center, mu, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_energy_now, e_external
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, central
+    real(c_double), intent(in) :: g(3), center(3), mu
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    real(c_double) :: e0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        ! a change of the potential during a run is energy put in from outside
+        e0 = sim_energy_now(sim)
+        sim%bf%g = g
+        sim%bf%central = central /= 0
+        sim%bf%center = center
+        sim%bf%mu = mu
+        if (sim%ledger_set) sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_body_forces
+
+subroutine hd_set_particles(h, n, pos, vel, omega, radius, mat, fixed, ids, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_particles
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, n
+    real(c_double), intent(in) :: pos(3, n), vel(3, n), omega(3, n), radius(n)
+    integer(c_int), intent(in) :: mat(n), fixed(n), ids(n)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_particles(sim, n, pos, vel, omega, radius, mat, fixed, &
+        ids, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_particles
+
+!> Overwrite a vector field of all particles: 1 position, 2 velocity, 3 angular velocity.
+!! The energy this changes is booked as external input in the ledger.
+subroutine hd_set_vector(h, field, n, values, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_energy_now, e_external
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, field, n
+    real(c_double), intent(in) :: values(3, n)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    real(c_double) :: e0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        if (n /= sim%p%n) then
+            call raise(err, err_input, 'the array must have one row per particle')
+        else if (.not. all(ieee_is_finite(values))) then
+            call raise(err, err_input, 'values must be finite')
+        else if (field < 1 .or. field > 3) then
+            call raise(err, err_input, 'unknown field')
+        end if
+    end if
+    if (err%code == 0) then
+        e0 = sim_energy_now(sim)
+        select case (field)
+        case (1)
+            sim%p%pos(:, 1:n) = values
+            sim%cards_valid = .false.
+        case (2)
+            sim%p%vel(:, 1:n) = values
+        case (3)
+            sim%p%omega(:, 1:n) = values
+        end select
+        sim%forces_valid = .false.
+        if (sim%ledger_set) sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_vector
+
+!> Read a vector field: 1 position, 2 velocity, 3 angular velocity, 4 force, 5 torque.
+subroutine hd_get_vector(h, field, n, values, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, field, n
+    real(c_double), intent(out) :: values(3, n)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    values = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. n /= sim%p%n) call raise(err, err_input, 'wrong particle count')
+    if (err%code == 0) then
+        select case (field)
+        case (1)
+            values = sim%p%pos(:, 1:n)
+        case (2)
+            values = sim%p%vel(:, 1:n)
+        case (3)
+            values = sim%p%omega(:, 1:n)
+        case (4)
+            values = sim%p%force(:, 1:n)
+        case (5)
+            values = sim%p%torque(:, 1:n)
+        case default
+            call raise(err, err_input, 'unknown field')
+        end select
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_vector
+
+!> Read a scalar field: 1 radius [m], 2 mass [kg], 3 moment of inertia [kg m^2].
+subroutine hd_get_scalar(h, field, n, values, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, field, n
+    real(c_double), intent(out) :: values(n)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    values = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. n /= sim%p%n) call raise(err, err_input, 'wrong particle count')
+    if (err%code == 0) then
+        select case (field)
+        case (1)
+            values = sim%p%radius(1:n)
+        case (2)
+            values = sim%p%mass(1:n)
+        case (3)
+            values = sim%p%inertia(1:n)
+        case default
+            call raise(err, err_input, 'unknown field')
+        end select
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_scalar
+
+!> Read an integer field: 1 material (1-based), 2 id, 3 fixed flag.
+subroutine hd_get_integer(h, field, n, values, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, field, n
+    integer(c_int), intent(out) :: values(n)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    values = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. n /= sim%p%n) call raise(err, err_input, 'wrong particle count')
+    if (err%code == 0) then
+        select case (field)
+        case (1)
+            values = sim%p%mat(1:n)
+        case (2)
+            values = sim%p%id(1:n)
+        case (3)
+            values = int(sim%p%fixed(1:n), c_int)
+        case default
+            call raise(err, err_input, 'unknown field')
+        end select
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_integer
+
+subroutine hd_add_wall(h, kind, point, normal, radius, half_length, inside, nv, verts, mat, &
+        iw, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_add_wall
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, kind, inside, nv, mat
+    real(c_double), intent(in) :: point(3), normal(3), radius, half_length, verts(3, nv)
+    integer(c_int), intent(out) :: iw, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: iww
+    iw = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_add_wall(sim, kind, point, normal, radius, half_length, inside, &
+        nv, verts, mat, iww, err)
+    if (err%code == 0) iw = iww
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_add_wall
+
+subroutine hd_set_wall_motion(h, iw, vel, omega, center, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_wall_motion
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, iw
+    real(c_double), intent(in) :: vel(3), omega(3), center(3)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_wall_motion(sim, iw, vel, omega, center, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_wall_motion
+
+!> Wall state. info: 1 kind, 2 material (0 rigid), 3:5 point, 6:8 normal/axis, 9 radius,
+!! 10 half length, 11 inside, 12:14 velocity, 15:17 angular velocity, 18:20 centre,
+!! 21:23 force on the wall [N], 24:26 torque about the centre [N m], 27 angle [rad],
+!! 28:30 translation so far [m], 31 vertex count. verts(3, nvmax): polygon vertices.
+subroutine hd_get_wall(h, iw, nvmax, info, verts, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, iw, nvmax
+    real(c_double), intent(out) :: info(31), verts(3, nvmax)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: nv
+    info = 0
+    verts = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        if (iw < 1 .or. iw > sim%nwall) call raise(err, err_input, 'no such wall')
+    end if
+    if (err%code == 0) then
+        associate (w => sim%walls(iw))
+            info(1) = w%kind
+            info(2) = w%mat
+            info(3:5) = w%p
+            info(6:8) = w%n
+            info(9) = w%radius
+            info(10) = w%half_length
+            info(11) = merge(1, 0, w%inside)
+            info(12:14) = w%vel
+            info(15:17) = w%omega
+            info(18:20) = w%center
+            info(21:23) = w%force
+            info(24:26) = w%torque
+            info(27) = w%angle
+            info(28:30) = w%shift
+            info(31) = w%nv
+            nv = min(w%nv, nvmax)
+            if (nv > 0) verts(:, 1:nv) = w%v(:, 1:nv)
+        end associate
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_wall
+
+subroutine hd_set_regions(h, nx, ny, nz, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_regions
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, nx, ny, nz
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_regions(sim, nx, ny, nz, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_regions
+
+!> Validate and make ready: pair table, cards, the forces of the present state.
+subroutine hd_prepare(h, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_prepare
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_prepare(sim, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_prepare
+
+!> Advance nsteps time steps.
+subroutine hd_advance(h, nsteps, ierr, errmsg)
+    !f2py threadsafe
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_advance
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int64_t), intent(in) :: nsteps
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_advance(sim, nsteps, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_advance
+
+!> The energy ledger [J], see sim_energies for the ten entries.
+subroutine hd_energies(h, e, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_energies
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    real(c_double), intent(out) :: e(10)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    e = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_energies(sim, e)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_energies
+
+!> Counters: 1 particles, 2 steps, 3 rebuilds, 4 cards, 5 touching pairs, 6 touching
+!! wall contacts, 7 cards added, 8 cards removed, 9 pool blocks, 10 walls, 11 regions,
+!! 12 history values per card.
+subroutine hd_counts(h, c, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int64_t), intent(out) :: c(12)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    c = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        c = [int(sim%p%n, c_int64_t), sim%step, sim%nrebuild, sim%pool%nused, sim%npair, &
+            sim%nwallc, sim%cards_added, sim%cards_removed, int(sim%pool%nblocks, c_int64_t), &
+            int(sim%nwall, c_int64_t), int(sim%div%nreg, c_int64_t), &
+            int(sim%model%nhist, c_int64_t)]
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_counts
+
+!> Time [s], time step [s] and the critical step estimate [s].
+subroutine hd_times(h, t, dt, dtc, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_critical_dt
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    real(c_double), intent(out) :: t, dt, dtc
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    t = 0
+    dt = 0
+    dtc = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        t = sim%time
+        dt = sim%dt
+        dtc = sim_critical_dt(sim)
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_times
+
+!> Memory [bytes], see sim_memory for the seven entries.
+subroutine hd_memory(h, b, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_memory
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int64_t), intent(out) :: b(7)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    b = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_memory(sim, b)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_memory
+
+!> Every card: ij(2, m) owner and partner (1-based; wall w as -w), hist(6, m).
+subroutine hd_get_cards(h, m, ij, hist, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_cards
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    integer(c_int), intent(out) :: ij(2, m)
+    real(c_double), intent(out) :: hist(6, m)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    ij = 0
+    hist = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_cards(sim, m, ij, hist)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_cards
+
+!> Touching contacts (at most m): ij(2, m), force on the owner [N], contact point [m];
+!! mc: how many there are (may exceed m: call again with a bigger m).
+subroutine hd_get_contacts(h, m, ij, force, cp, mc, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_contacts
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    integer(c_int), intent(out) :: ij(2, m)
+    real(c_double), intent(out) :: force(3, m), cp(3, m)
+    integer(c_int), intent(out) :: mc, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: mm
+    ij = 0
+    force = 0
+    cp = 0
+    mc = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        call sim_contacts(sim, m, ij, force, cp, mm)
+        mc = mm
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_contacts
+
+!> Largest overlap among spheres pos(3, n), radius(n) and with the walls, as a fraction
+!! of the smaller radius; (wi, wj) the pair (1-based; wall w as -w). State unchanged.
+subroutine hd_check_overlaps(h, n, pos, radius, worst, wi, wj, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_check_overlaps
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, n
+    real(c_double), intent(in) :: pos(3, n), radius(n)
+    real(c_double), intent(out) :: worst
+    integer(c_int), intent(out) :: wi, wj, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: a, b
+    worst = 0
+    wi = 0
+    wj = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        call sim_check_overlaps(sim, n, pos, radius, worst, a, b, err)
+        wi = a
+        wj = b
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_check_overlaps

@@ -1,0 +1,229 @@
+!> The force phase: walk the card chains of the owned particles of one working buffer
+!! and add up pair forces and wall forces (each pair once, Newton's third law).
+!!
+!! The arrays passed in are either the global particle arrays (one region, no copy) or
+!! one region's working buffer (owned particles first, then its halo); a card's partner
+!! is found at card%jl in that buffer. Forces on halo particles are left in the buffer
+!! for the caller to return to their owners.
+module hidem_forces
+    use hidem_kinds, only: dp, i4, i8
+    use hidem_materials, only: pair_type
+    use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch
+    use hidem_contact, only: contact_model_type, contact_force, contact_energy
+    use hidem_walls, only: wall_type, wall_contact, wall_velocity_at
+    implicit none
+    private
+
+    public :: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
+
+    !> What one force phase adds up.
+    type :: force_tally_type
+        real(dp) :: edamp = 0.0_dp        !< energy dissipated by dashpots [J]
+        real(dp) :: efric = 0.0_dp        !< energy dissipated by sliding and rolling [J]
+        real(dp) :: wwall = 0.0_dp        !< work done by the walls on the particles [J]
+        integer(i8) :: npair = 0          !< touching particle pairs
+        integer(i8) :: nwall = 0          !< touching particle-wall contacts
+        real(dp) :: worst = 0.0_dp        !< largest overlap / min radius seen
+        integer(i4) :: worst_i = 0        !< global index of the particle with it
+        integer(i4) :: worst_j = 0        !< its partner (> 0 particle, < 0 wall)
+    end type force_tally_type
+
+contains
+
+    subroutine tally_reset(t)
+        type(force_tally_type), intent(inout) :: t
+        t%edamp = 0.0_dp
+        t%efric = 0.0_dp
+        t%wwall = 0.0_dp
+        t%npair = 0
+        t%nwall = 0
+        t%worst = 0.0_dp
+        t%worst_i = 0
+        t%worst_j = 0
+    end subroutine tally_reset
+
+    pure function cross(a, b) result(c)
+        real(dp), intent(in) :: a(3), b(3)
+        real(dp) :: c(3)
+        c(1) = a(2) * b(3) - a(3) * b(2)
+        c(2) = a(3) * b(1) - a(1) * b(3)
+        c(3) = a(1) * b(2) - a(2) * b(1)
+    end function cross
+
+    !> Add the contact forces of the chains of buffer particles 1..nown to force/torque.
+    !! ident: the buffer is the global arrays (gidx unused). rotation: compute torques.
+    subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
+            pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally)
+        type(contact_model_type), intent(in) :: model
+        integer, intent(in) :: nmat
+        type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(*)
+        type(wall_type), intent(inout) :: walls(:)
+        integer, intent(in) :: nown
+        logical, intent(in) :: ident, rotation, incr
+        integer(i4), intent(in) :: gidx(*)
+        real(dp), intent(in) :: pos(3, *), vel(3, *), omega(3, *), radius(*), mass(*)
+        integer(i4), intent(in) :: mat(*)
+        real(dp), intent(inout) :: force(3, *), torque(3, *)
+        real(dp), intent(in) :: dt
+        type(force_tally_type), intent(inout) :: tally
+        type(card_type), pointer :: c
+        integer :: li, lj, gi, w, b, k, mask
+        real(dp) :: xi(3), vi(3), wi(3), ri, mi, fi(3), ti(3), d(3), dist2, rsum, dist
+        real(dp) :: delta, nrm(3), reff, meff, ai, aj, vrel(3), wrel(3), fn, ft(3), mr(3)
+        real(dp) :: ed, ef, f(3), tt(3), cp(3), uw(3), rj, ratio
+        logical :: hit
+
+        mask = ishft(1, pool%shift) - 1
+        do li = 1, nown
+            if (ident) then
+                gi = li
+            else
+                gi = gidx(li)
+            end if
+            c => heads(gi)%p
+            if (.not. associated(c)) cycle
+            xi = pos(:, li)
+            vi = vel(:, li)
+            wi = omega(:, li)
+            ri = radius(li)
+            mi = mass(li)
+            fi = 0.0_dp
+            ti = 0.0_dp
+            do while (associated(c))
+                b = ishft(c%slot - 1, -pool%shift) + 1
+                k = iand(c%slot - 1, mask) + 1
+                if (c%j > 0) then
+                    lj = c%jl
+                    d = xi - pos(:, lj)
+                    dist2 = d(1)**2 + d(2)**2 + d(3)**2
+                    rj = radius(lj)
+                    rsum = ri + rj
+                    if (dist2 >= rsum * rsum) then
+                        if (iand(c%flags, flag_touch) /= 0) then
+                            c%flags = iand(c%flags, not(flag_touch))
+                            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
+                        end if
+                        c => c%next
+                        cycle
+                    end if
+                    c%flags = ior(c%flags, flag_touch)
+                    dist = sqrt(dist2)
+                    delta = rsum - dist
+                    nrm = d / dist
+                    reff = ri * rj / rsum
+                    meff = mi * mass(lj) / (mi + mass(lj))
+                    ai = ri - 0.5_dp * delta
+                    aj = rj - 0.5_dp * delta
+                    vrel = vi - vel(:, lj) - cross(ai * wi + aj * omega(:, lj), nrm)
+                    wrel = wi - omega(:, lj)
+                    call contact_force(model, pairs(mat(lj), mat(li)), delta, nrm, vrel, wrel, &
+                        reff, meff, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
+                    f = fn * nrm + ft
+                    fi = fi + f
+                    force(:, lj) = force(:, lj) - f
+                    if (rotation) then
+                        tt = -cross(nrm, ft)
+                        ti = ti + ai * tt + mr
+                        torque(:, lj) = torque(:, lj) + aj * tt - mr
+                    end if
+                    tally%edamp = tally%edamp + ed
+                    tally%efric = tally%efric + ef
+                    tally%npair = tally%npair + 1
+                    ratio = delta / min(ri, rj)
+                    if (ratio > tally%worst) then
+                        tally%worst = ratio
+                        tally%worst_i = gi
+                        tally%worst_j = c%j
+                    end if
+                else
+                    w = -c%j
+                    call wall_contact(walls(w), xi, ri, hit, delta, nrm, cp)
+                    if (.not. hit .or. delta <= 0.0_dp) then
+                        if (iand(c%flags, flag_touch) /= 0) then
+                            c%flags = iand(c%flags, not(flag_touch))
+                            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
+                        end if
+                        c => c%next
+                        cycle
+                    end if
+                    c%flags = ior(c%flags, flag_touch)
+                    uw = wall_velocity_at(walls(w), cp)
+                    ai = ri - delta
+                    vrel = vi - uw - ai * cross(wi, nrm)
+                    wrel = wi - walls(w)%omega
+                    call contact_force(model, pairs(walls(w)%mat, mat(li)), delta, nrm, vrel, &
+                        wrel, ri, mi, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
+                    f = fn * nrm + ft
+                    fi = fi + f
+                    if (rotation) ti = ti - ai * cross(nrm, ft) + mr
+                    walls(w)%force = walls(w)%force - f
+                    walls(w)%torque = walls(w)%torque - cross(cp - walls(w)%center, f) - mr
+                    if (incr) tally%wwall = tally%wwall + dt * (f(1) * uw(1) + f(2) * uw(2) &
+                        + f(3) * uw(3) + dot_product(mr, walls(w)%omega))
+                    tally%edamp = tally%edamp + ed
+                    tally%efric = tally%efric + ef
+                    tally%nwall = tally%nwall + 1
+                    ratio = delta / ri
+                    if (ratio > tally%worst) then
+                        tally%worst = ratio
+                        tally%worst_i = gi
+                        tally%worst_j = c%j
+                    end if
+                end if
+                c => c%next
+            end do
+            force(:, li) = force(:, li) + fi
+            if (rotation) torque(:, li) = torque(:, li) + ti
+        end do
+    end subroutine buffer_forces
+
+    !> Elastic energy stored in the contacts of buffer particles 1..nown [J].
+    function buffer_elastic_energy(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
+            pos, radius, mat) result(u)
+        type(contact_model_type), intent(in) :: model
+        integer, intent(in) :: nmat
+        type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
+        type(card_pool_type), intent(in) :: pool
+        type(card_ptr_type), intent(in) :: heads(*)
+        type(wall_type), intent(in) :: walls(:)
+        integer, intent(in) :: nown
+        logical, intent(in) :: ident
+        integer(i4), intent(in) :: gidx(*)
+        real(dp), intent(in) :: pos(3, *), radius(*)
+        integer(i4), intent(in) :: mat(*)
+        real(dp) :: u
+        type(card_type), pointer :: c
+        integer :: li, lj, gi, w, b, k, mask
+        real(dp) :: delta, nrm(3), cp(3), rsum
+        logical :: hit
+        u = 0.0_dp
+        mask = ishft(1, pool%shift) - 1
+        do li = 1, nown
+            if (ident) then
+                gi = li
+            else
+                gi = gidx(li)
+            end if
+            c => heads(gi)%p
+            do while (associated(c))
+                b = ishft(c%slot - 1, -pool%shift) + 1
+                k = iand(c%slot - 1, mask) + 1
+                if (c%j > 0) then
+                    lj = c%jl
+                    rsum = radius(li) + radius(lj)
+                    delta = rsum - norm2(pos(:, li) - pos(:, lj))
+                    if (delta > 0.0_dp) u = u + contact_energy(model, pairs(mat(lj), mat(li)), &
+                        delta, radius(li) * radius(lj) / rsum, pool%blocks(b)%hist(:, k))
+                else
+                    w = -c%j
+                    call wall_contact(walls(w), pos(:, li), radius(li), hit, delta, nrm, cp)
+                    if (hit .and. delta > 0.0_dp) u = u + contact_energy(model, &
+                        pairs(walls(w)%mat, mat(li)), delta, radius(li), pool%blocks(b)%hist(:, k))
+                end if
+                c => c%next
+            end do
+        end do
+    end function buffer_elastic_energy
+end module hidem_forces

@@ -1,0 +1,163 @@
+!> hidem-run: the standalone program. Reads a namelist input and a particle file, runs
+!! the same engine as the Python layer, writes snapshots and a final state.
+!!
+!! Usage: hidem-run input.nml
+!! The input holds one &run group, then nmaterials &material groups, then nwalls &wall
+!! groups (docs/formats.md). Exit status 0 on success, 1 on any error (message on stderr).
+program hidem_main
+    use, intrinsic :: iso_fortran_env, only: error_unit, output_unit
+    use hidem_kinds, only: dp, i4, i8
+    use hidem_errors, only: error_type
+    use hidem_materials, only: law_linear, law_hertz
+    use hidem_simulation, only: sim_type, sim_set_materials, sim_set_law, sim_set_particles, &
+        sim_add_wall, sim_set_wall_motion, sim_prepare, sim_step, sim_set_regions, &
+        sim_energies, n_energies, e_closure
+    use hidem_program_io, only: read_particle_file, write_snapshot
+    implicit none
+
+    integer, parameter :: maxv = 64
+    type(sim_type) :: sim
+    type(error_type) :: err
+    character(len=1024) :: input, msg
+    integer :: u, ios, k, n, iw, nv_
+    integer(i8) :: s
+    real(dp), allocatable :: props(:, :), pos(:, :), vel(:, :), omega(:, :), radius(:)
+    integer(i4), allocatable :: mat(:), fixed(:), id(:)
+    real(dp) :: e(n_energies)
+    character(len=16) :: kind_name
+
+    ! &run
+    real(dp) :: dt = 0.0_dp, skin = 0.0_dp, gravity(3) = 0.0_dp, central_center(3) = 0.0_dp
+    real(dp) :: central_mu = 0.0_dp, max_overlap = 0.5_dp, initial_overlap = 0.01_dp
+    integer(i8) :: nsteps = 0, output_every = 0
+    integer :: nmaterials = 1, nwalls = 0, regions(3) = 1
+    logical :: central = .false., check_dt = .true.
+    character(len=16) :: law = 'hertz'
+    character(len=512) :: particle_file = 'particles.bin', output_prefix = 'snap'
+    namelist /run/ dt, nsteps, output_every, skin, law, gravity, central, central_center, &
+        central_mu, regions, max_overlap, initial_overlap, check_dt, nmaterials, nwalls, &
+        particle_file, output_prefix
+    ! &material
+    real(dp) :: young, poisson, density, restitution, friction, rolling_friction, kn, kt_ratio
+    namelist /material/ young, poisson, density, restitution, friction, rolling_friction, kn, &
+        kt_ratio
+    ! &wall
+    character(len=16) :: kind
+    real(dp) :: point(3), normal(3), wall_radius, half_length, vertices(3, maxv)
+    real(dp) :: velocity(3), angular_velocity(3), center(3)
+    integer :: nv, wall_material
+    logical :: inside
+    namelist /wall/ kind, point, normal, wall_radius, half_length, inside, nv, vertices, &
+        wall_material, velocity, angular_velocity, center
+
+    if (command_argument_count() < 1) then
+        write(error_unit, '(a)') 'usage: hidem-run input.nml'
+        stop 1
+    end if
+    call get_command_argument(1, input)
+    open(newunit=u, file=trim(input), status='old', action='read', iostat=ios)
+    if (ios /= 0) call die('cannot open ' // trim(input))
+    read(u, nml=run, iostat=ios, iomsg=msg)
+    if (ios /= 0) call die('reading &run: ' // trim(msg))
+
+    allocate(props(8, nmaterials))
+    do k = 1, nmaterials
+        young = 1.0e7_dp; poisson = 0.25_dp; density = 2500.0_dp; restitution = 0.5_dp
+        friction = 0.5_dp; rolling_friction = 0.0_dp; kn = 1.0e4_dp; kt_ratio = 2.0_dp / 7.0_dp
+        read(u, nml=material, iostat=ios, iomsg=msg)
+        if (ios /= 0) call die('reading &material: ' // trim(msg))
+        props(:, k) = [young, poisson, density, restitution, friction, rolling_friction, kn, &
+            kt_ratio]
+    end do
+    call sim_set_materials(sim, nmaterials, props, err)
+    call check()
+    select case (trim(law))
+    case ('linear')
+        call sim_set_law(sim, law_linear, err)
+    case ('hertz')
+        call sim_set_law(sim, law_hertz, err)
+    case default
+        call die('law = "' // trim(law) // '" is unknown: use "linear" or "hertz"')
+    end select
+    call check()
+
+    call read_particle_file(trim(particle_file), n, pos, vel, omega, radius, mat, fixed, id, err)
+    call check()
+    call sim_set_particles(sim, n, pos, vel, omega, radius, mat, fixed, id, err)
+    call check()
+    deallocate(pos, vel, omega, radius, mat, fixed, id)
+
+    do k = 1, nwalls
+        kind = 'plane'; point = 0; normal = [0.0_dp, 0.0_dp, 1.0_dp]; wall_radius = 0
+        half_length = 0; inside = .true.; nv = 0; vertices = 0; wall_material = -1
+        velocity = 0; angular_velocity = 0; center = 0
+        read(u, nml=wall, iostat=ios, iomsg=msg)
+        if (ios /= 0) call die('reading &wall: ' // trim(msg))
+        kind_name = kind
+        nv_ = max(nv, 1)
+        select case (trim(kind_name))
+        case ('plane')
+            call sim_add_wall(sim, 1, point, normal, 0.0_dp, 0.0_dp, 0, 0, vertices, &
+                wall_material + 1, iw, err)
+        case ('polygon')
+            call sim_add_wall(sim, 2, point, normal, 0.0_dp, 0.0_dp, 0, nv, vertices, &
+                wall_material + 1, iw, err)
+        case ('cylinder')
+            call sim_add_wall(sim, 3, point, normal, wall_radius, half_length, &
+                merge(1, 0, inside), 0, vertices, wall_material + 1, iw, err)
+        case default
+            call die('wall kind = "' // trim(kind_name) // '" is unknown: plane, polygon, cylinder')
+        end select
+        call check()
+        call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)
+        call check()
+    end do
+    close(u)
+
+    sim%dt = dt
+    sim%skin = skin
+    sim%bf%g = gravity
+    sim%bf%central = central
+    sim%bf%center = central_center
+    sim%bf%mu = central_mu
+    sim%max_overlap = max_overlap
+    sim%initial_overlap = initial_overlap
+    sim%check_dt = check_dt
+    call sim_set_regions(sim, regions(1), regions(2), regions(3), err)
+    call check()
+    call sim_prepare(sim, err)
+    call check()
+
+    if (output_every > 0) call snapshot()
+    do s = 1, nsteps
+        call sim_step(sim, err)
+        call check()
+        if (output_every > 0) then
+            if (mod(sim%step, output_every) == 0) call snapshot()
+        end if
+    end do
+    call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
+    call check()
+    call sim_energies(sim, e)
+    write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', sim%step, &
+        ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+
+contains
+
+    subroutine snapshot()
+        character(len=40) :: tag
+        write(tag, '(a,i10.10,a)') '_', sim%step, '.bin'
+        call write_snapshot(sim, trim(output_prefix) // trim(tag), err)
+        call check()
+    end subroutine snapshot
+
+    subroutine check()
+        if (err%code /= 0) call die(trim(err%msg))
+    end subroutine check
+
+    subroutine die(text)
+        character(len=*), intent(in) :: text
+        write(error_unit, '(a)') 'hidem-run: error: ' // text
+        stop 1
+    end subroutine die
+end program hidem_main

@@ -1,0 +1,62 @@
+!> The particles as a structure of arrays, xyz first: pos(3, n) is the memory of a
+!! C-ordered NumPy (n, 3) array.
+module hidem_particles
+    use hidem_kinds, only: dp, i4, i1
+    implicit none
+    private
+
+    public :: particles_type, particles_allocate, particles_bytes
+
+    type :: particles_type
+        integer :: n = 0                         !< number of particles
+        real(dp), allocatable :: pos(:, :)       !< position [m]
+        real(dp), allocatable :: vel(:, :)       !< velocity [m/s]
+        real(dp), allocatable :: omega(:, :)     !< angular velocity [rad/s]
+        real(dp), allocatable :: force(:, :)     !< total contact force [N]
+        real(dp), allocatable :: torque(:, :)    !< total contact torque [N m]
+        real(dp), allocatable :: pos0(:, :)      !< position at the last candidate rebuild [m]
+        real(dp), allocatable :: radius(:)       !< radius [m]
+        real(dp), allocatable :: mass(:)         !< mass [kg]
+        real(dp), allocatable :: inertia(:)      !< moment of inertia 2/5 m r^2 [kg m^2]
+        integer(i4), allocatable :: mat(:)       !< material index (1-based)
+        integer(i4), allocatable :: id(:)        !< persistent particle id
+        integer(i1), allocatable :: fixed(:)     !< 1: motion prescribed (velocity kept)
+    end type particles_type
+
+contains
+
+    !> Allocate every array for n particles (zeroed).
+    subroutine particles_allocate(p, n, stat)
+        type(particles_type), intent(inout) :: p
+        integer, intent(in) :: n
+        integer, intent(out) :: stat
+        integer :: s(12)
+        if (allocated(p%pos)) deallocate(p%pos, p%vel, p%omega, p%force, p%torque, p%pos0, &
+            p%radius, p%mass, p%inertia, p%mat, p%id, p%fixed)
+        s = 0
+        allocate(p%pos(3, n), stat=s(1))
+        allocate(p%vel(3, n), stat=s(2))
+        allocate(p%omega(3, n), stat=s(3))
+        allocate(p%force(3, n), stat=s(4))
+        allocate(p%torque(3, n), stat=s(5))
+        allocate(p%pos0(3, n), stat=s(6))
+        allocate(p%radius(n), stat=s(7))
+        allocate(p%mass(n), stat=s(8))
+        allocate(p%inertia(n), stat=s(9))
+        allocate(p%mat(n), stat=s(10))
+        allocate(p%id(n), stat=s(11))
+        allocate(p%fixed(n), stat=s(12))
+        stat = maxval(s)
+        if (stat /= 0) return
+        p%n = n
+        p%pos = 0; p%vel = 0; p%omega = 0; p%force = 0; p%torque = 0; p%pos0 = 0
+        p%radius = 0; p%mass = 0; p%inertia = 0; p%mat = 1; p%id = 0; p%fixed = 0
+    end subroutine particles_allocate
+
+    !> Bytes held by the particle attributes.
+    pure function particles_bytes(p) result(b)
+        type(particles_type), intent(in) :: p
+        integer(8) :: b
+        b = int(p%n, 8) * (18_8 * 8 + 3_8 * 8 + 4 + 4 + 1)
+    end function particles_bytes
+end module hidem_particles

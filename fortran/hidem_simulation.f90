@@ -1,0 +1,1008 @@
+!> One simulation: particles, materials, cards, walls, body forces, division, and the
+!! time step in its phases (first half kick, candidate check, forces, second half kick).
+module hidem_simulation
+    use hidem_kinds, only: dp, i4, i8, i1, pi
+    use hidem_errors, only: error_type, raise, err_input, err_unstable, err_memory, err_state
+    use hidem_materials, only: material_type, pair_type, build_pair_table, law_linear, law_hertz
+    use hidem_particles, only: particles_type, particles_allocate, particles_bytes
+    use hidem_cards, only: card_ptr_type, card_pool_type, card_type, pool_init, pool_free, &
+        chain_merge, chain_release, pool_bytes, card_bytes
+    use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates, cells_bytes
+    use hidem_walls, only: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_gap, &
+        wall_move, wall_set_polygon, wall_polygon_ok
+    use hidem_contact, only: contact_model_type, contact_force
+    use hidem_walls, only: wall_contact, wall_velocity_at
+    use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
+    use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
+        potential_energy
+    use hidem_division, only: division_type, buffer_type, boundary_message_type, &
+        division_plan, division_free, buffer_gather, buffer_return, buffer_reserve, &
+        division_bytes
+    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
+    implicit none
+    private
+
+    public :: sim_type, sim_reset, sim_set_materials, sim_set_law, sim_set_particles
+    public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_step
+    public :: sim_energies, sim_critical_dt, sim_rebuild, sim_forces, sim_set_regions
+    public :: sim_memory, sim_energy_now, n_energies, sim_card_count, sim_cards, sim_contacts
+    public :: sim_check_overlaps
+    public :: e_kinetic, e_rotational, e_elastic, e_potential, e_damping, e_friction
+    public :: e_boundary, e_external, e_reference, e_closure
+
+    !> Indices of the energy ledger [J].
+    integer, parameter :: e_kinetic = 1, e_rotational = 2, e_elastic = 3, e_potential = 4
+    integer, parameter :: e_damping = 5, e_friction = 6, e_boundary = 7, e_external = 8
+    integer, parameter :: e_reference = 9, e_closure = 10, n_energies = 10
+
+    type :: sim_type
+        type(particles_type) :: p
+        integer :: nmat = 0
+        type(material_type), allocatable :: mats(:)
+        type(pair_type), allocatable :: pairs(:, :)        !< (0:nmat, 1:nmat)
+        type(contact_model_type) :: model
+        type(card_pool_type) :: pool
+        type(card_ptr_type), allocatable :: heads(:)       !< chain of each particle
+        integer :: nwall = 0
+        type(wall_type), allocatable :: walls(:)
+        type(body_force_type) :: bf
+        type(division_type) :: div
+        type(buffer_type) :: buf
+        type(boundary_message_type) :: msg
+        real(dp) :: dt = 0.0_dp               !< time step [s]
+        real(dp) :: skin = 0.0_dp             !< Verlet skin [m]
+        real(dp) :: time = 0.0_dp             !< simulated time [s]
+        integer(i8) :: step = 0
+        integer(i8) :: nrebuild = 0
+        integer(i8) :: cards_added = 0, cards_removed = 0
+        logical :: rotation = .true.          !< integrate rotations (friction or rolling)
+        logical :: prepared = .false.
+        logical :: cards_valid = .false.
+        logical :: forces_valid = .false.
+        logical :: check_dt = .true.          !< refuse dt above the critical step
+        real(dp) :: max_overlap = 0.5_dp      !< guard: overlap / min radius that stops a run
+        real(dp) :: initial_overlap = 0.01_dp !< allowed overlap / min radius at the start
+        real(dp) :: acc(n_energies) = 0.0_dp  !< damping, friction, boundary, external, reference
+        logical :: ledger_set = .false.
+        integer(i8) :: npair = 0, nwallc = 0  !< touching contacts at the last force phase
+        integer(i8) :: cells_peak = 0         !< bytes of the largest transient cells
+        integer(i4), allocatable :: cand(:), candl(:)
+    end type sim_type
+
+contains
+
+    !> Return the simulation to its empty state, freeing everything.
+    subroutine sim_reset(sim)
+        type(sim_type), intent(inout) :: sim
+        integer :: i
+        if (allocated(sim%heads)) then
+            do i = 1, size(sim%heads)
+                sim%heads(i)%p => null()
+            end do
+            deallocate(sim%heads)
+        end if
+        call pool_free(sim%pool)
+        call division_free(sim%div)
+        if (allocated(sim%walls)) deallocate(sim%walls)
+        if (allocated(sim%mats)) deallocate(sim%mats)
+        if (allocated(sim%pairs)) deallocate(sim%pairs)
+        sim%nwall = 0
+        sim%nmat = 0
+        sim%p%n = 0
+        sim%step = 0
+        sim%time = 0.0_dp
+        sim%prepared = .false.
+        sim%cards_valid = .false.
+        sim%forces_valid = .false.
+        sim%ledger_set = .false.
+    end subroutine sim_reset
+
+    !> Materials from props(8, nmat): E [Pa], nu, rho [kg/m^3], e, mu, mu_r, kn [N/m],
+    !! kt/kn. Refused (nothing changed) when a value is out of range.
+    subroutine sim_set_materials(sim, nmat, props, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: nmat
+        real(dp), intent(in) :: props(8, nmat)
+        type(error_type), intent(inout) :: err
+        integer :: k
+        character(len=160) :: m
+        if (nmat < 1) then
+            call raise(err, err_input, 'at least one material is needed')
+            return
+        end if
+        do k = 1, nmat
+            if (.not. all(ieee_is_finite(props(:, k)))) then
+                write(m, '(a,i0,a)') 'material ', k, ' has a non-finite property'
+                call raise(err, err_input, m)
+                return
+            end if
+            if (props(1, k) <= 0.0_dp) call bad(k, 'young', props(1, k), 'must be > 0')
+            if (props(2, k) <= -1.0_dp .or. props(2, k) >= 0.5_dp) &
+                call bad(k, 'poisson', props(2, k), 'must be in (-1, 0.5)')
+            if (props(3, k) <= 0.0_dp) call bad(k, 'density', props(3, k), 'must be > 0')
+            if (props(4, k) <= 0.0_dp .or. props(4, k) > 1.0_dp) &
+                call bad(k, 'restitution', props(4, k), 'must be in (0, 1]')
+            if (props(5, k) < 0.0_dp) call bad(k, 'friction', props(5, k), 'must be >= 0')
+            if (props(6, k) < 0.0_dp) call bad(k, 'rolling_friction', props(6, k), 'must be >= 0')
+            if (props(7, k) <= 0.0_dp) call bad(k, 'kn', props(7, k), 'must be > 0')
+            if (props(8, k) < 0.0_dp) call bad(k, 'kt_ratio', props(8, k), 'must be >= 0')
+            if (err%code /= 0) return
+        end do
+        if (sim%p%n > 0) then
+            if (maxval(sim%p%mat(1:sim%p%n)) > nmat) then
+                call raise(err, err_input, 'particles use a material index beyond the new materials')
+                return
+            end if
+        end if
+        if (allocated(sim%mats)) deallocate(sim%mats)
+        allocate(sim%mats(nmat))
+        sim%nmat = nmat
+        do k = 1, nmat
+            sim%mats(k)%young = props(1, k)
+            sim%mats(k)%poisson = props(2, k)
+            sim%mats(k)%density = props(3, k)
+            sim%mats(k)%restitution = props(4, k)
+            sim%mats(k)%friction = props(5, k)
+            sim%mats(k)%rolling_friction = props(6, k)
+            sim%mats(k)%kn = props(7, k)
+            sim%mats(k)%kt_ratio = props(8, k)
+        end do
+        if (sim%p%n > 0) call update_masses(sim)
+        sim%prepared = .false.
+    contains
+        subroutine bad(kk, name, val, rule)
+            integer, intent(in) :: kk
+            character(len=*), intent(in) :: name, rule
+            real(dp), intent(in) :: val
+            character(len=200) :: mm
+            write(mm, '(a,i0,a,a,a,es12.5,a,a)') 'material ', kk, ': ', name, ' = ', val, ' ', rule
+            call raise(err, err_input, mm)
+        end subroutine bad
+    end subroutine sim_set_materials
+
+    subroutine update_masses(sim)
+        type(sim_type), intent(inout) :: sim
+        integer :: i
+        do i = 1, sim%p%n
+            sim%p%mass(i) = (4.0_dp / 3.0_dp) * pi * sim%p%radius(i)**3 &
+                * sim%mats(sim%p%mat(i))%density
+            sim%p%inertia(i) = 0.4_dp * sim%p%mass(i) * sim%p%radius(i)**2
+        end do
+    end subroutine update_masses
+
+    !> Contact law: law_linear (1) or law_hertz (2).
+    subroutine sim_set_law(sim, law, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: law
+        type(error_type), intent(inout) :: err
+        character(len=100) :: m
+        if (law /= law_linear .and. law /= law_hertz) then
+            write(m, '(a,i0,a)') 'contact law ', law, ' is unknown: 1 = linear, 2 = hertz'
+            call raise(err, err_input, m)
+            return
+        end if
+        if (law /= sim%model%law .and. sim%cards_valid .and. sim%pool%nused > 0 &
+            .and. sim%step > 0) then
+            call raise(err, err_state, 'the contact law cannot change once the run has ' &
+                // 'contact history; start a new simulation')
+            return
+        end if
+        sim%model%law = law
+        sim%prepared = .false.
+    end subroutine sim_set_law
+
+    !> Replace all particles. Arrays are (3, n) / (n); mat is 1-based; fixed = 1 marks a
+    !! particle whose velocity and angular velocity are prescribed.
+    subroutine sim_set_particles(sim, n, pos, vel, omega, radius, mat, fixed, id, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(3, n), vel(3, n), omega(3, n), radius(n)
+        integer(i4), intent(in) :: mat(n), fixed(n), id(n)
+        type(error_type), intent(inout) :: err
+        integer :: i, stat
+        character(len=200) :: m
+        if (n < 0) then
+            call raise(err, err_input, 'the particle count must be >= 0')
+            return
+        end if
+        if (sim%nmat < 1) then
+            call raise(err, err_state, 'set the materials before the particles')
+            return
+        end if
+        do i = 1, n
+            if (.not. (ieee_is_finite(radius(i)) .and. radius(i) > 0.0_dp)) then
+                write(m, '(a,i0,a,es12.5,a)') 'particle ', i - 1, ': radius = ', radius(i), &
+                    ' must be finite and > 0'
+                call raise(err, err_input, m)
+                return
+            end if
+            if (.not. (all(ieee_is_finite(pos(:, i))) .and. all(ieee_is_finite(vel(:, i))) &
+                .and. all(ieee_is_finite(omega(:, i))))) then
+                write(m, '(a,i0,a)') 'particle ', i - 1, &
+                    ': position, velocity and angular velocity must be finite'
+                call raise(err, err_input, m)
+                return
+            end if
+            if (mat(i) < 1 .or. mat(i) > sim%nmat) then
+                write(m, '(a,i0,a,i0,a,i0,a)') 'particle ', i - 1, ': material ', mat(i) - 1, &
+                    ' does not exist (there are ', sim%nmat, ')'
+                call raise(err, err_input, m)
+                return
+            end if
+        end do
+        call release_cards(sim)
+        call particles_allocate(sim%p, n, stat)
+        if (stat == 0) then
+            if (allocated(sim%heads)) deallocate(sim%heads)
+            allocate(sim%heads(max(n, 1)), stat=stat)
+        end if
+        if (stat /= 0) then
+            call raise(err, err_memory, 'cannot allocate the particle arrays')
+            sim%p%n = 0
+            return
+        end if
+        sim%p%pos = pos
+        sim%p%vel = vel
+        sim%p%omega = omega
+        sim%p%radius = radius
+        sim%p%mat = mat
+        sim%p%fixed = int(fixed, i1)
+        sim%p%id = id
+        sim%p%pos0 = pos
+        call update_masses(sim)
+        sim%cards_valid = .false.
+        sim%forces_valid = .false.
+        sim%ledger_set = .false.
+        sim%prepared = .false.
+    end subroutine sim_set_particles
+
+    subroutine release_cards(sim)
+        type(sim_type), intent(inout) :: sim
+        integer :: i
+        if (allocated(sim%heads)) then
+            do i = 1, size(sim%heads)
+                sim%heads(i)%p => null()
+            end do
+        end if
+        call pool_free(sim%pool)
+        sim%cards_valid = .false.
+    end subroutine release_cards
+
+    !> Add a wall; iw returns its 1-based index.
+    !! kind 1 plane (point, normal), 2 polygon (verts(3, nv), counter-clockwise seen from
+    !! the side the normal points to), 3 cylinder (point on axis, axis direction, radius,
+    !! half_length (0 = infinite), inside /= 0: particles inside). mat 0 = rigid.
+    subroutine sim_add_wall(sim, kind, point, normal, radius, half_length, inside, nv, verts, &
+            mat, iw, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: kind, nv, inside, mat
+        real(dp), intent(in) :: point(3), normal(3), radius, half_length, verts(3, *)
+        integer, intent(out) :: iw
+        type(error_type), intent(inout) :: err
+        type(wall_type) :: w
+        type(wall_type), allocatable :: tmp(:)
+        character(len=200) :: m
+        real(dp) :: nn
+        iw = 0
+        if (mat < 0 .or. mat > sim%nmat) then
+            write(m, '(a,i0,a,i0,a)') 'wall material ', mat - 1, ' does not exist (there are ', &
+                sim%nmat, '; use None for a rigid wall)'
+            call raise(err, err_input, m)
+            return
+        end if
+        w%kind = kind
+        w%mat = mat
+        select case (kind)
+        case (wall_plane, wall_cylinder)
+            nn = norm2(normal)
+            if (.not. (all(ieee_is_finite(point)) .and. ieee_is_finite(nn)) .or. nn <= 0.0_dp) then
+                call raise(err, err_input, 'wall: the point must be finite and the normal/axis ' &
+                    // 'finite and non-zero')
+                return
+            end if
+            w%p = point
+            w%n = normal / nn
+            w%center = point
+            if (kind == wall_cylinder) then
+                if (.not. (ieee_is_finite(radius) .and. radius > 0.0_dp)) then
+                    write(m, '(a,es12.5,a)') 'cylinder wall: radius = ', radius, &
+                        ' must be finite and > 0'
+                    call raise(err, err_input, m)
+                    return
+                end if
+                if (.not. (ieee_is_finite(half_length) .and. half_length >= 0.0_dp)) then
+                    call raise(err, err_input, 'cylinder wall: half_length must be >= 0 ' &
+                        // '(0 = infinite)')
+                    return
+                end if
+                w%radius = radius
+                w%half_length = half_length
+                w%inside = inside /= 0
+            end if
+        case (wall_polygon)
+            if (nv < 3) then
+                call raise(err, err_input, 'polygon wall: at least 3 vertices are needed')
+                return
+            end if
+            if (.not. all(ieee_is_finite(verts(:, 1:nv)))) then
+                call raise(err, err_input, 'polygon wall: vertices must be finite')
+                return
+            end if
+            call wall_set_polygon(w, nv, verts(:, 1:nv))
+            if (.not. wall_polygon_ok(w, 1.0e-9_dp, m)) then
+                call raise(err, err_input, 'polygon wall: ' // trim(m))
+                return
+            end if
+            w%center = w%p
+        case default
+            write(m, '(a,i0,a)') 'wall kind ', kind, ' is unknown: 1 plane, 2 polygon, 3 cylinder'
+            call raise(err, err_input, m)
+            return
+        end select
+        if (.not. allocated(sim%walls)) allocate(sim%walls(0))
+        allocate(tmp(sim%nwall + 1))
+        tmp(1:sim%nwall) = sim%walls(1:sim%nwall)
+        tmp(sim%nwall + 1) = w
+        call move_alloc(tmp, sim%walls)
+        sim%nwall = sim%nwall + 1
+        iw = sim%nwall
+        ! the new wall needs candidates: rebuild before the next force phase
+        sim%cards_valid = .false.
+        sim%forces_valid = .false.
+    end subroutine sim_add_wall
+
+    !> Prescribed motion of wall iw: translation velocity vel [m/s] and angular velocity
+    !! omega [rad/s] about the axis through center [m]. Can change between run chunks.
+    subroutine sim_set_wall_motion(sim, iw, vel, omega, center, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: iw
+        real(dp), intent(in) :: vel(3), omega(3), center(3)
+        type(error_type), intent(inout) :: err
+        character(len=100) :: m
+        if (iw < 1 .or. iw > sim%nwall) then
+            write(m, '(a,i0,a,i0,a)') 'wall ', iw - 1, ' does not exist (there are ', sim%nwall, ')'
+            call raise(err, err_input, m)
+            return
+        end if
+        if (.not. (all(ieee_is_finite(vel)) .and. all(ieee_is_finite(omega)) &
+            .and. all(ieee_is_finite(center)))) then
+            call raise(err, err_input, 'wall motion: velocity, angular velocity and centre ' &
+                // 'must be finite')
+            return
+        end if
+        sim%walls(iw)%vel = vel
+        sim%walls(iw)%omega = omega
+        sim%walls(iw)%center = center
+    end subroutine sim_set_wall_motion
+
+    !> Sub-regions of the internal division (nx * ny * nz; 1 1 1 = undivided).
+    subroutine sim_set_regions(sim, nx, ny, nz, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: nx, ny, nz
+        type(error_type), intent(inout) :: err
+        if (nx < 1 .or. ny < 1 .or. nz < 1) then
+            call raise(err, err_input, 'region counts must be >= 1 along each axis')
+            return
+        end if
+        sim%div%nx = nx
+        sim%div%ny = ny
+        sim%div%nz = nz
+        sim%div%nreg = nx * ny * nz
+        ! the working buffers follow the division: rebuild at the next step
+        sim%cards_valid = .false.
+        if (sim%div%nreg == 1) call division_free(sim%div)
+    end subroutine sim_set_regions
+
+    !> Critical time step [s] estimated from the stiffest contact:
+    !! Hertz: the Rayleigh time pi r sqrt(rho/G) / (0.1631 nu + 0.8766) of the smallest
+    !! particle of each material (Li et al. 2005); linear: sqrt(m_min / k_max) with k the
+    !! largest of kn, 3.5 kt (translation plus rotation of a sphere under a tangential
+    !! spring) and 5.6 mu_r^2 kn (the rolling spring), over every pair the particle can have.
+    function sim_critical_dt(sim) result(dtc)
+        type(sim_type), intent(in) :: sim
+        real(dp) :: dtc
+        integer :: i, a, b
+        real(dp) :: g, t, k, rmin_m
+        real(dp), allocatable :: rmin(:)
+        dtc = huge(1.0_dp)
+        if (sim%p%n == 0 .or. sim%nmat == 0) return
+        allocate(rmin(sim%nmat))
+        rmin = huge(1.0_dp)
+        do i = 1, sim%p%n
+            rmin(sim%p%mat(i)) = min(rmin(sim%p%mat(i)), sim%p%radius(i))
+        end do
+        do b = 1, sim%nmat
+            if (rmin(b) >= huge(1.0_dp)) cycle
+            rmin_m = rmin(b)
+            if (sim%model%law == law_hertz) then
+                g = sim%mats(b)%young / (2.0_dp * (1.0_dp + sim%mats(b)%poisson))
+                t = pi * rmin_m * sqrt(sim%mats(b)%density / g) &
+                    / (0.1631_dp * sim%mats(b)%poisson + 0.8766_dp)
+            else
+                k = 0.0_dp
+                do a = 0, sim%nmat
+                    k = max(k, pair_kn(a, b), 3.5_dp * pair_kt(a, b))
+                end do
+                k = k * max(1.0_dp, 5.6_dp * sim%mats(b)%rolling_friction**2)
+                t = sqrt((4.0_dp / 3.0_dp) * pi * rmin_m**3 * sim%mats(b)%density / k)
+            end if
+            dtc = min(dtc, t)
+        end do
+    contains
+        real(dp) function pair_kn(aa, bb)
+            integer, intent(in) :: aa, bb
+            if (aa == 0) then
+                pair_kn = sim%mats(bb)%kn
+            else
+                pair_kn = 2.0_dp * sim%mats(aa)%kn * sim%mats(bb)%kn &
+                    / (sim%mats(aa)%kn + sim%mats(bb)%kn)
+            end if
+        end function pair_kn
+        real(dp) function pair_kt(aa, bb)
+            integer, intent(in) :: aa, bb
+            real(dp) :: ka, kb
+            kb = sim%mats(bb)%kn * sim%mats(bb)%kt_ratio
+            if (aa == 0) then
+                pair_kt = kb
+            else
+                ka = sim%mats(aa)%kn * sim%mats(aa)%kt_ratio
+                if (ka + kb > 0.0_dp) then
+                    pair_kt = 2.0_dp * ka * kb / (ka + kb)
+                else
+                    pair_kt = 0.0_dp
+                end if
+            end if
+        end function pair_kt
+    end function sim_critical_dt
+
+    !> Make the simulation ready to step: pair table, contact model, card pool, the
+    !! time-step check, candidates and the forces of the current state (with the initial
+    !! overlap check). Refused with nothing changed in the particle state.
+    subroutine sim_prepare(sim, err)
+        type(sim_type), intent(inout) :: sim
+        type(error_type), intent(inout) :: err
+        integer :: nhist, a, b
+        logical :: has_t, has_r
+        real(dp) :: dtc
+        character(len=400) :: m
+        if (sim%nmat < 1) then
+            call raise(err, err_state, 'no materials are set')
+            return
+        end if
+        if (.not. (ieee_is_finite(sim%dt) .and. sim%dt > 0.0_dp)) then
+            write(m, '(a,es12.5,a)') 'time step dt = ', sim%dt, ' must be finite and > 0'
+            call raise(err, err_input, m)
+            return
+        end if
+        if (.not. (ieee_is_finite(sim%skin) .and. sim%skin > 0.0_dp)) then
+            write(m, '(a,es12.5,a)') 'skin = ', sim%skin, ' m must be finite and > 0'
+            call raise(err, err_input, m)
+            return
+        end if
+        if (sim%check_dt) then
+            dtc = sim_critical_dt(sim)
+            if (sim%dt > dtc) then
+                write(m, '(a,es12.5,a,es12.5,a,a)') 'time step dt = ', sim%dt, &
+                    ' s is above the critical step ', dtc, ' s of the stiffest contact ', &
+                    '(use dt <= 0.2 of it, or dt="auto")'
+                call raise(err, err_input, m)
+                return
+            end if
+        end if
+        if (.not. sim%prepared) then
+            if (allocated(sim%pairs)) deallocate(sim%pairs)
+            allocate(sim%pairs(0:sim%nmat, 1:sim%nmat))
+            call build_pair_table(sim%mats, sim%model%law, sim%pairs)
+            has_t = .false.
+            has_r = .false.
+            do b = 1, sim%nmat
+                do a = 0, sim%nmat
+                    has_t = has_t .or. sim%pairs(a, b)%mu > 0.0_dp
+                    has_r = has_r .or. sim%pairs(a, b)%mur > 0.0_dp
+                end do
+            end do
+            nhist = 0
+            sim%model%tangential = has_t
+            sim%model%rolling = has_r
+            sim%model%it = 1
+            if (has_t) nhist = 3
+            sim%model%ir = nhist + 1
+            if (has_r) nhist = nhist + 3
+            if (nhist /= sim%model%nhist .or. .not. allocated(sim%pool%blocks)) then
+                ! a different history layout: cards start afresh (only before any step)
+                call release_cards(sim)
+                call pool_init(sim%pool, nhist)
+            end if
+            sim%model%nhist = nhist
+            sim%rotation = has_t .or. has_r
+            sim%prepared = .true.
+        end if
+        if (.not. sim%cards_valid) then
+            call sim_rebuild(sim, err)
+            if (err%code /= 0) return
+        end if
+        if (.not. sim%forces_valid) then
+            call sim_forces(sim, .false., sim%initial_overlap, 'at the start', err)
+            if (err%code /= 0) return
+            sim%forces_valid = .true.
+        end if
+        if (.not. sim%ledger_set) then
+            sim%acc = 0.0_dp
+            sim%acc(e_reference) = sim_energy_now(sim)
+            sim%ledger_set = .true.
+        end if
+    end subroutine sim_prepare
+
+    !> Candidate rebuild: (per region) gather, transient cells, merge the cards, free cells.
+    subroutine sim_rebuild(sim, err)
+        type(sim_type), intent(inout) :: sim
+        type(error_type), intent(inout) :: err
+        type(cells_type) :: cells
+        integer :: i, r, li, w, ncand, nrem, nadd, stat
+        integer(i4) :: dummy(1)
+        real(dp) :: rmax
+
+        if (.not. allocated(sim%cand)) allocate(sim%cand(64), sim%candl(64))
+        nrem = 0
+        nadd = 0
+        if (sim%p%n == 0) then
+            sim%cards_valid = .true.
+            return
+        end if
+        if (sim%div%nreg <= 1) then
+            call cells_build(cells, sim%p%n, sim%p%pos, sim%p%radius, sim%skin, stat)
+            if (stat /= 0) then
+                call raise(err, err_memory, 'cannot allocate the cells of the candidate rebuild')
+                return
+            end if
+            sim%cells_peak = max(sim%cells_peak, cells_bytes(sim%p%n))
+            do i = 1, sim%p%n
+                call wall_candidates(sim, sim%p%pos(:, i), sim%p%radius(i), ncand)
+                call cells_candidates(cells, i, sim%p%pos, sim%p%radius, sim%skin, dummy, &
+                    .true., ncand, sim%cand, sim%candl)
+                call chain_merge(sim%pool, sim%heads(i), ncand, sim%cand, sim%candl, nrem, &
+                    nadd, stat)
+                if (stat /= 0) exit
+            end do
+            call cells_free(cells)
+        else
+            rmax = maxval(sim%p%radius(1:sim%p%n))
+            call division_plan(sim%div, sim%p, 2.0_dp * rmax + sim%skin, stat)
+            if (stat == 0) call buffer_reserve(sim%buf, sim%div%maxbuf, stat)
+            if (stat /= 0) then
+                call raise(err, err_memory, 'cannot allocate the division and its buffer')
+                return
+            end if
+            do r = 1, sim%div%nreg
+                call buffer_gather(sim%div, r, sim%p, sim%buf, .false.)
+                if (sim%buf%nown == 0) cycle
+                call cells_build(cells, sim%buf%nb, sim%buf%pos, sim%buf%radius, sim%skin, stat)
+                if (stat /= 0) exit
+                sim%cells_peak = max(sim%cells_peak, cells_bytes(sim%buf%nb))
+                do li = 1, sim%buf%nown
+                    i = sim%buf%gidx(li)
+                    call wall_candidates(sim, sim%buf%pos(:, li), sim%buf%radius(li), ncand)
+                    call cells_candidates(cells, li, sim%buf%pos, sim%buf%radius, sim%skin, &
+                        sim%buf%gidx, .false., ncand, sim%cand, sim%candl)
+                    call chain_merge(sim%pool, sim%heads(i), ncand, sim%cand, sim%candl, nrem, &
+                        nadd, stat)
+                    if (stat /= 0) exit
+                end do
+                call cells_free(cells)
+                if (stat /= 0) exit
+            end do
+        end if
+        if (stat /= 0) then
+            call raise(err, err_memory, 'out of memory while building contact cards')
+            return
+        end if
+        sim%cards_added = sim%cards_added + nadd
+        sim%cards_removed = sim%cards_removed + nrem
+        sim%p%pos0(:, 1:sim%p%n) = sim%p%pos(:, 1:sim%p%n)
+        do w = 1, sim%nwall
+            sim%walls(w)%disp = 0.0_dp
+        end do
+        sim%nrebuild = sim%nrebuild + 1
+        sim%cards_valid = .true.
+    end subroutine sim_rebuild
+
+    !> Wall candidates of a sphere, as negative keys in ascending order.
+    subroutine wall_candidates(sim, x, r, ncand)
+        type(sim_type), intent(inout) :: sim
+        real(dp), intent(in) :: x(3), r
+        integer, intent(out) :: ncand
+        integer :: w
+        ncand = 0
+        do w = sim%nwall, 1, -1
+            if (wall_gap(sim%walls(w), x, r) < sim%skin) then
+                ncand = ncand + 1
+                sim%cand(ncand) = -w
+                sim%candl(ncand) = 0
+            end if
+        end do
+    end subroutine wall_candidates
+
+    !> Force phase: contact forces and torques on every particle and wall. incr: advance
+    !! the contact history and the energy accounts (false: evaluate only). limit: overlap
+    !! / min radius beyond which the phase is an error; when says when, for the message.
+    subroutine sim_forces(sim, incr, limit, when, err)
+        type(sim_type), intent(inout) :: sim
+        logical, intent(in) :: incr
+        real(dp), intent(in) :: limit
+        character(len=*), intent(in) :: when
+        type(error_type), intent(inout) :: err
+        type(force_tally_type) :: t
+        integer :: r, w
+        integer(i4) :: dummy(1)
+        character(len=600) :: m
+
+        call tally_reset(t)
+        sim%p%force(:, 1:sim%p%n) = 0.0_dp
+        if (sim%rotation) sim%p%torque(:, 1:sim%p%n) = 0.0_dp
+        do w = 1, sim%nwall
+            sim%walls(w)%force = 0.0_dp
+            sim%walls(w)%torque = 0.0_dp
+        end do
+        if (sim%p%n > 0) then
+            if (sim%div%nreg <= 1) then
+                call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
+                    sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%vel, sim%p%omega, &
+                    sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, sim%p%torque, &
+                    sim%rotation, sim%dt, incr, t)
+            else
+                do r = 1, sim%div%nreg
+                    call buffer_gather(sim%div, r, sim%p, sim%buf, .true.)
+                    if (sim%buf%nown == 0) cycle
+                    call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
+                        sim%walls, sim%buf%nown, .false., sim%buf%gidx, sim%buf%pos, &
+                        sim%buf%vel, sim%buf%omega, sim%buf%radius, sim%buf%mass, sim%buf%mat, &
+                        sim%buf%force, sim%buf%torque, sim%rotation, sim%dt, incr, t)
+                    call buffer_return(sim%buf, sim%p, sim%rotation, sim%msg)
+                end do
+            end if
+        end if
+        sim%npair = t%npair
+        sim%nwallc = t%nwall
+        if (incr) then
+            sim%acc(e_damping) = sim%acc(e_damping) + t%edamp
+            sim%acc(e_friction) = sim%acc(e_friction) + t%efric
+            sim%acc(e_boundary) = sim%acc(e_boundary) + t%wwall
+        end if
+        if (t%worst > limit) then
+            if (t%worst_j > 0) then
+                write(m, '(a,a,a,i0,a,i0,a,f8.4,a,f8.4,a)') 'overlap ', when, &
+                    ': particles ', sim%p%id(t%worst_i), ' and ', sim%p%id(t%worst_j), &
+                    ' overlap by ', t%worst, ' of the smaller radius (limit ', limit, ')'
+            else
+                write(m, '(a,a,a,i0,a,i0,a,f8.4,a,f8.4,a)') 'overlap ', when, &
+                    ': particle ', sim%p%id(t%worst_i), ' and wall ', -t%worst_j - 1, &
+                    ' overlap by ', t%worst, ' of its radius (limit ', limit, ')'
+            end if
+            if (incr) then
+                call raise(err, err_unstable, trim(m) // '; the time step is too large ' &
+                    // 'for the impact speeds or the contacts too soft: reduce dt (try dt/4) ' &
+                    // 'or raise the stiffness')
+            else
+                call raise(err, err_input, trim(m) // '; move them apart or raise ' &
+                    // 'initial_overlap')
+            end if
+        end if
+    end subroutine sim_forces
+
+    !> One time step (velocity Verlet; see hidem_integrator).
+    subroutine sim_step(sim, err)
+        type(sim_type), intent(inout) :: sim
+        type(error_type), intent(inout) :: err
+        real(dp) :: dmax2, dmax, wfixed, lever, lo(3), hi(3)
+        integer :: w, bad, k
+        logical :: need
+        character(len=400) :: m
+        character(len=40) :: when
+
+        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, dmax2)
+        dmax = sqrt(dmax2)
+        need = 2.0_dp * dmax > sim%skin
+        if (sim%nwall > 0) then
+            if (sim%p%n > 0) then
+                do k = 1, 3
+                    lo(k) = minval(sim%p%pos0(k, 1:sim%p%n))
+                    hi(k) = maxval(sim%p%pos0(k, 1:sim%p%n))
+                end do
+            else
+                lo = 0.0_dp
+                hi = 0.0_dp
+            end if
+            do w = 1, sim%nwall
+                if (any(sim%walls(w)%omega /= 0.0_dp)) then
+                    lever = norm2(max(abs(lo - sim%walls(w)%center), &
+                        abs(hi - sim%walls(w)%center))) + sim%skin
+                else
+                    lever = 0.0_dp
+                end if
+                call wall_move(sim%walls(w), sim%dt, lever)
+                need = need .or. (dmax + sim%walls(w)%disp > sim%skin)
+            end do
+        end if
+        if (need) then
+            call sim_rebuild(sim, err)
+            if (err%code /= 0) return
+        end if
+        write(when, '(a,i0)') 'at step ', sim%step + 1
+        call sim_forces(sim, .true., sim%max_overlap, trim(when), err)
+        if (err%code /= 0) return
+        call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed)
+        sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
+        sim%step = sim%step + 1
+        sim%time = sim%time + sim%dt
+        if (bad > 0) then
+            write(m, '(a,i0,a,es12.5,a,i0,a,a)') 'non-finite velocity at step ', sim%step, &
+                ' (t = ', sim%time, ' s) for particle ', sim%p%id(bad), &
+                '; the run diverged: reduce dt (try dt/4) or check the contact stiffness'
+            call raise(err, err_unstable, m)
+        end if
+    end subroutine sim_step
+
+    !> Advance nsteps steps; stops at the first error (message says where and why).
+    subroutine sim_advance(sim, nsteps, err)
+        type(sim_type), intent(inout) :: sim
+        integer(i8), intent(in) :: nsteps
+        type(error_type), intent(inout) :: err
+        integer(i8) :: s
+        if (nsteps < 0) then
+            call raise(err, err_input, 'the number of steps must be >= 0')
+            return
+        end if
+        call sim_prepare(sim, err)
+        if (err%code /= 0) return
+        do s = 1, nsteps
+            call sim_step(sim, err)
+            if (err%code /= 0) return
+        end do
+    end subroutine sim_advance
+
+    !> Mechanical energy now: kinetic + rotational + elastic + potential [J].
+    function sim_energy_now(sim) result(e)
+        type(sim_type), intent(in) :: sim
+        real(dp) :: e, ee(n_energies)
+        call sim_energies(sim, ee)
+        e = ee(e_kinetic) + ee(e_rotational) + ee(e_elastic) + ee(e_potential)
+    end function sim_energy_now
+
+    !> The energy ledger [J] (indices e_*): kinetic and rotational energy of the free
+    !! particles, elastic energy in the contacts, potential of the body forces, energy
+    !! dissipated by the dashpots and by sliding/rolling, work done by moving walls and
+    !! prescribed particles, energy put in by the user between chunks, the reference
+    !! energy at the start, and the closure error
+    !!   (kinetic + rotational + elastic + potential)
+    !!      - (reference + boundary + external - damping - friction).
+    subroutine sim_energies(sim, e)
+        type(sim_type), intent(in) :: sim
+        real(dp), intent(out) :: e(n_energies)
+        integer :: i, r
+        integer(i4) :: dummy(1)
+        e = 0.0_dp
+        do i = 1, sim%p%n
+            if (sim%p%fixed(i) /= 0) cycle
+            e(e_kinetic) = e(e_kinetic) + 0.5_dp * sim%p%mass(i) * sum(sim%p%vel(:, i)**2)
+            e(e_rotational) = e(e_rotational) + 0.5_dp * sim%p%inertia(i) * sum(sim%p%omega(:, i)**2)
+        end do
+        e(e_potential) = potential_energy(sim%bf, sim%p)
+        if (sim%cards_valid .and. sim%prepared .and. sim%p%n > 0) then
+            if (sim%div%nreg <= 1) then
+                e(e_elastic) = buffer_elastic_energy(sim%model, sim%pairs, sim%nmat, sim%pool, &
+                    sim%heads, sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%radius, &
+                    sim%p%mat)
+            else
+                do r = 1, sim%div%nreg
+                    e(e_elastic) = e(e_elastic) + region_elastic(r)
+                end do
+            end if
+        end if
+        e(e_damping) = sim%acc(e_damping)
+        e(e_friction) = sim%acc(e_friction)
+        e(e_boundary) = sim%acc(e_boundary)
+        e(e_external) = sim%acc(e_external)
+        e(e_reference) = sim%acc(e_reference)
+        e(e_closure) = e(e_kinetic) + e(e_rotational) + e(e_elastic) + e(e_potential) &
+            - (e(e_reference) + e(e_boundary) + e(e_external) - e(e_damping) - e(e_friction))
+    contains
+        function region_elastic(rr) result(u)
+            integer, intent(in) :: rr
+            real(dp) :: u
+            type(buffer_type) :: b
+            integer :: stat
+            call buffer_reserve(b, sim%div%maxbuf, stat)
+            call buffer_gather(sim%div, rr, sim%p, b, .false.)
+            b%mat(1:b%nb) = sim%p%mat(b%gidx(1:b%nb))
+            u = buffer_elastic_energy(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
+                sim%walls, b%nown, .false., b%gidx, b%pos, b%radius, b%mat)
+        end function region_elastic
+    end subroutine sim_energies
+
+    !> Memory held [bytes]: 1 particle attributes, 2 card pool, 3 chain heads,
+    !! 4 division lists and working buffer, 5 largest transient cells so far,
+    !! 6 bytes per card, 7 cards in use.
+    subroutine sim_memory(sim, b)
+        type(sim_type), intent(in) :: sim
+        integer(i8), intent(out) :: b(7)
+        b = 0
+        b(1) = particles_bytes(sim%p)
+        b(2) = pool_bytes(sim%pool)
+        if (allocated(sim%heads)) b(3) = 8_i8 * size(sim%heads)
+        b(4) = division_bytes(sim%div)
+        if (allocated(sim%buf%gidx)) b(4) = b(4) + int(size(sim%buf%gidx), i8) * (4 + 17 * 8 + 4)
+        b(5) = sim%cells_peak
+        b(6) = card_bytes(sim%pool)
+        b(7) = sim%pool%nused
+    end subroutine sim_memory
+
+    !> Number of cards (candidate pairs, particle-particle and particle-wall).
+    function sim_card_count(sim) result(m)
+        type(sim_type), intent(in) :: sim
+        integer :: m
+        m = int(sim%pool%nused)
+    end function sim_card_count
+
+    !> Every card: ij(1) the owner particle, ij(2) the partner (1-based; a wall as -w),
+    !! and hist(1:6) its history (tangential spring, rolling spring; zeros where unused).
+    subroutine sim_cards(sim, m, ij, hist)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: m
+        integer(i4), intent(out) :: ij(2, m)
+        real(dp), intent(out) :: hist(6, m)
+        type(card_type), pointer :: c
+        integer :: i, k, b, kk, mask
+        k = 0
+        ij = 0
+        hist = 0.0_dp
+        mask = ishft(1, sim%pool%shift) - 1
+        do i = 1, sim%p%n
+            c => sim%heads(i)%p
+            do while (associated(c))
+                k = k + 1
+                if (k > m) return
+                ij(1, k) = i
+                ij(2, k) = c%j
+                if (sim%pool%nhist > 0) then
+                    b = ishft(c%slot - 1, -sim%pool%shift) + 1
+                    kk = iand(c%slot - 1, mask) + 1
+                    hist(1:sim%pool%nhist, k) = sim%pool%blocks(b)%hist(1:sim%pool%nhist, kk)
+                end if
+                c => c%next
+            end do
+        end do
+    end subroutine sim_cards
+
+    !> The touching contacts now (at most m): ij as in sim_cards, force(3) on the owner
+    !! particle [N] and the contact point cp(3) [m]; mc returns the count found.
+    subroutine sim_contacts(sim, m, ij, force, cp, mc)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: m
+        integer(i4), intent(out) :: ij(2, m)
+        real(dp), intent(out) :: force(3, m), cp(3, m)
+        integer, intent(out) :: mc
+        type(card_type), pointer :: c
+        integer :: i, j, b, kk, mask
+        real(dp) :: d(3), dist, delta, nrm(3), ai, aj, vrel(3), wrel(3), fn, ft(3), mr(3)
+        real(dp) :: ed, ef, h(6), x(3), uw(3)
+        logical :: hit
+        mc = 0
+        ij = 0
+        force = 0.0_dp
+        cp = 0.0_dp
+        if (.not. (sim%prepared .and. sim%cards_valid)) return
+        mask = ishft(1, sim%pool%shift) - 1
+        do i = 1, sim%p%n
+            c => sim%heads(i)%p
+            do while (associated(c))
+                h = 0.0_dp
+                if (sim%pool%nhist > 0) then
+                    b = ishft(c%slot - 1, -sim%pool%shift) + 1
+                    kk = iand(c%slot - 1, mask) + 1
+                    h(1:sim%pool%nhist) = sim%pool%blocks(b)%hist(1:sim%pool%nhist, kk)
+                end if
+                if (c%j > 0) then
+                    j = c%j
+                    d = sim%p%pos(:, i) - sim%p%pos(:, j)
+                    dist = norm2(d)
+                    delta = sim%p%radius(i) + sim%p%radius(j) - dist
+                    if (delta > 0.0_dp .and. dist > 0.0_dp) then
+                        nrm = d / dist
+                        ai = sim%p%radius(i) - 0.5_dp * delta
+                        aj = sim%p%radius(j) - 0.5_dp * delta
+                        vrel = sim%p%vel(:, i) - sim%p%vel(:, j) &
+                            - cross3(ai * sim%p%omega(:, i) + aj * sim%p%omega(:, j), nrm)
+                        wrel = sim%p%omega(:, i) - sim%p%omega(:, j)
+                        call contact_force(sim%model, sim%pairs(sim%p%mat(j), sim%p%mat(i)), &
+                            delta, nrm, vrel, wrel, &
+                            sim%p%radius(i) * sim%p%radius(j) / (sim%p%radius(i) + sim%p%radius(j)), &
+                            sim%p%mass(i) * sim%p%mass(j) / (sim%p%mass(i) + sim%p%mass(j)), &
+                            sim%dt, .false., h, fn, ft, mr, ed, ef)
+                        mc = mc + 1
+                        if (mc <= m) then
+                            ij(:, mc) = [i, j]
+                            force(:, mc) = fn * nrm + ft
+                            cp(:, mc) = sim%p%pos(:, i) - ai * nrm
+                        end if
+                    end if
+                else
+                    x = sim%p%pos(:, i)
+                    call wall_contact(sim%walls(-c%j), x, sim%p%radius(i), hit, delta, nrm, d)
+                    if (hit .and. delta > 0.0_dp) then
+                        uw = wall_velocity_at(sim%walls(-c%j), d)
+                        ai = sim%p%radius(i) - delta
+                        vrel = sim%p%vel(:, i) - uw - ai * cross3(sim%p%omega(:, i), nrm)
+                        wrel = sim%p%omega(:, i) - sim%walls(-c%j)%omega
+                        call contact_force(sim%model, sim%pairs(sim%walls(-c%j)%mat, sim%p%mat(i)), &
+                            delta, nrm, vrel, wrel, sim%p%radius(i), sim%p%mass(i), sim%dt, &
+                            .false., h, fn, ft, mr, ed, ef)
+                        mc = mc + 1
+                        if (mc <= m) then
+                            ij(:, mc) = [i, c%j]
+                            force(:, mc) = fn * nrm + ft
+                            cp(:, mc) = d
+                        end if
+                    end if
+                end if
+                c => c%next
+            end do
+        end do
+    contains
+        pure function cross3(a, bb) result(cc)
+            real(dp), intent(in) :: a(3), bb(3)
+            real(dp) :: cc(3)
+            cc(1) = a(2) * bb(3) - a(3) * bb(2)
+            cc(2) = a(3) * bb(1) - a(1) * bb(3)
+            cc(3) = a(1) * bb(2) - a(2) * bb(1)
+        end function cross3
+    end subroutine sim_contacts
+
+    !> Largest overlap among the given spheres and between them and the walls, as a
+    !! fraction of the smaller radius: worst, with the pair (wi, wj) (1-based; a wall as
+    !! -w; 0 0 when nothing touches). Uses transient cells; the simulation is unchanged.
+    subroutine sim_check_overlaps(sim, n, pos, radius, worst, wi, wj, err)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(3, n), radius(n)
+        real(dp), intent(out) :: worst
+        integer, intent(out) :: wi, wj
+        type(error_type), intent(inout) :: err
+        type(cells_type) :: cells
+        integer :: i, k, w, ncand, stat
+        integer(i4) :: dummy(1)
+        integer(i4), allocatable :: cand(:), candl(:)
+        real(dp) :: ratio, gap
+        worst = 0.0_dp
+        wi = 0
+        wj = 0
+        if (n == 0) return
+        call cells_build(cells, n, pos, radius, 0.0_dp, stat)
+        if (stat /= 0) then
+            call raise(err, err_memory, 'cannot allocate cells for the overlap check')
+            return
+        end if
+        allocate(cand(64), candl(64))
+        do i = 1, n
+            ncand = 0
+            call cells_candidates(cells, i, pos, radius, 0.0_dp, dummy, .true., ncand, cand, candl)
+            do k = 1, ncand
+                ratio = (radius(i) + radius(cand(k)) - norm2(pos(:, i) - pos(:, cand(k)))) &
+                    / min(radius(i), radius(cand(k)))
+                if (ratio > worst) then
+                    worst = ratio
+                    wi = i
+                    wj = cand(k)
+                end if
+            end do
+            do w = 1, sim%nwall
+                gap = wall_gap(sim%walls(w), pos(:, i), radius(i))
+                if (gap < 0.0_dp .and. -gap / radius(i) > worst) then
+                    worst = -gap / radius(i)
+                    wi = i
+                    wj = -w
+                end if
+            end do
+        end do
+        call cells_free(cells)
+    end subroutine sim_check_overlaps
+end module hidem_simulation

@@ -1,0 +1,738 @@
+"""The Simulation: the Python face of one hidem run (SI units throughout).
+
+The particle state lives in the Fortran core; properties read it as fresh NumPy copies
+and setters validate before they write. ``run`` advances the core in chunks and calls
+the attached observers between chunks: that is where a script watches the run and
+changes its boundary conditions (steering).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+from typing import Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _core
+from .errors import HidemError, HidemInstabilityError, call_core
+from .materials import Material
+from .walls import Wall
+
+__all__ = ["Simulation", "Observer", "LAWS", "AUTO_DT_FRACTION"]
+
+#: contact laws and their core codes
+LAWS = {"linear": 1, "hertz": 2}
+#: dt="auto" takes this fraction of the critical step estimate
+AUTO_DT_FRACTION = 0.2
+
+_ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
+                "boundary_work", "external_work", "reference", "closure_error")
+_COUNT_KEYS = ("particles", "step", "rebuilds", "cards", "pair_contacts", "wall_contacts",
+               "cards_added", "cards_removed", "pool_blocks", "walls", "regions",
+               "history_per_card")
+
+
+@dataclass
+class Observer:
+    """A callback run between chunks: every ``every`` steps, or every ``interval``
+    seconds of simulated time."""
+
+    fn: Callable
+    every: Optional[int] = None
+    interval: Optional[float] = None
+    next_step: int = 0
+
+
+def _as_vectors(name: str, a, n: int) -> np.ndarray:
+    arr = np.ascontiguousarray(a, dtype=np.float64)
+    if arr.shape == (3,) and n != 1:
+        arr = np.ascontiguousarray(np.broadcast_to(arr, (n, 3)))
+    if arr.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), got {np.shape(a)}")
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name}[{i}] = {arr[i].tolist()} is not finite")
+    return arr
+
+
+def _regions_shape(regions) -> tuple:
+    if isinstance(regions, (int, np.integer)):
+        k = int(regions)
+        if k < 1:
+            raise ValueError(f"regions = {regions!r} must be >= 1")
+        c = round(k ** (1.0 / 3.0))
+        if c ** 3 == k:
+            return (c, c, c)
+        # the most cube-like nx * ny * nz = k
+        best = (k, 1, 1)
+        for nx in range(1, k + 1):
+            if k % nx:
+                continue
+            for ny in range(1, k // nx + 1):
+                if (k // nx) % ny:
+                    continue
+                nz = k // nx // ny
+                if max(nx, ny, nz) < max(best):
+                    best = (nx, ny, nz)
+        return best
+    shape = tuple(int(x) for x in regions)
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"regions = {regions!r}: give an int or (nx, ny, nz), each >= 1")
+    return shape
+
+
+class Simulation:
+    """One DEM simulation of spheres.
+
+    Parameters
+    ----------
+    law : "hertz" or "linear"
+        Contact law for every contact: Hertz-Mindlin (damping from the restitution,
+        Mindlin tangential stiffness with the Coulomb limit) or the linear
+        spring-dashpot with a Coulomb slider (Cundall & Strack).
+    dt : float or "auto"
+        Time step [s]. Must not exceed the critical step (``critical_dt``); "auto" takes
+        ``AUTO_DT_FRACTION`` (0.2) of it when the run starts.
+    skin : float, optional
+        Verlet skin [m]: candidates are pairs with a gap below it, rebuilt once some
+        particle moved more than half of it. Default 0.2 of the median radius.
+    gravity : 3 floats
+        Uniform gravity [m/s^2].
+    regions : int or (nx, ny, nz)
+        Internal division: sub-regions computed one after another (1 = undivided).
+    max_overlap : float
+        Divergence guard: an overlap above this fraction of the smaller radius stops the
+        run with ``HidemInstabilityError``.
+    initial_overlap : float
+        Overlap (fraction of the smaller radius) tolerated in the initial state.
+    check_dt : bool
+        Refuse a dt above the critical estimate (turn off only to study instability).
+    """
+
+    def __init__(self, law: str = "hertz", dt: Union[float, str] = "auto",
+                 skin: Optional[float] = None, gravity=(0.0, 0.0, 0.0), regions=1,
+                 max_overlap: float = 0.5, initial_overlap: float = 0.01,
+                 check_dt: bool = True):
+        if law not in LAWS:
+            raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
+        self._h = call_core(_core.hd_create)
+        self._closed = False
+        self.law = law
+        self._materials: list[Material] = []
+        self._walls: list[Wall] = []
+        self._observers: list[Observer] = []
+        self._stop = False
+        self._failed: Optional[str] = None
+        self._dt_spec = None
+        self._skin_spec = None
+        self._max_overlap = 0.5
+        self._initial_overlap = 0.01
+        self._check_dt = True
+        self.last_run: dict = {}
+        call_core(_core.hd_set_law, self._h, LAWS[law])
+        self.dt = dt
+        self.skin = skin
+        self.set_guard(max_overlap=max_overlap, initial_overlap=initial_overlap,
+                       check_dt=check_dt)
+        self._gravity = np.zeros(3)
+        self._central = (False, np.zeros(3), 0.0)
+        self.gravity = gravity
+        self._regions = (1, 1, 1)
+        self.regions = regions
+
+    # ---- lifetime -------------------------------------------------------------------
+    def close(self) -> None:
+        """Free the core's memory. The object cannot be used afterwards."""
+        if not self._closed:
+            call_core(_core.hd_destroy, self._h)
+            self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    @property
+    def handle(self) -> int:
+        """The core's integer handle of this simulation."""
+        if self._closed:
+            raise HidemError("this Simulation is closed")
+        return self._h
+
+    # ---- settings -------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        """Time step [s] (resolved from "auto" once particles and materials exist)."""
+        if self._dt_spec == "auto":
+            dtc = self.critical_dt
+            return AUTO_DT_FRACTION * dtc if math.isfinite(dtc) else float("nan")
+        return self._dt_spec
+
+    @dt.setter
+    def dt(self, value) -> None:
+        if isinstance(value, str):
+            if value != "auto":
+                raise ValueError(f"dt = {value!r}: give seconds (> 0) or 'auto'")
+        elif not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)
+                  and value > 0):
+            raise ValueError(f"dt = {value!r} must be finite and > 0 [s], or 'auto'")
+        else:
+            value = float(value)
+        self._dt_spec = value
+        self._push_settings()
+
+    @property
+    def skin(self) -> float:
+        """Verlet skin [m]."""
+        if self._skin_spec is not None:
+            return self._skin_spec
+        n = self.n
+        if n == 0:
+            return float("nan")
+        return 0.2 * float(np.median(self.radii))
+
+    @skin.setter
+    def skin(self, value) -> None:
+        if value is not None and not (isinstance(value, (int, float, np.floating))
+                                      and math.isfinite(value) and value > 0):
+            raise ValueError(f"skin = {value!r} must be finite and > 0 [m], or None")
+        self._skin_spec = None if value is None else float(value)
+        self._push_settings()
+
+    def set_guard(self, max_overlap: Optional[float] = None,
+                  initial_overlap: Optional[float] = None,
+                  check_dt: Optional[bool] = None) -> None:
+        """Set the divergence guard: ``max_overlap`` and ``initial_overlap`` are fractions
+        of the smaller radius (> 0); ``check_dt`` refuses dt above the critical step."""
+        for name, v in (("max_overlap", max_overlap), ("initial_overlap", initial_overlap)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r} must be finite and > 0")
+        if max_overlap is not None:
+            self._max_overlap = float(max_overlap)
+        if initial_overlap is not None:
+            self._initial_overlap = float(initial_overlap)
+        if check_dt is not None:
+            self._check_dt = bool(check_dt)
+        self._push_settings()
+
+    def _push_settings(self) -> None:
+        if not hasattr(self, "_check_dt"):
+            return
+        dt = self._dt_spec
+        if dt == "auto" or dt is None:
+            dt = 0.0
+        skin = self._skin_spec if self._skin_spec is not None else 0.0
+        if self._skin_spec is None and self.n > 0:
+            skin = self.skin
+        call_core(_core.hd_set_settings, self.handle, float(dt), float(skin),
+                  self._max_overlap, self._initial_overlap, int(self._check_dt))
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """Uniform gravity [m/s^2]."""
+        return self._gravity.copy()
+
+    @gravity.setter
+    def gravity(self, g) -> None:
+        g = np.asarray(g, dtype=float)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ValueError(f"gravity must be 3 finite numbers [m/s^2], got {g!r}")
+        self._gravity = g.copy()
+        self._push_body_forces()
+
+    def set_central_gravity(self, center=(0.0, 0.0, 0.0), mu: float = 0.0,
+                            enabled: bool = True) -> None:
+        """Central gravity towards ``center`` [m]: a = -mu (x - c) / |x - c|^3, with
+        mu = G M [m^3/s^2] >= 0. ``enabled=False`` turns it off."""
+        c = np.asarray(center, dtype=float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"center must be 3 finite numbers [m], got {center!r}")
+        if not (math.isfinite(mu) and mu >= 0):
+            raise ValueError(f"mu = {mu!r} must be finite and >= 0 [m^3/s^2]")
+        self._central = (bool(enabled), c, float(mu))
+        self._push_body_forces()
+
+    def _push_body_forces(self) -> None:
+        if not hasattr(self, "_central"):
+            return
+        on, c, mu = self._central
+        call_core(_core.hd_set_body_forces, self.handle, self._gravity, int(on), c, mu)
+
+    @property
+    def regions(self) -> tuple:
+        """Internal division (nx, ny, nz); set with an int (a near-cube split) or a tuple."""
+        return self._regions
+
+    @regions.setter
+    def regions(self, value) -> None:
+        shape = _regions_shape(value)
+        call_core(_core.hd_set_regions, self.handle, *shape)
+        self._regions = shape
+
+    # ---- materials ------------------------------------------------------------------
+    def add_material(self, material: Material) -> int:
+        """Add a material; returns its index (0-based) for particles and walls."""
+        if not isinstance(material, Material):
+            raise ValueError(f"add_material needs a hidem.Material, got {type(material)}")
+        mats = self._materials + [material]
+        props = np.asfortranarray(np.array([m.as_row() for m in mats], dtype=float).T)
+        call_core(_core.hd_set_materials, self.handle, props)
+        self._materials = mats
+        return len(mats) - 1
+
+    @property
+    def materials(self) -> list:
+        """The materials, by index."""
+        return list(self._materials)
+
+    # ---- particles ------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of particles."""
+        return int(call_core(_core.hd_counts, self.handle)[0])
+
+    def add_particles(self, positions, radii, material: int = 0, velocities=None,
+                      angular_velocities=None, fixed=None, ids=None) -> np.ndarray:
+        """Add spheres; returns their indices.
+
+        Parameters
+        ----------
+        positions : (m, 3) [m]
+        radii : float or (m,) [m], finite and > 0
+        material : int or (m,) ints, material indices
+        velocities, angular_velocities : (m, 3) [m/s], [rad/s], default 0
+        fixed : bool or (m,) bools: motion prescribed (velocities kept, forces ignored)
+        ids : (m,) ints, persistent ids (default: running count)
+
+        Refused with ValueError (state unchanged) for non-finite values, radii <= 0,
+        unknown materials or overlaps beyond ``initial_overlap`` with existing particles,
+        the new ones or the walls.
+        """
+        if not self._materials:
+            raise HidemError("add a material (add_material) before the particles")
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise ValueError(f"positions must have shape (m, 3), got {np.shape(positions)}")
+        m = pos.shape[0]
+        pos = _as_vectors("positions", pos, m)
+        r = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=np.float64), (m,)))
+        bad = ~(np.isfinite(r) & (r > 0))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"radii[{i}] = {r[i]!r} must be finite and > 0 [m]")
+        vel = np.zeros((m, 3)) if velocities is None else _as_vectors("velocities", velocities, m)
+        om = (np.zeros((m, 3)) if angular_velocities is None
+              else _as_vectors("angular_velocities", angular_velocities, m))
+        mat = np.ascontiguousarray(np.broadcast_to(np.asarray(material), (m,)))
+        if not np.issubdtype(mat.dtype, np.integer):
+            raise ValueError(f"material must be integer indices, got dtype {mat.dtype}")
+        if m and (mat.min() < 0 or mat.max() >= len(self._materials)):
+            raise ValueError(f"material index {int(mat.max() if mat.max() >= len(self._materials) else mat.min())} "
+                             f"does not exist: materials are 0..{len(self._materials) - 1}")
+        fx = np.zeros(m, dtype=np.int32) if fixed is None else \
+            np.ascontiguousarray(np.broadcast_to(np.asarray(fixed, dtype=bool), (m,))).astype(np.int32)
+        n0 = self.n
+        if ids is None:
+            idv = np.arange(n0, n0 + m, dtype=np.int32)
+        else:
+            idv = np.ascontiguousarray(ids, dtype=np.int32)
+            if idv.shape != (m,):
+                raise ValueError(f"ids must have shape ({m},), got {np.shape(ids)}")
+        if m == 0:
+            return np.arange(n0, n0)
+        if n0:
+            old = self._read_all()
+            pos_all = np.concatenate([old["position"], pos])
+            r_all = np.concatenate([old["radius"], r])
+        else:
+            old = None
+            pos_all, r_all = pos, r
+        self._check_overlaps(pos_all, r_all, n0)
+        if old is not None:
+            vel_all = np.concatenate([old["velocity"], vel])
+            om_all = np.concatenate([old["angular_velocity"], om])
+            mat_all = np.concatenate([old["material"], mat.astype(np.int32)])
+            fx_all = np.concatenate([old["fixed"], fx])
+            id_all = np.concatenate([old["id"], idv])
+        else:
+            vel_all, om_all, mat_all, fx_all, id_all = vel, om, mat.astype(np.int32), fx, idv
+        call_core(_core.hd_set_particles, self.handle, pos_all.T, vel_all.T, om_all.T, r_all,
+                  (mat_all + 1).astype(np.int32), fx_all.astype(np.int32),
+                  id_all.astype(np.int32))
+        self._failed = None
+        self._push_settings()
+        return np.arange(n0, n0 + m)
+
+    def _check_overlaps(self, pos, r, n_old: int = 0) -> None:
+        worst, wi, wj = call_core(_core.hd_check_overlaps, self.handle, pos.T, r)
+        if worst > self._initial_overlap:
+            if wj > 0:
+                what = f"particles {wi - 1} and {wj - 1} overlap"
+            else:
+                what = f"particle {wi - 1} overlaps wall {-wj - 1}"
+            raise ValueError(f"{what} by {worst:.4g} of the smaller radius; allowed is "
+                             f"initial_overlap = {self._initial_overlap:g} (move them apart, "
+                             f"or raise it with set_guard)")
+
+    def _read_all(self) -> dict:
+        n = self.n
+        h = self.handle
+        return {
+            "position": call_core(_core.hd_get_vector, h, 1, n).T,
+            "velocity": call_core(_core.hd_get_vector, h, 2, n).T,
+            "angular_velocity": call_core(_core.hd_get_vector, h, 3, n).T,
+            "radius": call_core(_core.hd_get_scalar, h, 1, n),
+            "material": call_core(_core.hd_get_integer, h, 1, n) - 1,
+            "id": call_core(_core.hd_get_integer, h, 2, n),
+            "fixed": call_core(_core.hd_get_integer, h, 3, n),
+        }
+
+    def _vector(self, field: int) -> np.ndarray:
+        return call_core(_core.hd_get_vector, self.handle, field, self.n).T
+
+    def _set_vector(self, field: int, name: str, values) -> None:
+        arr = _as_vectors(name, values, self.n)
+        if field == 1:
+            self._check_overlaps(arr, self.radii)
+        call_core(_core.hd_set_vector, self.handle, field, arr.T)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Positions (n, 3) [m], a copy. Assigning validates and moves the particles."""
+        return self._vector(1)
+
+    @positions.setter
+    def positions(self, value) -> None:
+        self._set_vector(1, "positions", value)
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Velocities (n, 3) [m/s], a copy; assignable (the energy change is booked as
+        external work in the ledger)."""
+        return self._vector(2)
+
+    @velocities.setter
+    def velocities(self, value) -> None:
+        self._set_vector(2, "velocities", value)
+
+    @property
+    def angular_velocities(self) -> np.ndarray:
+        """Angular velocities (n, 3) [rad/s], a copy; assignable."""
+        return self._vector(3)
+
+    @angular_velocities.setter
+    def angular_velocities(self, value) -> None:
+        self._set_vector(3, "angular_velocities", value)
+
+    @property
+    def forces(self) -> np.ndarray:
+        """Contact forces (n, 3) [N] of the last force phase (body forces excluded)."""
+        return self._vector(4)
+
+    @property
+    def torques(self) -> np.ndarray:
+        """Contact torques (n, 3) [N m] of the last force phase."""
+        return self._vector(5)
+
+    @property
+    def radii(self) -> np.ndarray:
+        """Radii (n,) [m]."""
+        return call_core(_core.hd_get_scalar, self.handle, 1, self.n)
+
+    @property
+    def masses(self) -> np.ndarray:
+        """Masses (n,) [kg]."""
+        return call_core(_core.hd_get_scalar, self.handle, 2, self.n)
+
+    @property
+    def ids(self) -> np.ndarray:
+        """Persistent particle ids (n,)."""
+        return call_core(_core.hd_get_integer, self.handle, 2, self.n)
+
+    @property
+    def material_indices(self) -> np.ndarray:
+        """Material index of each particle (n,)."""
+        return call_core(_core.hd_get_integer, self.handle, 1, self.n) - 1
+
+    @property
+    def fixed(self) -> np.ndarray:
+        """True where a particle's motion is prescribed (n,)."""
+        return call_core(_core.hd_get_integer, self.handle, 3, self.n).astype(bool)
+
+    def snapshot(self) -> dict:
+        """Copies of the whole particle state and the clock: position, velocity,
+        angular_velocity, radius, material, id, fixed, and step, time."""
+        s = self._read_all()
+        s["step"] = self.step
+        s["time"] = self.time
+        return s
+
+    # ---- walls ----------------------------------------------------------------------
+    def add_wall(self, wall: Wall) -> int:
+        """Add a wall (Plane, Polygon or Cylinder); returns its index. Refused
+        (HidemError, nothing added) for a degenerate wall or an unknown material."""
+        if not isinstance(wall, Wall):
+            raise ValueError(f"add_wall needs a hidem wall, got {type(wall)}")
+        if wall.material is not None and wall.material >= len(self._materials):
+            raise ValueError(f"wall material {wall.material} does not exist: materials are "
+                             f"0..{len(self._materials) - 1} (None = rigid)")
+        kind, point, normal, radius, half, inside, verts = wall._core_args()
+        mat = 0 if wall.material is None else wall.material + 1
+        iw = call_core(_core.hd_add_wall, self.handle, kind, point, normal, radius, half, inside,
+                       verts, mat)
+        self._walls.append(wall)
+        mo = wall.motion
+        center = mo.center if mo.center is not None else wall._default_center()
+        call_core(_core.hd_set_wall_motion, self.handle, iw, mo.velocity, mo.angular_velocity,
+                  center)
+        return iw - 1
+
+    def add_walls(self, walls: Sequence[Wall]) -> list:
+        """Add several walls; returns their indices."""
+        return [self.add_wall(w) for w in walls]
+
+    @property
+    def n_walls(self) -> int:
+        """Number of walls."""
+        return len(self._walls)
+
+    def set_wall_motion(self, index: int, velocity=None, angular_velocity=None,
+                        center=None) -> None:
+        """Change a wall's prescribed motion (between chunks, e.g. from an observer).
+
+        velocity [m/s], angular_velocity [rad/s] about the axis through center [m];
+        arguments left as None keep their present values."""
+        st = self.wall_state(index)
+        v = st["velocity"] if velocity is None else np.asarray(velocity, dtype=float)
+        w = st["angular_velocity"] if angular_velocity is None else \
+            np.asarray(angular_velocity, dtype=float)
+        c = st["center"] if center is None else np.asarray(center, dtype=float)
+        for name, a in (("velocity", v), ("angular_velocity", w), ("center", c)):
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be 3 finite numbers, got {a!r}")
+        call_core(_core.hd_set_wall_motion, self.handle, index + 1, v, w, c)
+
+    def wall_state(self, index: int) -> dict:
+        """A wall's present geometry, motion and load: kind, material, point, normal,
+        radius, half_length, inside, velocity, angular_velocity, center, force [N] and
+        torque [N m] of the particles on it, angle [rad] and translation [m] so far, and
+        vertices (k, 3) for a polygon."""
+        if not (0 <= index < len(self._walls)):
+            raise ValueError(f"wall {index} does not exist (there are {len(self._walls)})")
+        info, verts = call_core(_core.hd_get_wall, self.handle, index + 1, 64)
+        nv = int(info[30])
+        return {
+            "kind": ("plane", "polygon", "cylinder")[int(info[0]) - 1],
+            "material": None if info[1] == 0 else int(info[1]) - 1,
+            "point": info[2:5].copy(), "normal": info[5:8].copy(), "radius": info[8],
+            "half_length": info[9], "inside": bool(info[10]),
+            "velocity": info[11:14].copy(), "angular_velocity": info[14:17].copy(),
+            "center": info[17:20].copy(), "force": info[20:23].copy(),
+            "torque": info[23:26].copy(), "angle": info[26],
+            "translation": info[27:30].copy(), "vertices": verts[:, :nv].T.copy(),
+        }
+
+    # ---- clock and estimates --------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return float(call_core(_core.hd_times, self.handle)[0])
+
+    @property
+    def step(self) -> int:
+        """Steps taken."""
+        return int(call_core(_core.hd_counts, self.handle)[1])
+
+    @property
+    def critical_dt(self) -> float:
+        """Critical time step estimate [s] from the stiffest contact (Rayleigh time for
+        Hertz, sqrt(m/k) for the linear law; see docs/physics.md); inf without particles."""
+        return float(call_core(_core.hd_times, self.handle)[2])
+
+    # ---- running --------------------------------------------------------------------
+    def attach(self, fn: Callable, every: Optional[int] = None,
+               interval: Optional[float] = None) -> Observer:
+        """Call ``fn(sim)`` between chunks: every ``every`` steps or every ``interval``
+        seconds of simulated time (one of the two). Returns the Observer (pass it to
+        ``detach``). Inside, the script may read the state, change wall motion, gravity,
+        velocities, or call ``sim.stop()``."""
+        if (every is None) == (interval is None):
+            raise ValueError("attach needs exactly one of every= (steps) or interval= (s)")
+        if every is not None and not (isinstance(every, (int, np.integer)) and every >= 1):
+            raise ValueError(f"every = {every!r} must be an int >= 1 [steps]")
+        if interval is not None and not (math.isfinite(interval) and interval > 0):
+            raise ValueError(f"interval = {interval!r} must be finite and > 0 [s]")
+        obs = Observer(fn, None if every is None else int(every), interval)
+        self._observers.append(obs)
+        return obs
+
+    def detach(self, observer: Observer) -> None:
+        """Remove an observer."""
+        self._observers.remove(observer)
+
+    def stop(self) -> None:
+        """Ask the running ``run`` to return after the current chunk."""
+        self._stop = True
+
+    def prepare(self) -> None:
+        """Validate the whole setup and compute the forces of the present state, without
+        stepping. ``run`` does this itself; call it to see errors early."""
+        if self._failed:
+            raise HidemError(f"this run diverged earlier ({self._failed}); set a new state "
+                             f"before running again")
+        if self.n and self._dt_spec != "auto":
+            dtc = self.critical_dt
+            if self._check_dt and self._dt_spec > dtc:
+                raise ValueError(f"dt = {self._dt_spec:.6g} s is above the critical step "
+                                 f"{dtc:.6g} s of the stiffest contact; use dt <= "
+                                 f"{AUTO_DT_FRACTION * dtc:.6g} s (0.2 of it) or dt='auto'")
+        self._push_settings_resolved()
+        call_core(_core.hd_prepare, self.handle)
+
+    def _push_settings_resolved(self) -> None:
+        dt = self.dt if self.n else (self._dt_spec if self._dt_spec != "auto" else 1.0)
+        skin = self.skin if self.n else 1.0
+        call_core(_core.hd_set_settings, self.handle, float(dt), float(skin),
+                  self._max_overlap, self._initial_overlap, int(self._check_dt))
+
+    def _steps_for(self, duration, steps) -> int:
+        if (duration is None) == (steps is None):
+            raise ValueError("run needs exactly one of duration= [s] or steps=")
+        if steps is not None:
+            if not (isinstance(steps, (int, np.integer)) and steps >= 0):
+                raise ValueError(f"steps = {steps!r} must be an int >= 0")
+            return int(steps)
+        if not (isinstance(duration, (int, float, np.floating)) and math.isfinite(duration)
+                and duration >= 0):
+            raise ValueError(f"duration = {duration!r} must be finite and >= 0 [s]")
+        return int(round(duration / self.dt))
+
+    def run(self, duration: Optional[float] = None, steps: Optional[int] = None,
+            progress: Optional[bool] = None, chunk: Optional[int] = None) -> dict:
+        """Advance by ``duration`` seconds or ``steps`` steps.
+
+        The core runs in chunks; between chunks the observers are called (see
+        ``attach``). A progress bar (simulated time, steps/s, Cundall number) appears on
+        runs longer than about two seconds when ``progress`` is None or True.
+
+        Returns a dict: steps, seconds (wall), cundall_number (particles x steps / s),
+        energy_closure [J], energies (the ledger, see ``energies``). Raises
+        HidemInstabilityError when the run diverges (where, when and why in the message).
+        """
+        self.prepare()
+        nsteps = self._steps_for(duration, steps)
+        start_step = self.step
+        end_step = start_step + nsteps
+        n = self.n
+        for obs in self._observers:
+            obs.next_step = self._next_due(obs, start_step)
+        if chunk is None:
+            chunk = max(1, min(10000, int(2e6 // max(n, 1))))
+        bar = None
+        if progress is not False and nsteps > 0:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=nsteps, unit="step", delay=0.0 if progress else 2.0,
+                       leave=bool(progress), dynamic_ncols=True)
+        self._stop = False
+        t0 = _time.perf_counter()
+        cur = start_step
+        try:
+            while cur < end_step and not self._stop:
+                nxt = min(end_step, cur + chunk)
+                for obs in self._observers:
+                    if cur < obs.next_step < nxt:
+                        nxt = obs.next_step
+                try:
+                    call_core(_core.hd_advance, self.handle, nxt - cur)
+                except HidemInstabilityError as e:
+                    self._failed = str(e)
+                    raise
+                cur = nxt
+                if bar is not None:
+                    el = _time.perf_counter() - t0
+                    bar.update(cur - start_step - bar.n)
+                    cundall = n * (cur - start_step) / max(el, 1e-9)
+                    bar.set_postfix_str(f"t={self.time:.4g} s, Cundall={cundall:.3g}",
+                                        refresh=False)
+                for obs in list(self._observers):
+                    if obs.next_step == cur:
+                        obs.fn(self)
+                        obs.next_step = self._next_due(obs, cur)
+        finally:
+            if bar is not None:
+                bar.close()
+        seconds = _time.perf_counter() - t0
+        done = cur - start_step
+        e = self.energies()
+        self.last_run = {
+            "steps": done,
+            "seconds": seconds,
+            "cundall_number": n * done / seconds if seconds > 0 else float("inf"),
+            "energy_closure": e["closure_error"],
+            "energies": e,
+        }
+        return self.last_run
+
+    def _next_due(self, obs: Observer, cur: int) -> int:
+        if obs.every is not None:
+            return (cur // obs.every + 1) * obs.every
+        dt = self.dt
+        t = cur * dt
+        k = math.floor(t / obs.interval + 1e-9) + 1
+        return max(cur + 1, int(round(k * obs.interval / dt)))
+
+    # ---- diagnostics ----------------------------------------------------------------
+    def energies(self) -> dict:
+        """The energy ledger [J]: kinetic, rotational, elastic (stored in contacts),
+        potential (body forces), damping and friction (dissipated so far),
+        boundary_work (done by moving walls and prescribed particles), external_work
+        (put in by the script between chunks), reference (the total at the start), and
+        closure_error = (kinetic + rotational + elastic + potential) - (reference +
+        boundary_work + external_work - damping - friction)."""
+        e = call_core(_core.hd_energies, self.handle)
+        return dict(zip(_ENERGY_KEYS, (float(x) for x in e)))
+
+    def counts(self) -> dict:
+        """Counters: particles, step, rebuilds, cards, pair_contacts, wall_contacts,
+        cards_added, cards_removed, pool_blocks, walls, regions, history_per_card."""
+        c = call_core(_core.hd_counts, self.handle)
+        return dict(zip(_COUNT_KEYS, (int(x) for x in c)))
+
+    def memory(self) -> dict:
+        """Bytes held by the core: particles, card_pool, chain_heads, division,
+        cells_peak (largest transient cells so far), bytes_per_card, cards_in_use."""
+        b = call_core(_core.hd_memory, self.handle)
+        keys = ("particles", "card_pool", "chain_heads", "division", "cells_peak",
+                "bytes_per_card", "cards_in_use")
+        return dict(zip(keys, (int(x) for x in b)))
+
+    def cards(self) -> tuple:
+        """All contact candidate cards: (pairs, history). pairs (m, 2): owner particle
+        and partner (a wall w as -(w+1)); history (m, 6): tangential spring [m], rolling
+        spring [rad] (zeros where the scene keeps none)."""
+        m = self.counts()["cards"]
+        ij, hist = call_core(_core.hd_get_cards, self.handle, max(m, 1))
+        ij = ij[:, :m].T.copy()
+        own = ij[:, 0] - 1
+        part = np.where(ij[:, 1] > 0, ij[:, 1] - 1, ij[:, 1])
+        return np.column_stack([own, part]), hist[:, :m].T.copy()
+
+    def contacts(self) -> dict:
+        """Touching contacts now: i, j (particle indices; a wall w as j = -(w+1)),
+        force (m, 3) [N] on particle i, point (m, 3) [m]."""
+        m = max(self.counts()["cards"], 1)
+        ij, f, cp, mc = call_core(_core.hd_get_contacts, self.handle, m)
+        mc = min(mc, m)
+        i = ij[0, :mc] - 1
+        j = np.where(ij[1, :mc] > 0, ij[1, :mc] - 1, ij[1, :mc])
+        return {"i": i, "j": j, "force": f[:, :mc].T.copy(), "point": cp[:, :mc].T.copy()}

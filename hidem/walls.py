@@ -1,0 +1,235 @@
+"""Walls: infinite planes, finite convex polygons and cylinders, and builders for boxes
+and drums. All lengths in metres.
+
+A wall may move: a translation velocity [m/s] and an angular velocity [rad/s] about an
+axis through ``center`` [m], changeable between run chunks (``Simulation.set_wall_motion``).
+``material=None`` makes the wall rigid (its terms drop out of the pair's E* and G*; the
+particle's own e, mu and kn apply).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+__all__ = ["Plane", "Polygon", "Cylinder", "box", "hexagonal_drum", "Wall"]
+
+
+def _vec(name: str, v, nonzero: bool = False) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
+    if nonzero and not np.linalg.norm(a) > 0:
+        raise ValueError(f"{name} must be non-zero, got {v!r}")
+    return a
+
+
+@dataclass
+class _Motion:
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    center: Optional[np.ndarray] = None
+
+
+class Wall:
+    """Base of the wall kinds; see Plane, Polygon, Cylinder."""
+
+    kind = 0
+
+    def __init__(self, material: Optional[int] = None, velocity=(0, 0, 0),
+                 angular_velocity=(0, 0, 0), center=None):
+        if material is not None and (not isinstance(material, (int, np.integer))
+                                     or material < 0):
+            raise ValueError(f"wall material must be None (rigid) or an index >= 0, "
+                             f"got {material!r}")
+        self.material = material
+        self.motion = _Motion(_vec("velocity", velocity),
+                              _vec("angular_velocity", angular_velocity),
+                              None if center is None else _vec("center", center))
+
+    def _core_args(self):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _default_center(self) -> np.ndarray:
+        return np.zeros(3)
+
+
+class Plane(Wall):
+    """An infinite plane through ``point`` with unit ``normal``; particles live on the
+    side the normal points to.
+
+    Parameters
+    ----------
+    point : 3 floats [m]
+    normal : 3 floats, non-zero (normalised here)
+    material, velocity, angular_velocity, center : see the module docstring.
+    """
+
+    kind = 1
+
+    def __init__(self, point, normal, **kw):
+        super().__init__(**kw)
+        self.point = _vec("Plane point", point)
+        n = _vec("Plane normal", normal, nonzero=True)
+        self.normal = n / np.linalg.norm(n)
+
+    def _core_args(self):
+        return (self.kind, self.point, self.normal, 0.0, 0.0, 0, np.zeros((3, 1), order="F"))
+
+    def _default_center(self):
+        return self.point
+
+
+class Polygon(Wall):
+    """A finite, planar, convex polygon (both faces are solid).
+
+    Parameters
+    ----------
+    vertices : (k, 3) array [m], k >= 3, in order around the polygon, coplanar, convex.
+    material, velocity, angular_velocity, center : see the module docstring.
+    """
+
+    kind = 2
+
+    def __init__(self, vertices, **kw):
+        super().__init__(**kw)
+        v = np.asarray(vertices, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3:
+            raise ValueError(f"Polygon vertices must have shape (k, 3) with k >= 3, "
+                             f"got {v.shape}")
+        if v.shape[0] > 64:
+            raise ValueError(f"a Polygon has at most 64 vertices, got {v.shape[0]}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("Polygon vertices must be finite")
+        self.vertices = np.ascontiguousarray(v)
+
+    def _core_args(self):
+        return (self.kind, np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, 0,
+                np.asfortranarray(self.vertices.T))
+
+    def _default_center(self):
+        return self.vertices.mean(axis=0)
+
+
+class Cylinder(Wall):
+    """A cylinder of ``radius`` about the axis through ``point`` along ``axis``.
+
+    Parameters
+    ----------
+    point : 3 floats [m], a point of the axis (the middle when finite)
+    axis : 3 floats, non-zero
+    radius : float [m], > 0
+    half_length : float [m], >= 0; 0 means infinite (no end caps in either case)
+    inside : bool, True when the particles are inside (a drum), False for a post
+    material, velocity, angular_velocity, center : see the module docstring.
+    """
+
+    kind = 3
+
+    def __init__(self, point, axis, radius, half_length=0.0, inside=True, **kw):
+        super().__init__(**kw)
+        self.point = _vec("Cylinder point", point)
+        a = _vec("Cylinder axis", axis, nonzero=True)
+        self.axis = a / np.linalg.norm(a)
+        if not (math.isfinite(radius) and radius > 0):
+            raise ValueError(f"Cylinder radius = {radius!r} must be finite and > 0 [m]")
+        if not (math.isfinite(half_length) and half_length >= 0):
+            raise ValueError(f"Cylinder half_length = {half_length!r} must be >= 0 [m] "
+                             f"(0 = infinite)")
+        self.radius = float(radius)
+        self.half_length = float(half_length)
+        self.inside = bool(inside)
+
+    def _core_args(self):
+        return (self.kind, self.point, self.axis, self.radius, self.half_length,
+                int(self.inside), np.zeros((3, 1), order="F"))
+
+    def _default_center(self):
+        return self.point
+
+
+def box(lo: Sequence[float], hi: Sequence[float], open_top: bool = False,
+        kind: str = "plane", material: Optional[int] = None) -> list:
+    """The walls of an axis-aligned box [lo, hi] with the particles inside.
+
+    Parameters
+    ----------
+    lo, hi : 3 floats [m], lo < hi
+    open_top : leave out the +z face
+    kind : "plane" (six infinite planes; fastest) or "polygon" (six finite rectangles)
+    material : wall material index, None = rigid
+    """
+    lo = _vec("box lo", lo)
+    hi = _vec("box hi", hi)
+    if not np.all(hi > lo):
+        raise ValueError(f"box needs hi > lo on every axis, got lo={lo}, hi={hi}")
+    walls = []
+    for ax in range(3):
+        for side, val in ((0, lo[ax]), (1, hi[ax])):
+            if open_top and ax == 2 and side == 1:
+                continue
+            n = np.zeros(3)
+            n[ax] = 1.0 if side == 0 else -1.0
+            if kind == "plane":
+                p = lo.copy() if side == 0 else hi.copy()
+                walls.append(Plane(p, n, material=material))
+            elif kind == "polygon":
+                a, b = [k for k in range(3) if k != ax]
+                corners = []
+                for ca, cb in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                    c = np.zeros(3)
+                    c[ax] = val
+                    c[a] = (lo[a], hi[a])[ca]
+                    c[b] = (lo[b], hi[b])[cb]
+                    corners.append(c)
+                walls.append(Polygon(np.array(corners), material=material))
+            else:
+                raise ValueError(f"box kind = {kind!r}: use 'plane' or 'polygon'")
+    return walls
+
+
+def hexagonal_drum(center, axis, radius: float, length: float,
+                   material: Optional[int] = None, phase: float = 0.0) -> list:
+    """A closed hexagonal drum: six rectangular sides and two hexagonal end caps.
+
+    Parameters
+    ----------
+    center : 3 floats [m], the middle of the drum (also its rotation centre)
+    axis : 3 floats, the drum axis (non-zero)
+    radius : float [m], circumradius of the hexagon (distance from the axis to a corner)
+    length : float [m], inside length along the axis
+    material : wall material index, None = rigid
+    phase : float [rad], rotation of the hexagon about the axis
+
+    Returns
+    -------
+    list of 8 Polygon walls, each with ``center`` set to the drum centre so that one
+    angular velocity turns the drum as a body.
+    """
+    c = _vec("drum center", center)
+    a = _vec("drum axis", axis, nonzero=True)
+    a = a / np.linalg.norm(a)
+    if not (math.isfinite(radius) and radius > 0):
+        raise ValueError(f"drum radius = {radius!r} must be finite and > 0 [m]")
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"drum length = {length!r} must be finite and > 0 [m]")
+    # an orthonormal frame (u, v, a)
+    t = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(a, t)
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    ang = phase + np.arange(6) * np.pi / 3.0
+    ring = [radius * (math.cos(q) * u + math.sin(q) * v) for q in ang]
+    h = 0.5 * length
+    walls = []
+    for k in range(6):
+        p0, p1 = ring[k], ring[(k + 1) % 6]
+        quad = np.array([c + p0 - h * a, c + p1 - h * a, c + p1 + h * a, c + p0 + h * a])
+        walls.append(Polygon(quad, material=material, center=c))
+    for s in (-1.0, 1.0):
+        cap = np.array([c + p + s * h * a for p in ring])
+        walls.append(Polygon(cap, material=material, center=c))
+    return walls

@@ -1,0 +1,106 @@
+# hidem: a Fortran DEM core, linked into an f2py extension module and a standalone program.
+project('hidem', 'fortran', 'c',
+  version: '0.1.0',
+  license: 'MIT',
+  meson_version: '>= 1.1.0',
+  default_options: [
+    'buildtype=release',   # -O3
+    'b_ndebug=if-release',
+    'warning_level=1',
+    'fortran_std=f2018',
+  ],
+)
+
+fc = meson.get_compiler('fortran')
+py = import('python').find_installation(pure: false)
+py_dep = py.dependency()
+
+# Optimisation flags, on top of -O3 from buildtype=release (see README, "Build"):
+#   -march=native       use the host's vector units (the build is for the machine it runs on)
+#   -funroll-loops      the 3-vector arithmetic in the contact kernels unrolls well
+#   -fno-math-errno     sqrt needs no errno check; IEEE semantics stay (no -ffast-math:
+#                       the divergence guard relies on NaN and Inf behaving as IEEE says)
+fortran_flags = ['-fno-math-errno', '-funroll-loops']
+if get_option('native')
+  fortran_flags += ['-march=native']
+endif
+add_project_arguments(fc.get_supported_arguments(fortran_flags), language: 'fortran')
+
+core_sources = files(
+  'fortran/hidem_kinds.f90',
+  'fortran/hidem_errors.f90',
+  'fortran/hidem_materials.f90',
+  'fortran/hidem_particles.f90',
+  'fortran/hidem_cards.f90',
+  'fortran/hidem_cells.f90',
+  'fortran/hidem_walls.f90',
+  'fortran/hidem_contact_normal.f90',
+  'fortran/hidem_contact_tangential.f90',
+  'fortran/hidem_contact_rolling.f90',
+  'fortran/hidem_contact.f90',
+  'fortran/hidem_forces.f90',
+  'fortran/hidem_integrator.f90',
+  'fortran/hidem_division.f90',
+  'fortran/hidem_simulation.f90',
+  'fortran/hidem_handles.f90',
+  'fortran/hidem_program_io.f90',
+)
+
+# One static library of the core modules, linked into both the extension and the program.
+hidem_core = static_library('hidem_core', core_sources,
+  pic: true,
+  install: false,
+)
+
+# ---- f2py extension: generated at build time from the wrapper file only ----
+# Meson refuses absolute include paths inside the source tree (a .venv in the checkout),
+# so numpy's include folders are taken relative to the source root, as SciPy does.
+incdir_numpy = run_command(py,
+  ['-c', 'import os, numpy; print(os.path.relpath(numpy.get_include()))'],
+  check: true).stdout().strip()
+incdir_f2py = run_command(py,
+  ['-c', 'import os, numpy.f2py; print(os.path.relpath(numpy.f2py.get_include()))'],
+  check: true).stdout().strip()
+inc_np = include_directories(incdir_numpy, incdir_f2py)
+
+f2py_c_args = []
+if get_option('report_array_copy')
+  f2py_c_args += ['-DF2PY_REPORT_ON_ARRAY_COPY=1']
+endif
+
+core_module_source = custom_target('_coremodule',
+  input: 'fortran/hidem_f2py.f90',
+  output: ['_coremodule.c', '_core-f2pywrappers.f'],
+  command: [py, '-m', 'numpy.f2py', '@INPUT@', '-m', '_core', '--lower',
+            '--build-dir', '@OUTDIR@'],
+)
+
+fortranobject = static_library('fortranobject',
+  incdir_f2py / 'fortranobject.c',
+  include_directories: inc_np,
+  dependencies: py_dep,
+  pic: true,
+)
+
+py.extension_module('_core',
+  ['fortran/hidem_f2py.f90', core_module_source],
+  include_directories: inc_np,
+  c_args: f2py_c_args,
+  link_with: [hidem_core, fortranobject],
+  dependencies: py_dep,
+  subdir: 'hidem',
+  install: true,
+)
+
+# ---- the standalone program ----
+hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
+  link_with: hidem_core,
+  install: true,
+  install_dir: py.get_install_dir() / 'hidem' / 'bin',
+)
+
+# ---- the Python package: every file under hidem/ ----
+install_subdir('hidem',
+  install_dir: py.get_install_dir(),
+  exclude_directories: ['__pycache__'],
+)
