@@ -124,6 +124,7 @@ class Simulation:
         self._materials: list[Material] = []
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
+        self._writers: list = []
         self._stop = False
         self._failed: Optional[str] = None
         self._dt_spec = None
@@ -147,6 +148,8 @@ class Simulation:
     def close(self) -> None:
         """Free the core's memory. The object cannot be used afterwards."""
         if not self._closed:
+            for w in getattr(self, "_writers", []):
+                w.close()
             call_core(_core.hd_destroy, self._h)
             self._closed = True
 
@@ -690,6 +693,40 @@ class Simulation:
         t = cur * dt
         k = math.floor(t / obs.interval + 1e-9) + 1
         return max(cur + 1, int(round(k * obs.interval / dt)))
+
+    def output(self, path, every: Optional[int] = None, interval: Optional[float] = None,
+               fields: Sequence[str] = ("position", "velocity", "angular_velocity"),
+               contact_forces: bool = False, xdmf: bool = True):
+        """Write the trajectory to an HDF5 file (H5MD-like layout) every ``every`` steps or
+        every ``interval`` seconds, with an XDMF file beside it for ParaView.
+
+        Only the fields asked for are written (from position, velocity, angular_velocity,
+        force, torque; radius, id and material are written once). The file is flushed at
+        each frame. Returns the writer (call ``close()`` when done, or let ``close`` of
+        the simulation do it). The present state is written at once as frame 0.
+        """
+        from .io.hdf5 import TrajectoryWriter
+        writer = TrajectoryWriter(path, self, fields=fields, contact_forces=contact_forces,
+                                  xdmf=xdmf)
+        writer.write(self)
+        obs = self.attach(writer.write, every=every, interval=interval)
+        writer.observer = obs
+        self._writers.append(writer)
+        return writer
+
+    def settings(self) -> dict:
+        """The run's settings: law, dt [s], skin [m], gravity [m/s^2], central gravity
+        (enabled, center [m], mu [m^3/s^2]), regions, max_overlap, initial_overlap, check_dt."""
+        on, c, mu = self._central
+        return {"law": self.law, "dt": self.dt, "skin": self.skin, "gravity": self.gravity,
+                "central": {"enabled": on, "center": c.copy(), "mu": mu},
+                "regions": self.regions, "max_overlap": self._max_overlap,
+                "initial_overlap": self._initial_overlap, "check_dt": self._check_dt}
+
+    @property
+    def walls(self) -> list:
+        """The walls as added (their present state: ``wall_state``)."""
+        return list(self._walls)
 
     # ---- diagnostics ----------------------------------------------------------------
     def energies(self) -> dict:
