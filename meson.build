@@ -20,7 +20,7 @@ py_dep = py.dependency()
 #   -funroll-loops      the 3-vector arithmetic in the contact kernels unrolls well
 #   -fno-math-errno     sqrt needs no errno check; IEEE semantics stay (no -ffast-math:
 #                       the divergence guard relies on NaN and Inf behaving as IEEE says)
-fortran_flags = ['-fno-math-errno', '-funroll-loops']
+fortran_flags = ['-fno-math-errno', '-funroll-loops', '-fno-semantic-interposition']
 if get_option('native')
   fortran_flags += ['-march=native']
 endif
