@@ -43,6 +43,7 @@ core_sources = files(
   'fortran/hidem_division.f90',
   'fortran/hidem_simulation.f90',
   'fortran/hidem_handles.f90',
+  'fortran/hidem_checkpoint.f90',
   'fortran/hidem_program_io.f90',
 )
 

@@ -600,3 +600,93 @@ subroutine hd_check_overlaps(h, n, pos, radius, worst, wi, wj, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_check_overlaps
+
+!> Write a checkpoint of simulation h to path (the caller renames it into place).
+subroutine hd_checkpoint_write(h, path, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_checkpoint, only: checkpoint_write
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    character(len=*), intent(in) :: path
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call checkpoint_write(sim, path, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_checkpoint_write
+
+!> Load a checkpoint into the new, empty simulation h (refused whole on any error).
+subroutine hd_checkpoint_read(h, path, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_checkpoint, only: checkpoint_read
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    character(len=*), intent(in) :: path
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call checkpoint_read(sim, path, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_checkpoint_read
+
+!> The packed settings and counters (see sim_settings_pack).
+subroutine hd_get_settings(h, iset, rset, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_settings_pack
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int64_t), intent(out) :: iset(16)
+    real(c_double), intent(out) :: rset(32)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    iset = 0
+    rset = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_settings_pack(sim, iset, rset)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_settings
+
+!> The material table props(8, nmat) (order as in hd_set_materials).
+subroutine hd_get_materials(h, nmat, props, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, nmat
+    real(c_double), intent(out) :: props(8, nmat)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: k
+    props = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. nmat /= sim%nmat) call raise(err, err_input, 'wrong material count')
+    if (err%code == 0) then
+        do k = 1, nmat
+            props(:, k) = [sim%mats(k)%young, sim%mats(k)%poisson, sim%mats(k)%density, &
+                sim%mats(k)%restitution, sim%mats(k)%friction, sim%mats(k)%rolling_friction, &
+                sim%mats(k)%kn, sim%mats(k)%kt_ratio]
+        end do
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_materials

@@ -12,7 +12,8 @@ program hidem_main
     use hidem_simulation, only: sim_type, sim_set_materials, sim_set_law, sim_set_particles, &
         sim_add_wall, sim_set_wall_motion, sim_prepare, sim_step, sim_set_regions, &
         sim_energies, n_energies, e_closure
-    use hidem_program_io, only: read_particle_file, write_snapshot
+    use hidem_program_io, only: read_particle_file, write_snapshot, write_checkpoint_atomic
+    use hidem_checkpoint, only: checkpoint_read
     implicit none
 
     integer, parameter :: maxv = 64
@@ -29,14 +30,15 @@ program hidem_main
     ! &run
     real(dp) :: dt = 0.0_dp, skin = 0.0_dp, gravity(3) = 0.0_dp, central_center(3) = 0.0_dp
     real(dp) :: central_mu = 0.0_dp, max_overlap = 0.5_dp, initial_overlap = 0.01_dp
-    integer(i8) :: nsteps = 0, output_every = 0
+    integer(i8) :: nsteps = 0, output_every = 0, checkpoint_every = 0
     integer :: nmaterials = 1, nwalls = 0, regions(3) = 1
     logical :: central = .false., check_dt = .true.
     character(len=16) :: law = 'hertz'
     character(len=512) :: particle_file = 'particles.bin', output_prefix = 'snap'
+    character(len=512) :: checkpoint_file = 'checkpoint.bin', restart_file = ''
     namelist /run/ dt, nsteps, output_every, skin, law, gravity, central, central_center, &
         central_mu, regions, max_overlap, initial_overlap, check_dt, nmaterials, nwalls, &
-        particle_file, output_prefix
+        particle_file, output_prefix, checkpoint_every, checkpoint_file, restart_file
     ! &material
     real(dp) :: young, poisson, density, restitution, friction, rolling_friction, kn, kt_ratio
     namelist /material/ young, poisson, density, restitution, friction, rolling_friction, kn, &
@@ -59,6 +61,16 @@ program hidem_main
     if (ios /= 0) call die('cannot open ' // trim(input))
     read(u, nml=run, iostat=ios, iomsg=msg)
     if (ios /= 0) call die('reading &run: ' // trim(msg))
+    if (len_trim(restart_file) > 0) then
+        ! a restart: the checkpoint holds the whole state; &run gives steps and output
+        close(u)
+        call checkpoint_read(sim, trim(restart_file), err)
+        call check()
+        call sim_prepare(sim, err)
+        call check()
+        call time_loop()
+        stop
+    end if
 
     allocate(props(8, nmaterials))
     do k = 1, nmaterials
@@ -127,22 +139,33 @@ program hidem_main
     call check()
     call sim_prepare(sim, err)
     call check()
-
     if (output_every > 0) call snapshot()
-    do s = 1, nsteps
-        call sim_step(sim, err)
-        call check()
-        if (output_every > 0) then
-            if (mod(sim%step, output_every) == 0) call snapshot()
-        end if
-    end do
-    call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
-    call check()
-    call sim_energies(sim, e)
-    write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', sim%step, &
-        ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+    call time_loop()
 
 contains
+
+    !> nsteps steps with snapshots and checkpoints at their intervals (counted in
+    !! absolute steps, so a restarted run writes them at the same steps), then the final state.
+    subroutine time_loop()
+        do s = 1, nsteps
+            call sim_step(sim, err)
+            call check()
+            if (output_every > 0) then
+                if (mod(sim%step, output_every) == 0) call snapshot()
+            end if
+            if (checkpoint_every > 0) then
+                if (mod(sim%step, checkpoint_every) == 0) then
+                    call write_checkpoint_atomic(sim, trim(checkpoint_file), err)
+                    call check()
+                end if
+            end if
+        end do
+        call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
+        call check()
+        call sim_energies(sim, e)
+        write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', sim%step, &
+            ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+    end subroutine time_loop
 
     subroutine snapshot()
         character(len=40) :: tag

@@ -6,6 +6,7 @@ module hidem_program_io
     use hidem_errors, only: error_type, raise, err_io, err_input
     use hidem_simulation, only: sim_type, sim_energies, n_energies
     use, intrinsic :: iso_c_binding, only: c_char, c_int, c_null_char
+    use hidem_checkpoint, only: checkpoint_write
     implicit none
     private
 
@@ -15,9 +16,26 @@ module hidem_program_io
             character(kind=c_char), intent(in) :: old(*), new(*)
             integer(c_int) :: r
         end function c_rename
+        function c_open(path, flags) bind(c, name='open') result(fd)
+            import :: c_char, c_int
+            character(kind=c_char), intent(in) :: path(*)
+            integer(c_int), value :: flags
+            integer(c_int) :: fd
+        end function c_open
+        function c_fsync(fd) bind(c, name='fsync') result(r)
+            import :: c_int
+            integer(c_int), value :: fd
+            integer(c_int) :: r
+        end function c_fsync
+        function c_close(fd) bind(c, name='close') result(r)
+            import :: c_int
+            integer(c_int), value :: fd
+            integer(c_int) :: r
+        end function c_close
     end interface
 
     public :: read_particle_file, write_snapshot, particle_magic, snapshot_magic
+    public :: write_checkpoint_atomic
 
     character(len=8), parameter :: particle_magic = 'HIDEMP01'
     character(len=8), parameter :: snapshot_magic = 'HIDEMS01'
@@ -93,4 +111,22 @@ contains
         ios = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
         if (ios /= 0) call raise(err, err_io, 'cannot rename the snapshot to ' // trim(path))
     end subroutine write_snapshot
+
+    !> Write a checkpoint atomically: to path.tmp, flushed to disk (fsync), then renamed
+    !! over path, so a run killed while writing leaves the previous checkpoint intact.
+    subroutine write_checkpoint_atomic(sim, path, err)
+        type(sim_type), intent(in) :: sim
+        character(len=*), intent(in) :: path
+        type(error_type), intent(inout) :: err
+        integer(c_int) :: fd, r
+        call checkpoint_write(sim, trim(path) // '.tmp', err)
+        if (err%code /= 0) return
+        fd = c_open(trim(path) // '.tmp' // c_null_char, 0_c_int)
+        if (fd >= 0) then
+            r = c_fsync(fd)
+            r = c_close(fd)
+        end if
+        r = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
+        if (r /= 0) call raise(err, err_io, 'cannot rename the checkpoint to ' // trim(path))
+    end subroutine write_checkpoint_atomic
 end module hidem_program_io

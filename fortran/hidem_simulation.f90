@@ -26,7 +26,7 @@ module hidem_simulation
     public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_step
     public :: sim_energies, sim_critical_dt, sim_rebuild, sim_forces, sim_set_regions
     public :: sim_memory, sim_energy_now, n_energies, sim_card_count, sim_cards, sim_contacts
-    public :: sim_check_overlaps
+    public :: sim_check_overlaps, sim_settings_pack, sim_settings_unpack, n_iset, n_rset
     public :: e_kinetic, e_rotational, e_elastic, e_potential, e_damping, e_friction
     public :: e_boundary, e_external, e_reference, e_closure
 
@@ -34,6 +34,8 @@ module hidem_simulation
     integer, parameter :: e_kinetic = 1, e_rotational = 2, e_elastic = 3, e_potential = 4
     integer, parameter :: e_damping = 5, e_friction = 6, e_boundary = 7, e_external = 8
     integer, parameter :: e_reference = 9, e_closure = 10, n_energies = 10
+    !> Sizes of the packed settings (sim_settings_pack)
+    integer, parameter :: n_iset = 16, n_rset = 32
 
     type :: sim_type
         type(particles_type) :: p
@@ -1005,4 +1007,77 @@ contains
         end do
         call cells_free(cells)
     end subroutine sim_check_overlaps
+
+    !> Pack the scalar settings and counters (the checkpoint header; docs/formats.md).
+    !! iset: 1 law, 2 materials, 3 particles, 4 walls, 5 history per card, 6:8 regions,
+    !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
+    !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
+    !! 6 tangential, 7 rolling), 14 cards, 15 division stored, 16 reserved.
+    !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
+    !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23:32 reserved.
+    subroutine sim_settings_pack(sim, iset, rset)
+        type(sim_type), intent(in) :: sim
+        integer(i8), intent(out) :: iset(n_iset)
+        real(dp), intent(out) :: rset(n_rset)
+        integer(i8) :: f
+        iset = 0
+        rset = 0.0_dp
+        f = 0
+        if (sim%check_dt) f = ibset(f, 0)
+        if (sim%ledger_set) f = ibset(f, 1)
+        if (sim%rotation) f = ibset(f, 2)
+        if (sim%cards_valid) f = ibset(f, 3)
+        if (sim%forces_valid) f = ibset(f, 4)
+        if (sim%bf%central) f = ibset(f, 5)
+        if (sim%model%tangential) f = ibset(f, 6)
+        if (sim%model%rolling) f = ibset(f, 7)
+        iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
+            int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
+            int(sim%div%ny, i8), int(sim%div%nz, i8)]
+        iset(9:13) = [sim%step, sim%nrebuild, sim%cards_added, sim%cards_removed, f]
+        iset(14) = sim%pool%nused
+        if (sim%div%nreg > 1 .and. allocated(sim%div%members)) iset(15) = 1
+        rset(1:5) = [sim%time, sim%dt, sim%skin, sim%max_overlap, sim%initial_overlap]
+        rset(6:8) = sim%bf%g
+        rset(9:11) = sim%bf%center
+        rset(12) = sim%bf%mu
+        rset(13:22) = sim%acc
+    end subroutine sim_settings_pack
+
+    !> Inverse of sim_settings_pack for a restart (the pair table is rebuilt at prepare).
+    subroutine sim_settings_unpack(sim, iset, rset)
+        type(sim_type), intent(inout) :: sim
+        integer(i8), intent(in) :: iset(n_iset)
+        real(dp), intent(in) :: rset(n_rset)
+        sim%model%law = int(iset(1))
+        sim%div%nx = int(iset(6))
+        sim%div%ny = int(iset(7))
+        sim%div%nz = int(iset(8))
+        sim%div%nreg = sim%div%nx * sim%div%ny * sim%div%nz
+        sim%step = iset(9)
+        sim%nrebuild = iset(10)
+        sim%cards_added = iset(11)
+        sim%cards_removed = iset(12)
+        sim%check_dt = btest(iset(13), 0)
+        sim%ledger_set = btest(iset(13), 1)
+        sim%rotation = btest(iset(13), 2)
+        sim%cards_valid = btest(iset(13), 3)
+        sim%forces_valid = btest(iset(13), 4)
+        sim%bf%central = btest(iset(13), 5)
+        sim%model%tangential = btest(iset(13), 6)
+        sim%model%rolling = btest(iset(13), 7)
+        sim%model%nhist = int(iset(5))
+        sim%model%it = 1
+        sim%model%ir = merge(4, 1, sim%model%tangential)
+        sim%time = rset(1)
+        sim%dt = rset(2)
+        sim%skin = rset(3)
+        sim%max_overlap = rset(4)
+        sim%initial_overlap = rset(5)
+        sim%bf%g = rset(6:8)
+        sim%bf%center = rset(9:11)
+        sim%bf%mu = rset(12)
+        sim%acc = rset(13:22)
+        sim%prepared = .false.
+    end subroutine sim_settings_unpack
 end module hidem_simulation

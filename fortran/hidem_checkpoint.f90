@@ -1,0 +1,386 @@
+!> Checkpoints: everything the next step needs, in one binary file read and written by
+!! both the Python layer and the standalone program (format in docs/formats.md).
+!!
+!! Particle state (with the forces of the last step and the positions at the last
+!! rebuild, which decide when the next rebuild comes), materials, walls with their motion,
+!! the contact cards in chain order with their history and touching flags, counters,
+!! time, energy accounts and the division of the domain. A restart continues bit for bit
+!! as if the run had never stopped. A checksum (two running sums modulo 2^31 - 1 over
+!! the 32-bit words, Fletcher style) and an end marker detect corrupt or truncated
+!! files, which are refused before anything is loaded.
+module hidem_checkpoint
+    use, intrinsic :: iso_fortran_env, only: int32
+    use hidem_kinds, only: dp, i4, i8, i1
+    use hidem_errors, only: error_type, raise, err_io, err_input
+    use hidem_materials, only: law_linear, law_hertz
+    use hidem_particles, only: particles_allocate
+    use hidem_cards, only: card_type, pool_init, pool_get
+    use hidem_simulation, only: sim_type, sim_reset, n_energies, sim_settings_pack, &
+        sim_settings_unpack, n_iset, n_rset
+    use hidem_walls, only: wall_type
+    implicit none
+    private
+
+    public :: checkpoint_write, checkpoint_read, checkpoint_version
+
+    integer, parameter :: checkpoint_version = 1
+    character(len=8), parameter :: magic = 'HIDEMC01', endmark = 'HIDEMEND'
+    integer(i8), parameter :: modp = 2147483647_i8
+
+    type :: sum_type
+        integer(i8) :: a = 1, b = 0
+    end type sum_type
+
+    interface mix
+        module procedure mix_r1, mix_r2, mix_i1, mix_i2, mix_l1
+    end interface mix
+
+contains
+
+    subroutine mix_words(s, w)
+        type(sum_type), intent(inout) :: s
+        integer(int32), intent(in) :: w(:)
+        integer :: k
+        do k = 1, size(w)
+            s%a = mod(s%a + iand(int(w(k), i8), 4294967295_i8), modp)
+            s%b = mod(s%b + s%a, modp)
+        end do
+    end subroutine mix_words
+
+    subroutine mix_r1(s, x)
+        type(sum_type), intent(inout) :: s
+        real(dp), intent(in) :: x(:)
+        if (size(x) > 0) call mix_words(s, transfer(x, 1_int32, 2 * size(x)))
+    end subroutine mix_r1
+
+    subroutine mix_r2(s, x)
+        type(sum_type), intent(inout) :: s
+        real(dp), intent(in) :: x(:, :)
+        if (size(x) > 0) call mix_words(s, transfer(x, 1_int32, 2 * size(x)))
+    end subroutine mix_r2
+
+    subroutine mix_i1(s, x)
+        type(sum_type), intent(inout) :: s
+        integer(i4), intent(in) :: x(:)
+        if (size(x) > 0) call mix_words(s, x)
+    end subroutine mix_i1
+
+    subroutine mix_i2(s, x)
+        type(sum_type), intent(inout) :: s
+        integer(i4), intent(in) :: x(:, :)
+        if (size(x) > 0) call mix_words(s, reshape(x, [size(x)]))
+    end subroutine mix_i2
+
+    subroutine mix_l1(s, x)
+        type(sum_type), intent(inout) :: s
+        integer(i8), intent(in) :: x(:)
+        if (size(x) > 0) call mix_words(s, transfer(x, 1_int32, 2 * size(x)))
+    end subroutine mix_l1
+
+    !> Write the checkpoint of sim to path (the caller makes it atomic: write to a
+    !! temporary name, flush, rename).
+    subroutine checkpoint_write(sim, path, err)
+        type(sim_type), intent(in) :: sim
+        character(len=*), intent(in) :: path
+        type(error_type), intent(inout) :: err
+        type(sum_type) :: s
+        integer :: u, ios, i, k, w, n, m, nh, b, kk, mask
+        integer(i8) :: iset(n_iset)
+        real(dp) :: rset(n_rset)
+        real(dp), allocatable :: props(:, :), hist(:, :)
+        integer(i4), allocatable :: ncard(:), cint(:, :)
+        type(card_type), pointer :: c
+
+        n = sim%p%n
+        nh = sim%pool%nhist
+        m = int(sim%pool%nused)
+        call sim_settings_pack(sim, iset, rset)
+        iset(14) = m
+        open(newunit=u, file=path, access='stream', form='unformatted', status='replace', &
+            action='write', iostat=ios)
+        if (ios /= 0) then
+            call raise(err, err_io, 'cannot write the checkpoint ' // trim(path))
+            return
+        end if
+        write(u) magic, int(checkpoint_version, i4)
+        write(u) iset, rset
+        call mix(s, iset)
+        call mix(s, rset)
+        allocate(props(8, sim%nmat))
+        do k = 1, sim%nmat
+            props(:, k) = [sim%mats(k)%young, sim%mats(k)%poisson, sim%mats(k)%density, &
+                sim%mats(k)%restitution, sim%mats(k)%friction, sim%mats(k)%rolling_friction, &
+                sim%mats(k)%kn, sim%mats(k)%kt_ratio]
+        end do
+        write(u) props
+        call mix(s, props)
+        associate (p => sim%p)
+            write(u) p%pos(:, 1:n), p%vel(:, 1:n), p%omega(:, 1:n), p%force(:, 1:n), &
+                p%torque(:, 1:n), p%pos0(:, 1:n), p%radius(1:n), p%mass(1:n), p%inertia(1:n), &
+                p%mat(1:n), p%id(1:n), int(p%fixed(1:n), i4)
+            call mix(s, p%pos(:, 1:n)); call mix(s, p%vel(:, 1:n)); call mix(s, p%omega(:, 1:n))
+            call mix(s, p%force(:, 1:n)); call mix(s, p%torque(:, 1:n))
+            call mix(s, p%pos0(:, 1:n)); call mix(s, p%radius(1:n)); call mix(s, p%mass(1:n))
+            call mix(s, p%inertia(1:n)); call mix(s, p%mat(1:n)); call mix(s, p%id(1:n))
+            call mix(s, int(p%fixed(1:n), i4))
+        end associate
+        do w = 1, sim%nwall
+            call wall_pack(sim%walls(w), u, s)
+        end do
+        ! the cards, chain by chain
+        allocate(ncard(max(n, 1)), cint(3, max(m, 1)), hist(max(nh, 1), max(m, 1)))
+        ncard = 0
+        k = 0
+        mask = ishft(1, sim%pool%shift) - 1
+        do i = 1, n
+            c => sim%heads(i)%p
+            do while (associated(c))
+                k = k + 1
+                ncard(i) = ncard(i) + 1
+                cint(:, k) = [c%j, c%jl, c%flags]
+                if (nh > 0) then
+                    b = ishft(c%slot - 1, -sim%pool%shift) + 1
+                    kk = iand(c%slot - 1, mask) + 1
+                    hist(1:nh, k) = sim%pool%blocks(b)%hist(1:nh, kk)
+                end if
+                c => c%next
+            end do
+        end do
+        write(u) ncard(1:n), cint(:, 1:m)
+        call mix(s, ncard(1:n))
+        call mix(s, cint(:, 1:m))
+        if (nh > 0) then
+            write(u) hist(1:nh, 1:m)
+            call mix(s, hist(1:nh, 1:m))
+        end if
+        if (iset(15) /= 0) then
+            associate (d => sim%div)
+                write(u) d%lo, d%width, d%halo, int(d%maxbuf, i4), int(size(d%halo_list), i4)
+                write(u) d%start, d%members, d%hstart, d%halo_list
+                call mix(s, [d%lo, d%width, d%halo])
+                call mix(s, d%start); call mix(s, d%members); call mix(s, d%hstart)
+                call mix(s, d%halo_list)
+            end associate
+        end if
+        write(u) s%a, s%b, endmark
+        close(u, iostat=ios)
+        if (ios /= 0) call raise(err, err_io, 'cannot close the checkpoint ' // trim(path))
+    end subroutine checkpoint_write
+
+    subroutine wall_pack(w, u, s)
+        type(wall_type), intent(in) :: w
+        integer, intent(in) :: u
+        type(sum_type), intent(inout) :: s
+        integer(i4) :: wi(4)
+        real(dp) :: wr(28)
+        wi = [int(w%kind, i4), int(w%mat, i4), int(w%nv, i4), merge(1_i4, 0_i4, w%inside)]
+        wr = [w%p, w%n, w%radius, w%half_length, w%vel, w%omega, w%center, w%force, &
+            w%torque, w%disp, w%angle, w%shift]
+        write(u) wi, wr
+        call mix(s, wi)
+        call mix(s, wr)
+        if (w%nv > 0) then
+            write(u) w%v
+            call mix(s, w%v)
+        end if
+    end subroutine wall_pack
+
+    !> Read a checkpoint into sim, which must be a new, empty simulation. On any error
+    !! (unreadable, wrong version, truncated, checksum mismatch) nothing is loaded.
+    subroutine checkpoint_read(sim, path, err)
+        type(sim_type), intent(inout) :: sim
+        character(len=*), intent(in) :: path
+        type(error_type), intent(inout) :: err
+        type(sum_type) :: s
+        integer :: u, ios, i, k, w, n, m, nh, nmat, nwall, stat, b, kk, mask, nreg, nhalo
+        integer(i4) :: version, wi(4), maxbuf
+        integer(i8) :: iset(n_iset), sa, sb
+        real(dp) :: rset(n_rset), wr(28)
+        character(len=8) :: mg, em
+        real(dp), allocatable :: props(:, :), hist(:, :), fpos(:, :), fvel(:, :), fom(:, :)
+        real(dp), allocatable :: ffor(:, :), ftor(:, :), fpos0(:, :), frad(:), fmass(:), fin(:)
+        integer(i4), allocatable :: fmat(:), fid(:), ffix(:), ncard(:), cint(:, :)
+        integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
+        real(dp) :: dgeo(7)
+        type(wall_type), allocatable :: walls(:)
+        type(card_type), pointer :: c, last
+        character(len=300) :: msg
+
+        open(newunit=u, file=path, access='stream', form='unformatted', status='old', &
+            action='read', iostat=ios)
+        if (ios /= 0) then
+            call raise(err, err_io, 'cannot open the checkpoint ' // trim(path))
+            return
+        end if
+        read(u, iostat=ios) mg, version
+        if (ios /= 0 .or. mg /= magic) then
+            call fail(trim(path) // ' is not a hidem checkpoint')
+            return
+        end if
+        if (version /= checkpoint_version) then
+            write(msg, '(a,a,i0,a,i0,a)') trim(path), ': checkpoint version ', version, &
+                ' cannot be read by this hidem (it reads version ', checkpoint_version, ')'
+            call fail(msg)
+            return
+        end if
+        read(u, iostat=ios) iset, rset
+        if (ios /= 0) then
+            call fail(trim(path) // ' is truncated (header)')
+            return
+        end if
+        call mix(s, iset)
+        call mix(s, rset)
+        nmat = int(iset(2))
+        n = int(iset(3))
+        nwall = int(iset(4))
+        nh = int(iset(5))
+        m = int(iset(14))
+        nreg = int(iset(6) * iset(7) * iset(8))
+        if ((iset(1) /= law_linear .and. iset(1) /= law_hertz) .or. nmat < 1 .or. n < 0 &
+            .or. nwall < 0 .or. (nh /= 0 .and. nh /= 3 .and. nh /= 6) .or. m < 0 .or. nreg < 1) then
+            call fail(trim(path) // ' has an invalid header (corrupt file?)')
+            return
+        end if
+        allocate(props(8, nmat), fpos(3, n), fvel(3, n), fom(3, n), ffor(3, n), ftor(3, n), &
+            fpos0(3, n), frad(n), fmass(n), fin(n), fmat(n), fid(n), ffix(n), walls(nwall), &
+            ncard(max(n, 1)), cint(3, max(m, 1)), hist(max(nh, 1), max(m, 1)), stat=stat)
+        if (stat /= 0) then
+            call fail(trim(path) // ': not enough memory to read it')
+            return
+        end if
+        read(u, iostat=ios) props
+        if (ios == 0) read(u, iostat=ios) fpos, fvel, fom, ffor, ftor, fpos0, frad, fmass, fin, &
+            fmat, fid, ffix
+        if (ios /= 0) then
+            call fail(trim(path) // ' is truncated (particles)')
+            return
+        end if
+        call mix(s, props)
+        call mix(s, fpos); call mix(s, fvel); call mix(s, fom); call mix(s, ffor)
+        call mix(s, ftor); call mix(s, fpos0); call mix(s, frad); call mix(s, fmass)
+        call mix(s, fin); call mix(s, fmat); call mix(s, fid); call mix(s, ffix)
+        do w = 1, nwall
+            read(u, iostat=ios) wi, wr
+            if (ios /= 0 .or. wi(3) < 0 .or. wi(3) > 4096) then
+                call fail(trim(path) // ' is truncated or corrupt (walls)')
+                return
+            end if
+            call mix(s, wi)
+            call mix(s, wr)
+            walls(w)%kind = wi(1)
+            walls(w)%mat = wi(2)
+            walls(w)%nv = wi(3)
+            walls(w)%inside = wi(4) /= 0
+            walls(w)%p = wr(1:3); walls(w)%n = wr(4:6); walls(w)%radius = wr(7)
+            walls(w)%half_length = wr(8); walls(w)%vel = wr(9:11); walls(w)%omega = wr(12:14)
+            walls(w)%center = wr(15:17); walls(w)%force = wr(18:20); walls(w)%torque = wr(21:23)
+            walls(w)%disp = wr(24); walls(w)%angle = wr(25); walls(w)%shift = wr(26:28)
+            allocate(walls(w)%v(3, wi(3)))
+            if (wi(3) > 0) then
+                read(u, iostat=ios) walls(w)%v
+                if (ios /= 0) then
+                    call fail(trim(path) // ' is truncated (wall vertices)')
+                    return
+                end if
+                call mix(s, walls(w)%v)
+            end if
+        end do
+        read(u, iostat=ios) ncard(1:n), cint(:, 1:m)
+        if (ios == 0 .and. nh > 0) read(u, iostat=ios) hist(1:nh, 1:m)
+        if (ios /= 0) then
+            call fail(trim(path) // ' is truncated (cards)')
+            return
+        end if
+        call mix(s, ncard(1:n))
+        call mix(s, cint(:, 1:m))
+        if (nh > 0) call mix(s, hist(1:nh, 1:m))
+        if (sum(int(ncard(1:n), i8)) /= m) then
+            call fail(trim(path) // ' is corrupt (card counts)')
+            return
+        end if
+        if (iset(15) /= 0) then
+            read(u, iostat=ios) dgeo, maxbuf, nhalo
+            if (ios /= 0 .or. nhalo < 0) then
+                call fail(trim(path) // ' is truncated (division)')
+                return
+            end if
+            allocate(dstart(nreg + 1), dmem(n), dhstart(nreg + 1), dhalo(nhalo))
+            read(u, iostat=ios) dstart, dmem, dhstart, dhalo
+            if (ios /= 0) then
+                call fail(trim(path) // ' is truncated (division)')
+                return
+            end if
+            call mix(s, dgeo)
+            call mix(s, dstart); call mix(s, dmem); call mix(s, dhstart); call mix(s, dhalo)
+        end if
+        read(u, iostat=ios) sa, sb, em
+        close(u)
+        if (ios /= 0 .or. em /= endmark) then
+            call raise(err, err_io, trim(path) // ' is truncated (no end marker): refused')
+            return
+        end if
+        if (sa /= s%a .or. sb /= s%b) then
+            call raise(err, err_io, trim(path) // ' fails its checksum (corrupt): refused')
+            return
+        end if
+
+        ! ---- everything read and verified: load it ----
+        call sim_reset(sim)
+        allocate(sim%mats(nmat))
+        sim%nmat = nmat
+        do k = 1, nmat
+            sim%mats(k)%young = props(1, k); sim%mats(k)%poisson = props(2, k)
+            sim%mats(k)%density = props(3, k); sim%mats(k)%restitution = props(4, k)
+            sim%mats(k)%friction = props(5, k); sim%mats(k)%rolling_friction = props(6, k)
+            sim%mats(k)%kn = props(7, k); sim%mats(k)%kt_ratio = props(8, k)
+        end do
+        call particles_allocate(sim%p, n, stat)
+        allocate(sim%heads(max(n, 1)))
+        sim%p%pos = fpos; sim%p%vel = fvel; sim%p%omega = fom; sim%p%force = ffor
+        sim%p%torque = ftor; sim%p%pos0 = fpos0; sim%p%radius = frad; sim%p%mass = fmass
+        sim%p%inertia = fin; sim%p%mat = fmat; sim%p%id = fid; sim%p%fixed = int(ffix, i1)
+        call move_alloc(walls, sim%walls)
+        sim%nwall = nwall
+        call sim_settings_unpack(sim, iset, rset)
+        call pool_init(sim%pool, nh)
+        sim%model%nhist = nh
+        mask = ishft(1, sim%pool%shift) - 1
+        k = 0
+        do i = 1, n
+            last => null()
+            do kk = 1, ncard(i)
+                k = k + 1
+                call pool_get(sim%pool, c, stat)
+                c%j = cint(1, k)
+                c%jl = cint(2, k)
+                c%flags = cint(3, k)
+                if (nh > 0) then
+                    b = ishft(c%slot - 1, -sim%pool%shift) + 1
+                    sim%pool%blocks(b)%hist(1:nh, iand(c%slot - 1, mask) + 1) = hist(1:nh, k)
+                end if
+                if (associated(last)) then
+                    last%next => c
+                else
+                    sim%heads(i)%p => c
+                end if
+                last => c
+            end do
+        end do
+        if (iset(15) /= 0) then
+            sim%div%lo = dgeo(1:3)
+            sim%div%width = dgeo(4:6)
+            sim%div%halo = dgeo(7)
+            sim%div%maxbuf = maxbuf
+            call move_alloc(dstart, sim%div%start)
+            call move_alloc(dmem, sim%div%members)
+            call move_alloc(dhstart, sim%div%hstart)
+            call move_alloc(dhalo, sim%div%halo_list)
+        end if
+    contains
+        subroutine fail(text)
+            character(len=*), intent(in) :: text
+            close(u, iostat=ios)
+            call raise(err, err_io, text // ': refused')
+        end subroutine fail
+    end subroutine checkpoint_read
+end module hidem_checkpoint
