@@ -155,9 +155,9 @@ contains
         end if
         if (iset(15) /= 0) then
             associate (d => sim%div)
-                write(u) d%lo, d%width, d%halo, int(d%maxbuf, i4), int(size(d%halo_list), i4)
+                write(u) d%halo, int(d%maxbuf, i4), int(size(d%halo_list), i4)
                 write(u) d%start, d%members, d%hstart, d%halo_list
-                call mix(s, [d%lo, d%width, d%halo])
+                call mix(s, [d%halo])
                 call mix(s, d%start); call mix(s, d%members); call mix(s, d%hstart)
                 call mix(s, d%halo_list)
             end associate
@@ -201,7 +201,7 @@ contains
         real(dp), allocatable :: ffor(:, :), ftor(:, :), fpos0(:, :), frad(:), fmass(:), fin(:)
         integer(i4), allocatable :: fmat(:), fid(:), ffix(:), ncard(:), cint(:, :)
         integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
-        real(dp) :: dgeo(7)
+        real(dp) :: dgeo(1)
         type(wall_type), allocatable :: walls(:)
         type(card_type), pointer :: c, last
         character(len=300) :: msg
@@ -367,9 +367,7 @@ contains
             end do
         end do
         if (iset(15) /= 0) then
-            sim%div%lo = dgeo(1:3)
-            sim%div%width = dgeo(4:6)
-            sim%div%halo = dgeo(7)
+            sim%div%halo = dgeo(1)
             sim%div%maxbuf = maxbuf
             call move_alloc(dstart, sim%div%start)
             call move_alloc(dmem, sim%div%members)

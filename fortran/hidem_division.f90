@@ -1,10 +1,14 @@
-!> Internal division: the domain is cut into a grid of sub-regions that are computed one
-!! after another in the memory of one machine (HiDEM's serial internal division).
+!> Internal division: the domain is cut into sub-regions that are computed one after
+!! another in the memory of one machine (HiDEM's serial internal division).
 !!
-!! At each candidate rebuild the regions are laid anew over the bounding box of the
-!! particles (so they follow the occupied volume) and every particle is owned by the
-!! region that holds its centre. A region's halo is every particle of another region
-!! within halo = 2 rmax + skin of its box: all partners its particles can have until the
+!! At each candidate rebuild the regions are laid anew over the particles by recursive
+!! quantile cuts: nx slabs along x with equal particle counts, each slab cut into ny
+!! columns along y, each column into nz boxes along z. The regions so follow the occupied
+!! volume and hold about n / (nx ny nz) particles each however the particles spread
+!! (a fragment flung far away moves a cut, it does not empty the other regions), which
+!! bounds the working memory. Every particle is owned by the region whose box holds its
+!! centre. A region's halo is every particle of another region within
+!! halo = 2 rmax + skin of its box: all the partners its particles can have until the
 !! next rebuild. Per region and per step:
 !!   buffer_gather  -- halo in: copy owned particles, then the halo, into the buffer
 !!   (forces on the buffer, see hidem_forces)
@@ -22,13 +26,15 @@ module hidem_division
 
     public :: division_type, buffer_type, boundary_message_type
     public :: division_plan, division_free, buffer_gather, buffer_return, division_bytes
-    public :: buffer_reserve
+    public :: buffer_reserve, buffer_bytes
 
     type :: division_type
         integer :: nx = 1, ny = 1, nz = 1
         integer :: nreg = 1
-        real(dp) :: lo(3) = 0.0_dp, width(3) = 1.0_dp
         real(dp) :: halo = 0.0_dp                !< halo width [m]
+        real(dp), allocatable :: xcut(:)         !< (0:nx) slab bounds
+        real(dp), allocatable :: ycut(:, :)      !< (0:ny, nx) column bounds in each slab
+        real(dp), allocatable :: zcut(:, :, :)   !< (0:nz, ny, nx) box bounds in each column
         integer(i4), allocatable :: start(:)     !< (nreg+1): region r owns members(start(r)+1:start(r+1))
         integer(i4), allocatable :: members(:)   !< particle indices grouped by region
         integer(i4), allocatable :: hstart(:)    !< (nreg+1) offsets into halo_list
@@ -54,36 +60,50 @@ module hidem_division
 
 contains
 
-    !> Lay the regions over the particles and find owners and halos.
+    !> Lay the regions over the particles and find owners and halos. The cuts are the
+    !! quantiles of a deterministic sample of at most max_sample particles, so planning
+    !! needs no memory proportional to n beyond the member and halo lists it keeps.
     subroutine division_plan(div, p, halo, stat)
         type(division_type), intent(inout) :: div
         type(particles_type), intent(in) :: p
         real(dp), intent(in) :: halo
         integer, intent(out) :: stat
-        integer :: i, r, k, nreg, jx, jy, jz, lo3(3), hi3(3), c(3), pass
-        real(dp) :: hi(3), d(3), blo(3), bhi(3)
-        integer(i4), allocatable :: owner(:), cnt(:)
+        integer, parameter :: max_sample = 32768
+        integer :: i, r, nreg, ix, iy, jx, jy, jz, pass, n, k, a, b, ns, stride, own
+        integer :: xlo, xhi, ylo, yhi, zlo, zhi
+        real(dp) :: d(3), blo(3), bhi(3)
+        integer(i4), allocatable :: cnt(:), idx(:), sub(:)
+        real(dp), allocatable :: key(:)
 
         stat = 0
+        n = p%n
         nreg = div%nx * div%ny * div%nz
         div%nreg = nreg
+        call division_free(div)
         div%halo = halo
-        do k = 1, 3
-            div%lo(k) = minval(p%pos(k, 1:p%n))
-            hi(k) = maxval(p%pos(k, 1:p%n))
-        end do
-        div%width(1) = max((hi(1) - div%lo(1)) / div%nx, tiny(1.0_dp)) * (1.0_dp + 1.0e-12_dp)
-        div%width(2) = max((hi(2) - div%lo(2)) / div%ny, tiny(1.0_dp)) * (1.0_dp + 1.0e-12_dp)
-        div%width(3) = max((hi(3) - div%lo(3)) / div%nz, tiny(1.0_dp)) * (1.0_dp + 1.0e-12_dp)
-        if (allocated(div%start)) deallocate(div%start, div%members, div%hstart, div%halo_list)
-        allocate(div%start(nreg + 1), div%members(p%n), div%hstart(nreg + 1), owner(p%n), &
-            cnt(nreg), stat=stat)
+        stride = max(1, (n + max_sample - 1) / max_sample)
+        ns = (n + stride - 1) / stride
+        allocate(div%xcut(0:div%nx), div%ycut(0:div%ny, div%nx), &
+            div%zcut(0:div%nz, div%ny, div%nx), div%start(nreg + 1), div%members(n), &
+            div%hstart(nreg + 1), cnt(nreg), idx(ns), key(ns), sub(ns), stat=stat)
         if (stat /= 0) return
+        ! recursive quantile cuts of the sample: x over all, y in each slab, z in each column
+        do i = 1, ns
+            idx(i) = 1 + (i - 1) * stride
+        end do
+        call cut_axis(1, ns, 1, div%nx, div%xcut)
+        do ix = 1, div%nx
+            call range_of(ix, div%nx, ns, a, b)
+            call cut_axis(a, b, 2, div%ny, div%ycut(:, ix))
+            do iy = 1, div%ny
+                call range_of(iy, div%ny, b - a + 1, k, i)
+                call cut_axis(a + k - 1, a + i - 1, 3, div%nz, div%zcut(:, iy, ix))
+            end do
+        end do
+        ! owners: count, then fill (the region is recomputed rather than stored)
         cnt = 0
-        do i = 1, p%n
-            c = box_of(div, p%pos(:, i))
-            r = region_index(div, c(1), c(2), c(3))
-            owner(i) = r
+        do i = 1, n
+            r = region_of(p%pos(:, i))
             cnt(r) = cnt(r) + 1
         end do
         div%start(1) = 0
@@ -91,8 +111,8 @@ contains
             div%start(r + 1) = div%start(r) + cnt(r)
         end do
         cnt = 0
-        do i = 1, p%n
-            r = owner(i)
+        do i = 1, n
+            r = region_of(p%pos(:, i))
             cnt(r) = cnt(r) + 1
             div%members(div%start(r) + cnt(r)) = i
         end do
@@ -108,16 +128,21 @@ contains
                 if (stat /= 0) return
                 cnt = 0
             end if
-            do i = 1, p%n
-                lo3 = box_of(div, p%pos(:, i) - halo)
-                hi3 = box_of(div, p%pos(:, i) + halo)
-                do jz = lo3(3), hi3(3)
-                    do jy = lo3(2), hi3(2)
-                        do jx = lo3(1), hi3(1)
+            do i = 1, n
+                own = region_of(p%pos(:, i))
+                xlo = find_bin(div%xcut, div%nx, p%pos(1, i) - halo)
+                xhi = find_bin(div%xcut, div%nx, p%pos(1, i) + halo)
+                do jx = xlo, xhi
+                    ylo = find_bin(div%ycut(:, jx), div%ny, p%pos(2, i) - halo)
+                    yhi = find_bin(div%ycut(:, jx), div%ny, p%pos(2, i) + halo)
+                    do jy = ylo, yhi
+                        zlo = find_bin(div%zcut(:, jy, jx), div%nz, p%pos(3, i) - halo)
+                        zhi = find_bin(div%zcut(:, jy, jx), div%nz, p%pos(3, i) + halo)
+                        do jz = zlo, zhi
                             r = region_index(div, jx, jy, jz)
-                            if (r == owner(i)) cycle
-                            blo = div%lo + div%width * [jx, jy, jz]
-                            bhi = blo + div%width
+                            if (r == own) cycle
+                            blo = [div%xcut(jx - 1), div%ycut(jy - 1, jx), div%zcut(jz - 1, jy, jx)]
+                            bhi = [div%xcut(jx), div%ycut(jy, jx), div%zcut(jz, jy, jx)]
                             d = max(blo - p%pos(:, i), 0.0_dp, p%pos(:, i) - bhi)
                             if (d(1)**2 + d(2)**2 + d(3)**2 >= halo * halo) cycle
                             cnt(r) = cnt(r) + 1
@@ -132,28 +157,128 @@ contains
             div%maxbuf = max(div%maxbuf, div%start(r + 1) - div%start(r) &
                 + div%hstart(r + 1) - div%hstart(r))
         end do
+    contains
+        integer function region_of(x)
+            real(dp), intent(in) :: x(3)
+            integer :: bx, by, bz
+            bx = find_bin(div%xcut, div%nx, x(1))
+            by = find_bin(div%ycut(:, bx), div%ny, x(2))
+            bz = find_bin(div%zcut(:, by, bx), div%nz, x(3))
+            region_of = region_index(div, bx, by, bz)
+        end function region_of
+
+        !> Sort idx(aa:bb) by coordinate ax and set the m + 1 bounds of m equal-count bins
+        !! (outer bounds -huge and +huge, inner bounds halfway between neighbours).
+        subroutine cut_axis(aa, bb, ax, m, cut)
+            integer, intent(in) :: aa, bb, ax, m
+            real(dp), intent(out) :: cut(0:m)
+            integer :: q, c, lo_, hi_, cnt_
+            cut(0) = -huge(1.0_dp)
+            cut(m) = huge(1.0_dp)
+            cnt_ = bb - aa + 1
+            if (m == 1) return
+            if (cnt_ <= 0) then
+                cut(1:m - 1) = 0.0_dp
+                return
+            end if
+            do c = aa, bb
+                key(c) = p%pos(ax, idx(c))
+            end do
+            call sort_by_key(key(aa:bb), idx(aa:bb), sub(aa:bb))
+            do q = 1, m - 1
+                call range_of(q, m, cnt_, lo_, hi_)
+                if (hi_ < cnt_) then
+                    cut(q) = 0.5_dp * (key(aa + hi_ - 1) + key(aa + hi_))
+                else
+                    cut(q) = key(bb)
+                end if
+            end do
+        end subroutine cut_axis
     end subroutine division_plan
 
-    pure function box_of(div, x) result(c)
-        type(division_type), intent(in) :: div
-        real(dp), intent(in) :: x(3)
-        integer :: c(3)
-        c = floor((x - div%lo) / div%width)
-        c(1) = min(max(c(1), 0), div%nx - 1)
-        c(2) = min(max(c(2), 0), div%ny - 1)
-        c(3) = min(max(c(3), 0), div%nz - 1)
-    end function box_of
+    !> Items lo..hi (1-based within a count of cnt) of bin q of m equal bins.
+    pure subroutine range_of(q, m, cnt, lo, hi)
+        integer, intent(in) :: q, m, cnt
+        integer, intent(out) :: lo, hi
+        lo = int((int(q - 1, i8) * cnt) / m) + 1
+        hi = int((int(q, i8) * cnt) / m)
+    end subroutine range_of
+
+    !> Bin of x among bounds cut(0:m) (cut(k-1) <= x < cut(k)), clamped to 1..m.
+    pure function find_bin(cut, m, x) result(k)
+        integer, intent(in) :: m
+        real(dp), intent(in) :: cut(0:m), x
+        integer :: k, lo, hi, mid
+        lo = 1
+        hi = m
+        do while (lo < hi)
+            mid = (lo + hi) / 2
+            if (x < cut(mid)) then
+                hi = mid
+            else
+                lo = mid + 1
+            end if
+        end do
+        k = lo
+    end function find_bin
+
+    !> Sort key ascending carrying idx along (stable LSD radix sort on the order-preserving
+    !! 64-bit image of the keys; tmp is scratch of the same size).
+    subroutine sort_by_key(key, idx, tmp)
+        real(dp), intent(inout) :: key(:)
+        integer(i4), intent(inout) :: idx(:), tmp(:)
+        integer(i8), allocatable :: u(:), ut(:)
+        real(dp), allocatable :: kt(:)
+        integer :: m, i, pass, dgt
+        integer(i4) :: count(0:65535)
+        m = size(key)
+        if (m <= 1) return
+        allocate(u(m), ut(m), kt(m))
+        do i = 1, m
+            u(i) = transfer(key(i), 1_i8)
+            ! flip: negatives reverse all bits, positives flip the sign bit
+            if (u(i) < 0) then
+                u(i) = not(u(i))
+            else
+                u(i) = ieor(u(i), ishft(1_i8, 63))
+            end if
+        end do
+        do pass = 0, 3
+            count = 0
+            do i = 1, m
+                dgt = int(iand(ishft(u(i), -16 * pass), 65535_i8))
+                count(dgt) = count(dgt) + 1
+            end do
+            do i = 1, 65535
+                count(i) = count(i) + count(i - 1)
+            end do
+            do i = m, 1, -1
+                dgt = int(iand(ishft(u(i), -16 * pass), 65535_i8))
+                ut(count(dgt)) = u(i)
+                tmp(count(dgt)) = idx(i)
+                kt(count(dgt)) = key(i)
+                count(dgt) = count(dgt) - 1
+            end do
+            u = ut
+            idx = tmp
+            key = kt
+        end do
+    end subroutine sort_by_key
 
     pure function region_index(div, ix, iy, iz) result(r)
         type(division_type), intent(in) :: div
         integer, intent(in) :: ix, iy, iz
         integer :: r
-        r = 1 + ix + div%nx * (iy + div%ny * iz)
+        r = ix + div%nx * ((iy - 1) + div%ny * (iz - 1))
     end function region_index
 
     subroutine division_free(div)
         type(division_type), intent(inout) :: div
-        if (allocated(div%start)) deallocate(div%start, div%members, div%hstart, div%halo_list)
+        if (allocated(div%start)) deallocate(div%start)
+        if (allocated(div%members)) deallocate(div%members)
+        if (allocated(div%hstart)) deallocate(div%hstart)
+        if (allocated(div%halo_list)) deallocate(div%halo_list)
+        if (allocated(div%xcut)) deallocate(div%xcut, div%ycut, div%zcut)
         div%maxbuf = 0
     end subroutine division_free
 
@@ -165,6 +290,13 @@ contains
         if (allocated(div%members)) b = 4_i8 * (size(div%members) + size(div%halo_list) &
             + 2 * size(div%start))
     end function division_bytes
+
+    !> Bytes of a working buffer for m particles.
+    pure function buffer_bytes(m) result(b)
+        integer, intent(in) :: m
+        integer(i8) :: b
+        b = int(m, i8) * (4 + 16 * 8 + 4)
+    end function buffer_bytes
 
     !> Make the buffer hold at least m particles.
     subroutine buffer_reserve(buf, m, stat)
