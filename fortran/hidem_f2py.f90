@@ -690,3 +690,23 @@ subroutine hd_get_materials(h, nmat, props, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_materials
+
+!> Memory a run would need with nx * ny * nz regions [bytes] (see sim_memory_estimate).
+subroutine hd_memory_estimate(h, nx, ny, nz, est, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_memory_estimate
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, nx, ny, nz
+    integer(c_int64_t), intent(out) :: est(6)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    est = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_memory_estimate(sim, nx, ny, nz, est, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_memory_estimate

@@ -17,7 +17,7 @@ module hidem_simulation
         potential_energy
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_plan, division_free, buffer_gather, buffer_return, buffer_reserve, &
-        division_bytes
+        division_bytes, buffer_bytes
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     implicit none
     private
@@ -26,7 +26,7 @@ module hidem_simulation
     public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_step
     public :: sim_energies, sim_critical_dt, sim_rebuild, sim_forces, sim_set_regions
     public :: sim_memory, sim_energy_now, n_energies, sim_card_count, sim_cards, sim_contacts
-    public :: sim_check_overlaps, sim_settings_pack, sim_settings_unpack, n_iset, n_rset
+    public :: sim_check_overlaps, sim_memory_estimate, sim_settings_pack, sim_settings_unpack, n_iset, n_rset
     public :: e_kinetic, e_rotational, e_elastic, e_potential, e_damping, e_friction
     public :: e_boundary, e_external, e_reference, e_closure
 
@@ -1080,4 +1080,75 @@ contains
         sim%acc = rset(13:22)
         sim%prepared = .false.
     end subroutine sim_settings_unpack
+
+    !> Memory a run would need with nx * ny * nz regions [bytes]: est(1) particle
+    !! attributes, 2 chain heads, 3 cards (the candidates counted now, at the history size
+    !! the materials need), 4 division lists, 5 transient peak (cells of the largest
+    !! buffer plus the buffer itself), 6 the total. The simulation is unchanged.
+    subroutine sim_memory_estimate(sim, nx, ny, nz, est, err)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: nx, ny, nz
+        integer(i8), intent(out) :: est(6)
+        type(error_type), intent(inout) :: err
+        type(cells_type) :: cells
+        type(division_type) :: div
+        integer :: i, w, ncand, stat, nh, k
+        integer(i4) :: dummy(1)
+        integer(i4), allocatable :: cand(:), candl(:)
+        integer(i8) :: ncards
+        logical :: has_t, has_r
+        est = 0
+        if (sim%p%n == 0) return
+        has_t = .false.
+        has_r = .false.
+        do k = 1, sim%nmat
+            has_t = has_t .or. sim%mats(k)%friction > 0.0_dp
+            has_r = has_r .or. sim%mats(k)%rolling_friction > 0.0_dp
+        end do
+        nh = merge(3, 0, has_t) + merge(3, 0, has_r)
+        est(1) = particles_bytes(sim%p)
+        est(2) = 8_i8 * sim%p%n
+        if (sim%cards_valid) then
+            ncards = sim%pool%nused
+        else
+            call cells_build(cells, sim%p%n, sim%p%pos, sim%p%radius, sim%skin, stat)
+            if (stat /= 0) then
+                call raise(err, err_memory, 'cannot allocate the cells of the estimate')
+                return
+            end if
+            allocate(cand(64), candl(64))
+            ncards = 0
+            do i = 1, sim%p%n
+                ncand = 0
+                call cells_candidates(cells, i, sim%p%pos, sim%p%radius, sim%skin, dummy, &
+                    .true., ncand, cand, candl)
+                ncards = ncards + ncand
+                do w = 1, sim%nwall
+                    if (wall_gap(sim%walls(w), sim%p%pos(:, i), sim%p%radius(i)) < sim%skin) &
+                        ncards = ncards + 1
+                end do
+            end do
+            call cells_free(cells)
+        end if
+        ! the pool grows in blocks of 4096 cards
+        est(3) = ((ncards + 4095) / 4096 + 1) * 4096 * (24_i8 + 8_i8 * max(nh, 1))
+        if (nx * ny * nz <= 1) then
+            est(5) = cells_bytes(sim%p%n) + 4_i8 * 2 * 1024
+        else
+            div%nx = nx
+            div%ny = ny
+            div%nz = nz
+            call division_plan(div, sim%p, 2.0_dp * maxval(sim%p%radius(1:sim%p%n)) &
+                + sim%skin, stat)
+            if (stat /= 0) then
+                call raise(err, err_memory, 'cannot plan the division for the estimate')
+                return
+            end if
+            est(4) = division_bytes(div)
+            est(5) = buffer_bytes(div%maxbuf) + cells_bytes(div%maxbuf) &
+                + 56_i8 * (div%maxbuf - minval(div%start(2:) - div%start(:nx * ny * nz)))
+            call division_free(div)
+        end if
+        est(6) = sum(est(1:5))
+    end subroutine sim_memory_estimate
 end module hidem_simulation
