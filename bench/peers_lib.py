@@ -43,8 +43,9 @@ Optional scene keys for the contact model (defaults in brackets):
                         eta_t = eta_n sqrt(kt_tangent / kn_tangent) (both codes); False: none
 
 Public API: find_peers, ensure_peers, peer_version, write_particle_file, read_dump,
-run_liggghts, run_lammps, run_peer, lattice_scene, rayleigh_time, hertz_alpha_from_restitution,
-packing_fraction.
+run_liggghts, run_lammps, run_peer (its docstring lists the returned keys), lattice_scene,
+rayleigh_time, hertz_alpha_from_restitution, damping_inputs, tsuji_alpha_lammps,
+baseline_rss_bytes, packing_fraction. Checks: bench/peers/checks.py, bench/peers/verify.py.
 """
 
 from __future__ import annotations
