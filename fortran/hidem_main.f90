@@ -117,8 +117,12 @@ program hidem_main
         case ('cylinder')
             call sim_add_wall(sim, 3, point, normal, wall_radius, half_length, &
                 merge(1, 0, inside), 0, vertices, wall_material + 1, iw, err)
+        case ('sphere')
+            call sim_add_wall(sim, 4, point, normal, wall_radius, 0.0_dp, &
+                merge(1, 0, inside), 0, vertices, wall_material + 1, iw, err)
         case default
-            call die('wall kind = "' // trim(kind_name) // '" is unknown: plane, polygon, cylinder')
+            call die('wall kind = "' // trim(kind_name) // '" is unknown: plane, polygon, ' &
+                // 'cylinder, sphere')
         end select
         call check()
         call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)

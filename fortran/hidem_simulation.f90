@@ -8,8 +8,8 @@ module hidem_simulation
     use hidem_cards, only: card_ptr_type, card_pool_type, card_type, pool_init, pool_free, &
         chain_merge, chain_release, pool_bytes, card_bytes
     use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates, cells_bytes
-    use hidem_walls, only: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_gap, &
-        wall_move, wall_set_polygon, wall_polygon_ok
+    use hidem_walls, only: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_sphere, &
+        wall_gap, wall_move, wall_set_polygon, wall_polygon_ok
     use hidem_contact, only: contact_model_type, contact_force
     use hidem_walls, only: wall_contact, wall_velocity_at
     use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
@@ -273,7 +273,8 @@ contains
     !> Add a wall; iw returns its 1-based index.
     !! kind 1 plane (point, normal), 2 polygon (verts(3, nv), counter-clockwise seen from
     !! the side the normal points to), 3 cylinder (point on axis, axis direction, radius,
-    !! half_length (0 = infinite), inside /= 0: particles inside). mat 0 = rigid.
+    !! half_length (0 = infinite), inside /= 0: particles inside), 4 sphere (centre,
+    !! radius, inside). mat 0 = rigid.
     subroutine sim_add_wall(sim, kind, point, normal, radius, half_length, inside, nv, verts, &
             mat, iw, err)
         type(sim_type), intent(inout) :: sim
@@ -295,6 +296,21 @@ contains
         w%kind = kind
         w%mat = mat
         select case (kind)
+        case (wall_sphere)
+            if (.not. all(ieee_is_finite(point))) then
+                call raise(err, err_input, 'sphere wall: the centre must be finite')
+                return
+            end if
+            if (.not. (ieee_is_finite(radius) .and. radius > 0.0_dp)) then
+                write(m, '(a,es12.5,a)') 'sphere wall: radius = ', radius, &
+                    ' must be finite and > 0'
+                call raise(err, err_input, m)
+                return
+            end if
+            w%p = point
+            w%center = point
+            w%radius = radius
+            w%inside = inside /= 0
         case (wall_plane, wall_cylinder)
             nn = norm2(normal)
             if (.not. (all(ieee_is_finite(point)) .and. ieee_is_finite(nn)) .or. nn <= 0.0_dp) then
@@ -337,7 +353,8 @@ contains
             end if
             w%center = w%p
         case default
-            write(m, '(a,i0,a)') 'wall kind ', kind, ' is unknown: 1 plane, 2 polygon, 3 cylinder'
+            write(m, '(a,i0,a)') 'wall kind ', kind, &
+                ' is unknown: 1 plane, 2 polygon, 3 cylinder, 4 sphere'
             call raise(err, err_input, m)
             return
         end select

@@ -1,4 +1,4 @@
-!> Walls: infinite planes, finite convex polygons and cylinders, each with a prescribed
+!> Walls: infinite planes, finite convex polygons, cylinders and spheres, each with a prescribed
 !! motion (translation velocity plus rotation about an axis through a centre).
 !!
 !! For contact a wall is a partner of infinite mass and radius: wall_contact gives the
@@ -9,13 +9,14 @@ module hidem_walls
     implicit none
     private
 
-    public :: wall_type, wall_plane, wall_polygon, wall_cylinder
+    public :: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_sphere
     public :: wall_gap, wall_contact, wall_move, wall_velocity_at, wall_set_polygon
     public :: wall_polygon_ok
 
     integer, parameter :: wall_plane = 1     !< infinite plane; particles on the +normal side
     integer, parameter :: wall_polygon = 2   !< finite planar convex polygon, both faces
     integer, parameter :: wall_cylinder = 3  !< cylinder about an axis, inside or outside
+    integer, parameter :: wall_sphere = 4    !< sphere (a planet's core, or a container)
 
     type :: wall_type
         integer :: kind = 0
@@ -24,9 +25,9 @@ module hidem_walls
         real(dp), allocatable :: v(:, :)      !< polygon vertices (3, nv), counter-clockwise about n
         real(dp) :: p(3) = 0.0_dp             !< plane point / cylinder axis point / polygon centroid [m]
         real(dp) :: n(3) = [0.0_dp, 0.0_dp, 1.0_dp] !< plane or polygon normal / cylinder axis (unit)
-        real(dp) :: radius = 0.0_dp           !< cylinder radius [m]
+        real(dp) :: radius = 0.0_dp           !< cylinder or sphere radius [m]
         real(dp) :: half_length = 0.0_dp      !< cylinder half length about p (0: infinite) [m]
-        logical :: inside = .true.            !< cylinder: particles inside
+        logical :: inside = .true.            !< cylinder or sphere: particles inside
         real(dp) :: vel(3) = 0.0_dp           !< translation velocity [m/s]
         real(dp) :: omega(3) = 0.0_dp         !< angular velocity [rad/s]
         real(dp) :: center(3) = 0.0_dp        !< a point of the rotation axis [m]
@@ -180,6 +181,25 @@ contains
             end if
             rho = rho / dist
             cp = w%p + s * w%n + w%radius * rho
+            if (w%inside) then
+                delta = r - (w%radius - dist)
+                nrm = -rho
+            else
+                delta = r - (dist - w%radius)
+                nrm = rho
+            end if
+        case (wall_sphere)
+            rho = x - w%p
+            dist = norm2(rho)
+            if (dist <= 0.0_dp) then
+                hit = w%inside
+                delta = r - w%radius
+                nrm = [0.0_dp, 0.0_dp, 1.0_dp]
+                cp = w%p - w%radius * nrm
+                return
+            end if
+            rho = rho / dist
+            cp = w%p + w%radius * rho
             if (w%inside) then
                 delta = r - (w%radius - dist)
                 nrm = -rho

@@ -17,7 +17,7 @@ from . import walls
 from .errors import HidemError, HidemInstabilityError
 from .materials import (ALUMINA, ALUMINIUM_ALLOY, GLASS, SAND, STEEL, Material)
 from .simulation import AUTO_DT_FRACTION, LAWS, Observer, Simulation
-from .walls import Cylinder, Plane, Polygon, box, hexagonal_drum
+from .walls import Cylinder, Plane, Polygon, Sphere, box, hexagonal_drum
 
 try:  # the generators are optional for the core to work
     from . import packing
@@ -28,6 +28,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Simulation", "Observer", "Material", "HidemError", "HidemInstabilityError",
-    "Plane", "Polygon", "Cylinder", "box", "hexagonal_drum", "walls", "packing",
+    "Plane", "Polygon", "Cylinder", "Sphere", "box", "hexagonal_drum", "walls", "packing",
     "GLASS", "STEEL", "ALUMINIUM_ALLOY", "ALUMINA", "SAND", "LAWS", "AUTO_DT_FRACTION",
 ]

@@ -9,6 +9,7 @@ changes its boundary conditions (steering).
 from __future__ import annotations
 
 import math
+import os
 import time as _time
 from dataclasses import dataclass
 from typing import Callable, Optional, Sequence, Union
@@ -110,12 +111,18 @@ class Simulation:
         Overlap (fraction of the smaller radius) tolerated in the initial state.
     check_dt : bool
         Refuse a dt above the critical estimate (turn off only to study instability).
+    memory_limit : int, optional
+        Bytes the run may use. Before a run starts its memory is estimated (particle
+        attributes, cards, division lists, the transient cells and working buffer); a run
+        that would not fit is refused, saying what division or budget would fit. None:
+        the machine's available memory. With ``regions="auto"`` the smallest division
+        (1, 8, 27, ... regions) that fits is chosen.
     """
 
     def __init__(self, law: str = "hertz", dt: Union[float, str] = "auto",
                  skin: Optional[float] = None, gravity=(0.0, 0.0, 0.0), regions=1,
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
-                 check_dt: bool = True):
+                 check_dt: bool = True, memory_limit: Optional[int] = None):
         if law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
         self._h = call_core(_core.hd_create)
@@ -125,6 +132,7 @@ class Simulation:
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
         self._writers: list = []
+        self._prepared_once = False
         self._stop = False
         self._failed: Optional[str] = None
         self._dt_spec = None
@@ -142,7 +150,13 @@ class Simulation:
         self._central = (False, np.zeros(3), 0.0)
         self.gravity = gravity
         self._regions = (1, 1, 1)
+        self._regions_auto = False
         self.regions = regions
+        if memory_limit is not None and not (isinstance(memory_limit, (int, np.integer))
+                                             and memory_limit > 0):
+            raise ValueError(f"memory_limit = {memory_limit!r} must be a positive number of "
+                             f"bytes, or None")
+        self.memory_limit = memory_limit
 
     # ---- lifetime -------------------------------------------------------------------
     def close(self) -> None:
@@ -278,9 +292,71 @@ class Simulation:
 
     @regions.setter
     def regions(self, value) -> None:
-        shape = _regions_shape(value)
+        if isinstance(value, str):
+            if value != "auto":
+                raise ValueError(f"regions = {value!r}: give an int, (nx, ny, nz) or 'auto'")
+            self._regions_auto = True
+            shape = (1, 1, 1)
+        else:
+            self._regions_auto = False
+            shape = _regions_shape(value)
         call_core(_core.hd_set_regions, self.handle, *shape)
         self._regions = shape
+
+    def memory_estimate(self, regions=None) -> dict:
+        """Bytes a run would need with ``regions`` (default: the present division):
+        particles, chain_heads, cards (the present candidates, at the history size the
+        materials need), division (member and halo lists), transient (largest cells plus
+        the working buffer) and total. Nothing is changed."""
+        shape = self._regions if regions is None else _regions_shape(regions)
+        self._push_settings_resolved()
+        est = call_core(_core.hd_memory_estimate, self.handle, *shape)
+        keys = ("particles", "chain_heads", "cards", "division", "transient", "total")
+        return dict(zip(keys, (int(x) for x in est)))
+
+    def _check_memory(self) -> None:
+        limit = self.memory_limit
+        if limit is None:
+            try:
+                limit = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+            except (ValueError, OSError, AttributeError):  # pragma: no cover
+                return
+            # the pages now free plus what this process already holds
+            limit += self._rss_bytes()
+            what = "the available memory"
+        else:
+            what = "memory_limit"
+        est = self.memory_estimate()
+        if est["total"] <= limit:
+            return
+        tried = {}
+        for k in (1, 8, 27, 64, 125, 216, 343, 512, 1000):
+            e = est if _regions_shape(k) == self._regions else self.memory_estimate(k)
+            tried[k] = e["total"]
+            if e["total"] <= limit:
+                if self._regions_auto:
+                    self.regions = k
+                    self._regions_auto = True
+                    return
+                raise HidemError(
+                    f"the run needs about {est['total'] / 2**20:.1f} MiB with regions="
+                    f"{self._regions}, above {what} ({limit / 2**20:.1f} MiB); "
+                    f"regions={k} needs {e['total'] / 2**20:.1f} MiB and would fit "
+                    f"(or pass regions='auto')")
+        floor = est["particles"] + est["chain_heads"] + est["cards"]
+        raise HidemError(
+            f"the run does not fit in {what} ({limit / 2**20:.1f} MiB): the particle "
+            f"attributes and cards alone take {floor / 2**20:.1f} MiB, and the smallest "
+            f"division tried needs {min(tried.values()) / 2**20:.1f} MiB; a budget of at "
+            f"least {min(tried.values()) / 2**20:.0f} MiB would fit")
+
+    @staticmethod
+    def _rss_bytes() -> int:
+        try:
+            with open("/proc/self/statm") as f:
+                return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        except OSError:  # pragma: no cover
+            return 0
 
     # ---- materials ------------------------------------------------------------------
     def add_material(self, material: Material) -> int:
@@ -373,6 +449,7 @@ class Simulation:
                   (mat_all + 1).astype(np.int32), fx_all.astype(np.int32),
                   id_all.astype(np.int32))
         self._failed = None
+        self._prepared_once = False
         self._push_settings()
         return np.arange(n0, n0 + m)
 
@@ -535,7 +612,7 @@ class Simulation:
         info, verts = call_core(_core.hd_get_wall, self.handle, index + 1, 64)
         nv = int(info[30])
         return {
-            "kind": ("plane", "polygon", "cylinder")[int(info[0]) - 1],
+            "kind": ("plane", "polygon", "cylinder", "sphere")[int(info[0]) - 1],
             "material": None if info[1] == 0 else int(info[1]) - 1,
             "point": info[2:5].copy(), "normal": info[5:8].copy(), "radius": info[8],
             "half_length": info[9], "inside": bool(info[10]),
@@ -600,6 +677,9 @@ class Simulation:
                                  f"{dtc:.6g} s of the stiffest contact; use dt <= "
                                  f"{AUTO_DT_FRACTION * dtc:.6g} s (0.2 of it) or dt='auto'")
         self._push_settings_resolved()
+        if self.n and not self._prepared_once:
+            self._check_memory()
+            self._prepared_once = True
         call_core(_core.hd_prepare, self.handle)
 
     def _push_settings_resolved(self) -> None:

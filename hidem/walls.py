@@ -1,4 +1,4 @@
-"""Walls: infinite planes, finite convex polygons and cylinders, and builders for boxes
+"""Walls: infinite planes, finite convex polygons, cylinders and spheres, and builders for boxes
 and drums. All lengths in metres.
 
 A wall may move: a translation velocity [m/s] and an angular velocity [rad/s] about an
@@ -15,7 +15,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-__all__ = ["Plane", "Polygon", "Cylinder", "box", "hexagonal_drum", "Wall"]
+__all__ = ["Plane", "Polygon", "Cylinder", "Sphere", "box", "hexagonal_drum", "Wall"]
 
 
 def _vec(name: str, v, nonzero: bool = False) -> np.ndarray:
@@ -149,6 +149,37 @@ class Cylinder(Wall):
 
     def _default_center(self):
         return self.point
+
+
+class Sphere(Wall):
+    """A sphere of ``radius`` about ``center``: a planet's core (particles outside,
+    ``inside=False``) or a spherical container (``inside=True``).
+
+    Parameters
+    ----------
+    center : 3 floats [m]
+    radius : float [m], > 0
+    inside : bool, True when the particles are inside
+    material, velocity, angular_velocity : see the module docstring (the rotation centre
+        defaults to the sphere's centre).
+    """
+
+    kind = 4
+
+    def __init__(self, center, radius, inside=False, **kw):
+        super().__init__(**kw)
+        self.center = _vec("Sphere center", center)
+        if not (math.isfinite(radius) and radius > 0):
+            raise ValueError(f"Sphere radius = {radius!r} must be finite and > 0 [m]")
+        self.radius = float(radius)
+        self.inside = bool(inside)
+
+    def _core_args(self):
+        return (self.kind, self.center, np.array([0.0, 0.0, 1.0]), self.radius, 0.0,
+                int(self.inside), np.zeros((3, 1), order="F"))
+
+    def _default_center(self):
+        return self.center
 
 
 def box(lo: Sequence[float], hi: Sequence[float], open_top: bool = False,
