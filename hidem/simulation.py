@@ -794,6 +794,28 @@ class Simulation:
         self._writers.append(writer)
         return writer
 
+    # ---- checkpoints (hidem.checkpoint) ----------------------------------------------
+    def checkpoint(self, path):
+        """Write the whole state to the checkpoint ``path``, atomically (``path.tmp`` in
+        the same folder, fsync, rename): a kill meanwhile leaves the previous one intact.
+        ``Simulation.restart(path)`` continues it bit for bit (docs/checkpoint.md)."""
+        from .checkpoint import write
+        return write(self, path)
+
+    def checkpoint_every(self, path, every: int) -> Observer:
+        """Write a checkpoint to ``path`` during ``run`` at every step that is a multiple
+        of ``every`` (as the program's ``checkpoint_every``). Returns the Observer."""
+        from .checkpoint import attach
+        return attach(self, path, every)
+
+    @classmethod
+    def restart(cls, path, law: Optional[str] = None) -> "Simulation":
+        """A new Simulation in the state of the checkpoint ``path`` (see
+        ``hidem.checkpoint.restart``): corrupt, truncated or other-version files and a
+        ``law`` the saved contact history cannot continue are refused (HidemError)."""
+        from .checkpoint import restart
+        return restart(path, cls=cls, law=law)
+
     def settings(self) -> dict:
         """The run's settings: law, dt [s], skin [m], gravity [m/s^2], central gravity
         (enabled, center [m], mu [m^3/s^2]), regions, max_overlap, initial_overlap, check_dt."""

@@ -1,0 +1,654 @@
+"""Checkpoints: the whole state of a run in one file, to continue it bit for bit.
+
+The binary checkpoint (fortran/hidem_checkpoint.f90, layout in docs/checkpoint.md) is
+THE format: the Python layer and the standalone program ``hidem-run`` both write and
+read it, so a run checkpointed by one continues in the other. It holds everything the
+next step needs: particle state (with the forces of the last step and the positions at
+the last candidate rebuild), materials, walls with their present geometry, motion and
+steering, the contact cards in chain order with their history (tangential and rolling
+springs, touching flags), the counters, the clock, the energy ledger, the settings and
+the internal division. A checksum and an end marker make a corrupt or truncated file
+fail before anything is loaded.
+
+This module writes checkpoints atomically (``write``: temporary file, fsync, rename),
+restarts from them (``restart``), writes one every so many steps of a run
+(``attach``), reads and writes the binary layout in pure Python (``read``,
+``write_raw``) and converts it to and from HDF5 for inspection and transfer
+(``to_hdf5``, ``from_hdf5``; bin -> h5 -> bin reproduces the file byte for byte). It
+also writes the program's input for a restart (``write_restart_input``) and reopens a
+trajectory for append after a restart (``reopen_output``).
+
+Usage::
+
+    sim.checkpoint("run.ck")                       # atomic
+    sim.checkpoint_every("run.ck", every=10_000)    # during sim.run(...)
+    sim = hidem.Simulation.restart("run.ck")        # a new Simulation, same state
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from pathlib import Path
+from typing import Optional, Union
+
+import numpy as np
+
+from . import _core
+from .errors import HidemError, call_core
+
+__all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
+           "restart", "attach", "read", "write_raw", "info", "to_hdf5", "from_hdf5",
+           "write_restart_input", "reopen_output"]
+
+#: version of the binary layout (the core's ``checkpoint_version``)
+CHECKPOINT_VERSION = 1
+#: version of the HDF5 layout written by ``to_hdf5`` (root attribute
+#: ``hidem_checkpoint_hdf5_version``)
+HDF5_VERSION = 1
+MAGIC = b"HIDEMC01"
+END_MARKER = b"HIDEMEND"
+
+_P = 2147483647            # the checksum's modulus, 2^31 - 1
+_NISET, _NRSET = 16, 32    # sizes of the packed settings (hidem_simulation.f90)
+_LAWS = {1: "linear", 2: "hertz"}
+_MAT_COLUMNS = ("young", "poisson", "density", "restitution", "friction",
+                "rolling_friction", "kn", "kt_ratio")
+_MAT_UNITS = ("Pa", "1", "kg/m^3", "1", "1", "1", "N/m", "1")
+#: the 28 reals of a wall record: (name, width, unit)
+_WALL_REALS = (("point", 3, "m"), ("normal", 3, "1"), ("radius", 1, "m"),
+               ("half_length", 1, "m"), ("velocity", 3, "m/s"),
+               ("angular_velocity", 3, "rad/s"), ("center", 3, "m"), ("force", 3, "N"),
+               ("torque", 3, "N m"), ("displacement", 1, "m"), ("angle", 1, "rad"),
+               ("translation", 3, "m"))
+#: the particle arrays in file order: (name, per-particle width, dtype, unit)
+_PARTICLES = (("position", 3, "<f8", "m"), ("velocity", 3, "<f8", "m/s"),
+              ("angular_velocity", 3, "<f8", "rad/s"), ("force", 3, "<f8", "N"),
+              ("torque", 3, "<f8", "N m"), ("position_at_rebuild", 3, "<f8", "m"),
+              ("radius", 1, "<f8", "m"), ("mass", 1, "<f8", "kg"),
+              ("inertia", 1, "<f8", "kg m^2"), ("material", 1, "<i4", None),
+              ("id", 1, "<i4", None), ("fixed", 1, "<i4", None))
+
+PathLike = Union[str, os.PathLike]
+
+
+# ---- paths and atomic files ----------------------------------------------------------
+
+def _path(path, what: str = "path") -> Path:
+    if not isinstance(path, (str, os.PathLike)) or str(path) == "":
+        raise ValueError(f"{what} = {path!r}: give a file name (str or os.PathLike)")
+    p = Path(path)
+    if "\n" in str(p) or len(str(p.resolve())) > 1000:
+        raise ValueError(f"{what} = {path!r}: the core takes paths of one line, "
+                         f"< 1000 characters")
+    return p
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _atomic(path: Path, produce) -> Path:
+    """Run ``produce(tmp)`` to write ``path + ".tmp"`` (same folder), fsync it and
+    rename it over ``path``; a failure leaves ``path`` as it was."""
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ValueError(f"the folder {folder} of {path} does not exist")
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        produce(tmp)
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    _fsync_dir(folder)
+    return path
+
+
+# ---- Python <-> core -------------------------------------------------------------------
+
+def write(sim, path: PathLike) -> Path:
+    """Write ``sim``'s checkpoint to ``path`` atomically: the core writes
+    ``path + ".tmp"`` in the same folder, which is flushed to disk (fsync) and renamed
+    over ``path``; a run killed meanwhile leaves the previous checkpoint intact.
+    Returns the path. Raises ValueError for a bad path, HidemError when writing fails."""
+    path = _path(path)
+    h = sim.handle
+    return _atomic(path, lambda tmp: call_core(_core.hd_checkpoint_write, h, str(tmp)))
+
+
+def restart(path: PathLike, cls=None, law: Optional[str] = None):
+    """A new Simulation in the state of the checkpoint ``path`` (existing simulations
+    are not touched).
+
+    The Python side (law, materials, walls, dt [s], skin [m], guard, gravity [m/s^2],
+    central gravity, regions) is rebuilt from the core after the read. The walls come
+    back as hidem walls with their *present* geometry and motion (a drum turned by 30
+    degrees comes back turned). Observers, trajectory writers and steering scripts are
+    Python objects and are not in the file: attach them again (``reopen_output``).
+
+    ``law`` may ask for a contact law; one different from the checkpoint's is refused
+    (HidemError, nothing created) when the file holds contact cards with history,
+    which that law cannot continue.
+
+    A file that is missing, not a checkpoint, of another version, truncated or failing
+    its checksum is refused with HidemError naming the file and the reason; no
+    simulation is created and nothing is half-loaded.
+    """
+    from .simulation import LAWS, Simulation
+    cls = Simulation if cls is None else cls
+    path = _path(path)
+    if law is not None and law not in LAWS:
+        raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
+    if not path.is_file():
+        raise HidemError(f"cannot restart: the checkpoint {path} does not exist")
+    sim = cls()
+    try:
+        try:
+            call_core(_core.hd_checkpoint_read, sim.handle, str(path))
+        except HidemError as e:
+            raise HidemError(f"cannot restart from {path}: {e}", e.code) from None
+        _sync_python(sim)
+        if law is not None and law != sim.law:
+            try:
+                call_core(_core.hd_set_law, sim.handle, LAWS[law])
+            except HidemError as e:
+                raise HidemError(f"cannot restart {path} with law={law!r}: the run used "
+                                 f"{sim.law!r} and {e}", e.code) from None
+            sim.law = law
+    except BaseException:
+        sim.close()
+        raise
+    return sim
+
+
+def _sync_python(sim) -> None:
+    """Rebuild the Python-side settings of ``sim`` from its core (after a read)."""
+    from .materials import Material
+    from .walls import Cylinder, Plane, Polygon, Sphere
+    h = sim.handle
+    iset, rset = call_core(_core.hd_get_settings, h)
+    iset = [int(x) for x in iset]
+    rset = [float(x) for x in rset]
+    if iset[0] not in _LAWS:
+        raise HidemError(f"the core reports an unknown contact law {iset[0]}")
+    nmat, nwall, flags = iset[1], iset[3], iset[12]
+    props = call_core(_core.hd_get_materials, h, nmat) if nmat > 0 else np.zeros((8, 0))
+    mats = [Material(*(float(x) for x in props[:, k])) for k in range(nmat)]
+    walls = []
+    for iw in range(1, nwall + 1):
+        info, verts = call_core(_core.hd_get_wall, h, iw, 64)
+        nv = int(info[30])
+        if nv > 64:
+            info, verts = call_core(_core.hd_get_wall, h, iw, nv)
+        kind = int(info[0])
+        kw = dict(material=None if info[1] == 0 else int(info[1]) - 1,
+                  velocity=info[11:14].copy(), angular_velocity=info[14:17].copy(),
+                  center=info[17:20].copy())
+        if kind == 1:
+            walls.append(Plane(info[2:5].copy(), info[5:8].copy(), **kw))
+        elif kind == 2:
+            walls.append(Polygon(verts[:, :nv].T.copy(), **kw))
+        elif kind == 3:
+            walls.append(Cylinder(info[2:5].copy(), info[5:8].copy(), float(info[8]),
+                                  float(info[9]), bool(info[10]), **kw))
+        elif kind == 4:
+            walls.append(Sphere(info[2:5].copy(), float(info[8]), bool(info[10]), **kw))
+        else:
+            raise HidemError(f"wall {iw - 1} has an unknown kind {kind}")
+    sim.law = _LAWS[iset[0]]
+    sim._materials = mats
+    sim._walls = walls
+    sim._dt_spec = rset[1]
+    sim._skin_spec = rset[2]
+    sim._max_overlap = rset[3]
+    sim._initial_overlap = rset[4]
+    sim._check_dt = bool(flags & 1)
+    sim._gravity = np.array(rset[5:8])
+    sim._central = (bool(flags & 32), np.array(rset[8:11]), rset[11])
+    sim._regions = (iset[5], iset[6], iset[7])
+    sim._failed = None
+
+
+def attach(sim, path: PathLike, every: int):
+    """Write a checkpoint to ``path`` (atomically, ``write``) every ``every`` steps of
+    ``sim.run``, at the steps that are multiples of ``every`` (as ``checkpoint_every``
+    of the standalone program, so a restarted run checkpoints at the same steps).
+    Returns the Observer (``sim.detach`` it to stop)."""
+    if not (isinstance(every, (int, np.integer)) and not isinstance(every, bool)
+            and every >= 1):
+        raise ValueError(f"every = {every!r} must be an int >= 1 [steps]")
+    path = _path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ValueError(f"the folder {folder} of {path} does not exist")
+    return sim.attach(lambda s: write(s, path), every=int(every))
+
+
+# ---- the binary layout in Python -------------------------------------------------------
+
+def _fletcher(chunks) -> tuple:
+    """The core's checksum: a = 1, b = 0; per 32-bit word w (unsigned):
+    a = (a + w) mod (2^31 - 1), b = (b + a) mod (2^31 - 1). ``chunks`` are byte strings
+    (whole words, little-endian)."""
+    a, b = 1, 0
+    step = 1 << 22
+    for raw in chunks:
+        words = np.frombuffer(raw, dtype="<u4")
+        for s in range(0, len(words), step):
+            w = words[s:s + step].astype(np.uint64) % np.uint64(_P)
+            k = len(w)
+            coef = np.arange(k, 0, -1, dtype=np.uint64) % np.uint64(_P)
+            b = (b + k * a + int(((w * coef) % np.uint64(_P)).sum(dtype=np.uint64))) % _P
+            a = (a + int(w.sum(dtype=np.uint64))) % _P
+    return a, b
+
+
+class _Reader:
+    def __init__(self, data: bytes, path: Path):
+        self.data, self.path, self.off = data, path, 0
+        self.mixed = []
+
+    def take(self, dtype: str, count: int, section: str, mix: bool = True) -> np.ndarray:
+        size = np.dtype(dtype).itemsize * count
+        if count < 0 or self.off + size > len(self.data):
+            raise HidemError(f"{self.path} is truncated ({section}): refused")
+        raw = self.data[self.off:self.off + size]
+        self.off += size
+        if mix:
+            self.mixed.append(raw)
+        return np.frombuffer(raw, dtype=dtype, count=count).copy()
+
+
+def read(path: PathLike) -> dict:
+    """Read a binary checkpoint in Python and verify it (the same checks as the core:
+    magic, version, sizes, end marker, checksum). Returns a dict of NumPy arrays:
+
+    version, iset (16,) int64 and rset (32,) float64 (the packed settings, see
+    ``sim_settings_pack`` in fortran/hidem_simulation.f90), materials (nmat, 8),
+    particles {position, velocity, angular_velocity, force, torque,
+    position_at_rebuild (n, 3); radius, mass, inertia (n,); material (1-based), id,
+    fixed (n,)}, walls [{kind, material (0 = rigid, else 1-based), nv, inside, the 28
+    reals by name, vertices (nv, 3)}], cards {count (n,), partner, partner_local, flags
+    (m,), history (m, nhist)}, division (None or {halo, maxbuf, start, members, hstart,
+    halo_list}) and checksum (a, b).
+
+    Raises HidemError naming the file and the defect.
+    """
+    path = _path(path)
+    if not path.is_file():
+        raise HidemError(f"the checkpoint {path} does not exist")
+    data = path.read_bytes()
+    r = _Reader(data, path)
+    if len(data) < 12 or data[:8] != MAGIC:
+        raise HidemError(f"{path} is not a hidem checkpoint (magic {MAGIC.decode()}): "
+                         f"refused")
+    r.off = 8
+    version = int(r.take("<i4", 1, "header", mix=False)[0])
+    if version != CHECKPOINT_VERSION:
+        raise HidemError(f"{path}: checkpoint version {version} cannot be read by this "
+                         f"hidem (it reads version {CHECKPOINT_VERSION}): refused")
+    iset = r.take("<i8", _NISET, "header")
+    rset = r.take("<f8", _NRSET, "header")
+    law, nmat, n, nwall, nh = (int(x) for x in iset[:5])
+    m = int(iset[13])
+    nreg = int(iset[5] * iset[6] * iset[7])
+    if law not in _LAWS or nmat < 1 or n < 0 or nwall < 0 or nh not in (0, 3, 6) \
+            or m < 0 or nreg < 1:
+        raise HidemError(f"{path} has an invalid header (corrupt file?): refused")
+    out = {"version": version, "iset": iset, "rset": rset}
+    out["materials"] = r.take("<f8", 8 * nmat, "materials").reshape(nmat, 8)
+    parts = {}
+    for name, width, dt, _ in _PARTICLES:
+        a = r.take(dt, width * n, "particles")
+        parts[name] = a.reshape(n, 3) if width == 3 else a
+    out["particles"] = parts
+    walls = []
+    for _ in range(nwall):
+        wi = r.take("<i4", 4, "walls")
+        wr = r.take("<f8", 28, "walls")
+        if not 0 <= wi[2] <= 4096:
+            raise HidemError(f"{path} is corrupt (walls): refused")
+        w = {"kind": int(wi[0]), "material": int(wi[1]), "nv": int(wi[2]),
+             "inside": int(wi[3])}
+        k = 0
+        for name, width, _ in _WALL_REALS:
+            w[name] = wr[k:k + width].copy() if width == 3 else float(wr[k])
+            k += width
+        w["vertices"] = r.take("<f8", 3 * w["nv"], "wall vertices").reshape(-1, 3)
+        walls.append(w)
+    out["walls"] = walls
+    count = r.take("<i4", n, "cards")
+    cint = r.take("<i4", 3 * m, "cards").reshape(m, 3)
+    hist = r.take("<f8", nh * m, "cards").reshape(m, nh) if nh > 0 else np.zeros((m, 0))
+    if int(count.astype(np.int64).sum()) != m:
+        raise HidemError(f"{path} is corrupt (card counts): refused")
+    out["cards"] = {"count": count, "partner": cint[:, 0].copy(),
+                    "partner_local": cint[:, 1].copy(), "flags": cint[:, 2].copy(),
+                    "history": hist}
+    out["division"] = None
+    if iset[14] != 0:
+        halo = r.take("<f8", 1, "division")
+        maxbuf, nhalo = (int(x) for x in r.take("<i4", 2, "division", mix=False))
+        if nhalo < 0:
+            raise HidemError(f"{path} is truncated (division): refused")
+        out["division"] = {"halo": float(halo[0]), "maxbuf": maxbuf,
+                           "start": r.take("<i4", nreg + 1, "division"),
+                           "members": r.take("<i4", n, "division"),
+                           "hstart": r.take("<i4", nreg + 1, "division"),
+                           "halo_list": r.take("<i4", nhalo, "division")}
+    if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
+        raise HidemError(f"{path} is truncated (no end marker): refused")
+    sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
+    if r.off + 24 != len(data):
+        raise HidemError(f"{path} has {len(data) - r.off - 24} bytes after its end "
+                         f"marker (corrupt): refused")
+    if (sa, sb) != _fletcher(r.mixed):
+        raise HidemError(f"{path} fails its checksum (corrupt): refused")
+    out["checksum"] = (sa, sb)
+    return out
+
+
+def _encode(d: dict) -> bytes:
+    """The bytes of a checkpoint dict (as ``read`` returns), checksum computed here."""
+    iset = np.asarray(d["iset"], dtype="<i8")
+    rset = np.asarray(d["rset"], dtype="<f8")
+    if iset.shape != (_NISET,) or rset.shape != (_NRSET,):
+        raise ValueError(f"iset must have shape ({_NISET},) and rset ({_NRSET},), got "
+                         f"{iset.shape} and {rset.shape}")
+    n, nwall, nh, m = int(iset[2]), int(iset[3]), int(iset[4]), int(iset[13])
+    nmat = int(iset[1])
+    nreg = int(iset[5] * iset[6] * iset[7])
+    head, mixed, tail = [], [], []
+
+    def put(a, dtype, shape, what):
+        a = np.asarray(a)
+        if a.shape != tuple(shape):
+            raise ValueError(f"{what} has shape {a.shape}, the header needs {tuple(shape)}")
+        raw = np.ascontiguousarray(a, dtype=dtype).tobytes()
+        mixed.append(raw)
+        return raw
+
+    body = [put(iset, "<i8", (_NISET,), "iset"), put(rset, "<f8", (_NRSET,), "rset"),
+            put(d["materials"], "<f8", (nmat, 8), "materials")]
+    p = d["particles"]
+    for name, width, dt, _ in _PARTICLES:
+        body.append(put(p[name], dt, (n, 3) if width == 3 else (n,), f"particles/{name}"))
+    if len(d["walls"]) != nwall:
+        raise ValueError(f"{len(d['walls'])} walls given, the header says {nwall}")
+    for k, w in enumerate(d["walls"]):
+        nv = int(w["nv"])
+        body.append(put([w["kind"], w["material"], nv, w["inside"]], "<i4", (4,),
+                        f"wall {k}"))
+        wr = np.concatenate([np.atleast_1d(np.asarray(w[name], dtype=np.float64))
+                             for name, _, _ in _WALL_REALS])
+        body.append(put(wr, "<f8", (28,), f"wall {k} reals"))
+        if nv > 0:
+            body.append(put(w["vertices"], "<f8", (nv, 3), f"wall {k} vertices"))
+    c = d["cards"]
+    if int(np.sum(np.asarray(c["count"], dtype=np.int64))) != m:
+        raise ValueError(f"the card counts sum to {int(np.sum(c['count']))}, the header "
+                         f"says {m} cards")
+    body.append(put(c["count"], "<i4", (n,), "cards/count"))
+    body.append(put(np.column_stack([c["partner"], c["partner_local"], c["flags"]])
+                    .reshape(m, 3), "<i4", (m, 3), "cards"))
+    if nh > 0:
+        body.append(put(c["history"], "<f8", (m, nh), "cards/history"))
+    dv = d.get("division")
+    if (dv is not None) != (iset[14] != 0):
+        raise ValueError("the division is present exactly when iset[14] (0-based) is 1")
+    if dv is not None:
+        body.append(put([dv["halo"]], "<f8", (1,), "division/halo"))
+        body.append(np.array([dv["maxbuf"], len(dv["halo_list"])], dtype="<i4").tobytes())
+        body.append(put(dv["start"], "<i4", (nreg + 1,), "division/start"))
+        body.append(put(dv["members"], "<i4", (n,), "division/members"))
+        body.append(put(dv["hstart"], "<i4", (nreg + 1,), "division/hstart"))
+        body.append(put(dv["halo_list"], "<i4", (len(dv["halo_list"]),),
+                        "division/halo_list"))
+    a, b = _fletcher(mixed)
+    head = [MAGIC, np.array([d.get("version", CHECKPOINT_VERSION)], "<i4").tobytes()]
+    tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]
+    return b"".join(head + body + tail)
+
+
+def write_raw(d: dict, path: PathLike) -> Path:
+    """Write a checkpoint dict (as ``read`` returns) as a binary checkpoint, with its
+    checksum computed anew, atomically. The core reads it as it reads its own."""
+    path = _path(path)
+    raw = _encode(d)
+    return _atomic(path, lambda tmp: tmp.write_bytes(raw))
+
+
+def info(path: PathLike) -> dict:
+    """A verified summary of a checkpoint: version, law, step, time [s], dt [s],
+    particles, materials, walls, cards, history_per_card, regions, divided, bytes."""
+    d = read(path)
+    iset, rset = d["iset"], d["rset"]
+    return {"version": d["version"], "law": _LAWS[int(iset[0])], "step": int(iset[8]),
+            "time": float(rset[0]), "dt": float(rset[1]), "particles": int(iset[2]),
+            "materials": int(iset[1]), "walls": int(iset[3]), "cards": int(iset[13]),
+            "history_per_card": int(iset[4]),
+            "regions": tuple(int(x) for x in iset[5:8]),
+            "divided": d["division"] is not None, "bytes": Path(path).stat().st_size}
+
+
+# ---- HDF5 ------------------------------------------------------------------------------
+
+def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
+    """Convert a binary checkpoint (verified first) to an HDF5 file for inspection or
+    transfer; ``from_hdf5`` converts it back byte for byte. Layout (docs/checkpoint.md):
+    root attributes ``hidem_checkpoint_hdf5_version`` (this layout, ``HDF5_VERSION``)
+    and ``checkpoint_version`` (the binary layout it holds); groups header (iset, rset
+    and readable attributes), materials, particles, walls, cards, division; every
+    dimensional dataset has a ``unit`` attribute (SI). Written atomically."""
+    import h5py
+    d = read(checkpoint_path)
+    h5_path = _path(h5_path, "h5_path")
+    iset, rset = d["iset"], d["rset"]
+
+    def produce(tmp):
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = "hidem checkpoint"
+            f.attrs["hidem_checkpoint_hdf5_version"] = HDF5_VERSION
+            f.attrs["checkpoint_version"] = d["version"]
+            f.attrs["source"] = str(checkpoint_path)
+            f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(
+                timespec="seconds")
+            hd = f.create_group("header")
+            hd.create_dataset("iset", data=iset)
+            hd.create_dataset("rset", data=rset)
+            hd.attrs["note"] = ("iset and rset are the packed settings and counters of "
+                                "sim_settings_pack (fortran/hidem_simulation.f90); "
+                                "from_hdf5 uses them, the other attributes are for reading")
+            for key, val in (("law", _LAWS[int(iset[0])]), ("materials", int(iset[1])),
+                             ("particles", int(iset[2])), ("walls", int(iset[3])),
+                             ("history_per_card", int(iset[4])),
+                             ("regions", np.array(iset[5:8])), ("step", int(iset[8])),
+                             ("rebuilds", int(iset[9])), ("cards", int(iset[13])),
+                             ("time", float(rset[0])), ("dt", float(rset[1])),
+                             ("skin", float(rset[2])), ("max_overlap", float(rset[3])),
+                             ("initial_overlap", float(rset[4])),
+                             ("gravity", np.array(rset[5:8])),
+                             ("central_center", np.array(rset[8:11])),
+                             ("central_mu", float(rset[11])),
+                             ("energy_accounts", np.array(rset[12:22]))):
+                hd.attrs[key] = val
+            for key, unit in (("time", "s"), ("dt", "s"), ("skin", "m"),
+                              ("gravity", "m/s^2"), ("central_center", "m"),
+                              ("central_mu", "m^3/s^2"), ("energy_accounts", "J")):
+                hd.attrs[key + "_unit"] = unit
+            mg = f.create_group("materials")
+            mg.create_dataset("properties", data=d["materials"])
+            mg.attrs["columns"] = np.array([c.encode() for c in _MAT_COLUMNS])
+            mg.attrs["units"] = np.array([u.encode() for u in _MAT_UNITS])
+            pg = f.create_group("particles")
+            for name, _, _, unit in _PARTICLES:
+                ds = pg.create_dataset(name, data=d["particles"][name])
+                if unit:
+                    ds.attrs["unit"] = unit
+            pg["material"].attrs["note"] = "1-based material index (core numbering)"
+            wg = f.create_group("walls")
+            ws = d["walls"]
+            wg.attrs["count"] = len(ws)
+            for key in ("kind", "material", "nv", "inside"):
+                wg.create_dataset(key, data=np.array([w[key] for w in ws], dtype=np.int32))
+            wg["kind"].attrs["codes"] = "1 plane, 2 polygon, 3 cylinder, 4 sphere"
+            wg["material"].attrs["note"] = "0 = rigid, else the 1-based material index"
+            for name, width, unit in _WALL_REALS:
+                shape = (len(ws), 3) if width == 3 else (len(ws),)
+                ds = wg.create_dataset(name, data=np.array([w[name] for w in ws],
+                                                           dtype=np.float64).reshape(shape))
+                ds.attrs["unit"] = unit
+            off = np.concatenate([[0], np.cumsum([w["nv"] for w in ws])]).astype(np.int64)
+            wg.create_dataset("vertex_offset", data=off)
+            verts = np.concatenate([w["vertices"] for w in ws]) if ws else np.zeros((0, 3))
+            wg.create_dataset("vertices", data=verts.reshape(-1, 3)).attrs["unit"] = "m"
+            cg = f.create_group("cards")
+            for key in ("count", "partner", "partner_local", "flags", "history"):
+                cg.create_dataset(key, data=d["cards"][key])
+            cg.attrs["note"] = ("cards in chain order: owner i (1-based) has the next "
+                                "count[i-1] cards; partner > 0 is a particle (1-based), "
+                                "< 0 the wall -partner; flags bit 0 = touching; history: "
+                                "tangential spring [m] (3), rolling spring [rad] (3)")
+            if d["division"] is not None:
+                dg = f.create_group("division")
+                dv = d["division"]
+                dg.attrs["halo"] = dv["halo"]
+                dg.attrs["halo_unit"] = "m"
+                dg.attrs["maxbuf"] = dv["maxbuf"]
+                for key in ("start", "members", "hstart", "halo_list"):
+                    dg.create_dataset(key, data=dv[key])
+
+    return _atomic(h5_path, produce)
+
+
+def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
+    """Convert an HDF5 checkpoint written by ``to_hdf5`` back to the binary checkpoint
+    (atomically; checksum computed anew). Refused with HidemError for a file that is
+    not one or has another ``hidem_checkpoint_hdf5_version`` or ``checkpoint_version``;
+    with ValueError when its arrays do not fit together."""
+    import h5py
+    h5_path = _path(h5_path, "h5_path")
+    if not h5_path.is_file():
+        raise HidemError(f"the HDF5 checkpoint {h5_path} does not exist")
+    try:
+        f = h5py.File(h5_path, "r")
+    except OSError as e:
+        raise HidemError(f"{h5_path} is not a readable HDF5 file: {e}") from None
+    with f:
+        if f.attrs.get("format") != "hidem checkpoint":
+            raise HidemError(f"{h5_path} is not a hidem HDF5 checkpoint (no format = "
+                             f"'hidem checkpoint' attribute)")
+        hv = int(f.attrs.get("hidem_checkpoint_hdf5_version", -1))
+        if hv != HDF5_VERSION:
+            raise HidemError(f"{h5_path}: hidem_checkpoint_hdf5_version {hv} cannot be "
+                             f"read by this hidem (it reads version {HDF5_VERSION})")
+        cv = int(f.attrs.get("checkpoint_version", -1))
+        if cv != CHECKPOINT_VERSION:
+            raise HidemError(f"{h5_path}: checkpoint_version {cv} cannot be written by "
+                             f"this hidem (it writes version {CHECKPOINT_VERSION})")
+        d = {"version": cv, "iset": f["header/iset"][()], "rset": f["header/rset"][()],
+             "materials": f["materials/properties"][()],
+             "particles": {name: f["particles"][name][()] for name, *_ in _PARTICLES}}
+        wg = f["walls"]
+        nw = int(wg.attrs["count"])
+        off = wg["vertex_offset"][()]
+        verts = wg["vertices"][()]
+        walls = []
+        for k in range(nw):
+            w = {key: int(wg[key][k]) for key in ("kind", "material", "nv", "inside")}
+            for name, width, _ in _WALL_REALS:
+                w[name] = wg[name][k].copy() if width == 3 else float(wg[name][k])
+            w["vertices"] = verts[off[k]:off[k + 1]]
+            walls.append(w)
+        d["walls"] = walls
+        d["cards"] = {key: f["cards"][key][()] for key in
+                      ("count", "partner", "partner_local", "flags", "history")}
+        d["division"] = None
+        if "division" in f:
+            dg = f["division"]
+            d["division"] = {"halo": float(dg.attrs["halo"]), "maxbuf": int(dg.attrs["maxbuf"]),
+                             **{key: dg[key][()] for key in
+                                ("start", "members", "hstart", "halo_list")}}
+    return write_raw(d, checkpoint_path)
+
+
+# ---- the standalone program and trajectories -------------------------------------------
+
+def write_restart_input(checkpoint: PathLike, directory: PathLike, steps: int,
+                        output_every: int = 0, prefix: str = "snap",
+                        checkpoint_every: int = 0, checkpoint_file: str = "checkpoint.bin",
+                        name: str = "restart.nml") -> Path:
+    """Write the standalone program's input to continue from ``checkpoint``: one
+    ``&run`` group with ``restart_file`` (the program then takes the whole state from
+    the checkpoint and needs no other group), ``nsteps = steps`` more steps, snapshots
+    every ``output_every`` steps (0: only ``<prefix>_final.bin``) and a checkpoint
+    every ``checkpoint_every`` steps (0: none) into ``checkpoint_file``; steps count
+    from the checkpoint's step, as in the run that wrote it. File names relative to
+    ``directory`` (run the program there, ``hidem.io.program.run_program``).
+    Returns the namelist's path."""
+    from .io.namelist import format_group
+    for key, v, lo in (("steps", steps, 0), ("output_every", output_every, 0),
+                       ("checkpoint_every", checkpoint_every, 0)):
+        if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo):
+            raise ValueError(f"{key} = {v!r} must be an int >= {lo}")
+    checkpoint = _path(checkpoint, "checkpoint")
+    if not checkpoint.is_file():
+        raise HidemError(f"the checkpoint {checkpoint} does not exist")
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    for key, v in (("prefix", prefix), ("checkpoint_file", checkpoint_file), ("name", name)):
+        if not isinstance(v, str) or not v or "'" in v or '"' in v or "\n" in v \
+                or len(v) > 400:
+            raise ValueError(f"{key} = {v!r}: give a file name without quotes (< 400 "
+                             f"characters)")
+    ck = str(checkpoint.resolve())
+    if len(ck) > 500 or "'" in ck:
+        raise ValueError(f"checkpoint = {ck!r}: the program takes paths < 500 characters "
+                         f"without quotes")
+    text = ("! hidem-run restart input written by hidem.checkpoint.write_restart_input\n"
+            + format_group("run", [("restart_file", ck), ("nsteps", int(steps)),
+                                   ("output_every", int(output_every)),
+                                   ("output_prefix", prefix),
+                                   ("checkpoint_every", int(checkpoint_every)),
+                                   ("checkpoint_file", checkpoint_file)]))
+    out = directory / name
+    out.write_text(text)
+    return out
+
+
+def reopen_output(sim, path: PathLike, every: Optional[int] = None,
+                  interval: Optional[float] = None, **kw):
+    """After a restart, reopen the HDF5 trajectory ``path`` for append and go on
+    writing it every ``every`` steps or ``interval`` seconds, as ``Simulation.output``
+    does (``kw``: fields, contact_forces, xdmf, as when it was created). The present
+    state is written at once unless the file already holds its step; frames at steps
+    the file already holds are skipped, so the file holds each step once. Returns the
+    writer (closed by ``sim.close``)."""
+    from .io.hdf5 import TrajectoryWriter
+    writer = TrajectoryWriter(path, sim, append=True, **kw)
+    writer.write(sim)
+    writer.observer = sim.attach(writer.write, every=every, interval=interval)
+    sim._writers.append(writer)
+    return writer
