@@ -1,0 +1,320 @@
+"""Fortran namelist text: writing the groups of the standalone program, and reading them
+back (a subset of the Fortran namelist syntax that covers hand-written inputs).
+
+The program's groups and their defaults are those of fortran/hidem_main.f90 (see
+docs/formats.md): ``&run`` once, then ``nmaterials`` ``&material`` groups, then
+``nwalls`` ``&wall`` groups.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Iterable
+
+import numpy as np
+
+__all__ = ["SCHEMA", "format_value", "format_group", "parse_groups", "apply_schema",
+           "NamelistError"]
+
+#: the program's namelist variables: group -> name -> (type, shape, default).
+#: type: "f" real(dp), "i" integer, "l" logical, "s" character. shape () is a scalar.
+SCHEMA = {
+    "run": {
+        "dt": ("f", (), 0.0),
+        "nsteps": ("i", (), 0),
+        "output_every": ("i", (), 0),
+        "skin": ("f", (), 0.0),
+        "law": ("s", (), "hertz"),
+        "gravity": ("f", (3,), 0.0),
+        "central": ("l", (), False),
+        "central_center": ("f", (3,), 0.0),
+        "central_mu": ("f", (), 0.0),
+        "regions": ("i", (3,), 1),
+        "max_overlap": ("f", (), 0.5),
+        "initial_overlap": ("f", (), 0.01),
+        "check_dt": ("l", (), True),
+        "nmaterials": ("i", (), 1),
+        "nwalls": ("i", (), 0),
+        "particle_file": ("s", (), "particles.bin"),
+        "output_prefix": ("s", (), "snap"),
+        "checkpoint_every": ("i", (), 0),
+        "checkpoint_file": ("s", (), "checkpoint.bin"),
+        "restart_file": ("s", (), ""),
+    },
+    "material": {
+        "young": ("f", (), 1.0e7),
+        "poisson": ("f", (), 0.25),
+        "density": ("f", (), 2500.0),
+        "restitution": ("f", (), 0.5),
+        "friction": ("f", (), 0.5),
+        "rolling_friction": ("f", (), 0.0),
+        "kn": ("f", (), 1.0e4),
+        "kt_ratio": ("f", (), 2.0 / 7.0),
+    },
+    "wall": {
+        "kind": ("s", (), "plane"),
+        "point": ("f", (3,), 0.0),
+        "normal": ("f", (3,), (0.0, 0.0, 1.0)),
+        "wall_radius": ("f", (), 0.0),
+        "half_length": ("f", (), 0.0),
+        "inside": ("l", (), True),
+        "nv": ("i", (), 0),
+        "vertices": ("f", (3, 64), 0.0),
+        "wall_material": ("i", (), -1),
+        "velocity": ("f", (3,), 0.0),
+        "angular_velocity": ("f", (3,), 0.0),
+        "center": ("f", (3,), 0.0),
+    },
+}
+
+#: character lengths of the program's string variables
+STRING_LENGTHS = {"law": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
+                  "checkpoint_file": 512, "restart_file": 512}
+
+
+class NamelistError(ValueError):
+    """A namelist text that cannot be read (the message says where and why)."""
+
+
+# ---- writing -------------------------------------------------------------------------
+
+def format_value(v) -> str:
+    """One namelist value: floats with repr precision (exact round trip), ints, logicals
+    as .true./.false., strings in single quotes (a quote doubled)."""
+    if isinstance(v, (bool, np.bool_)):
+        return ".true." if v else ".false."
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        if not math.isfinite(x):
+            raise ValueError(f"namelist value {x!r} is not finite")
+        return repr(x)
+    if isinstance(v, str):
+        return "'" + v.replace("'", "''") + "'"
+    raise ValueError(f"cannot write {v!r} ({type(v).__name__}) into a namelist")
+
+
+def format_group(name: str, items: Iterable, per_line: int = 3) -> str:
+    """A namelist group ``&name ... /`` from (key, value) pairs; a value may be a
+    sequence (written in Fortran (column-major) order, ``per_line`` values a line)."""
+    lines = [f"&{name}"]
+    for key, val in items:
+        if isinstance(val, (str, bytes)) or np.ndim(val) == 0:
+            lines.append(f"  {key} = {format_value(val)}")
+            continue
+        flat = list(np.asarray(val).ravel(order="F")) if isinstance(val, np.ndarray) \
+            else list(val)
+        parts = [format_value(x.item() if isinstance(x, np.generic) else x) for x in flat]
+        if len(parts) <= per_line:
+            lines.append(f"  {key} = " + ", ".join(parts))
+        else:
+            lines.append(f"  {key} =")
+            for k in range(0, len(parts), per_line):
+                lines.append("    " + ", ".join(parts[k:k + per_line]) + ",")
+    lines.append("/")
+    return "\n".join(lines) + "\n"
+
+
+# ---- reading -------------------------------------------------------------------------
+
+_TOKEN = re.compile(r"""
+    (?P<str>'(?:[^']|'')*'|"(?:[^"]|"")*")
+  | (?P<amp>[&$][A-Za-z_]\w*)
+  | (?P<slash>/)
+  | (?P<punct>[=,():])
+  | (?P<word>[^\s=,()/:'"&$!]+)
+  | (?P<space>\s+)
+  | (?P<comment>![^\n]*)
+""", re.VERBOSE)
+
+
+def _tokens(text: str):
+    pos = 0
+    line = 1
+    out = []
+    while pos < len(text):
+        m = _TOKEN.match(text, pos)
+        if m is None:
+            raise NamelistError(f"line {line}: cannot read {text[pos:pos + 20]!r}")
+        kind = m.lastgroup
+        tok = m.group()
+        if kind not in ("space", "comment"):
+            out.append((kind, tok, line))
+        line += tok.count("\n")
+        pos = m.end()
+    return out
+
+
+def parse_groups(text: str) -> list:
+    """Split a namelist text into its groups: a list of (group name, assignments), each
+    assignment (name, subscript tuple or None, list of values). Names are lower case;
+    values are int, float, bool, str or None (a null value)."""
+    toks = _tokens(text)
+    groups = []
+    k = 0
+    while k < len(toks):
+        kind, tok, line = toks[k]
+        if kind != "amp":
+            k += 1  # text between groups is ignored, as the Fortran runtime does
+            continue
+        gname = tok[1:].lower()
+        if gname == "end":
+            k += 1
+            continue
+        k += 1
+        assigns = []
+        closed = False
+        while k < len(toks):
+            kind, tok, line = toks[k]
+            if kind == "slash" or (kind == "amp" and tok[1:].lower() == "end"):
+                closed = True
+                k += 1
+                break
+            if kind == "punct" and tok == ",":
+                k += 1
+                continue
+            if kind != "word":
+                raise NamelistError(f"line {line}: &{gname}: expected a variable name, "
+                                    f"got {tok!r}")
+            name = tok.lower()
+            k += 1
+            sub = None
+            if k < len(toks) and toks[k][1] == "(":
+                k += 1
+                idx = []
+                while k < len(toks) and toks[k][1] != ")":
+                    t = toks[k][1]
+                    if t == ",":
+                        k += 1
+                        continue
+                    if not re.fullmatch(r"[+-]?\d+", t):
+                        raise NamelistError(f"line {toks[k][2]}: &{gname}: {name}: only "
+                                            f"single-element subscripts are read, got {t!r}")
+                    idx.append(int(t))
+                    k += 1
+                k += 1
+                sub = tuple(idx)
+            if k >= len(toks) or toks[k][1] != "=":
+                raise NamelistError(f"line {line}: &{gname}: expected '=' after {name}")
+            k += 1
+            values = []
+            while k < len(toks):
+                kind, tok, line = toks[k]
+                if kind == "slash" or kind == "amp":
+                    break
+                if kind == "word" and k + 1 < len(toks) and toks[k + 1][1] in ("=", "("):
+                    break  # the next variable
+                if kind == "punct":
+                    if tok != ",":
+                        raise NamelistError(f"line {line}: &{gname}: {name}: unexpected "
+                                            f"{tok!r}")
+                    k += 1
+                    continue
+                values.extend(_value(kind, tok, line, gname, name))
+                k += 1
+            assigns.append((name, sub, values))
+        if not closed:
+            raise NamelistError(f"&{gname}: the group is not closed with '/'")
+        groups.append((gname, assigns))
+    return groups
+
+
+def _value(kind, tok, line, gname, name):
+    if kind == "str":
+        q = tok[0]
+        return [tok[1:-1].replace(q + q, q)]
+    m = re.fullmatch(r"(\d+)\*(.*)", tok)
+    if m:
+        r = int(m.group(1))
+        rest = m.group(2)
+        if rest == "":
+            return [None] * r
+        return _value("str" if rest[0] in "'\"" else "word", rest, line, gname, name) * r
+    low = tok.lower()
+    if re.fullmatch(r"[+-]?\d+", low):
+        return [int(low)]
+    try:
+        return [float(low.replace("d", "e"))]
+    except ValueError:
+        pass
+    if low.startswith(".t") or low == "t":
+        return [True]
+    if low.startswith(".f") or low == "f":
+        return [False]
+    raise NamelistError(f"line {line}: &{gname}: {name} = {tok!r} is not a number, a "
+                        f"logical or a quoted string")
+
+
+def _convert(typ, v, gname, name):
+    if v is None:
+        return None
+    try:
+        if typ == "f":
+            if isinstance(v, (bool, str)):
+                raise TypeError
+            return float(v)
+        if typ == "i":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise TypeError
+            return int(v)
+        if typ == "l":
+            if not isinstance(v, bool):
+                raise TypeError
+            return v
+        if typ == "s":
+            if not isinstance(v, str):
+                raise TypeError
+            return v
+    except TypeError:
+        what = {"f": "a real number", "i": "an integer", "l": "a logical (.true./.false.)",
+                "s": "a quoted string"}[typ]
+        raise NamelistError(f"&{gname}: {name} = {v!r} must be {what}") from None
+    raise AssertionError(typ)
+
+
+def apply_schema(gname: str, assigns: list, schema: dict = None) -> dict:
+    """The values of one group: the program's defaults overwritten by the assignments.
+    Arrays come back as NumPy arrays of the declared shape (Fortran order filled)."""
+    schema = SCHEMA[gname] if schema is None else schema
+    out = {}
+    for name, (typ, shape, default) in schema.items():
+        if shape:
+            dt = {"f": float, "i": int, "l": bool}[typ]
+            out[name] = np.array(np.broadcast_to(np.asarray(default, dtype=dt), shape),
+                                 dtype=dt, order="F")
+        else:
+            out[name] = default
+    for name, sub, values in assigns:
+        if name not in schema:
+            raise NamelistError(f"&{gname}: {name!r} is not a variable of the group; "
+                                f"known: {', '.join(schema)}")
+        typ, shape, _ = schema[name]
+        vals = [_convert(typ, v, gname, name) for v in values]
+        if not shape:
+            if sub is not None:
+                raise NamelistError(f"&{gname}: {name} is a scalar, it takes no subscript")
+            if len(vals) > 1:
+                raise NamelistError(f"&{gname}: {name} takes one value, got {len(vals)}")
+            if vals and vals[0] is not None:
+                v = vals[0]
+                if typ == "s" and name in STRING_LENGTHS:
+                    v = v[:STRING_LENGTHS[name]]
+                out[name] = v
+            continue
+        arr = out[name]
+        flat = arr.reshape(-1, order="F")
+        start = 0
+        if sub is not None:
+            if len(sub) != len(shape) or any(not 1 <= s <= d for s, d in zip(sub, shape)):
+                raise NamelistError(f"&{gname}: {name}{sub} is outside {name}{shape}")
+            start = int(np.ravel_multi_index(tuple(s - 1 for s in sub), shape, order="F"))
+        if start + len(vals) > flat.size:
+            raise NamelistError(f"&{gname}: {name} holds {flat.size} values, got "
+                                f"{start + len(vals)}")
+        for k, v in enumerate(vals):
+            if v is not None:
+                flat[start + k] = v
+        out[name] = flat.reshape(shape, order="F")
+    return out

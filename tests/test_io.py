@@ -1,0 +1,493 @@
+"""Tests of hidem.io: HDF5 trajectories, XDMF, PNG rendering, and the CLI around them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import hidem
+from hidem import HidemError
+from hidem.io import (TrajectoryWriter, read_frame, read_trajectory, render_frame,
+                      trajectory_frame, trajectory_info, validate_xdmf, write_xdmf)
+
+SOFT = hidem.Material(young=5e6, poisson=0.25, density=2500.0, restitution=0.6,
+                      friction=0.4, kn=2e3)
+
+
+def scene(n=64, seed=1, drum=True):
+    """Spheres with random velocities in a slowly turning hexagonal drum (8 polygons)
+    with a cylindrical post and a floor plane below it: every wall kind."""
+    rng = np.random.default_rng(seed)
+    sim = hidem.Simulation(law="hertz", gravity=(0.0, 0.0, -9.81))
+    m = sim.add_material(SOFT)
+    sim.add_material(hidem.Material(young=1e7, density=3000.0))
+    c = (0.05, 0.04, 0.05)
+    if drum:
+        d = hidem.walls.hexagonal_drum(c, (0, 1, 0), 0.05, 0.08)
+        sim.add_walls(d)
+        for i in range(len(d)):
+            sim.set_wall_motion(i, angular_velocity=(0.0, 2.0, 0.0))
+        sim.add_wall(hidem.Cylinder(c, (0, 1, 0), 0.006, half_length=0.04, inside=False))
+        sim.add_wall(hidem.Plane((0, 0, -0.01), (0, 0, 1)))
+    r = 0.0035
+    pos, rad = hidem.packing.lattice(n, r, origin=(0.027, 0.006, 0.02), spacing=2.15 * r,
+                                     shape=(6, 9, 3))
+    mats = (np.arange(n) % 2).astype(int)
+    sim.add_particles(pos, rad, material=mats, velocities=rng.normal(0.0, 0.3, (n, 3)))
+    return sim
+
+
+def record(sim, every):
+    """Keep (snapshot, energies, forces, walls) at every ``every`` steps."""
+    seen = {}
+
+    def grab(s):
+        seen[s.step] = (s.snapshot(), s.energies(), s.forces,
+                        [s.wall_state(i) for i in range(s.n_walls)])
+    sim.attach(grab, every=every)
+    return seen
+
+
+# ---------------------------------------------------------------------------------------
+# HDF5
+# ---------------------------------------------------------------------------------------
+
+def test_round_trip_values_and_layout(tmp_path):
+    sim = scene()
+    h5 = tmp_path / "t.h5"
+    w = sim.output(h5, every=40, fields=("position", "velocity"))
+    assert w.observer is not None
+    seen = record(sim, 40)
+    sim.run(steps=200, progress=False)
+    w.close()
+    w.close()                                   # idempotent
+    tr = read_trajectory(h5)
+    assert list(tr["step"]) == [0, 40, 80, 120, 160, 200]
+    assert tr["position"].shape == (6, sim.n, 3)
+    for k, step in enumerate(tr["step"][1:], start=1):
+        snap, en, _, walls = seen[int(step)]
+        assert np.array_equal(tr["position"][k], snap["position"])
+        assert np.array_equal(tr["velocity"][k], snap["velocity"])
+        assert tr["time"][k] == snap["time"]
+        for name, v in en.items():
+            assert tr["energies"][name][k] == v
+        for i, ws in enumerate(walls):
+            assert tr["walls"]["angle"][k][i] == ws["angle"]
+            assert np.array_equal(tr["walls"]["force"][k][i], ws["force"])
+            assert np.array_equal(tr["walls"]["point"][k][i], ws["point"])
+        off = tr["walls"]["vertex_offset"]
+        for i in range(8):
+            assert np.array_equal(tr["walls"]["vertices"][k][off[i]:off[i + 1]],
+                                  walls[i]["vertices"])
+    assert np.array_equal(tr["radius"], sim.radii)
+    assert np.array_equal(tr["id"], sim.ids)
+    assert np.array_equal(tr["material"], sim.material_indices)
+    assert tr["parameters"]["law"] == "hertz" and tr["parameters"]["dt"] == sim.dt
+    # only the fields asked for exist; the layout is H5MD-like with units
+    with h5py.File(h5, "r") as f:
+        part = f["particles/all"]
+        assert set(part) == {"box", "position", "velocity", "radius", "id", "material"}
+        assert "angular_velocity" not in part and "force" not in part and "contacts" not in f
+        assert part["position/value"].attrs["unit"] == "m"
+        assert part["velocity/value"].attrs["unit"] == "m/s"
+        assert part["position/time"].attrs["unit"] == "s"
+        assert part["radius"].attrs["unit"] == "m"
+        assert part["position/value"].maxshape == (None, sim.n, 3)
+        assert part["position/value"].chunks[1:] == (sim.n, 3)
+        assert f.attrs["hidem_format_version"] == 1
+        assert list(f["h5md"].attrs["version"]) == [1, 1]
+        assert f["h5md/creator"].attrs["name"] == "hidem"
+        # one clock for every element (hard links)
+        assert part["velocity/step"] == part["position/step"]
+        assert f["observables/energies/kinetic/step"] == part["position/step"]
+        assert f["observables/energies/kinetic/value"].attrs["unit"] == "J"
+        assert f["walls/angle/value"].attrs["unit"] == "rad"
+        assert [k.decode() for k in f["walls/kind"][()]] == ["polygon"] * 8 + \
+            ["cylinder", "plane"]
+
+
+def test_frame_zero_is_prepared(tmp_path):
+    """The frame written by output() before the run holds the forces and energies of the
+    initial state (the writer prepares the simulation at step 0)."""
+    sim = scene(drum=False)
+    zmin = float(np.min(sim.positions[:, 2] - sim.radii))
+    sim.add_wall(hidem.Plane((0, 0, zmin + 1e-5), (0, 0, 1)))  # the bottom layer touches it
+    w = sim.output(tmp_path / "z.h5", every=10, fields=("force",), contact_forces=True)
+    w.close()
+    fr = read_frame(tmp_path / "z.h5", 0)
+    assert fr["step"] == 0
+    assert np.any(fr["force"] != 0)
+    assert len(fr["contacts"]["i"]) > 0
+    assert fr["energies"]["reference"] != 0
+
+
+def test_force_torque_contacts(tmp_path):
+    sim = scene()
+    h5 = tmp_path / "f.h5"
+    w = sim.output(h5, every=50, fields=("force", "torque"), contact_forces=True)
+    sim.run(steps=200, progress=False)
+    last_contacts = sim.contacts()
+    forces, torques = sim.forces, sim.torques
+    w.close()
+    tr = read_trajectory(h5)
+    assert {"position", "force", "torque"} <= set(tr) and "velocity" not in tr
+    assert np.array_equal(tr["force"][-1], forces)
+    assert np.array_equal(tr["torque"][-1], torques)
+    c = tr["contacts"]
+    assert c["offset"][0] == 0 and len(c["offset"]) == len(tr["step"]) + 1
+    assert np.all(np.diff(c["offset"]) >= 0) and c["offset"][-1] == len(c["i"])
+    fr = trajectory_frame(tr, -1)
+    for k in ("i", "j", "force", "point"):
+        assert np.array_equal(fr["contacts"][k], last_contacts[k])
+    assert len(fr["contacts"]["i"]) > 0
+    # read_frame gives the same frame as trajectory_frame
+    fr2 = read_frame(h5, -1)
+    assert fr2["step"] == fr["step"]
+    assert np.array_equal(fr2["contacts"]["force"], fr["contacts"]["force"])
+    assert np.array_equal(fr2["walls"][0]["vertices"], fr["walls"][0]["vertices"])
+
+
+def test_flushed_frames_visible_while_open(tmp_path):
+    sim = scene()
+    h5 = tmp_path / "live.h5"
+    w = TrajectoryWriter(h5, sim, fields=("position",))
+    for k in range(3):
+        sim.run(steps=10, progress=False)
+        assert w.write(sim)
+        # the same process, the writer still open (HDF5 wants the same locking flag)
+        with h5py.File(h5, "r", locking=False) as f:
+            assert f["particles/all/position/value"].shape[0] == k + 1
+        assert read_trajectory(h5)["frames"] == k + 1
+    # another process, with plain h5py: the writer holds no lock
+    code = ("import h5py, sys; f = h5py.File(sys.argv[1], 'r'); "
+            "print(f['particles/all/position/step'][()].tolist())")
+    out = subprocess.run([sys.executable, "-c", code, str(h5)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[10, 20, 30]"
+    w.close()
+    with pytest.raises(HidemError, match="closed"):
+        w.write(sim)
+
+
+def test_killed_writer_leaves_readable_file(tmp_path):
+    """A process killed (SIGKILL, no clean-up at all) after writing frames leaves a file
+    that holds every one of them."""
+    h5 = tmp_path / "killed.h5"
+    code = textwrap.dedent(f"""
+        import os, signal, numpy as np, hidem
+        from hidem.io import TrajectoryWriter
+        sim = hidem.Simulation(gravity=(0, 0, -9.81))
+        sim.add_material(hidem.Material())
+        pos, r = hidem.packing.lattice(27, 0.01)
+        sim.add_particles(pos, r)
+        w = TrajectoryWriter({str(h5)!r}, sim, fields=("position", "velocity"))
+        for k in range(5):
+            sim.run(steps=3, progress=False)
+            w.write(sim)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    tr = read_trajectory(h5)
+    assert list(tr["step"]) == [3, 6, 9, 12, 15]
+    assert np.all(np.isfinite(tr["position"]))
+    # the XDMF can be rebuilt for it
+    validate_xdmf(write_xdmf(h5))
+
+
+def test_append_skips_duplicate_frames(tmp_path):
+    sim = scene()
+    h5 = tmp_path / "a.h5"
+    w = TrajectoryWriter(h5, sim, fields=("position", "velocity"), append=True)  # creates
+    w.write(sim)
+    sim.run(steps=20, progress=False)
+    w.write(sim)
+    assert not w.write(sim)                      # the same step again: skipped
+    w.close()
+    # a restarted script: reopen and go on
+    w = TrajectoryWriter(h5, sim, fields=("position", "velocity"), append=True)
+    assert w.frames == 2
+    assert not w.write(sim)                      # step 20 is stored already
+    sim.run(steps=20, progress=False)
+    assert w.write(sim)
+    w.close()
+    tr = read_trajectory(h5)
+    assert list(tr["step"]) == [0, 20, 40]
+    assert np.array_equal(tr["position"][-1], sim.positions)
+    validate_xdmf(h5.with_suffix(".xmf"))
+    with pytest.raises(ValueError, match="holds the fields"):
+        TrajectoryWriter(h5, sim, fields=("position",), append=True)
+    with pytest.raises(ValueError, match="contact_forces"):
+        TrajectoryWriter(h5, sim, fields=("position", "velocity"), append=True,
+                         contact_forces=True)
+    other = scene(n=30)
+    with pytest.raises(HidemError, match="holds 64 particles"):
+        TrajectoryWriter(h5, other, fields=("position", "velocity"), append=True)
+    # without append the file is replaced
+    w = TrajectoryWriter(h5, sim, fields=("position",))
+    w.close()
+    assert read_trajectory(h5)["frames"] == 0
+
+
+def test_particle_count_change_is_refused(tmp_path):
+    sim = scene(drum=False)
+    w = TrajectoryWriter(tmp_path / "n.h5", sim)
+    w.write(sim)
+    sim.add_particles([[0.0, 0.0, 0.2]], 0.003)
+    sim.run(steps=1, progress=False)
+    with pytest.raises(HidemError, match="particle count changed from 64 to 65"):
+        w.write(sim)
+    w.close()
+    assert read_trajectory(tmp_path / "n.h5")["frames"] == 1
+
+
+def test_writer_refuses_bad_arguments(tmp_path):
+    sim = scene(drum=False)
+    with pytest.raises(ValueError, match="field 'speed' is unknown"):
+        TrajectoryWriter(tmp_path / "x.h5", sim, fields=("speed",))
+    with pytest.raises(ValueError, match="Simulation or a frame dict"):
+        TrajectoryWriter(tmp_path / "x.h5", [1, 2, 3])
+    with pytest.raises(HidemError, match="does not exist"):
+        read_trajectory(tmp_path / "missing.h5")
+    (tmp_path / "plain.h5").write_bytes(b"not hdf5")
+    with pytest.raises(HidemError, match="not a readable HDF5"):
+        read_trajectory(tmp_path / "plain.h5")
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["x"] = 1
+    with pytest.raises(HidemError, match="not a hidem trajectory"):
+        read_trajectory(tmp_path / "other.h5")
+    w = TrajectoryWriter(tmp_path / "x.h5", sim)
+    w.write(sim)
+    w.close()
+    with pytest.raises(ValueError, match="frame 5 does not exist"):
+        read_frame(tmp_path / "x.h5", 5)
+
+
+def test_info(tmp_path):
+    sim = scene()
+    w = sim.output(tmp_path / "i.h5", every=25, contact_forces=True)
+    sim.run(steps=50, progress=False)
+    w.close()
+    info = trajectory_info(tmp_path / "i.h5")
+    assert info["frames"] == 3 and info["particles"] == sim.n
+    assert info["fields"] == ["position", "velocity", "angular_velocity"]
+    assert info["last"] == (50, sim.time)
+    assert info["walls"][-2:] == ["cylinder", "plane"]
+    assert info["contacts"] >= 0 and "kinetic" in info["energies"]
+
+
+# ---------------------------------------------------------------------------------------
+# XDMF
+# ---------------------------------------------------------------------------------------
+
+def test_xdmf_structure(tmp_path):
+    sim = scene()
+    h5 = tmp_path / "x.h5"
+    w = sim.output(h5, every=30, fields=("position", "velocity", "force"))
+    sim.run(steps=90, progress=False)
+    w.close()
+    xmf = tmp_path / "x.xmf"
+    checked = validate_xdmf(xmf)
+    n, F = sim.n, 4
+    assert ("/particles/all/position/value", (F, n, 3)) in checked
+    assert ("/particles/all/radius", (n,)) in checked
+    root = ET.parse(xmf).getroot()
+    assert root.tag == "Xdmf" and root.get("Version") == "3.0"
+    coll = root.find("Domain/Grid")
+    assert coll.get("CollectionType") == "Temporal"
+    grids = coll.findall("Grid")
+    assert len(grids) == F
+    tr = read_trajectory(h5)
+    for k, g in enumerate(grids):
+        assert float(g.find("Time").get("Value")) == tr["time"][k]
+        topo = g.find("Topology")
+        assert topo.get("TopologyType") == "Polyvertex"
+        assert int(topo.get("NumberOfElements")) == n
+        slab = g.find("Geometry/DataItem")
+        assert slab.get("ItemType") == "HyperSlab"
+        sel = [int(x) for x in slab.find("DataItem").text.split()]
+        assert sel == [k, 0, 0, 1, 1, 1, 1, n, 3]
+        assert slab.findall("DataItem")[1].text.strip() == "x.h5:/particles/all/position/value"
+        names = {a.get("Name"): a.get("AttributeType") for a in g.findall("Attribute")}
+        assert names == {"radius": "Scalar", "id": "Scalar", "material": "Scalar",
+                         "velocity": "Vector", "force": "Vector"}
+    # the walls: 8 polygons of 4 and 6 vertices as a Mixed topology
+    wx = tmp_path / "x_walls.xmf"
+    checked = validate_xdmf(wx)
+    assert ("/walls/vertices/value", (F, 6 * 4 + 2 * 6, 3)) in checked
+    wg = ET.parse(wx).getroot().find("Domain/Grid").findall("Grid")
+    assert len(wg) == F and wg[0].find("Topology").get("NumberOfElements") == "8"
+
+
+def test_xdmf_validation_catches_errors(tmp_path):
+    sim = scene(drum=False)
+    w = TrajectoryWriter(tmp_path / "v.h5", sim)
+    w.write(sim)
+    w.close()
+    xmf = tmp_path / "v.xmf"
+    text = xmf.read_text()
+    n = sim.n
+    bad = tmp_path / "bad.xmf"
+    for wrong, msg in ((text.replace(f'Dimensions="1 {n} 3"', f'Dimensions="2 {n} 3"', 1),
+                        "shape"),
+                       (text.replace("/particles/all/radius", "/particles/all/radii", 1),
+                        "does not exist"),
+                       (text.replace("1 0 0 1 1 1 1", "1 0 0 1 1 1 1", 1).replace(
+                           ">0 0 0 1 1 1 1", ">1 0 0 1 1 1 1", 1), "leaves the dataset"),
+                       (text.replace('Version="3.0"', 'Version="2.0"'), "Xdmf")):
+        bad.write_text(wrong)
+        with pytest.raises(ValueError, match=msg):
+            validate_xdmf(bad)
+    # a second XDMF elsewhere references the HDF5 file relative to itself
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    out = write_xdmf(tmp_path / "v.h5", sub / "v.xmf")
+    assert "../v.h5:" in out.read_text()
+    validate_xdmf(out)
+
+
+# ---------------------------------------------------------------------------------------
+# PNG
+# ---------------------------------------------------------------------------------------
+
+def _png_size(path: Path) -> tuple:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def _ink(path: Path) -> float:
+    """Fraction of pixels that are not (near) white."""
+    import matplotlib.image as mpimg
+    img = mpimg.imread(path)[..., :3]
+    return float(np.mean(np.any(img < 0.9, axis=-1)))
+
+
+def test_render_png(tmp_path):
+    sim = scene()
+    sim.run(steps=50, progress=False)
+    p = render_frame(sim, tmp_path / "a.png", size=(640, 480))
+    assert _png_size(p) == (640, 480)
+    assert _ink(p) > 0.05
+    for view in ("side", "top", (30.0, 45.0)):
+        for color in ("speed", "id", np.linspace(0, 1, sim.n)):
+            q = render_frame(sim, tmp_path / "b.png", view=view, color_by=color,
+                             size=(300, 320), title="x")
+            assert _png_size(q) == (300, 320) and _ink(q) > 0.02
+    # walls only: an empty frame still draws the drum outline
+    blank = render_frame({"position": np.zeros((0, 3)), "radius": np.zeros(0),
+                          "id": np.zeros(0, int), "walls": [sim.wall_state(i)
+                                                            for i in range(sim.n_walls)]},
+                         tmp_path / "w.png", size=(200, 200))
+    assert _ink(blank) > 0.005
+    nowalls = render_frame({"position": np.zeros((0, 3)), "radius": np.zeros(0),
+                            "id": np.zeros(0, int)}, tmp_path / "e.png", size=(200, 200))
+    assert _ink(nowalls) < _ink(blank)
+
+
+def test_render_sources(tmp_path):
+    sim = scene()
+    w = sim.output(tmp_path / "r.h5", every=20)
+    sim.run(steps=40, progress=False)
+    w.close()
+    tr = read_trajectory(tmp_path / "r.h5")
+    for src in (sim.snapshot(), tr, trajectory_frame(tr, 0), read_frame(tmp_path / "r.h5"),
+                tmp_path / "r.h5", str(tmp_path / "r.h5")):
+        p = render_frame(src, tmp_path / "s.png", size=(200, 200), color_by="speed")
+        assert _png_size(p) == (200, 200) and _ink(p) > 0.01
+
+
+def test_render_true_radius_in_data_units(tmp_path):
+    """One sphere of radius 0.25 m seen front on, in a scene box of 1 m (+ 2 % padding
+    each side) that fills the axes' height (0.85 of 400 px): its disc covers
+    pi (0.25 m)^2 at 340 / 1.04 pixels per metre."""
+    fr = {"position": np.array([[0.5, 0.0, 0.5]]), "radius": np.array([0.25]),
+          "id": np.array([0]), "step": 0, "time": 0.0,
+          "walls": [{"kind": "polygon", "vertices": np.array([[0, 0, 0], [1, 0, 0],
+                                                              [1, 0, 1], [0, 0, 1.0]])}]}
+    p = render_frame(fr, tmp_path / "one.png", size=(400, 400), title="")
+    import matplotlib.image as mpimg
+    img = mpimg.imread(p)[..., :3]
+    disc = int(np.sum((img[..., 2] > 0.5) & (img[..., 0] < 0.4)))   # tab10 blue face
+    expected = np.pi * 0.25 ** 2 * (0.85 * 400 / 1.04) ** 2
+    assert abs(disc / expected - 1.0) < 0.03, (disc, expected)
+
+
+def test_render_refuses_bad_arguments(tmp_path):
+    sim = scene(drum=False)
+    with pytest.raises(ValueError, match="view = 'back'"):
+        render_frame(sim, tmp_path / "x.png", view="back")
+    with pytest.raises(ValueError, match="color_by = 'mass'"):
+        render_frame(sim, tmp_path / "x.png", color_by="mass")
+    with pytest.raises(ValueError, match=r"shape \(64,\)"):
+        render_frame(sim, tmp_path / "x.png", color_by=np.zeros(3))
+    with pytest.raises(ValueError, match="size"):
+        render_frame(sim, tmp_path / "x.png", size=(0, 10))
+    with pytest.raises(ValueError, match="needs velocities"):
+        render_frame({"position": np.zeros((1, 3)), "radius": np.ones(1), "id": [0]},
+                     tmp_path / "x.png", color_by="speed")
+
+
+def test_render_1e5_particles_is_fast(tmp_path):
+    rng = np.random.default_rng(0)
+    n = 100_000
+    fr = {"position": rng.uniform(0, 1, (n, 3)), "radius": np.full(n, 0.003),
+          "id": np.arange(n), "material": rng.integers(0, 4, n),
+          "velocity": rng.normal(size=(n, 3)), "step": 1, "time": 0.5,
+          "walls": [{"kind": "plane", "point": np.zeros(3), "normal": np.array([0, 0, 1.0])},
+                    {"kind": "cylinder", "point": np.full(3, 0.5),
+                     "normal": np.array([0, 0, 1.0]), "radius": 0.5, "half_length": 0.0}]}
+    t = time.perf_counter()
+    p = render_frame(fr, tmp_path / "big.png", view=(30, 45), color_by="speed")
+    dt = time.perf_counter() - t
+    assert _png_size(p) == (800, 800) and _ink(p) > 0.2
+    assert dt < 30, f"rendering 1e5 spheres took {dt:.1f} s"
+
+
+# ---------------------------------------------------------------------------------------
+# the command line
+# ---------------------------------------------------------------------------------------
+
+def test_cli_render_info_xdmf(tmp_path, capsys):
+    from hidem.cli import SUBCOMMANDS, build_parser, main, register
+    sim = scene()
+    w = sim.output(tmp_path / "c.h5", every=20)
+    sim.run(steps=40, progress=False)
+    w.close()
+    png = tmp_path / "c.png"
+    assert main(["render", str(tmp_path / "c.h5"), "--frame", "-1", "-o", str(png),
+                 "--size", "320x240", "--view", "20,-60", "--color-by", "speed"]) == 0
+    assert _png_size(png) == (320, 240)
+    assert main(["info", str(tmp_path / "c.h5")]) == 0
+    out = capsys.readouterr().out
+    assert "frames     3" in out and f"particles  {sim.n}" in out
+    assert main(["info", "--json", str(tmp_path / "c.h5")]) == 0
+    assert '"frames": 3' in capsys.readouterr().out
+    (tmp_path / "c.xmf").unlink()
+    assert main(["xdmf", str(tmp_path / "c.h5"), "--check"]) == 0
+    assert (tmp_path / "c.xmf").is_file()
+    assert main(["render", str(tmp_path / "c.h5"), "--frame", "9", "-o", str(png)]) == 1
+    assert "frame 9 does not exist" in capsys.readouterr().err
+    # subcommands registered from elsewhere
+    calls = []
+    register("hello", lambda p: p.add_argument("--who", default="x"),
+             lambda a: calls.append(a.who) or 0, "say hello")
+    try:
+        assert main(["hello", "--who", "dem"]) == 0 and calls == ["dem"]
+        assert "hello" in build_parser().format_help()
+    finally:
+        SUBCOMMANDS.pop("hello")
+    with pytest.raises(ValueError, match="lower-case word"):
+        register("Bad Name", lambda p: None, lambda a: 0)
