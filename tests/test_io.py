@@ -387,9 +387,12 @@ def test_render_png(tmp_path):
                              size=(300, 320), title="x")
             assert _png_size(q) == (300, 320) and _ink(q) > 0.02
     # walls only: an empty frame still draws the drum outline
+    sphere = {"kind": "sphere", "point": np.array([0.05, 0.04, 0.05]), "radius": 0.06,
+              "normal": np.array([0.0, 0.0, 1.0])}
     blank = render_frame({"position": np.zeros((0, 3)), "radius": np.zeros(0),
                           "id": np.zeros(0, int), "walls": [sim.wall_state(i)
-                                                            for i in range(sim.n_walls)]},
+                                                            for i in range(sim.n_walls)]
+                          + [sphere]},
                          tmp_path / "w.png", size=(200, 200))
     assert _ink(blank) > 0.005
     nowalls = render_frame({"position": np.zeros((0, 3)), "radius": np.zeros(0),

@@ -179,6 +179,28 @@ def test_polygon_box_and_fixed_particles_and_central_gravity(tmp_path):
     assert np.array_equal(sim2.velocities[fixed], vel[fixed])
 
 
+def test_sphere_walls_and_central_gravity(tmp_path):
+    """A turning spherical container with a planet's core inside, central gravity."""
+    if not hasattr(hidem.walls, "Sphere"):
+        pytest.skip("this hidem has no sphere walls")
+    rng = np.random.default_rng(11)
+    c = np.array([0.05, 0.05, 0.05])
+    sim = hidem.Simulation(law="hertz")
+    sim.add_material(SOFT)
+    sim.add_wall(hidem.walls.Sphere(c, 0.045, inside=True, angular_velocity=(0, 0, 5.0)))
+    sim.add_wall(hidem.walls.Sphere(c, 0.01, inside=False))
+    sim.set_central_gravity(center=c, mu=2e-3)
+    r = 0.0035
+    pos, rad = hidem.packing.lattice(343, r, origin=c - 0.028, spacing=2.3 * r)
+    d = np.linalg.norm(pos - c, axis=1)
+    keep = (d > 0.01 + 1.2 * r) & (d < 0.045 - 1.2 * r)
+    sim.add_particles(pos[keep], rad[keep], velocities=rng.normal(0, 0.2, (keep.sum(), 3)))
+    assert sim.n > 150
+    cross_validate(sim, tmp_path, 500)
+    assert "kind = 'sphere'" in (tmp_path / "run.nml").read_text()
+    assert any(np.any(sim.wall_state(i)["force"] != 0) for i in range(2))
+
+
 def test_snapshot_series_matches_python_frames(tmp_path):
     sim = drum_scene("hertz")
     nml = write_program_input(sim, tmp_path, steps=300, output_every=100)
@@ -425,6 +447,9 @@ This line is ignored, as is the next group.
     w = inp["walls"][0]
     assert w["vertices"].tolist() == [[0, 0, 0], [1, 0, 0.5], [0, 1, 0]]
     assert w["wall_material"] == 0
+    nml.write_text("&run restart_file = 'ck.bin', nsteps = 5 /\n")   # a restart: &run only
+    inp = read_program_input(nml)
+    assert inp["restart"] and inp["run"]["restart_file"] == "ck.bin" and not inp["walls"]
     nml.write_text("&run nmaterials = 2 /\n&material /\n")
     with pytest.raises(NamelistError, match="&material group is missing"):
         read_program_input(nml)

@@ -20,8 +20,8 @@ contacts           dict        i, j, force (m, 3) [N], point (m, 3) [m] (optiona
 =================  ==========  ============================================================
 
 A wall dict has the keys of ``Simulation.wall_state``: kind ("plane", "polygon",
-"cylinder"), material (None = rigid), point [m], normal (unit; the axis of a cylinder),
-radius [m], half_length [m] (0 = infinite), inside, velocity [m/s], angular_velocity
+"cylinder", "sphere"), material (None = rigid), point [m] (a sphere's centre), normal
+(unit; the axis of a cylinder), radius [m], half_length [m] (0 = infinite), inside, velocity [m/s], angular_velocity
 [rad/s], center [m], force [N], torque [N m], angle [rad], translation [m], vertices
 (k, 3) [m]. Frames read back from files may lack the geometry (a snapshot of the
 standalone program holds only angle, translation and force).
@@ -46,7 +46,7 @@ FIELDS = tuple(FIELD_UNITS)
 #: the energy ledger, in the core's order (hidem_simulation.f90, e_kinetic ... e_closure)
 ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
                "boundary_work", "external_work", "reference", "closure_error")
-WALL_KINDS = ("plane", "polygon", "cylinder")
+WALL_KINDS = ("plane", "polygon", "cylinder", "sphere")
 
 
 def is_simulation(obj) -> bool:

@@ -11,6 +11,7 @@
     /particles/all/radius, id, material   [n]      static, written once
     /observables/energies/<name>/{value, step, time}       the ledger [J]
     /walls/kind, material, radius, half_length, inside, vertex_offset  [nwall(+1)]
+                                    (kind: plane, polygon, cylinder, sphere)
     /walls/<quantity>/{value, step, time}   angle [frame, nwall], translation, force,
                                     torque, velocity, angular_velocity, center, point,
                                     normal [frame, nwall, 3]; vertices [frame, K, 3]

@@ -291,6 +291,8 @@ def _wall_items(ws: dict, wall) -> list:
         items += [("wall_radius", float(ws["radius"])),
                   ("half_length", float(ws["half_length"])),
                   ("inside", bool(ws["inside"]))]
+    elif kind == "sphere":
+        items += [("wall_radius", float(ws["radius"])), ("inside", bool(ws["inside"]))]
     items += [("wall_material", -1 if ws["material"] is None else int(ws["material"])),
               ("velocity", [float(x) for x in ws["velocity"]]),
               ("angular_velocity", [float(x) for x in ws["angular_velocity"]]),
@@ -301,8 +303,10 @@ def _wall_items(ws: dict, wall) -> list:
 def read_program_input(nml: PathLike) -> dict:
     """Read a namelist input as the program does: returns {"run": {...}, "materials":
     [{...}, ...], "walls": [{...}, ...]} with the program's defaults filled in (vectors as
-    arrays; a wall's ``vertices`` as (nv, 3)), plus "path" (the file). The groups are
-    taken in the program's order: the next ``&material`` after ``&run``, and so on.
+    arrays; a wall's ``vertices`` as (nv, 3)), plus "path" (the file) and "restart"
+    (True when ``restart_file`` is set: then, as for the program, only ``&run`` is
+    read). The groups are taken in the program's order: the next ``&material`` after
+    ``&run``, and so on.
     Raises ValueError (NamelistError) naming the group and the value that is wrong."""
     nml = Path(nml)
     try:
@@ -321,6 +325,9 @@ def read_program_input(nml: PathLike) -> dict:
 
     try:
         run = apply_schema("run", take("run"))
+        if run["restart_file"].strip():
+            # a restart: the checkpoint holds the rest, the program reads no other group
+            return {"run": run, "materials": [], "walls": [], "path": nml, "restart": True}
         if run["nmaterials"] < 1:
             raise NamelistError(f"&run: nmaterials = {run['nmaterials']} must be >= 1")
         if run["nwalls"] < 0:
@@ -336,7 +343,7 @@ def read_program_input(nml: PathLike) -> dict:
             walls.append(w)
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
-    return {"run": run, "materials": mats, "walls": walls, "path": nml}
+    return {"run": run, "materials": mats, "walls": walls, "path": nml, "restart": False}
 
 
 # ---- running ---------------------------------------------------------------------------
@@ -516,7 +523,7 @@ def _wall_geometry(w: dict, state: dict) -> dict:
     angle = float(state["angle"])
     R = _rotation(om / np.linalg.norm(om), angle) if angle != 0 and np.any(om) else np.eye(3)
     out = {"kind": kind, "material": None if w["wall_material"] < 0 else int(w["wall_material"]),
-           "radius": float(w["wall_radius"]) if kind == "cylinder" else 0.0,
+           "radius": float(w["wall_radius"]) if kind in ("cylinder", "sphere") else 0.0,
            "half_length": float(w["half_length"]) if kind == "cylinder" else 0.0,
            "inside": bool(w["inside"]),
            "velocity": np.asarray(w["velocity"], dtype=float),
@@ -591,12 +598,15 @@ def snapshots_to_hdf5(paths, h5path: PathLike, nml: Union[PathLike, str, None] =
         if cand.is_file():
             try:
                 inp = read_program_input(cand)
-                if len(inp["walls"]) != nw:
+                if inp["restart"] or len(inp["walls"]) != nw:
                     inp = None
             except (ValueError, OSError):
                 inp = None
     elif nml is not None:
         inp = read_program_input(nml)
+        if inp["restart"]:
+            raise HidemError(f"{nml} is a restart input (restart_file): its materials and "
+                             f"walls are in the checkpoint; pass the input of the first run")
         if len(inp["walls"]) != nw:
             raise HidemError(f"{nml} has {len(inp['walls'])} walls, the snapshots {nw}")
     material = None

@@ -3,7 +3,7 @@
 Spheres are projected orthographically and drawn as discs of their true radius in data
 units, back to front (an EllipseCollection: 10^5 spheres take a few seconds). Walls are
 drawn as outlines: polygon edges, the end circles and silhouette lines of a cylinder,
-and the trace of a plane on the scene's bounding box.
+the outline of a sphere, and the trace of a plane on the scene's bounding box.
 """
 
 from __future__ import annotations
@@ -118,6 +118,10 @@ def _scene_box(fr: dict, walls: list) -> tuple:
                 for s in (-h, h):
                     c = np.asarray(w["point"]) + s * np.asarray(w["normal"])
                     pts.append(np.array([c - rad, c + rad]))
+        elif kind == "sphere" and w.get("point") is not None:
+            rad = float(w["radius"])
+            c = np.asarray(w["point"], dtype=float)
+            pts.append(np.array([c - rad, c + rad]))
         elif kind == "plane" and w.get("point") is not None:
             pts.append(np.asarray(w["point"], dtype=float)[None, :])
     if not pts:
@@ -180,6 +184,11 @@ def _wall_lines(w: dict, lo, hi, right, up, toward) -> list:
         if len(poly) < 2:
             return []
         return [proj(np.vstack([poly, poly[:1]]))]
+    if kind == "sphere":   # its outline: a circle about the projected centre
+        q = np.linspace(0, 2 * math.pi, 129)
+        c = proj(p)
+        rad = float(w["radius"])
+        return [np.column_stack([c[0] + rad * np.cos(q), c[1] + rad * np.sin(q)])]
     if kind == "cylinder":
         rad = float(w["radius"])
         h = float(w.get("half_length", 0.0))
