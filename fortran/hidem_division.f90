@@ -10,14 +10,17 @@
 !! centre. A region's halo is every particle of another region within
 !! halo = 2 rmax + skin of its box: all the partners its particles can have until the
 !! next rebuild. Per region and per step:
-!!   buffer_gather  -- halo in: copy owned particles, then the halo, into the buffer
-!!   (forces on the buffer, see hidem_forces)
-!!   buffer_return  -- forces out: owned forces to the owners, and the forces of pairs
-!!                     that cross the region boundary packed as an explicit message
-!!                     (global index, force, torque) delivered to the halo particles'
-!!                     owners.
+!!   halo_gather  -- halo in: copy the halo particles' state into the halo slots that
+!!                   follow the particles in the particle arrays (the region's own
+!!                   particles stay where they are, as a rank's own arrays would)
+!!   (forces of the region's cards, see hidem_forces)
+!!   halo_return  -- forces out: the forces that this region's pairs put on halo slots,
+!!                   packed as an explicit message (global index, force, torque) and
+!!                   delivered to the halo particles' owners.
 !! Nothing but those two copies passes between regions, so a region can later live in
-!! another process (MPI): gather becomes a receive, the message a send.
+!! another process (MPI): the gather becomes a receive, the message a send. At a rebuild,
+!! buffer_gather copies a region's particles and halo (positions, radii) into a scratch
+!! buffer for its transient cells.
 module hidem_division
     use hidem_kinds, only: dp, i4, i8
     use hidem_particles, only: particles_type
@@ -25,8 +28,8 @@ module hidem_division
     private
 
     public :: division_type, buffer_type, boundary_message_type
-    public :: division_plan, division_free, buffer_gather, buffer_return, division_bytes
-    public :: buffer_reserve, buffer_bytes
+    public :: division_plan, division_free, buffer_gather, division_bytes
+    public :: buffer_reserve, buffer_bytes, halo_gather, halo_return, max_halo
 
     type :: division_type
         integer :: nx = 1, ny = 1, nz = 1
@@ -42,13 +45,11 @@ module hidem_division
         integer :: maxbuf = 0                    !< largest owned + halo count
     end type division_type
 
-    !> The working buffer of one region: owned particles 1..nown, then the halo.
+    !> The rebuild scratch of one region: owned particles 1..nown, then the halo.
     type :: buffer_type
         integer :: nown = 0, nb = 0
         integer(i4), allocatable :: gidx(:)
-        real(dp), allocatable :: pos(:, :), vel(:, :), omega(:, :), force(:, :), torque(:, :)
-        real(dp), allocatable :: radius(:), mass(:)
-        integer(i4), allocatable :: mat(:)
+        real(dp), allocatable :: pos(:, :), radius(:)
     end type buffer_type
 
     !> Forces of boundary-crossing pairs, sent to the owners of the halo particles.
@@ -291,12 +292,20 @@ contains
             + 2 * size(div%start))
     end function division_bytes
 
-    !> Bytes of a working buffer for m particles.
+    !> Bytes of a rebuild scratch buffer for m particles.
     pure function buffer_bytes(m) result(b)
         integer, intent(in) :: m
         integer(i8) :: b
-        b = int(m, i8) * (4 + 16 * 8 + 4)
+        b = int(m, i8) * (4 + 4 * 8)
     end function buffer_bytes
+
+    !> The largest halo of any region.
+    pure function max_halo(div) result(m)
+        type(division_type), intent(in) :: div
+        integer :: m
+        m = 0
+        if (allocated(div%hstart)) m = maxval(div%hstart(2:) - div%hstart(:size(div%hstart) - 1))
+    end function max_halo
 
     !> Make the buffer hold at least m particles.
     subroutine buffer_reserve(buf, m, stat)
@@ -306,22 +315,17 @@ contains
         stat = 0
         if (allocated(buf%gidx)) then
             if (size(buf%gidx) >= m) return
-            deallocate(buf%gidx, buf%pos, buf%vel, buf%omega, buf%force, buf%torque, &
-                buf%radius, buf%mass, buf%mat)
+            deallocate(buf%gidx, buf%pos, buf%radius)
         end if
-        allocate(buf%gidx(m), buf%pos(3, m), buf%vel(3, m), buf%omega(3, m), &
-            buf%force(3, m), buf%torque(3, m), buf%radius(m), buf%mass(m), buf%mat(m), &
-            stat=stat)
+        allocate(buf%gidx(m), buf%pos(3, m), buf%radius(m), stat=stat)
     end subroutine buffer_reserve
 
-    !> Halo in: copy region r's particles, then its halo, into the buffer. With full
-    !! false only what the candidate search needs (positions, radii) is copied.
-    subroutine buffer_gather(div, r, p, buf, full)
+    !> Rebuild scratch: copy region r's particles, then its halo (positions, radii).
+    subroutine buffer_gather(div, r, p, buf)
         type(division_type), intent(in) :: div
         integer, intent(in) :: r
         type(particles_type), intent(in) :: p
         type(buffer_type), intent(inout) :: buf
-        logical, intent(in) :: full
         integer :: k, l, g
         buf%nown = div%start(r + 1) - div%start(r)
         buf%nb = buf%nown + div%hstart(r + 1) - div%hstart(r)
@@ -336,33 +340,40 @@ contains
             buf%pos(:, l) = p%pos(:, g)
             buf%radius(l) = p%radius(g)
         end do
-        if (.not. full) return
-        do l = 1, buf%nb
-            g = buf%gidx(l)
-            buf%vel(:, l) = p%vel(:, g)
-            buf%omega(:, l) = p%omega(:, g)
-            buf%mass(l) = p%mass(g)
-            buf%mat(l) = p%mat(g)
-            buf%force(:, l) = 0.0_dp
-            buf%torque(:, l) = 0.0_dp
-        end do
     end subroutine buffer_gather
 
-    !> Forces out: owned forces to their particles, and the boundary message (the forces
-    !! that this region's pairs put on halo particles) delivered to their owners.
-    subroutine buffer_return(buf, p, rotation, msg)
-        type(buffer_type), intent(in) :: buf
+    !> Halo in: copy region r's halo particles into the slots p%n + 1, p%n + 2, ...
+    !! (which must exist: particles_reserve to p%n + max_halo).
+    subroutine halo_gather(div, r, p, rotation)
+        type(division_type), intent(in) :: div
+        integer, intent(in) :: r
+        type(particles_type), intent(inout) :: p
+        logical, intent(in) :: rotation
+        integer :: k, g, s
+        do k = 1, div%hstart(r + 1) - div%hstart(r)
+            g = div%halo_list(div%hstart(r) + k)
+            s = p%n + k
+            p%pos(:, s) = p%pos(:, g)
+            p%vel(:, s) = p%vel(:, g)
+            p%omega(:, s) = p%omega(:, g)
+            p%radius(s) = p%radius(g)
+            p%mass(s) = p%mass(g)
+            p%mat(s) = p%mat(g)
+            p%force(:, s) = 0.0_dp
+            if (rotation) p%torque(:, s) = 0.0_dp
+        end do
+    end subroutine halo_gather
+
+    !> Forces out: pack the forces on region r's halo slots into the boundary message and
+    !! deliver it to the owners of the halo particles.
+    subroutine halo_return(div, r, p, rotation, msg)
+        type(division_type), intent(in) :: div
+        integer, intent(in) :: r
         type(particles_type), intent(inout) :: p
         logical, intent(in) :: rotation
         type(boundary_message_type), intent(inout) :: msg
-        integer :: l, k, g, m
-        do l = 1, buf%nown
-            g = buf%gidx(l)
-            p%force(:, g) = p%force(:, g) + buf%force(:, l)
-            if (rotation) p%torque(:, g) = p%torque(:, g) + buf%torque(:, l)
-        end do
-        ! pack the message
-        m = buf%nb - buf%nown
+        integer :: k, g, m, s
+        m = div%hstart(r + 1) - div%hstart(r)
         if (.not. allocated(msg%gid)) then
             allocate(msg%gid(max(m, 16)), msg%f(3, max(m, 16)), msg%t(3, max(m, 16)))
         else if (size(msg%gid) < m) then
@@ -370,12 +381,20 @@ contains
             allocate(msg%gid(m), msg%f(3, m), msg%t(3, m))
         end if
         msg%n = 0
-        do l = buf%nown + 1, buf%nb
-            if (all(buf%force(:, l) == 0.0_dp) .and. all(buf%torque(:, l) == 0.0_dp)) cycle
+        do k = 1, m
+            s = p%n + k
+            if (all(p%force(:, s) == 0.0_dp)) then
+                if (.not. rotation) cycle
+                if (all(p%torque(:, s) == 0.0_dp)) cycle
+            end if
             msg%n = msg%n + 1
-            msg%gid(msg%n) = buf%gidx(l)
-            msg%f(:, msg%n) = buf%force(:, l)
-            msg%t(:, msg%n) = buf%torque(:, l)
+            msg%gid(msg%n) = div%halo_list(div%hstart(r) + k)
+            msg%f(:, msg%n) = p%force(:, s)
+            if (rotation) then
+                msg%t(:, msg%n) = p%torque(:, s)
+            else
+                msg%t(:, msg%n) = 0.0_dp
+            end if
         end do
         ! deliver it (in an MPI run: send to the owner's rank, which adds on receipt)
         do k = 1, msg%n
@@ -383,5 +402,5 @@ contains
             p%force(:, g) = p%force(:, g) + msg%f(:, k)
             if (rotation) p%torque(:, g) = p%torque(:, g) + msg%t(:, k)
         end do
-    end subroutine buffer_return
+    end subroutine halo_return
 end module hidem_division

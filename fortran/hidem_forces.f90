@@ -1,9 +1,10 @@
-!> The force phase: walk the card chains of the owned particles of one working buffer
-!! and add up pair forces and wall forces (each pair once, Newton's third law).
+!> The force phase: walk the card chains of the owned particles of one region and add
+!! up pair forces and wall forces (each pair once, Newton's third law).
 !!
-!! The arrays passed in are either the global particle arrays (one region, no copy) or
-!! one region's working buffer (owned particles first, then its halo); a card's partner
-!! is found at card%jl in that buffer. Forces on halo particles are left in the buffer
+!! The arrays passed in are the particle arrays, whose slots beyond the particle count
+!! hold the region's halo (copied in by hidem_division). The owned particles are gidx(1:nown)
+!! (all particles 1..nown when ident); a card's partner is at card%jl: its own index when
+!! owned by the same region, a halo slot otherwise. Forces on halo slots are left there
 !! for the caller to return to their owners.
 module hidem_forces
     use hidem_kinds, only: dp, i4, i8
@@ -50,8 +51,9 @@ contains
         c(3) = a(1) * b(2) - a(2) * b(1)
     end function cross
 
-    !> Add the contact forces of the chains of buffer particles 1..nown to force/torque.
-    !! ident: the buffer is the global arrays (gidx unused). rotation: compute torques.
+    !> Add the contact forces of the chains of the owned particles gidx(1:nown) to
+    !! force/torque. ident: the owned particles are 1..nown (gidx unused). rotation:
+    !! compute torques.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally)
         type(contact_model_type), intent(in) :: model
@@ -84,11 +86,11 @@ contains
             end if
             c => heads(gi)%p
             if (.not. associated(c)) cycle
-            xi = pos(:, li)
-            vi = vel(:, li)
-            wi = omega(:, li)
-            ri = radius(li)
-            mi = mass(li)
+            xi = pos(:, gi)
+            vi = vel(:, gi)
+            wi = omega(:, gi)
+            ri = radius(gi)
+            mi = mass(gi)
             fi = 0.0_dp
             ti = 0.0_dp
             do while (associated(c))
@@ -118,7 +120,7 @@ contains
                     aj = rj - 0.5_dp * delta
                     vrel = vi - vel(:, lj) - cross(ai * wi + aj * omega(:, lj), nrm)
                     wrel = wi - omega(:, lj)
-                    call contact_force(model, pairs(mat(lj), mat(li)), delta, nrm, vrel, wrel, &
+                    call contact_force(model, pairs(mat(lj), mat(gi)), delta, nrm, vrel, wrel, &
                         reff, meff, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
                     f = fn * nrm + ft
                     fi = fi + f
@@ -153,7 +155,7 @@ contains
                     ai = ri - delta
                     vrel = vi - uw - ai * cross(wi, nrm)
                     wrel = wi - walls(w)%omega
-                    call contact_force(model, pairs(walls(w)%mat, mat(li)), delta, nrm, vrel, &
+                    call contact_force(model, pairs(walls(w)%mat, mat(gi)), delta, nrm, vrel, &
                         wrel, ri, mi, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
                     f = fn * nrm + ft
                     fi = fi + f
@@ -174,12 +176,12 @@ contains
                 end if
                 c => c%next
             end do
-            force(:, li) = force(:, li) + fi
-            if (rotation) torque(:, li) = torque(:, li) + ti
+            force(:, gi) = force(:, gi) + fi
+            if (rotation) torque(:, gi) = torque(:, gi) + ti
         end do
     end subroutine buffer_forces
 
-    !> Elastic energy stored in the contacts of buffer particles 1..nown [J].
+    !> Elastic energy stored in the contacts of the owned particles gidx(1:nown) [J].
     function buffer_elastic_energy(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, radius, mat) result(u)
         type(contact_model_type), intent(in) :: model
@@ -211,16 +213,16 @@ contains
                 b = ishft(c%slot - 1, -pool%shift) + 1
                 k = iand(c%slot - 1, mask) + 1
                 if (c%j > 0) then
-                    lj = c%jl
-                    rsum = radius(li) + radius(lj)
-                    delta = rsum - norm2(pos(:, li) - pos(:, lj))
-                    if (delta > 0.0_dp) u = u + contact_energy(model, pairs(mat(lj), mat(li)), &
-                        delta, radius(li) * radius(lj) / rsum, pool%blocks(b)%hist(:, k))
+                    lj = c%j
+                    rsum = radius(gi) + radius(lj)
+                    delta = rsum - norm2(pos(:, gi) - pos(:, lj))
+                    if (delta > 0.0_dp) u = u + contact_energy(model, pairs(mat(lj), mat(gi)), &
+                        delta, radius(gi) * radius(lj) / rsum, pool%blocks(b)%hist(:, k))
                 else
                     w = -c%j
-                    call wall_contact(walls(w), pos(:, li), radius(li), hit, delta, nrm, cp)
+                    call wall_contact(walls(w), pos(:, gi), radius(gi), hit, delta, nrm, cp)
                     if (hit .and. delta > 0.0_dp) u = u + contact_energy(model, &
-                        pairs(walls(w)%mat, mat(li)), delta, radius(li), pool%blocks(b)%hist(:, k))
+                        pairs(walls(w)%mat, mat(gi)), delta, radius(gi), pool%blocks(b)%hist(:, k))
                 end if
                 c => c%next
             end do

@@ -5,10 +5,11 @@ module hidem_particles
     implicit none
     private
 
-    public :: particles_type, particles_allocate, particles_bytes
+    public :: particles_type, particles_allocate, particles_bytes, particles_reserve
 
     type :: particles_type
         integer :: n = 0                         !< number of particles
+        integer :: cap = 0                       !< allocated slots: n particles, then halo slots
         real(dp), allocatable :: pos(:, :)       !< position [m]
         real(dp), allocatable :: vel(:, :)       !< velocity [m/s]
         real(dp), allocatable :: omega(:, :)     !< angular velocity [rad/s]
@@ -49,14 +50,72 @@ contains
         stat = maxval(s)
         if (stat /= 0) return
         p%n = n
+        p%cap = n
         p%pos = 0; p%vel = 0; p%omega = 0; p%force = 0; p%torque = 0; p%pos0 = 0
         p%radius = 0; p%mass = 0; p%inertia = 0; p%mat = 1; p%id = 0; p%fixed = 0
     end subroutine particles_allocate
 
-    !> Bytes held by the particle attributes.
+    !> Make room for at least cap slots (the particles 1..n keep their values; the slots
+    !! beyond n hold a region's halo during internal division).
+    subroutine particles_reserve(p, cap, stat)
+        type(particles_type), intent(inout) :: p
+        integer, intent(in) :: cap
+        integer, intent(out) :: stat
+        stat = 0
+        if (cap <= p%cap) return
+        call grow2(p%pos); call grow2(p%vel); call grow2(p%omega); call grow2(p%force)
+        call grow2(p%torque); call grow2(p%pos0)
+        call grow1(p%radius); call grow1(p%mass); call grow1(p%inertia)
+        call growi(p%mat); call growi(p%id)
+        call growb(p%fixed)
+        if (stat == 0) p%cap = cap
+    contains
+        subroutine grow2(a)
+            real(dp), allocatable, intent(inout) :: a(:, :)
+            real(dp), allocatable :: t(:, :)
+            if (stat /= 0) return
+            allocate(t(3, cap), stat=stat)
+            if (stat /= 0) return
+            t(:, 1:p%n) = a(:, 1:p%n)
+            t(:, p%n + 1:) = 0.0_dp
+            call move_alloc(t, a)
+        end subroutine grow2
+        subroutine grow1(a)
+            real(dp), allocatable, intent(inout) :: a(:)
+            real(dp), allocatable :: t(:)
+            if (stat /= 0) return
+            allocate(t(cap), stat=stat)
+            if (stat /= 0) return
+            t(1:p%n) = a(1:p%n)
+            t(p%n + 1:) = 0.0_dp
+            call move_alloc(t, a)
+        end subroutine grow1
+        subroutine growi(a)
+            integer(i4), allocatable, intent(inout) :: a(:)
+            integer(i4), allocatable :: t(:)
+            if (stat /= 0) return
+            allocate(t(cap), stat=stat)
+            if (stat /= 0) return
+            t(1:p%n) = a(1:p%n)
+            t(p%n + 1:) = 1
+            call move_alloc(t, a)
+        end subroutine growi
+        subroutine growb(a)
+            integer(i1), allocatable, intent(inout) :: a(:)
+            integer(i1), allocatable :: t(:)
+            if (stat /= 0) return
+            allocate(t(cap), stat=stat)
+            if (stat /= 0) return
+            t(1:p%n) = a(1:p%n)
+            t(p%n + 1:) = 0
+            call move_alloc(t, a)
+        end subroutine growb
+    end subroutine particles_reserve
+
+    !> Bytes held by the particle attributes (halo slots included).
     pure function particles_bytes(p) result(b)
         type(particles_type), intent(in) :: p
         integer(8) :: b
-        b = int(p%n, 8) * (18_8 * 8 + 3_8 * 8 + 4 + 4 + 1)
+        b = int(max(p%cap, p%n), 8) * (18_8 * 8 + 3_8 * 8 + 4 + 4 + 1)
     end function particles_bytes
 end module hidem_particles

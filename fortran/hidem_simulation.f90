@@ -4,7 +4,8 @@ module hidem_simulation
     use hidem_kinds, only: dp, i4, i8, i1, pi
     use hidem_errors, only: error_type, raise, err_input, err_unstable, err_memory, err_state
     use hidem_materials, only: material_type, pair_type, build_pair_table, law_linear, law_hertz
-    use hidem_particles, only: particles_type, particles_allocate, particles_bytes
+    use hidem_particles, only: particles_type, particles_allocate, particles_bytes, &
+        particles_reserve
     use hidem_cards, only: card_ptr_type, card_pool_type, card_type, pool_init, pool_free, &
         chain_merge, chain_release, pool_bytes, card_bytes
     use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates, cells_bytes
@@ -16,8 +17,8 @@ module hidem_simulation
     use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
         potential_energy
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
-        division_plan, division_free, buffer_gather, buffer_return, buffer_reserve, &
-        division_bytes, buffer_bytes
+        division_plan, division_free, buffer_gather, buffer_reserve, division_bytes, &
+        buffer_bytes, halo_gather, halo_return, max_halo
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     implicit none
     private
@@ -557,7 +558,7 @@ contains
         type(sim_type), intent(inout) :: sim
         type(error_type), intent(inout) :: err
         type(cells_type) :: cells
-        integer :: i, r, li, w, ncand, nrem, nadd, stat
+        integer :: i, r, li, w, ncand, nrem, nadd, stat, k, k0
         integer(i4) :: dummy(1)
         real(dp) :: rmax
 
@@ -588,12 +589,13 @@ contains
             rmax = maxval(sim%p%radius(1:sim%p%n))
             call division_plan(sim%div, sim%p, 2.0_dp * rmax + sim%skin, stat)
             if (stat == 0) call buffer_reserve(sim%buf, sim%div%maxbuf, stat)
+            if (stat == 0) call particles_reserve(sim%p, sim%p%n + max_halo(sim%div), stat)
             if (stat /= 0) then
                 call raise(err, err_memory, 'cannot allocate the division and its buffer')
                 return
             end if
             do r = 1, sim%div%nreg
-                call buffer_gather(sim%div, r, sim%p, sim%buf, .false.)
+                call buffer_gather(sim%div, r, sim%p, sim%buf)
                 if (sim%buf%nown == 0) cycle
                 call cells_build(cells, sim%buf%nb, sim%buf%pos, sim%buf%radius, sim%skin, stat)
                 if (stat /= 0) exit
@@ -601,8 +603,18 @@ contains
                 do li = 1, sim%buf%nown
                     i = sim%buf%gidx(li)
                     call wall_candidates(sim, sim%buf%pos(:, li), sim%buf%radius(li), ncand)
+                    k0 = ncand
                     call cells_candidates(cells, li, sim%buf%pos, sim%buf%radius, sim%skin, &
                         sim%buf%gidx, .false., ncand, sim%cand, sim%candl)
+                    ! a partner owned by this region is found at its own index, a halo
+                    ! partner at its halo slot
+                    do k = k0 + 1, ncand
+                        if (sim%candl(k) <= sim%buf%nown) then
+                            sim%candl(k) = sim%cand(k)
+                        else
+                            sim%candl(k) = sim%p%n + sim%candl(k) - sim%buf%nown
+                        end if
+                    end do
                     call chain_merge(sim%pool, sim%heads(i), ncand, sim%cand, sim%candl, nrem, &
                         nadd, stat)
                     if (stat /= 0) exit
@@ -651,7 +663,7 @@ contains
         character(len=*), intent(in) :: when
         type(error_type), intent(inout) :: err
         type(force_tally_type) :: t
-        integer :: r, w
+        integer :: r, w, nown, stat
         integer(i4) :: dummy(1)
         character(len=600) :: m
 
@@ -669,14 +681,22 @@ contains
                     sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, sim%p%torque, &
                     sim%rotation, sim%dt, incr, t)
             else
+                if (sim%p%cap < sim%p%n + max_halo(sim%div)) then
+                    call particles_reserve(sim%p, sim%p%n + max_halo(sim%div), stat)
+                    if (stat /= 0) then
+                        call raise(err, err_memory, 'cannot allocate the halo slots')
+                        return
+                    end if
+                end if
                 do r = 1, sim%div%nreg
-                    call buffer_gather(sim%div, r, sim%p, sim%buf, .true.)
-                    if (sim%buf%nown == 0) cycle
+                    nown = sim%div%start(r + 1) - sim%div%start(r)
+                    if (nown == 0) cycle
+                    call halo_gather(sim%div, r, sim%p, sim%rotation)
                     call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
-                        sim%walls, sim%buf%nown, .false., sim%buf%gidx, sim%buf%pos, &
-                        sim%buf%vel, sim%buf%omega, sim%buf%radius, sim%buf%mass, sim%buf%mat, &
-                        sim%buf%force, sim%buf%torque, sim%rotation, sim%dt, incr, t)
-                    call buffer_return(sim%buf, sim%p, sim%rotation, sim%msg)
+                        sim%walls, nown, .false., sim%div%members(sim%div%start(r) + 1:), &
+                        sim%p%pos, sim%p%vel, sim%p%omega, sim%p%radius, sim%p%mass, sim%p%mat, &
+                        sim%p%force, sim%p%torque, sim%rotation, sim%dt, incr, t)
+                    call halo_return(sim%div, r, sim%p, sim%rotation, sim%msg)
                 end do
             end if
         end if
@@ -807,15 +827,9 @@ contains
         end do
         e(e_potential) = potential_energy(sim%bf, sim%p)
         if (sim%cards_valid .and. sim%prepared .and. sim%p%n > 0) then
-            if (sim%div%nreg <= 1) then
-                e(e_elastic) = buffer_elastic_energy(sim%model, sim%pairs, sim%nmat, sim%pool, &
-                    sim%heads, sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%radius, &
-                    sim%p%mat)
-            else
-                do r = 1, sim%div%nreg
-                    e(e_elastic) = e(e_elastic) + region_elastic(r)
-                end do
-            end if
+            e(e_elastic) = buffer_elastic_energy(sim%model, sim%pairs, sim%nmat, sim%pool, &
+                sim%heads, sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%radius, &
+                sim%p%mat)
         end if
         e(e_damping) = sim%acc(e_damping)
         e(e_friction) = sim%acc(e_friction)
@@ -824,18 +838,6 @@ contains
         e(e_reference) = sim%acc(e_reference)
         e(e_closure) = e(e_kinetic) + e(e_rotational) + e(e_elastic) + e(e_potential) &
             - (e(e_reference) + e(e_boundary) + e(e_external) - e(e_damping) - e(e_friction))
-    contains
-        function region_elastic(rr) result(u)
-            integer, intent(in) :: rr
-            real(dp) :: u
-            type(buffer_type) :: b
-            integer :: stat
-            call buffer_reserve(b, sim%div%maxbuf, stat)
-            call buffer_gather(sim%div, rr, sim%p, b, .false.)
-            b%mat(1:b%nb) = sim%p%mat(b%gidx(1:b%nb))
-            u = buffer_elastic_energy(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
-                sim%walls, b%nown, .false., b%gidx, b%pos, b%radius, b%mat)
-        end function region_elastic
     end subroutine sim_energies
 
     !> Memory held [bytes]: 1 particle attributes, 2 card pool, 3 chain heads,
@@ -849,7 +851,7 @@ contains
         b(2) = pool_bytes(sim%pool)
         if (allocated(sim%heads)) b(3) = 8_i8 * size(sim%heads)
         b(4) = division_bytes(sim%div)
-        if (allocated(sim%buf%gidx)) b(4) = b(4) + int(size(sim%buf%gidx), i8) * (4 + 17 * 8 + 4)
+        if (allocated(sim%buf%gidx)) b(4) = b(4) + buffer_bytes(size(sim%buf%gidx))
         b(5) = sim%cells_peak
         b(6) = card_bytes(sim%pool)
         b(7) = sim%pool%nused
@@ -1162,8 +1164,9 @@ contains
                 return
             end if
             est(4) = division_bytes(div)
+            ! rebuild scratch and cells of the largest region, the halo slots, the message
             est(5) = buffer_bytes(div%maxbuf) + cells_bytes(div%maxbuf) &
-                + 56_i8 * (div%maxbuf - minval(div%start(2:) - div%start(:nx * ny * nz)))
+                + int(max_halo(div), i8) * (18_i8 * 8 + 3 * 8 + 9 + 56)
             call division_free(div)
         end if
         est(6) = sum(est(1:5))
