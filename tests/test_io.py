@@ -340,8 +340,12 @@ def test_xdmf_validation_catches_errors(tmp_path):
     text = xmf.read_text()
     n = sim.n
     bad = tmp_path / "bad.xmf"
-    for wrong, msg in ((text.replace(f'Dimensions="1 {n} 3"', f'Dimensions="2 {n} 3"', 1),
-                        "shape"),
+    hdf = f'Dimensions="1 {n} 3" NumberType="Float"'
+    slab = f'Type="HyperSlab" Dimensions="1 {n} 3"'
+    assert hdf in text and slab in text
+    for wrong, msg in ((text.replace(hdf, hdf.replace('"1 ', '"2 '), 1), "shape"),
+                       (text.replace(slab, slab.replace(f"{n} 3", f"{n - 1} 3"), 1),
+                        "declares"),
                        (text.replace("/particles/all/radius", "/particles/all/radii", 1),
                         "does not exist"),
                        (text.replace("1 0 0 1 1 1 1", "1 0 0 1 1 1 1", 1).replace(

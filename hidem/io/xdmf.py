@@ -57,14 +57,15 @@ def _hdf_item(parent, ref: str, dset) -> ET.Element:
 def _slab(parent, ref: str, dset, k: int) -> ET.Element:
     """A HyperSlab DataItem of frame k of a [frame, ...] dataset."""
     tail = dset.shape[1:]
-    e = ET.SubElement(parent, "DataItem", ItemType="HyperSlab", Type="HyperSlab",
-                      Dimensions=" ".join(str(s) for s in tail))
     rank = len(dset.shape)
-    sel = ET.SubElement(e, "DataItem", Dimensions=f"3 {rank}", NumberType="Int",
-                        Format="XML")
     start = [k] + [0] * (rank - 1)
     stride = [1] * rank
     count = [1] + list(tail)
+    # the slab's dimensions are its count (1, n, 3), as the XDMF examples write them
+    e = ET.SubElement(parent, "DataItem", ItemType="HyperSlab", Type="HyperSlab",
+                      Dimensions=" ".join(str(c) for c in count))
+    sel = ET.SubElement(e, "DataItem", Dimensions=f"3 {rank}", NumberType="Int",
+                        Format="XML")
     sel.text = " ".join(str(x) for x in start + stride + count)
     _hdf_item(e, ref, dset)
     return e
