@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -498,3 +497,22 @@ def test_cli_render_info_xdmf(tmp_path, capsys):
         SUBCOMMANDS.pop("hello")
     with pytest.raises(ValueError, match="lower-case word"):
         register("Bad Name", lambda p: None, lambda a: 0)
+
+
+def test_output_by_interval_and_close_with_simulation(tmp_path):
+    sim = scene(drum=False)
+    dt = sim.dt
+    w = sim.output(tmp_path / "iv.h5", interval=25 * dt)
+    sim.run(steps=100, progress=False)
+    sim.close()                               # closes (and detaches) its writers
+    assert w.closed and w.frames == 5
+    tr = read_trajectory(tmp_path / "iv.h5")
+    assert list(tr["step"]) == [0, 25, 50, 75, 100]
+    validate_xdmf(tmp_path / "iv.xmf")
+    # a writer closed by hand is detached: the run goes on without it
+    sim = scene(drum=False)
+    w = sim.output(tmp_path / "d.h5", every=10)
+    sim.run(steps=20, progress=False)
+    w.close()
+    sim.run(steps=20, progress=False)
+    assert read_trajectory(tmp_path / "d.h5")["frames"] == 3

@@ -13,12 +13,10 @@ print the measured differences (0.0 on every case so far).
 
 from __future__ import annotations
 
-import math
 import os
 import struct
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest

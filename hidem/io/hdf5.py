@@ -32,14 +32,14 @@ import math
 import os
 import weakref
 from pathlib import Path
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence
 
 import h5py
 import numpy as np
 
 from ..errors import HidemError
-from .frames import (ENERGY_KEYS, FIELD_UNITS, FIELDS, WALL_KINDS, check_fields,
-                     is_simulation, simulation_frame)
+from .frames import (ENERGY_KEYS, FIELD_UNITS, FIELDS, check_fields, is_simulation,
+                     simulation_frame)
 
 __all__ = ["TrajectoryWriter", "read_trajectory", "read_frame", "trajectory_frame",
            "trajectory_info", "FORMAT_VERSION"]
@@ -86,8 +86,10 @@ class TrajectoryWriter:
         the materials, when ``sim`` is a Simulation)
     compression : h5py compression of the growing datasets (None, "gzip", "lzf")
 
-    The file is flushed after every frame, so a run that is killed leaves a readable
-    file holding every frame written before. It is opened without file locking, so
+    A frame written from a Simulation before its first step calls ``sim.prepare()``
+    first (as ``run`` would), so that frame 0 holds the initial forces, contacts and
+    energy reference. The file is flushed after every frame, so a run that is killed
+    leaves a readable file holding every frame written before. It is opened without file locking, so
     another process can read it while it grows. ``observer`` is the Observer that
     ``Simulation.output`` attached (None otherwise).
     """

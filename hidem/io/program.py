@@ -18,20 +18,19 @@ from __future__ import annotations
 import glob as _glob
 import math
 import os
-import re
 import subprocess
 import sys
 import threading
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Sequence, Union
+from typing import Optional, Union
 
 import numpy as np
 
 from ..errors import HidemError
 from .frames import ENERGY_KEYS, is_simulation
-from .namelist import SCHEMA, NamelistError, apply_schema, format_group, parse_groups
+from .namelist import NamelistError, apply_schema, format_group, parse_groups
 
 __all__ = ["program_path", "write_program_input", "read_program_input", "run_program",
            "ProgramResult", "read_snapshot", "snapshot_paths", "snapshots_to_hdf5",
