@@ -1125,7 +1125,8 @@ contains
             has_r = has_r .or. sim%mats(k)%rolling_friction > 0.0_dp
         end do
         nh = merge(3, 0, has_t) + merge(3, 0, has_r)
-        est(1) = particles_bytes(sim%p)
+        ! the particles themselves (halo slots are counted with the transient part)
+        est(1) = int(sim%p%n, i8) * (18_i8 * 8 + 3 * 8 + 9)
         est(2) = 8_i8 * sim%p%n
         if (sim%cards_valid) then
             ncards = sim%pool%nused
