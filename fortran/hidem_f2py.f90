@@ -710,3 +710,22 @@ subroutine hd_memory_estimate(h, nx, ny, nz, est, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_memory_estimate
+
+!> Turn the energy guard on (1) or off (0): stop when the kinetic energy exceeds the
+!! energy put in (reference + wall work + user work - potential) by more than 2x.
+subroutine hd_set_energy_guard(h, on, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, on
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) sim%energy_guard = on /= 0
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_energy_guard

@@ -65,62 +65,64 @@ contains
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation
         real(dp), intent(out) :: dmax2
-        integer :: i
-        real(dp) :: h, a(3), d2
-        h = 0.5_dp * dt
-        dmax2 = 0.0_dp
-        do i = 1, p%n
-            if (p%fixed(i) == 0_i1) then
-                if (bf%central) then
-                    a = body_accel(bf, p%pos(:, i))
-                else
-                    a = bf%g
-                end if
-                p%vel(:, i) = p%vel(:, i) + h * (p%force(:, i) / p%mass(i) + a)
-                if (rotation) p%omega(:, i) = p%omega(:, i) + h * p%torque(:, i) / p%inertia(i)
-            end if
-            p%pos(:, i) = p%pos(:, i) + dt * p%vel(:, i)
-            d2 = (p%pos(1, i) - p%pos0(1, i))**2 + (p%pos(2, i) - p%pos0(2, i))**2 &
-                + (p%pos(3, i) - p%pos0(3, i))**2
-            dmax2 = max(dmax2, d2)
-        end do
+        call kick_drift(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
+            p%fixed, p%pos0, bf, dt, rotation, dmax2)
     end subroutine first_half_kick
 
-    !> Second half kick. bad: index of the first particle whose velocity is not finite
-    !! (0 if none). wfixed: work done this step by the prescribed particles [J].
-    subroutine second_half_kick(p, bf, dt, rotation, bad, wfixed)
+    subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, bf, &
+            dt, rotation, dmax2)
+        integer, intent(in) :: n
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *)
+        real(dp), intent(in) :: force(3, *), torque(3, *), mass(*), inertia(*), pos0(3, *)
+        integer(i1), intent(in) :: fixed(*)
+        type(body_force_type), intent(in) :: bf
+        real(dp), intent(in) :: dt
+        logical, intent(in) :: rotation
+        real(dp), intent(out) :: dmax2
+        integer :: i
+        real(dp) :: h, a(3), d2, hm, hi
+        h = 0.5_dp * dt
+        dmax2 = 0.0_dp
+        a = bf%g
+        do i = 1, n
+            if (fixed(i) == 0_i1) then
+                if (bf%central) a = body_accel(bf, pos(:, i))
+                hm = h / mass(i)
+                vel(1, i) = vel(1, i) + hm * force(1, i) + h * a(1)
+                vel(2, i) = vel(2, i) + hm * force(2, i) + h * a(2)
+                vel(3, i) = vel(3, i) + hm * force(3, i) + h * a(3)
+                if (rotation) then
+                    hi = h / inertia(i)
+                    omega(1, i) = omega(1, i) + hi * torque(1, i)
+                    omega(2, i) = omega(2, i) + hi * torque(2, i)
+                    omega(3, i) = omega(3, i) + hi * torque(3, i)
+                end if
+            end if
+            pos(1, i) = pos(1, i) + dt * vel(1, i)
+            pos(2, i) = pos(2, i) + dt * vel(2, i)
+            pos(3, i) = pos(3, i) + dt * vel(3, i)
+            d2 = (pos(1, i) - pos0(1, i))**2 + (pos(2, i) - pos0(2, i))**2 &
+                + (pos(3, i) - pos0(3, i))**2
+            dmax2 = max(dmax2, d2)
+        end do
+    end subroutine kick_drift
+
+    !> Second half kick. Returns the kinetic and rotational energy of the free particles
+    !! and their potential energy in the body forces [J] (summed on the way, for the
+    !! divergence guard); bad: index of the first particle whose velocity is not finite
+    !! (0 if none); wfixed: work done this step by the prescribed particles [J].
+    subroutine second_half_kick(p, bf, dt, rotation, bad, wfixed, ke, re, pe)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation
         integer, intent(out) :: bad
-        real(dp), intent(out) :: wfixed
+        real(dp), intent(out) :: wfixed, ke, re, pe
         integer :: i
-        real(dp) :: h, a(3), s
-        h = 0.5_dp * dt
-        s = 0.0_dp
-        wfixed = 0.0_dp
-        do i = 1, p%n
-            if (p%fixed(i) == 0_i1) then
-                if (bf%central) then
-                    a = body_accel(bf, p%pos(:, i))
-                else
-                    a = bf%g
-                end if
-                p%vel(:, i) = p%vel(:, i) + h * (p%force(:, i) / p%mass(i) + a)
-                s = s + 0.0_dp * (p%vel(1, i) + p%vel(2, i) + p%vel(3, i))
-                if (rotation) then
-                    p%omega(:, i) = p%omega(:, i) + h * p%torque(:, i) / p%inertia(i)
-                    s = s + 0.0_dp * (p%omega(1, i) + p%omega(2, i) + p%omega(3, i))
-                end if
-            else
-                ! the particle's neighbours act on it with force(:, i); it works on them
-                wfixed = wfixed - dt * (dot_product(p%force(:, i), p%vel(:, i)) &
-                    + dot_product(p%torque(:, i), p%omega(:, i)))
-            end if
-        end do
+        call kick(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, p%fixed, &
+            bf, dt, rotation, wfixed, ke, re, pe)
         bad = 0
-        if (.not. ieee_is_finite(s)) then
+        if (.not. ieee_is_finite(ke + re)) then
             do i = 1, p%n
                 if (.not. (all(ieee_is_finite(p%vel(:, i))) &
                     .and. all(ieee_is_finite(p%omega(:, i))))) then
@@ -131,4 +133,56 @@ contains
             if (bad == 0) bad = 1
         end if
     end subroutine second_half_kick
+
+    subroutine kick(n, pos, vel, omega, force, torque, mass, inertia, fixed, bf, dt, rotation, &
+            wfixed, ke, re, pe)
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(3, *), force(3, *), torque(3, *), mass(*), inertia(*)
+        real(dp), intent(inout) :: vel(3, *), omega(3, *)
+        integer(i1), intent(in) :: fixed(*)
+        type(body_force_type), intent(in) :: bf
+        real(dp), intent(in) :: dt
+        logical, intent(in) :: rotation
+        real(dp), intent(out) :: wfixed, ke, re, pe
+        integer :: i
+        real(dp) :: h, a(3), hm, hi, r(3), d
+        h = 0.5_dp * dt
+        wfixed = 0.0_dp
+        ke = 0.0_dp
+        re = 0.0_dp
+        pe = 0.0_dp
+        a = bf%g
+        do i = 1, n
+            if (fixed(i) == 0_i1) then
+                if (bf%central) then
+                    a = body_accel(bf, pos(:, i))
+                    r = pos(:, i) - bf%center
+                    d = sqrt(r(1)**2 + r(2)**2 + r(3)**2)
+                    if (d > 0.0_dp) pe = pe - bf%mu * mass(i) / d
+                end if
+                hm = h / mass(i)
+                vel(1, i) = vel(1, i) + hm * force(1, i) + h * a(1)
+                vel(2, i) = vel(2, i) + hm * force(2, i) + h * a(2)
+                vel(3, i) = vel(3, i) + hm * force(3, i) + h * a(3)
+                ke = ke + mass(i) * (vel(1, i)**2 + vel(2, i)**2 + vel(3, i)**2)
+                pe = pe - mass(i) * (bf%g(1) * pos(1, i) + bf%g(2) * pos(2, i) &
+                    + bf%g(3) * pos(3, i))
+                if (rotation) then
+                    hi = h / inertia(i)
+                    omega(1, i) = omega(1, i) + hi * torque(1, i)
+                    omega(2, i) = omega(2, i) + hi * torque(2, i)
+                    omega(3, i) = omega(3, i) + hi * torque(3, i)
+                    re = re + inertia(i) * (omega(1, i)**2 + omega(2, i)**2 + omega(3, i)**2)
+                end if
+            else
+                ! the particle's neighbours act on it with force(:, i); it works on them
+                wfixed = wfixed - dt * (force(1, i) * vel(1, i) + force(2, i) * vel(2, i) &
+                    + force(3, i) * vel(3, i))
+                if (rotation) wfixed = wfixed - dt * (torque(1, i) * omega(1, i) &
+                    + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
+            end if
+        end do
+        ke = 0.5_dp * ke
+        re = 0.5_dp * re
+    end subroutine kick
 end module hidem_integrator

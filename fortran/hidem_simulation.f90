@@ -65,6 +65,8 @@ module hidem_simulation
         logical :: check_dt = .true.          !< refuse dt above the critical step
         real(dp) :: max_overlap = 0.5_dp      !< guard: overlap / min radius that stops a run
         real(dp) :: initial_overlap = 0.01_dp !< allowed overlap / min radius at the start
+        logical :: energy_guard = .true.      !< stop when kinetic energy exceeds the input
+        real(dp) :: energy_floor = 0.0_dp     !< absolute slack of the energy guard [J]
         real(dp) :: acc(n_energies) = 0.0_dp  !< damping, friction, boundary, external, reference
         logical :: ledger_set = .false.
         integer(i8) :: npair = 0, nwallc = 0  !< touching contacts at the last force phase
@@ -551,7 +553,25 @@ contains
             sim%acc(e_reference) = sim_energy_now(sim)
             sim%ledger_set = .true.
         end if
+        call set_energy_floor(sim)
     end subroutine sim_prepare
+
+    !> The energy guard's absolute slack: 1e-3 of the energy scale of the scene (the
+    !! kinetic energy at 1 m/s... taken as the larger of the reference energy, the
+    !! potential energy and the energy of each particle lifted by its own diameter).
+    subroutine set_energy_floor(sim)
+        type(sim_type), intent(inout) :: sim
+        real(dp) :: scale, g
+        integer :: n
+        n = sim%p%n
+        if (n == 0) return
+        g = norm2(sim%bf%g)
+        if (sim%bf%central) g = g + sim%bf%mu / max(minval(sum((sim%p%pos(:, 1:n) &
+            - spread(sim%bf%center, 2, n))**2, dim=1)), tiny(1.0_dp))
+        scale = sum(sim%p%mass(1:n)) * max(g, 1.0_dp) * 2.0_dp * maxval(sim%p%radius(1:n))
+        scale = max(scale, abs(sim%acc(e_reference)))
+        sim%energy_floor = 1.0e-3_dp * scale
+    end subroutine set_energy_floor
 
     !> Candidate rebuild: (per region) gather, transient cells, merge the cards, free cells.
     subroutine sim_rebuild(sim, err)
@@ -732,7 +752,7 @@ contains
     subroutine sim_step(sim, err)
         type(sim_type), intent(inout) :: sim
         type(error_type), intent(inout) :: err
-        real(dp) :: dmax2, dmax, wfixed, lever, lo(3), hi(3)
+        real(dp) :: dmax2, dmax, wfixed, lever, lo(3), hi(3), ke, re, pe, budget
         integer :: w, bad, k
         logical :: need
         character(len=400) :: m
@@ -769,7 +789,7 @@ contains
         write(when, '(a,i0)') 'at step ', sim%step + 1
         call sim_forces(sim, .true., sim%max_overlap, trim(when), err)
         if (err%code /= 0) return
-        call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed)
+        call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, pe)
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
         sim%step = sim%step + 1
         sim%time = sim%time + sim%dt
@@ -778,6 +798,21 @@ contains
                 ' (t = ', sim%time, ' s) for particle ', sim%p%id(bad), &
                 '; the run diverged: reduce dt (try dt/4) or check the contact stiffness'
             call raise(err, err_unstable, m)
+            return
+        end if
+        ! energy guard: elastic energy and dissipation are >= 0, so the kinetic energy can
+        ! never exceed what came in: reference + work of walls and the user - potential.
+        ! A margin of 2x plus a floor keeps the O(dt^2) ledger error of stable runs clear.
+        if (sim%energy_guard .and. sim%ledger_set) then
+            budget = sim%acc(e_reference) + sim%acc(e_boundary) + sim%acc(e_external) - pe
+            if (ke + re > 2.0_dp * max(budget, 0.0_dp) + sim%energy_floor) then
+                write(m, '(a,i0,a,es12.5,a,es11.4,a,es11.4,a,a)') &
+                    'kinetic energy grows with no work input at step ', sim%step, &
+                    ' (t = ', sim%time, ' s): ', ke + re, ' J against ', max(budget, 0.0_dp), &
+                    ' J available; the integration is unstable: reduce dt (try dt/4) or ', &
+                    'check the contact stiffness'
+                call raise(err, err_unstable, m)
+            end if
         end if
     end subroutine sim_step
 
@@ -1031,7 +1066,7 @@ contains
     !! iset: 1 law, 2 materials, 3 particles, 4 walls, 5 history per card, 6:8 regions,
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
-    !! 6 tangential, 7 rolling), 14 cards, 15 division stored, 16 reserved.
+    !! 6 tangential, 7 rolling, 8 energy guard), 14 cards, 15 division stored, 16 reserved.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23:32 reserved.
     subroutine sim_settings_pack(sim, iset, rset)
@@ -1050,6 +1085,7 @@ contains
         if (sim%bf%central) f = ibset(f, 5)
         if (sim%model%tangential) f = ibset(f, 6)
         if (sim%model%rolling) f = ibset(f, 7)
+        if (sim%energy_guard) f = ibset(f, 8)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
@@ -1085,6 +1121,7 @@ contains
         sim%bf%central = btest(iset(13), 5)
         sim%model%tangential = btest(iset(13), 6)
         sim%model%rolling = btest(iset(13), 7)
+        sim%energy_guard = btest(iset(13), 8)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1
         sim%model%ir = merge(4, 1, sim%model%tangential)
