@@ -39,7 +39,7 @@ contains
         logical, intent(in) :: incr
         real(dp), intent(inout), contiguous :: hist(:)
         real(dp), intent(out) :: fn, ft(3), mr(3), edamp, efric
-        real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, fn_pos, kr, e1, e2
+        real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, fn_pos, kr, e1, e2, delta0, kt0, k_tan0
 
         vn = vrel(1) * nrm(1) + vrel(2) * nrm(2) + vrel(3) * nrm(3)
         if (m%law == law_hertz) then
@@ -53,6 +53,10 @@ contains
             edamp = 0.0_dp
         end if
         fn_pos = max(fn, 0.0_dp)
+        ! the overlap one step before (delta changes by -vn dt per step): the stiffnesses
+        ! there let the ledger book the energy the springs gain or lose as Hertz-Mindlin
+        ! stiffnesses follow the overlap
+        delta0 = max(delta + vn * dt, 0.0_dp)
         efric = 0.0_dp
         ft = 0.0_dp
         mr = 0.0_dp
@@ -60,18 +64,26 @@ contains
             vt = vrel - vn * nrm
             if (m%law == law_hertz) then
                 kt = 8.0_dp * pr%gstar * sqrt(reff * delta)
+                kt0 = 8.0_dp * pr%gstar * sqrt(reff * delta0)
                 gt = (2.0_dp / sqrt(6.0_dp)) * pr%damp * sqrt(kt * meff)
             else
                 kt = pr%kt
+                kt0 = kt
                 gt = 2.0_dp * pr%damp * sqrt(meff * kt)
             end if
-            call tangential_force(kt, gt, pr%mu, fn_pos, vt, nrm, dt, incr, &
+            call tangential_force(kt, kt0, gt, pr%mu, fn_pos, vt, nrm, dt, incr, &
                 hist(m%it:m%it + 2), ft, e1)
             efric = e1
         end if
         if (m%rolling .and. pr%mur > 0.0_dp) then
             kr = rolling_stiffness(k_tan, pr%mur, reff)
-            call rolling_torque(kr, pr%mur, reff, fn_pos, wrel, nrm, dt, incr, &
+            if (m%law == law_hertz) then
+                k_tan0 = 2.0_dp * pr%estar * sqrt(reff * delta0)
+            else
+                k_tan0 = k_tan
+            end if
+            call rolling_torque(kr, rolling_stiffness(k_tan0, pr%mur, reff), pr%mur, reff, &
+                fn_pos, wrel, nrm, dt, incr, &
                 hist(m%ir:m%ir + 2), mr, e2)
             efric = efric + e2
         end if

@@ -1,0 +1,205 @@
+"""Contact laws against the analytical benchmarks of Chung & Ooi (2011), "Benchmark tests
+for verifying discrete element modelling codes at particle impact level", Granular
+Matter 13:643-656, tests 1-3.
+
+Every expected value is computed here from the closed-form theory (conftest.py:
+hertz_impact, linear_impact); the engine is stepped with an observer after every step
+(conftest.Recorder) and the contact start/end are the zero crossings of the overlap,
+interpolated between steps.
+
+Time steps: dt is a stated fraction of the contact time t_c. Velocity Verlet is second
+order for the elastic force, so maxima and durations carry an O((dt/t_c)^2) error
+(1e-5 at dt = t_c/500, far under the 1 % tolerance of Chung & Ooi's comparison). The
+dashpot, though, is evaluated with the half-step velocity (hidem_integrator), which makes
+the restitution first order in dt/t_c: measured -1.8 % (Hertz, e = 0.2, sphere-plane) at
+t_c/50, -0.34 % at t_c/200, -0.09 % at t_c/1000. The restitution tests therefore use
+dt = t_c/2000 (error <= ~0.2 %, five times under the tolerance).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import hidem
+
+TOL = 0.01  # Chung & Ooi's acceptance: within 1 % of the theory
+
+
+# ---------------------------------------------------------------------------------------
+# the Hertz duration constant
+# ---------------------------------------------------------------------------------------
+
+def test_hertz_duration_constant(dem):
+    """t_c = 2 delta_max / v * int_0^1 (1 - x^(5/2))^(-1/2) dx (Johnson 1985, 11.24).
+
+    Quadrature of the integral (x = 1 - u^2 removes the end singularity; 64-point
+    Gauss-Legendre is exact to ~1e-14 for the smooth result) against the Gamma-function
+    form, then the two constants: 2 I = 2.9432 in front of delta_max / v, and
+    2 I (15/16)^(2/5) = 2.868 in front of (m*^2 / (R* E*^2 v))^(1/5). (The latter is
+    Johnson's 2.87; 2.9432 belongs to the delta_max / v form only.)"""
+    u, w = np.polynomial.legendre.leggauss(64)
+    u = 0.5 * (u + 1.0)
+    w = 0.5 * w
+    x = 1.0 - u * u
+    integral = float(np.sum(w * 2.0 * u / np.sqrt(1.0 - x ** 2.5)))
+    assert integral == pytest.approx(dem.hertz_integral(), rel=1e-12)
+    assert 2.0 * integral == pytest.approx(2.9432, abs=1e-4)
+    assert 2.0 * integral * (15.0 / 16.0) ** 0.4 == pytest.approx(2.868, abs=1e-3)
+
+
+# ---------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------
+
+def _pair_impact(dem, law, mat, radius, speed, dt, gap_fraction=1e-3):
+    """Two equal spheres along x approaching at +-speed; returns (sim, recorder) with
+    rows (t, overlap, |F on sphere 0|, F0x + F1x)."""
+    sim = hidem.Simulation(law=law, dt=dt)
+    k = sim.add_material(mat)
+    gap = gap_fraction * radius
+    sim.add_particles([[-radius - gap / 2, 0, 0], [radius + gap / 2, 0, 0]], radius,
+                      material=k, velocities=[[speed, 0, 0], [-speed, 0, 0]])
+
+    def row(s):
+        p, f = s.positions, s.forces
+        return (s.time, 2 * radius - np.linalg.norm(p[1] - p[0]), np.linalg.norm(f[0]),
+                f[0, 0] + f[1, 0])
+
+    return sim, dem.Recorder(sim, row)
+
+
+def _wall_impact(dem, law, mat, radius, speed, dt, gap_fraction=1e-3):
+    """A sphere falling (no gravity) at speed onto the rigid plane z = 0."""
+    sim = hidem.Simulation(law=law, dt=dt)
+    k = sim.add_material(mat)
+    sim.add_wall(hidem.Plane((0, 0, 0), (0, 0, 1)))   # material=None: rigid
+    sim.add_particles([[0, 0, radius * (1 + gap_fraction)]], radius, material=k,
+                      velocities=[[0, 0, -speed]])
+
+    def row(s):
+        f = s.forces[0]
+        return (s.time, radius - s.positions[0, 2], np.linalg.norm(f),
+                f[2] + s.wall_state(0)["force"][2])
+
+    return sim, dem.Recorder(sim, row)
+
+
+def _measure(dem, rec):
+    a = rec.array()
+    t, d, f = a[:, 0], a[:, 1], a[:, 2]
+    t0, t1, _, _ = dem.crossings(t, d)
+    return {"delta_max": d.max(), "force_max": f.max(), "duration": t1 - t0,
+            "newton": np.abs(a[:, 3]).max()}
+
+
+def _rel(a, b):
+    return abs(a / b - 1.0)
+
+
+# ---------------------------------------------------------------------------------------
+# Test 1: two glass spheres, head-on, elastic
+# ---------------------------------------------------------------------------------------
+
+def test_chung_ooi_1_glass_spheres(dem):
+    """R = 10 mm, E = 48 GPa, nu = 0.20, rho = 2800, +-10 m/s, e = 1, mu = 0.
+    Theory: m* = m/2, R* = R/2, E* = E / (2 (1 - nu^2)), v = 20 m/s relative."""
+    R, E, nu, rho, v = 0.010, 48e9, 0.20, 2800.0, 10.0
+    mat = hidem.Material(young=E, poisson=nu, density=rho, restitution=1.0, friction=0.0)
+    th = dem.hertz_impact(dem.sphere_mass(R, rho) / 2, R / 2, dem.estar_pair(E, nu, E, nu),
+                          2 * v)
+    dt = th["duration"] / 500
+    sim, rec = _pair_impact(dem, "hertz", mat, R, v, dt)
+    sim.run(steps=int((1e-3 * R / (2 * v) + 1.3 * th["duration"]) / dt), progress=False)
+    got = _measure(dem, rec)
+    print(f"\n[chung-ooi 1] " + ", ".join(
+        f"{k} err {_rel(got[k], th[k]):.2e}" for k in ("delta_max", "force_max", "duration")))
+    for key in ("delta_max", "force_max", "duration"):
+        assert _rel(got[key], th[key]) < TOL, (key, got[key], th[key])
+    # elastic: both spheres leave at their impact speed (e = 1, energy conserved)
+    vel = sim.velocities
+    assert vel[0, 0] == pytest.approx(-v, rel=1e-4)
+    assert vel[1, 0] == pytest.approx(v, rel=1e-4)
+    # Newton's third law: the pair force is added once with opposite signs
+    assert got["newton"] == 0.0
+
+
+# ---------------------------------------------------------------------------------------
+# Test 2: sphere on a rigid plane, elastic
+# ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name,E,nu,rho", [("aluminium alloy", 70e9, 0.30, 2699.0),
+                                           ("softer, lighter", 40e9, 0.35, 1800.0)])
+def test_chung_ooi_2_sphere_on_rigid_plane(dem, name, E, nu, rho):
+    """R = 0.1 m at 0.2 m/s onto a rigid plane (hidem.Plane, material=None):
+    E* = E / (1 - nu^2), R* = R, m* = m. The aluminium alloy is Chung & Ooi's; the
+    second set (of the order of their magnesium alloy) shows the scaling holds."""
+    R, v = 0.10, 0.2
+    mat = hidem.Material(young=E, poisson=nu, density=rho, restitution=1.0, friction=0.0)
+    th = dem.hertz_impact(dem.sphere_mass(R, rho), R, dem.estar_pair(E, nu), v)
+    dt = th["duration"] / 500
+    sim, rec = _wall_impact(dem, "hertz", mat, R, v, dt)
+    sim.run(steps=int((1e-3 * R / v + 1.3 * th["duration"]) / dt), progress=False)
+    got = _measure(dem, rec)
+    print(f"\n[chung-ooi 2, {name}] " + ", ".join(
+        f"{k} err {_rel(got[k], th[k]):.2e}" for k in ("delta_max", "force_max", "duration")))
+    for key in ("delta_max", "force_max", "duration"):
+        assert _rel(got[key], th[key]) < TOL, (name, key, got[key], th[key])
+    assert sim.velocities[0, 2] == pytest.approx(v, rel=1e-4)
+    # the wall takes the reaction, -F, at every step
+    assert got["newton"] == 0.0
+
+
+# ---------------------------------------------------------------------------------------
+# Test 3: restitution, both laws, sphere-plane and sphere-sphere
+# ---------------------------------------------------------------------------------------
+
+ALUMINA = dict(young=380e9, poisson=0.23, density=4000.0)
+R3, V3, KN3 = 2.5e-3, 3.9, 1.0e6     # m, m/s, N/m (linear law)
+
+
+@pytest.mark.parametrize("partner", ["plane", "sphere"])
+@pytest.mark.parametrize("law", ["hertz", "linear"])
+@pytest.mark.parametrize("e", [0.2, 0.4, 0.6, 0.8, 1.0])
+def test_chung_ooi_3_restitution(dem, e, law, partner):
+    """Alumina R = 2.5 mm at 3.9 m/s (each sphere in the sphere-sphere case), e given.
+    The rebound speed ratio (relative normal velocity out / in) must be e within 1 %.
+    Linear law: kn = 1e6 N/m, t_c = pi / (omega_0 sqrt(1 - zeta^2)) (about 51 us for
+    the plane); the duration is checked too, since the contact ends exactly when the
+    overlap does (the force is not clipped)."""
+    mat = hidem.Material(restitution=e, friction=0.0, kn=KN3, **ALUMINA)
+    m = dem.sphere_mass(R3, ALUMINA["density"])
+    wall = partner == "plane"
+    mstar, rstar = (m, R3) if wall else (m / 2, R3 / 2)
+    vrel = V3 if wall else 2 * V3
+    if law == "hertz":
+        es = (dem.estar_pair(ALUMINA["young"], ALUMINA["poisson"]) if wall else
+              dem.estar_pair(ALUMINA["young"], ALUMINA["poisson"], ALUMINA["young"],
+                             ALUMINA["poisson"]))
+        tc = dem.hertz_impact(mstar, rstar, es, vrel)["duration"]   # elastic duration
+    else:
+        lin = dem.linear_impact(mstar, KN3, e, vrel)
+        tc = lin["duration"]
+    dt = tc / 2000
+    if wall:
+        sim, rec = _wall_impact(dem, law, mat, R3, V3, dt)
+    else:
+        sim, rec = _pair_impact(dem, law, mat, R3, V3, dt)
+    # damping lengthens a Hertz contact (about 1.3 t_c at e = 0.2): run 2 t_c after it
+    sim.run(steps=int((1e-3 * R3 / vrel + 2.0 * tc) / dt), progress=False)
+    c = sim.counts()
+    assert c["pair_contacts"] + c["wall_contacts"] == 0, "the contact has not ended"
+    vel = sim.velocities
+    out = vel[0, 2] if wall else vel[1, 0] - vel[0, 0]
+    e_got = out / vrel
+    got = _measure(dem, rec)
+    print(f"\n[chung-ooi 3, {law}, {partner}, e={e}] e err {_rel(e_got, e):.2e}"
+          + (f", t_c err {_rel(got['duration'], tc):.2e}" if law == "linear" or e == 1 else ""))
+    assert _rel(e_got, e) < TOL, (law, partner, e, e_got)
+    if law == "linear":
+        assert _rel(got["duration"], tc) < TOL, (got["duration"], tc)
+        if e == 1.0:
+            assert _rel(got["delta_max"], lin["delta_max"]) < TOL
+            assert _rel(got["force_max"], lin["force_max"]) < TOL
+    elif e == 1.0:
+        assert _rel(got["duration"], tc) < TOL
