@@ -1,0 +1,699 @@
+"""Ready-made scenes: functions that return a set-up ``Simulation`` (SI units throughout).
+
+``lottery_drum``
+    The lottery drum of the HiDEM paper: a closed hexagonal drum on a horizontal axis
+    (x), a few thousand balls of two colours (two materials with identical properties;
+    the colour is the material index), gravity along -z, the drum spun about its axis.
+    ``DrumController`` is the steering observer that changes the spin rate during a run
+    and stops the drum at a chosen angle.
+``dense_box``
+    A dense packing of n equal spheres settled under gravity in a box of rigid planes,
+    Hertz-Mindlin (or linear) with friction: the benchmark scene of ``bench/cundall.py``.
+    Settled states are cached in ``.npz`` files; large n is built by tiling a settled
+    block side by side (mirrored, see ``dense_box``).
+
+Helpers: ``contacts_per_particle``, ``set_drum_spin``, ``settle``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time as _time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from . import packing
+from .materials import Material
+from .simulation import LAWS, Simulation
+from .walls import box, hexagonal_drum
+
+__all__ = [
+    "lottery_drum", "DrumController", "set_drum_spin", "DRUM_BALL",
+    "dense_box", "dense_box_cache_file", "settle", "contacts_per_particle",
+    "DENSE_MATERIAL", "CACHE_VERSION",
+]
+
+#: The lottery balls: soft rubbery plastic, so that dt="auto" is about 0.1 ms.
+DRUM_BALL = Material(young=1.0e7, poisson=0.3, density=1000.0, restitution=0.5,
+                     friction=0.5)
+
+#: The dense-box spheres: a softened "numerical sand" (dt="auto" ~ 8 us at r = 1 mm).
+#: ``friction`` is replaced by the argument of ``dense_box``.
+DENSE_MATERIAL = Material(young=5.0e7, poisson=0.25, density=2650.0, restitution=0.5,
+                          friction=0.5, kn=1.0e4)
+
+#: Bumped whenever the settling protocol changes (old cache files are then ignored).
+CACHE_VERSION = 1
+
+_G = 9.81
+
+
+# ----------------------------------------------------------------------------------
+# small validators
+# ----------------------------------------------------------------------------------
+
+def _pos_float(name: str, v, allow_zero: bool = False) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {v!r} must be a finite number") from None
+    if not math.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+        raise ValueError(f"{name} = {v!r} must be finite and {'>= 0' if allow_zero else '> 0'}")
+    return x
+
+
+def _count(name: str, v, minimum: int = 1) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise ValueError(f"{name} = {v!r} must be an integer >= {minimum}")
+    if v < minimum:
+        raise ValueError(f"{name} = {v!r} must be an integer >= {minimum}")
+    return int(v)
+
+
+def _law(law: str) -> str:
+    if law not in LAWS:
+        raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
+    return law
+
+
+def contacts_per_particle(sim: Simulation) -> float:
+    """Touching contacts per particle of the last force phase: 2 * pair_contacts / n +
+    wall_contacts / n (each pair counts once in ``counts()``, for both partners here).
+    Computes the forces first (``prepare``) if no run was made yet."""
+    n = sim.n
+    if n == 0:
+        return 0.0
+    sim.prepare()
+    c = sim.counts()
+    return (2.0 * c["pair_contacts"] + c["wall_contacts"]) / n
+
+
+# ----------------------------------------------------------------------------------
+# the lottery drum
+# ----------------------------------------------------------------------------------
+
+def lottery_drum(n_balls: int = 3000, ball_radius: float = 0.01, drum_radius: float = 0.3,
+                 drum_length: float = 0.4, omega: float = 3.0, law: str = "hertz",
+                 seed: int = 0, material: Optional[Material] = None,
+                 gravity: float = 9.81, phase: float = math.pi / 6.0,
+                 regions=1) -> Simulation:
+    """The lottery drum: a hexagonal drum on a horizontal axis with balls of two colours.
+
+    The drum (``hidem.walls.hexagonal_drum``, rigid walls 0..7) is centred at the origin
+    with its axis along x; gravity points along -z. The balls are placed at random
+    (random sequential addition in the cylinder inscribed in the hexagon, keeping the
+    lowest ``n_balls`` of about 1.7 times as many candidates), so they start loose in the
+    lower part of the drum and fall; the half with y < 0 gets material 0 ("red"), the
+    other half material 1 ("blue") -- two materials with identical properties, so the
+    colour is a tag. The drum is spinning at ``omega`` from t = 0 (change it with
+    ``set_drum_spin`` or a ``DrumController``).
+
+    Parameters
+    ----------
+    n_balls : int >= 1
+        Number of balls.
+    ball_radius : float [m], > 0
+        Ball radius (default 1 cm).
+    drum_radius : float [m], > 0
+        Circumradius of the hexagon (axis to corner), default 0.3 m.
+    drum_length : float [m], > 0
+        Inside length of the drum along its axis, default 0.4 m.
+    omega : float [rad/s]
+        Initial spin rate about +x (default 3 rad/s, Froude number omega^2 R / g ~ 0.28:
+        cascading). May be 0 or negative.
+    law : "hertz" or "linear"
+        Contact law.
+    seed : int >= 0
+        Seed of the random placement.
+    material : hidem.Material, optional
+        Ball material (default ``DRUM_BALL``: E = 10 MPa, nu = 0.3, 1000 kg/m^3, e = 0.5,
+        mu = 0.5, giving dt="auto" ~ 0.1 ms for 1 cm balls).
+    gravity : float [m/s^2], >= 0
+        Magnitude of gravity (along -z).
+    phase : float [rad]
+        Rotation of the hexagon about the axis (default pi/6: a flat side at the bottom).
+    regions : int or (nx, ny, nz)
+        Internal division, passed to ``Simulation``.
+
+    Returns
+    -------
+    Simulation
+        With ``scene_info`` (a dict: name, center, axis, drum_walls, drum_radius,
+        drum_length, ball_radius, colours).
+
+    Raises
+    ------
+    ValueError
+        For non-positive sizes, too many balls for the drum (their volume above 30 % of
+        the inscribed cylinder), balls too big for the drum, or a bad law/seed.
+    """
+    n = _count("n_balls", n_balls)
+    r = _pos_float("ball_radius", ball_radius)
+    R = _pos_float("drum_radius", drum_radius)
+    L = _pos_float("drum_length", drum_length)
+    g = _pos_float("gravity", gravity, allow_zero=True)
+    _law(law)
+    if not (isinstance(omega, (int, float, np.floating)) and math.isfinite(omega)):
+        raise ValueError(f"omega = {omega!r} must be a finite number [rad/s]")
+    if not (isinstance(phase, (int, float, np.floating)) and math.isfinite(phase)):
+        raise ValueError(f"phase = {phase!r} must be a finite number [rad]")
+    seed = _count("seed", seed, minimum=0)
+    mat = DRUM_BALL if material is None else material
+    if not isinstance(mat, Material):
+        raise ValueError(f"material must be a hidem.Material, got {type(mat)}")
+    rho_in = R * math.cos(math.pi / 6.0) * (1.0 - 1e-6)   # inscribed radius
+    if 2.0 * r >= min(rho_in, L / 2.0):
+        raise ValueError(f"ball_radius = {r!r} m is too big for a drum of radius {R!r} m and "
+                         f"length {L!r} m: need 2 r < min(R cos 30 deg, L / 2)")
+    v_cyl = math.pi * rho_in ** 2 * L
+    v_ball = 4.0 / 3.0 * math.pi * r ** 3
+    frac = n * v_ball / v_cyl
+    if frac > 0.3:
+        raise ValueError(f"n_balls = {n} is too many: the balls fill {frac:.2f} of the drum's "
+                         f"inscribed cylinder, at most 0.30 is allowed (at most "
+                         f"{int(0.3 * v_cyl / v_ball)} balls of radius {r} m)")
+    # candidates: up to 1/0.6 times as many, at most a 0.3 solid fraction; keep the lowest
+    n_gen = max(n, min(int(math.ceil(n / 0.6)), int(0.3 * v_cyl / v_ball)))
+    pos, rad = packing.random_cylinder(n_gen, r, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0),
+                                       rho_in, L, rng=seed, max_fraction=0.31)
+    keep = np.argsort(pos[:, 2], kind="stable")[:n]
+    pos = pos[np.sort(keep)]
+    # colours: the half with the smaller y is material 0
+    colour = np.zeros(n, dtype=np.int64)
+    colour[np.argsort(pos[:, 1], kind="stable")[n // 2:]] = 1
+    if n == 1:
+        colour[:] = 0
+
+    sim = Simulation(law=law, dt="auto", gravity=(0.0, 0.0, -g), regions=regions)
+    red = sim.add_material(mat)
+    blue = sim.add_material(mat)
+    center = np.zeros(3)
+    axis = np.array([1.0, 0.0, 0.0])
+    walls = hexagonal_drum(center, axis, R, L, material=None, phase=phase)
+    idx = sim.add_walls(walls)
+    sim.add_particles(pos, r, material=np.where(colour == 0, red, blue))
+    sim.scene_info = {
+        "name": "lottery_drum", "center": center, "axis": axis, "drum_walls": idx,
+        "drum_radius": R, "drum_length": L, "ball_radius": r,
+        "colours": {red: "red", blue: "blue"},
+    }
+    set_drum_spin(sim, float(omega))
+    return sim
+
+
+def set_drum_spin(sim: Simulation, omega: float, walls: Optional[Sequence[int]] = None) -> None:
+    """Spin the drum at ``omega`` [rad/s] about its axis (signed, right-hand rule about
+    ``scene_info["axis"]``). ``walls`` default to ``scene_info["drum_walls"]``."""
+    if not (isinstance(omega, (int, float, np.floating)) and math.isfinite(omega)):
+        raise ValueError(f"omega = {omega!r} must be a finite number [rad/s]")
+    info = getattr(sim, "scene_info", None) or {}
+    if walls is None:
+        walls = info.get("drum_walls")
+        if walls is None:
+            raise ValueError("this Simulation has no drum: pass walls=[indices]")
+    axis = np.asarray(info.get("axis", (1.0, 0.0, 0.0)), dtype=float)
+    center = np.asarray(info.get("center", (0.0, 0.0, 0.0)), dtype=float)
+    for w in walls:
+        sim.set_wall_motion(w, angular_velocity=float(omega) * axis, center=center)
+
+
+class DrumController:
+    """Steering observer for a drum: follows a spin-rate schedule, then stops the drum at
+    a chosen angle.
+
+    The schedule is a list of (t [s], omega [rad/s]) points; omega is interpolated
+    linearly between them (constant before the first and after the last). Once the
+    schedule is over and ``stop_angle`` (or ``stop_orientation``) is given, the drum
+    decelerates evenly (at most ``deceleration`` [rad/s^2]; less when the target is
+    farther than the braking distance) so that it comes to rest where the total turned
+    angle (``wall_state(w)["angle"]``, the unsigned angle turned since the start)
+    reaches the target, then its angular velocity is set to zero.
+
+    The last approach is exact up to rounding: when the remaining angle is less than
+    one observer interval's rotation, omega is set to remaining / interval, so that the
+    next call finds the target reached and sets omega = 0.
+
+    Parameters
+    ----------
+    schedule : sequence of (t [s], omega [rad/s]); times increasing.
+    stop_angle : float [rad] >= 0, optional
+        Total turned angle at which to stop. Must not be passed before the schedule ends
+        plus the braking distance, else the drum stops at the next whole turn beyond.
+    stop_orientation : float [rad], optional
+        Alternatively: stop at the first angle congruent to this (mod 2 pi) that the
+        braking can reach once the schedule is over.
+    deceleration : float [rad/s^2] > 0
+        Largest braking rate of the last part.
+    wall : int
+        Wall whose ``angle`` is watched (default: the first drum wall).
+    verbose : bool
+        Print the phase changes.
+
+    Attributes
+    ----------
+    stopped : bool, stop_time [s], stop_angle_reached [rad], target [rad], log (list of
+    (t, angle, omega) at each call).
+    """
+
+    def __init__(self, schedule: Sequence, stop_angle: Optional[float] = None,
+                 stop_orientation: Optional[float] = None, deceleration: float = 2.0,
+                 wall: Optional[int] = None, verbose: bool = False):
+        pts = [(float(t), float(w)) for t, w in schedule]
+        if not pts:
+            raise ValueError("schedule must have at least one (t, omega) point")
+        for t, w in pts:
+            if not (math.isfinite(t) and math.isfinite(w)):
+                raise ValueError(f"schedule point ({t!r}, {w!r}) must be finite numbers")
+        if any(b[0] <= a[0] for a, b in zip(pts, pts[1:])):
+            raise ValueError(f"schedule times must increase, got {[p[0] for p in pts]}")
+        if stop_angle is not None and stop_orientation is not None:
+            raise ValueError("give stop_angle or stop_orientation, not both")
+        if stop_angle is not None:
+            _pos_float("stop_angle", stop_angle, allow_zero=True)
+        if stop_orientation is not None and not math.isfinite(stop_orientation):
+            raise ValueError(f"stop_orientation = {stop_orientation!r} must be finite [rad]")
+        self.schedule = pts
+        self.target = None if stop_angle is None else float(stop_angle)
+        self.stop_orientation = stop_orientation
+        self.deceleration = _pos_float("deceleration", deceleration)
+        self.wall = wall
+        self.verbose = verbose
+        self.stopped = False
+        self.stop_time = None
+        self.stop_angle_reached = None
+        self.braking = False
+        self.log: list = []
+        self._interval = None
+        self._final = False
+        self._alpha = self.deceleration
+
+    # -- helpers
+    def omega_at(self, t: float) -> float:
+        """The scheduled spin rate [rad/s] at simulated time t [s]."""
+        ts = [p[0] for p in self.schedule]
+        ws = [p[1] for p in self.schedule]
+        return float(np.interp(t, ts, ws))
+
+    def attach(self, sim: Simulation, every: int = 20) -> "DrumController":
+        """Attach to ``sim`` every ``every`` steps and set the initial spin."""
+        self._interval = every * sim.dt
+        self._obs = sim.attach(self, every=every)
+        set_drum_spin(sim, self.omega_at(sim.time))
+        return self
+
+    def _angle(self, sim: Simulation) -> float:
+        w = self.wall
+        if w is None:
+            w = sim.scene_info["drum_walls"][0]
+        return float(sim.wall_state(w)["angle"])
+
+    def __call__(self, sim: Simulation) -> None:
+        t = sim.time
+        theta = self._angle(sim)
+        if self.stopped:
+            return
+        if self._interval is None:
+            self._interval = sim.dt
+        t_end = self.schedule[-1][0]
+        want_stop = self.target is not None or self.stop_orientation is not None
+        if t < t_end or not want_stop:
+            w = self.omega_at(t)
+            set_drum_spin(sim, w)
+            self.log.append((t, theta, w))
+            return
+        w_now = self.omega_at(t_end)
+        if self._final:
+            # the last interval was timed to land on the target
+            set_drum_spin(sim, 0.0)
+            self._finish(sim, t, theta)
+            return
+        if not self.braking:
+            self.braking = True
+            a = self.deceleration
+            brake = w_now ** 2 / (2.0 * a)
+            if self.target is None:
+                phi = float(self.stop_orientation) % (2.0 * math.pi)
+                k = math.ceil((theta + brake - phi) / (2.0 * math.pi))
+                self.target = phi + 2.0 * math.pi * max(k, 0)
+            elif self.target < theta + brake:
+                k = math.ceil((theta + brake - self.target) / (2.0 * math.pi))
+                self.target += 2.0 * math.pi * k
+            # brake evenly over the whole remaining angle (at most ``deceleration``)
+            rem0 = self.target - theta
+            self._alpha = a if rem0 <= 0 else min(a, w_now ** 2 / (2.0 * rem0))
+            if self._alpha <= 0:
+                self._alpha = a
+            if self.verbose:
+                print(f"  t = {t:.3f} s: braking from {w_now:.3f} rad/s to stop at "
+                      f"{self.target:.4f} rad (now {theta:.4f} rad)", flush=True)
+        rem = self.target - theta
+        if rem <= 1e-12:
+            set_drum_spin(sim, 0.0)
+            self._finish(sim, t, theta)
+            return
+        sign = 1.0 if w_now >= 0 else -1.0
+        w = min(abs(w_now), math.sqrt(2.0 * self._alpha * rem))
+        if w * self._interval >= rem or w < 1e-9:
+            w = rem / self._interval
+            self._final = True
+        set_drum_spin(sim, sign * w)
+        self.log.append((t, theta, sign * w))
+
+    def _finish(self, sim: Simulation, t: float, theta: float) -> None:
+        self.stopped = True
+        self.stop_time = t
+        self.stop_angle_reached = theta
+        self.log.append((t, theta, 0.0))
+        if self.verbose:
+            print(f"  t = {t:.3f} s: drum stopped at {theta:.4f} rad (target "
+                  f"{self.target:.4f} rad)", flush=True)
+
+
+# ----------------------------------------------------------------------------------
+# settling
+# ----------------------------------------------------------------------------------
+
+def settle(sim: Simulation, max_time: float, min_time: float = 0.0, tol: float = 1e-9,
+           check: float = 0.01, quench_every: int = 20, verbose: bool = False) -> dict:
+    """Bring a packing under gravity to rest (a kinetic quench, FIRE-like).
+
+    Every ``quench_every`` steps the power P = sum v . (F_contact + m g) is computed;
+    where it is negative (the packing moves against its net forces: past a minimum of
+    the energy) all velocities and angular velocities are set to zero. The quench stops
+    the energy sloshing about without slowing the free fall. The run ends once
+    ``min_time`` [s] has passed and the kinetic energy is below ``tol`` times the
+    potential scale n m g d (d the median diameter) -- at the end of a check interval
+    and at every quench of that interval -- checked every ``check`` [s], or at
+    ``max_time`` [s]. The velocities are zeroed at the end. Energy removed by the quench
+    appears as external work in the ledger.
+
+    Returns a dict: time [s] simulated, steps, seconds (wall), ke_ratio (last kinetic
+    energy / scale), converged (bool).
+    """
+    _pos_float("max_time", max_time)
+    _pos_float("min_time", min_time, allow_zero=True)
+    _pos_float("tol", tol)
+    _pos_float("check", check)
+    _count("quench_every", quench_every)
+    n = sim.n
+    if n == 0:
+        return {"time": 0.0, "steps": 0, "seconds": 0.0, "ke_ratio": 0.0, "converged": True}
+    mass = sim.masses
+    g = sim.gravity
+    d = 2.0 * float(np.median(sim.radii))
+    scale = float(mass.sum()) * max(float(np.linalg.norm(g)), 1e-30) * d
+
+    peak = [0.0]   # largest kinetic energy seen by the quench since the last check
+
+    def quench(s):
+        v = s.velocities
+        peak[0] = max(peak[0], 0.5 * float(np.einsum("i,ij,ij->", mass, v, v)))
+        f = s.forces + mass[:, None] * g[None, :]
+        if float(np.einsum("ij,ij->", v, f)) < 0.0:
+            s.velocities = np.zeros_like(v)
+            om = s.angular_velocities
+            if np.any(om):
+                s.angular_velocities = np.zeros_like(om)
+
+    obs = sim.attach(quench, every=quench_every)
+    t0 = sim.time
+    s0 = sim.step
+    w0 = _time.perf_counter()
+    ratio = float("inf")
+    converged = False
+    try:
+        dt = sim.dt
+        total = max(1, int(round(max_time / dt)))
+        per = max(1, int(round(check / dt)))
+        while sim.step - s0 < total:
+            sim.run(steps=min(per, total - (sim.step - s0)), progress=False)
+            e = sim.energies()
+            # the quench may just have zeroed the velocities: judge by the peak too
+            ratio = max(e["kinetic"] + e["rotational"], peak[0]) / scale
+            peak[0] = 0.0
+            if verbose:
+                c = sim.counts()
+                z = (2.0 * c["pair_contacts"] + c["wall_contacts"]) / n
+                print(f"    settle t = {sim.time - t0:.3f} s  KE/(n m g d) = {ratio:.2e}  "
+                      f"contacts/particle = {z:.3f}", file=sys.stderr, flush=True)
+            if sim.time - t0 >= min_time and ratio < tol:
+                converged = True
+                break
+    finally:
+        sim.detach(obs)
+    sim.velocities = np.zeros((n, 3))
+    sim.angular_velocities = np.zeros((n, 3))
+    return {"time": sim.time - t0, "steps": sim.step - s0,
+            "seconds": _time.perf_counter() - w0, "ke_ratio": ratio, "converged": converged}
+
+
+# ----------------------------------------------------------------------------------
+# the dense box
+# ----------------------------------------------------------------------------------
+
+def _default_cache_dir() -> Path:
+    """$HIDEM_CACHE_DIR, else bench/results/ of the source checkout (of this file when it
+    lies in one, else of the current directory when it has bench/), else
+    ~/.cache/hidem."""
+    env = os.environ.get("HIDEM_CACHE_DIR")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parents[1]
+    for root in (here, Path.cwd(), Path.cwd().parent):
+        if (root / "bench").is_dir() and (root / "hidem").is_dir():
+            return root / "bench" / "results"
+    return Path.home() / ".cache" / "hidem"
+
+
+def _cache_key(n, radius, seed, law, friction, mat: Material) -> str:
+    props = json.dumps({"v": CACHE_VERSION, "n": n, "r": radius, "seed": seed, "law": law,
+                        "mu": friction, "mat": list(mat.as_row())}, sort_keys=True)
+    h = hashlib.sha1(props.encode()).hexdigest()[:10]
+    return f"dense_box_n{n}_r{radius:g}_s{seed}_{law}_mu{friction:g}_{h}"
+
+
+def _box_sim(law, mat, lo, hi, regions, initial_overlap=0.01) -> Simulation:
+    sim = Simulation(law=law, dt="auto", gravity=(0.0, 0.0, -_G), regions=regions,
+                     initial_overlap=initial_overlap)
+    sim.add_material(mat)
+    sim.add_walls(box(lo, hi))
+    return sim
+
+
+def _settle_block(n, r, law, mat, seed, verbose) -> dict:
+    """Pour n spheres into a box and settle them: frictionless first (dense random
+    packing), then with the final friction. Returns positions, the box and stats."""
+    v1 = 4.0 / 3.0 * math.pi * r ** 3
+    side = (n * v1 / 0.62) ** (1.0 / 3.0)          # the settled bed is about a cube
+    side = max(side, 6.0 * r)
+    h0 = n * v1 / (0.30 * side * side)               # poured at a 0.30 solid fraction
+    h0 = max(h0, 2.2 * r)
+    lo = np.zeros(3)
+    top = 1.1 * h0 + 2.0 * r
+    pos, rad = packing.random_box(n, r, (0.0, 0.0, 0.0), (side, side, h0), rng=seed,
+                                  max_fraction=0.31)
+    t_fall = math.sqrt(2.0 * h0 / _G)
+    stats = {}
+    # stage 1: frictionless (and more strongly damped) to get a dense random packing
+    m1 = Material(young=mat.young, poisson=mat.poisson, density=mat.density,
+                  restitution=0.3, friction=0.0, rolling_friction=0.0, kn=mat.kn,
+                  kt_ratio=mat.kt_ratio)
+    s1 = _box_sim(law, m1, lo, (side, side, top), 1, initial_overlap=0.5)
+    s1.add_particles(pos, rad)
+    if verbose:
+        print(f"  dense_box: settling {n} spheres (frictionless stage), dt = {s1.dt:.3g} s",
+              file=sys.stderr, flush=True)
+    stats["stage1"] = settle(s1, max_time=3.0 * t_fall + 0.3, min_time=2.0 * t_fall,
+                             tol=1e-6, verbose=verbose)
+    pos = s1.positions
+    s1.close()
+    # stage 2: the final material (friction), until at rest
+    s2 = _box_sim(law, mat, lo, (side, side, top), 1, initial_overlap=0.5)
+    s2.add_particles(pos, r)
+    if verbose:
+        print("  dense_box: settling with friction", file=sys.stderr, flush=True)
+    stats["stage2"] = settle(s2, max_time=1.0, min_time=0.05, tol=1e-12, verbose=verbose)
+    pos = s2.positions
+    s2.close()
+    return {"positions": pos, "side": side, "top": top, "stats": stats}
+
+
+def _tile(block_pos, side, t, n, r):
+    """Mirror-tile a settled block t x t times laterally; keep the n lowest spheres.
+
+    Tile (i, j) is the block reflected in x when i is odd and in y when j is odd, so
+    that neighbouring tiles meet face to face: a sphere that leaned on the block's wall
+    now touches its own mirror image at twice its wall overlap. For Hertz contacts with
+    rigid walls that pair force equals the wall force exactly (E*/2, R*/2, 2 delta), so
+    the tiled bed starts in normal-force balance; only the wall friction at the seams is
+    lost (the mirror pair has no tangential slip by symmetry)."""
+    parts = []
+    for i in range(t):
+        for j in range(t):
+            p = block_pos.copy()
+            if i % 2:
+                p[:, 0] = side - p[:, 0]
+            if j % 2:
+                p[:, 1] = side - p[:, 1]
+            p[:, 0] += i * side
+            p[:, 1] += j * side
+            parts.append(p)
+    pos = np.concatenate(parts)
+    if len(pos) > n:
+        keep = np.argsort(pos[:, 2], kind="stable")[:n]
+        pos = pos[np.sort(keep)]
+    return np.ascontiguousarray(pos)
+
+
+def _dense_args(n, radius, law, friction, seed, block, material):
+    n = _count("n", n)
+    r = _pos_float("radius", radius)
+    law = _law(law)
+    mu = _pos_float("friction", friction, allow_zero=True)
+    seed = _count("seed", seed, minimum=0)
+    block = _count("block", block, minimum=100)
+    base = DENSE_MATERIAL if material is None else material
+    if not isinstance(base, Material):
+        raise ValueError(f"material must be a hidem.Material, got {type(base)}")
+    mat = Material(young=base.young, poisson=base.poisson, density=base.density,
+                   restitution=base.restitution, friction=mu,
+                   rolling_friction=base.rolling_friction, kn=base.kn,
+                   kt_ratio=base.kt_ratio)
+    t = 1 if n <= block else int(math.ceil(math.sqrt(n / block)))
+    nb = int(math.ceil(n / (t * t)))
+    return n, r, law, mu, seed, block, mat, t, nb
+
+
+def dense_box_cache_file(n: int, radius: float = 1.0e-3, law: str = "hertz",
+                         friction: float = 0.5, seed: int = 0, cache_dir=None,
+                         block: int = 10000, material: Optional[Material] = None) -> Path:
+    """The cache file that ``dense_box`` with these arguments reads or writes (it exists
+    once the block was settled). Arguments as for ``dense_box``."""
+    n, r, law, mu, seed, block, mat, t, nb = _dense_args(n, radius, law, friction, seed,
+                                                         block, material)
+    cdir = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
+    return cdir / (_cache_key(nb, r, seed, law, mu, mat) + ".npz")
+
+
+def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: float = 0.5,
+              seed: int = 0, settle: bool = True, cache_dir=None, regions=1,
+              block: int = 10000, material: Optional[Material] = None,
+              verbose: bool = False) -> Simulation:
+    """A dense packing of n equal spheres at rest under gravity in a box of rigid planes.
+
+    Protocol (n <= ``block``): the spheres are poured at random (solid fraction 0.30) into
+    a box whose base is sized for a settled bed about as high as it is wide, then settled
+    under gravity (-z, 9.81 m/s^2) in two stages with a kinetic quench (``settle``):
+    frictionless first, which gives a dense random packing (about 6 contacts per sphere
+    in the bulk, fewer at the free top and at the walls), then with the final material
+    (``friction``) until the kinetic energy is below 1e-12 n m g d. The box is closed by a
+    lid well above the bed (it is never touched). The velocities are zero on return.
+
+    Large n (> ``block``): a block of ceil(n / t^2) spheres, t = ceil(sqrt(n / block)), is
+    settled as above and tiled t x t laterally, each tile mirrored so that tiles meet
+    face to face (see ``_tile``); the bed is then as high as the block but t times wider,
+    and the highest spheres beyond n are removed. The seams start in normal-force
+    balance (exactly for Hertz, see ``_tile``; the linear law starts with twice the wall
+    force at the seams and the wall friction is missing there), so the tiled bed may
+    creep a little at the seams when run.
+
+    Settled blocks are cached in ``cache_dir`` (default: $HIDEM_CACHE_DIR, else
+    ``bench/results/`` of the source checkout, git-ignored; see ``_default_cache_dir``)
+    as ``.npz`` files keyed by n (of the block), radius, seed, law, friction and the
+    material; a hit skips the settling.
+
+    Parameters
+    ----------
+    n : int >= 1
+        Number of spheres.
+    radius : float [m], > 0
+        Sphere radius (default 1 mm).
+    law : "hertz" or "linear"
+    friction : float >= 0
+        Coulomb friction of sphere-sphere and sphere-wall contacts (0: frictionless, no
+        tangential history, no rotation).
+    seed : int >= 0
+        Seed of the random pouring.
+    settle : bool
+        False: return the poured (unsettled) state of the block-sized box, no cache;
+        only allowed for n <= block.
+    cache_dir : str or Path, optional
+    regions : int or (nx, ny, nz)
+        Internal division of the returned Simulation.
+    block : int >= 100
+        Largest n settled directly.
+    material : hidem.Material, optional
+        Default ``DENSE_MATERIAL`` (E = 50 MPa, nu = 0.25, 2650 kg/m^3, e = 0.5, kn = 1e4
+        N/m), its friction replaced by ``friction``.
+    verbose : bool
+        Report the settling progress on stderr.
+
+    Returns
+    -------
+    Simulation
+        With ``scene_info``: name, box_lo, box_hi [m], tiles (t), block_n, cached (bool:
+        the block came from the cache), cache_file, settle_seconds (wall time of the
+        settling when not cached), settle_stats.
+    """
+    n, r, law, mu, seed, block, mat, t, nb = _dense_args(n, radius, law, friction, seed,
+                                                         block, material)
+    if not settle:
+        if t > 1:
+            raise ValueError(f"settle=False is only for n <= block = {block}, got n = {n}")
+        v1 = 4.0 / 3.0 * math.pi * r ** 3
+        side = max((n * v1 / 0.62) ** (1.0 / 3.0), 6.0 * r)
+        h0 = max(n * v1 / (0.30 * side * side), 2.2 * r)
+        top = 1.1 * h0 + 2.0 * r
+        pos, rad = packing.random_box(n, r, (0.0, 0.0, 0.0), (side, side, h0), rng=seed,
+                                      max_fraction=0.31)
+        sim = _box_sim(law, mat, np.zeros(3), (side, side, top), regions)
+        sim.add_particles(pos, rad)
+        sim.scene_info = {"name": "dense_box", "box_lo": np.zeros(3),
+                          "box_hi": np.array([side, side, top]), "tiles": 1, "block_n": n,
+                          "cached": False, "cache_file": None, "settle_seconds": 0.0,
+                          "settle_stats": None, "settled": False}
+        return sim
+
+    fname = dense_box_cache_file(n, r, law, mu, seed, cache_dir, block, material)
+    cdir = fname.parent
+    cached = False
+    settle_seconds = 0.0
+    stats = None
+    if fname.exists():
+        try:
+            with np.load(fname) as z:
+                bpos = np.array(z["positions"])
+                side = float(z["side"])
+                top = float(z["top"])
+            cached = bpos.shape == (nb, 3)
+        except Exception:  # a damaged cache file: settle again
+            cached = False
+    if not cached:
+        w0 = _time.perf_counter()
+        res = _settle_block(nb, r, law, mat, seed, verbose)
+        settle_seconds = _time.perf_counter() - w0
+        bpos, side, top, stats = res["positions"], res["side"], res["top"], res["stats"]
+        cdir.mkdir(parents=True, exist_ok=True)
+        tmp = fname.with_suffix(f".tmp{os.getpid()}.npz")
+        np.savez(tmp, positions=bpos, side=side, top=top,
+                 meta=json.dumps({"n": nb, "radius": r, "seed": seed, "law": law,
+                                  "friction": mu, "material": list(mat.as_row()),
+                                  "version": CACHE_VERSION, "stats": stats}, default=str))
+        os.replace(tmp, fname)
+
+    pos = _tile(bpos, side, t, n, r) if t > 1 else bpos
+    hi = np.array([t * side, t * side, top])
+    # the settled overlaps (and doubled ones at tile seams) are part of the state
+    sim = _box_sim(law, mat, np.zeros(3), hi, regions, initial_overlap=0.2)
+    sim.add_particles(pos, r)
+    sim.scene_info = {"name": "dense_box", "box_lo": np.zeros(3), "box_hi": hi, "tiles": t,
+                      "block_n": nb, "cached": cached, "cache_file": str(fname),
+                      "settle_seconds": settle_seconds, "settle_stats": stats,
+                      "settled": True}
+    return sim

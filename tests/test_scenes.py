@@ -1,0 +1,275 @@
+"""Tests of hidem.scenes (the lottery drum, its steering controller, the dense box) and
+of the demo script examples/lottery_drum.py --quick. No timed assertions."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem import scenes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------------------------
+# the lottery drum
+# ---------------------------------------------------------------------------------------
+
+def test_lottery_drum_builds_and_turns():
+    omega = 2.5
+    sim = scenes.lottery_drum(n_balls=60, omega=omega, seed=1)
+    info = sim.scene_info
+    assert sim.n == 60
+    assert sim.n_walls == 8 and list(info["drum_walls"]) == list(range(8))
+    # two colours: two materials with the same properties, half the balls each
+    assert len(sim.materials) == 2 and sim.materials[0] == sim.materials[1]
+    counts = np.bincount(sim.material_indices, minlength=2)
+    assert counts.tolist() == [30, 30]
+    # colour 0 starts on the y < 0 side
+    y = sim.positions[:, 1]
+    assert y[sim.material_indices == 0].max() <= y[sim.material_indices == 1].min()
+    # inside the drum's inscribed cylinder, in its lower part
+    p = sim.positions
+    rho = np.hypot(p[:, 1], p[:, 2])
+    assert np.all(rho + info["ball_radius"] <= info["drum_radius"] * math.cos(math.pi / 6))
+    assert np.all(np.abs(p[:, 0]) + info["ball_radius"] <= info["drum_length"] / 2)
+    assert np.median(p[:, 2]) < 0.0
+    np.testing.assert_allclose(sim.gravity, [0.0, 0.0, -9.81])
+
+    res = sim.run(steps=300, progress=False)
+    assert res["steps"] == 300
+    for w in info["drum_walls"]:
+        st = sim.wall_state(w)
+        np.testing.assert_allclose(st["angular_velocity"], [omega, 0.0, 0.0])
+        assert st["angle"] == pytest.approx(omega * sim.time, rel=1e-9)
+    # the balls fell (gravity -z) and stayed in the drum
+    p1 = sim.positions
+    assert p1[:, 2].mean() < p[:, 2].mean()
+    assert np.all(np.hypot(p1[:, 1], p1[:, 2]) < info["drum_radius"])
+
+
+def test_set_drum_spin_changes_all_walls():
+    sim = scenes.lottery_drum(n_balls=20, omega=0.0)
+    scenes.set_drum_spin(sim, -1.5)
+    for w in range(8):
+        np.testing.assert_allclose(sim.wall_state(w)["angular_velocity"], [-1.5, 0, 0])
+        np.testing.assert_allclose(sim.wall_state(w)["center"], [0, 0, 0])
+    with pytest.raises(ValueError, match="omega"):
+        scenes.set_drum_spin(sim, float("nan"))
+
+
+@pytest.mark.parametrize("kw, word", [
+    ({"n_balls": 0}, "n_balls"),
+    ({"n_balls": 2.5}, "n_balls"),
+    ({"ball_radius": -0.01}, "ball_radius"),
+    ({"drum_radius": 0.0}, "drum_radius"),
+    ({"drum_length": float("inf")}, "drum_length"),
+    ({"n_balls": 100000}, "too many"),
+    ({"ball_radius": 0.2}, "too big"),
+    ({"law": "quadratic"}, "law"),
+    ({"omega": float("nan")}, "omega"),
+    ({"seed": -1}, "seed"),
+])
+def test_lottery_drum_bad_input(kw, word):
+    with pytest.raises(ValueError, match=word):
+        scenes.lottery_drum(**kw)
+
+
+def _run_controller(ctrl, sim, every=10, duration=1.0):
+    ctrl.attach(sim, every=every)
+    angles = []
+    sim.attach(lambda s: angles.append((s.time, s.wall_state(0)["angle"])), every=every)
+    sim.run(duration=duration, progress=False)
+    return angles
+
+
+def test_controller_follows_the_schedule():
+    sim = scenes.lottery_drum(n_balls=20, omega=0.0)
+    ctrl = scenes.DrumController([(0.0, 0.0), (0.02, 4.0), (0.04, 4.0), (0.06, 1.0)])
+    assert ctrl.omega_at(0.01) == pytest.approx(2.0)
+    assert ctrl.omega_at(0.05) == pytest.approx(2.5)
+    assert ctrl.omega_at(1.0) == pytest.approx(1.0)
+    _run_controller(ctrl, sim, duration=0.1)
+    # no stop asked for: the last rate holds
+    np.testing.assert_allclose(sim.wall_state(0)["angular_velocity"], [1.0, 0, 0])
+    assert not ctrl.stopped
+    # the angle is the integral of the (piecewise constant per interval) spin rate
+    ts = np.array([r[0] for r in ctrl.log])
+    ws = np.array([r[2] for r in ctrl.log])
+    # rates applied were the schedule's at the call times
+    np.testing.assert_allclose(ws, [ctrl.omega_at(t) for t in ts])
+
+
+@pytest.mark.parametrize("target", [0.3, 2.0])
+def test_controller_stops_at_the_target_angle(target):
+    sim = scenes.lottery_drum(n_balls=30, omega=0.0)
+    ctrl = scenes.DrumController([(0.0, 0.0), (0.02, 5.0), (0.05, 5.0)], stop_angle=target,
+                                 deceleration=60.0)
+    _run_controller(ctrl, sim, duration=4.0)
+    assert ctrl.stopped
+    # the target may move on by whole turns when braking cannot make it
+    assert (ctrl.target - target) % (2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    tol = 1e-9
+    assert abs(ctrl.stop_angle_reached - ctrl.target) < tol
+    for w in range(8):
+        st = sim.wall_state(w)
+        np.testing.assert_allclose(st["angular_velocity"], 0.0)
+        assert abs(st["angle"] - ctrl.target) < tol
+    # braking never exceeded the deceleration asked for (rates between calls)
+    log = np.array(ctrl.log)
+    after = log[log[:, 0] >= 0.05]
+    dw = -np.diff(after[:, 2]) / np.diff(after[:, 0])
+    # the last approach step sets rem / interval, which is below the braking curve
+    assert np.all(dw[:-2] <= 60.0 * 1.05)
+
+
+def test_controller_stop_orientation():
+    sim = scenes.lottery_drum(n_balls=20, omega=0.0)
+    phi = math.radians(100.0)
+    ctrl = scenes.DrumController([(0.0, 6.0), (0.3, 6.0)], stop_orientation=phi,
+                                 deceleration=30.0)
+    _run_controller(ctrl, sim, duration=3.0)
+    assert ctrl.stopped
+    a = sim.wall_state(0)["angle"]
+    assert (a - phi) % (2 * math.pi) == pytest.approx(0.0, abs=1e-9) or \
+        (a - phi) % (2 * math.pi) == pytest.approx(2 * math.pi, abs=1e-9)
+    # it stopped at the first such angle past the braking distance
+    theta_end = 6.0 * 0.3
+    assert theta_end + 36.0 / 60.0 - 1e-6 <= a <= theta_end + 36.0 / 60.0 + 2 * math.pi
+
+
+@pytest.mark.parametrize("kw, word", [
+    ({"schedule": []}, "schedule"),
+    ({"schedule": [(0.0, 1.0), (0.0, 2.0)]}, "increase"),
+    ({"schedule": [(0.0, float("nan"))]}, "finite"),
+    ({"schedule": [(0.0, 1.0)], "stop_angle": -1.0}, "stop_angle"),
+    ({"schedule": [(0.0, 1.0)], "stop_angle": 1.0, "stop_orientation": 1.0}, "not both"),
+    ({"schedule": [(0.0, 1.0)], "deceleration": 0.0}, "deceleration"),
+])
+def test_controller_bad_input(kw, word):
+    with pytest.raises(ValueError, match=word):
+        scenes.DrumController(**kw)
+
+
+# ---------------------------------------------------------------------------------------
+# the dense box
+# ---------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("dense_box_cache")
+
+
+@pytest.fixture(scope="module")
+def box500(cache):
+    return scenes.dense_box(500, cache_dir=cache)
+
+
+def _scale(sim):
+    """The potential scale n m g d [J]."""
+    return float(sim.masses.sum()) * 9.81 * 2.0 * float(np.median(sim.radii))
+
+
+def test_dense_box_contacts_and_rest(box500):
+    sim = box500
+    assert sim.n == 500
+    assert sim.law == "hertz"
+    assert sim.materials[0].friction == 0.5
+    assert sim.scene_info["settled"] and sim.scene_info["tiles"] == 1
+    z = scenes.contacts_per_particle(sim)
+    # about 6 in the bulk of a dense random packing; 500 spheres have many at the walls
+    # and the free top (measured 5.3 here, 5.9 for n = 10^4)
+    assert 4.8 <= z <= 6.5
+    # inside the box
+    lo, hi = sim.scene_info["box_lo"], sim.scene_info["box_hi"]
+    r = sim.radii
+    p = sim.positions
+    assert np.all(p - r[:, None] >= lo - 0.05 * r[:, None])
+    assert np.all(p + r[:, None] <= hi + 0.05 * r[:, None])
+    # a dense bed: solid fraction up to the highest sphere top above 0.5 (0.55 measured;
+    # the rough top surface and the walls lower it against the bulk's ~0.63)
+    height = p[:, 2].max() + r[0]
+    frac = r.size * 4.0 / 3.0 * math.pi * r[0] ** 3 / ((hi[0] - lo[0]) * (hi[1] - lo[1])
+                                                       * height)
+    assert frac > 0.5
+    # at rest: velocities zero on return, and it stays (nearly) so
+    assert np.all(sim.velocities == 0.0)
+    sim.run(steps=500, progress=False)
+    e = sim.energies()
+    assert (e["kinetic"] + e["rotational"]) < 1e-8 * _scale(sim)
+    assert np.abs(sim.velocities).max() < 1e-3      # m/s
+    assert scenes.contacts_per_particle(sim) == pytest.approx(z, abs=0.05)
+
+
+def test_dense_box_cache_hit(box500, cache):
+    f = scenes.dense_box_cache_file(500, cache_dir=cache)
+    assert f.exists() and f.parent == Path(cache)
+    again = scenes.dense_box(500, cache_dir=cache)
+    assert again.scene_info["cached"]
+    assert again.scene_info["cache_file"] == str(f)
+    # the same state as the first build's (box500 may have been run since: compare the
+    # cached file instead)
+    with np.load(f) as z:
+        np.testing.assert_array_equal(again.positions, z["positions"])
+    # another friction is another cache entry
+    assert scenes.dense_box_cache_file(500, friction=0.3, cache_dir=cache) != f
+
+
+def test_dense_box_tiled_is_at_rest(cache):
+    # block = 250 -> 2 x 2 mirrored tiles of 250
+    sim = scenes.dense_box(1000, block=250, cache_dir=cache)
+    assert sim.n == 1000 and sim.scene_info["tiles"] == 2
+    assert sim.scene_info["block_n"] == 250
+    p0 = sim.positions
+    z = scenes.contacts_per_particle(sim)
+    assert 4.8 <= z <= 6.5
+    sim.run(steps=500, progress=False)
+    e = sim.energies()
+    assert (e["kinetic"] + e["rotational"]) < 1e-7 * _scale(sim)
+    assert np.abs(sim.positions - p0).max() < 0.01 * sim.radii[0]
+
+
+def test_dense_box_unsettled_and_variants(cache):
+    sim = scenes.dense_box(200, settle=False)
+    assert not sim.scene_info["settled"] and sim.n == 200
+    lin = scenes.dense_box(200, settle=False, law="linear", friction=0.0)
+    assert lin.law == "linear" and lin.materials[0].friction == 0.0
+
+
+@pytest.mark.parametrize("kw, word", [
+    ({"n": 0}, "n"),
+    ({"n": 100, "radius": 0.0}, "radius"),
+    ({"n": 100, "friction": -0.1}, "friction"),
+    ({"n": 100, "law": "hooke"}, "law"),
+    ({"n": 100, "seed": -2}, "seed"),
+    ({"n": 100, "block": 10}, "block"),
+    ({"n": 20000, "settle": False}, "settle"),
+])
+def test_dense_box_bad_input(kw, word):
+    with pytest.raises(ValueError, match=word):
+        scenes.dense_box(**kw)
+
+
+# ---------------------------------------------------------------------------------------
+# the demo script
+# ---------------------------------------------------------------------------------------
+
+def test_lottery_example_quick(tmp_path):
+    out = tmp_path / "lottery"
+    proc = subprocess.run([sys.executable, str(ROOT / "examples" / "lottery_drum.py"),
+                           "--quick", "--out", str(out)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (out / "lottery.h5").is_file()
+    assert (out / "lottery.xmf").is_file()
+    assert len(list(out.glob("*.png"))) >= 1
+    text = proc.stdout
+    assert "Cundall number" in text
+    assert "closure error" in text
+    assert "drum stopped" in text
