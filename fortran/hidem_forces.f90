@@ -7,7 +7,7 @@
 !! owned by the same region, a halo slot otherwise. Forces on halo slots are left there
 !! for the caller to return to their owners.
 module hidem_forces
-    use hidem_kinds, only: dp, i4, i8
+    use hidem_kinds, only: dp, i4, i8, i1
     use hidem_materials, only: pair_type
     use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch
     use hidem_contact, only: contact_model_type, contact_force, contact_energy
@@ -54,8 +54,12 @@ contains
     !> Add the contact forces of the chains of the owned particles gidx(1:nown) to
     !! force/torque. ident: the owned particles are 1..nown (gidx unused). rotation:
     !! compute torques.
+    !! fixed (optional, per particle slot): a particle whose motion is prescribed is, for
+    !! its partners, of infinite mass like a wall: m* is then the free partner's mass (as
+    !! LAMMPS does for frozen particles), so the damping gives the restitution asked for.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
-            pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally)
+            pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
+            fixed)
         type(contact_model_type), intent(in) :: model
         integer, intent(in) :: nmat
         type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
@@ -70,6 +74,7 @@ contains
         real(dp), intent(inout) :: force(3, *), torque(3, *)
         real(dp), intent(in) :: dt
         type(force_tally_type), intent(inout) :: tally
+        integer(i1), intent(in), optional :: fixed(*)
         type(card_type), pointer :: c
         integer :: li, lj, gi, w, b, k, mask
         real(dp) :: xi(3), vi(3), wi(3), ri, mi, fi(3), ti(3), d(3), dist2, rsum, dist
@@ -115,7 +120,7 @@ contains
                     delta = rsum - dist
                     nrm = d / dist
                     reff = ri * rj / rsum
-                    meff = mi * mass(lj) / (mi + mass(lj))
+                    meff = pair_mass(gi, lj, mi, mass(lj))
                     ai = ri - 0.5_dp * delta
                     aj = rj - 0.5_dp * delta
                     vrel = vi - vel(:, lj) - cross(ai * wi + aj * omega(:, lj), nrm)
@@ -179,6 +184,21 @@ contains
             force(:, gi) = force(:, gi) + fi
             if (rotation) torque(:, gi) = torque(:, gi) + ti
         end do
+    contains
+        !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's
+        !! motion is prescribed.
+        pure real(dp) function pair_mass(a, bb, ma, mb)
+            integer, intent(in) :: a, bb
+            real(dp), intent(in) :: ma, mb
+            pair_mass = ma * mb / (ma + mb)
+            if (present(fixed)) then
+                if (fixed(bb) /= 0 .and. fixed(a) == 0) then
+                    pair_mass = ma
+                else if (fixed(a) /= 0 .and. fixed(bb) == 0) then
+                    pair_mass = mb
+                end if
+            end if
+        end function pair_mass
     end subroutine buffer_forces
 
     !> Elastic energy stored in the contacts of the owned particles gidx(1:nown) [J].

@@ -203,3 +203,67 @@ def test_chung_ooi_3_restitution(dem, e, law, partner):
             assert _rel(got["force_max"], lin["force_max"]) < TOL
     elif e == 1.0:
         assert _rel(got["duration"], tc) < TOL
+
+
+# ---------------------------------------------------------------------------------------
+# partners with prescribed motion
+# ---------------------------------------------------------------------------------------
+
+def _alumina_impact_dt(dem, law, e, vrel):
+    """dt = t_c / 2000 of a sphere on a rigid partner (as in test 3)."""
+    m = dem.sphere_mass(R3, ALUMINA["density"])
+    if law == "hertz":
+        es = dem.estar_pair(ALUMINA["young"], ALUMINA["poisson"])
+        return dem.hertz_impact(m, R3, es, vrel)["duration"] / 2000
+    return dem.linear_impact(m, KN3, e, vrel)["duration"] / 2000
+
+
+@pytest.mark.parametrize("law", ["hertz", "linear"])
+@pytest.mark.parametrize("e", [0.5, 1.0])
+def test_moving_wall_impact(dem, law, e):
+    """A rigid plane moving at u into a resting sphere: in the wall's frame the sphere
+    arrives at -u and leaves at e u, so it leaves at (1 + e) u (within 1 %, as test 3).
+    The wall's work is booked: boundary_work = kinetic energy + dissipated, the ledger
+    closing to 1e-3 of it (first order in dt / t_c, see test_motion); for e = 1 it is
+    m (2u)^2 / 2."""
+    u = 0.5
+    mat = hidem.Material(restitution=e, friction=0.0, kn=KN3, **ALUMINA)
+    sim = hidem.Simulation(law=law, dt=_alumina_impact_dt(dem, law, e, u))
+    k = sim.add_material(mat)
+    sim.add_wall(hidem.Plane((0, 0, 0), (1, 0, 0), velocity=(u, 0, 0)))
+    sim.add_particles([[R3 * 1.001, 0, 0]], R3, material=k)
+    sim.run(steps=6000, progress=False)
+    assert sim.counts()["wall_contacts"] == 0
+    v = sim.velocities[0, 0]
+    assert _rel(v, (1 + e) * u) < TOL, v
+    en = sim.energies()
+    assert abs(en["closure_error"]) < 1e-3 * en["boundary_work"]
+    if e == 1.0:
+        m = sim.masses[0]
+        assert en["boundary_work"] == pytest.approx(0.5 * m * (2 * u) ** 2, rel=1e-3)
+    # the wall has moved with its prescribed velocity, whatever the contact did
+    assert sim.wall_state(0)["point"][0] == pytest.approx(u * sim.time, rel=1e-12)
+
+
+@pytest.mark.xfail(strict=True, reason="m* of a pair with a prescribed (fixed) particle "
+                   "uses its finite mass, so the damping is that of a free pair and e = "
+                   "0.5 comes out as 0.615. hidem_forces.buffer_forces takes an optional "
+                   "fixed= argument now; hidem_simulation must pass sim%p%fixed and "
+                   "halo_gather copy it (patch in the Engine report)")
+@pytest.mark.parametrize("regions", [1, 8])
+@pytest.mark.parametrize("law", ["hertz", "linear"])
+def test_restitution_against_a_prescribed_sphere(dem, law, regions):
+    """A prescribed (fixed) sphere is an immovable partner, like a wall: a free sphere
+    bouncing off it must leave at e times its impact speed (within 1 %), as it does off a
+    rigid plane (LAMMPS's convention for frozen particles: m* = the free mass)."""
+    e, v = 0.5, 1.0
+    mat = hidem.Material(restitution=e, friction=0.0, kn=KN3, **ALUMINA)
+    sim = hidem.Simulation(law=law, dt=_alumina_impact_dt(dem, law, e, v), regions=regions)
+    k = sim.add_material(mat)
+    sim.add_particles([[0, 0, 0], [2 * R3 * 1.001, 0, 0], [0.1, 0.1, 0.1]], R3, material=k,
+                      velocities=[[0, 0, 0], [-v, 0, 0], [0, 0, 0]],
+                      fixed=[True, False, False])
+    sim.run(steps=6000, progress=False)
+    assert sim.counts()["pair_contacts"] == 0
+    assert np.array_equal(sim.velocities[0], [0, 0, 0])
+    assert _rel(sim.velocities[1, 0] / v, e) < TOL, sim.velocities[1, 0]
