@@ -62,15 +62,16 @@ contains
         w%n = nn / max(norm2(nn), tiny(1.0_dp))
     end subroutine wall_set_polygon
 
-    !> True when the polygon has >= 3 vertices, non-zero area, lies in its plane to
-    !! tol * size and is convex; else msg says why.
+    !> True when the polygon has >= 3 vertices, an area above (tol * size)^2, lies in its
+    !! plane to tol * size and is convex (every vertex on the inner side of every edge,
+    !! which also refuses self-intersecting stars); else msg says why.
     function wall_polygon_ok(w, tol, msg) result(ok)
         type(wall_type), intent(in) :: w
         real(dp), intent(in) :: tol
         character(len=*), intent(out) :: msg
         logical :: ok
-        integer :: k, k2, k3
-        real(dp) :: size, e1(3), e2(3), c(3)
+        integer :: k, k2, q
+        real(dp) :: size, e1(3), area2(3), side
         ok = .false.
         msg = ''
         if (w%nv < 3) then
@@ -85,24 +86,34 @@ contains
             msg = 'polygon vertices coincide (zero size)'
             return
         end if
+        area2 = 0.0_dp
+        do k = 1, w%nv
+            k2 = mod(k, w%nv) + 1
+            area2 = area2 + cross(w%v(:, k) - w%p, w%v(:, k2) - w%p)
+        end do
+        if (norm2(area2) <= (tol * size)**2 .or. norm2(area2) <= 1.0e-12_dp * size**2) then
+            msg = 'polygon has zero area (its vertices are on one line)'
+            return
+        end if
         do k = 1, w%nv
             if (abs(dot_product(w%v(:, k) - w%p, w%n)) > tol * size) then
                 msg = 'polygon vertices are not in one plane'
                 return
             end if
             k2 = mod(k, w%nv) + 1
-            k3 = mod(k2, w%nv) + 1
             e1 = w%v(:, k2) - w%v(:, k)
-            e2 = w%v(:, k3) - w%v(:, k2)
             if (norm2(e1) <= tol * size) then
                 msg = 'polygon has a repeated vertex (zero-length edge)'
                 return
             end if
-            c = cross(e1, e2)
-            if (dot_product(c, w%n) < -tol * size**2) then
-                msg = 'polygon is not convex (or its vertices are not in order around it)'
-                return
-            end if
+            do q = 1, w%nv
+                if (q == k .or. q == k2) cycle
+                side = dot_product(cross(e1, w%v(:, q) - w%v(:, k)), w%n)
+                if (side < -tol * size**2) then
+                    msg = 'polygon is not convex (or its vertices are not in order around it)'
+                    return
+                end if
+            end do
         end do
         ok = .true.
     end function wall_polygon_ok

@@ -8,8 +8,10 @@ from dataclasses import dataclass, astuple
 __all__ = ["Material", "GLASS", "STEEL", "ALUMINIUM_ALLOY", "ALUMINA", "SAND"]
 
 
-def _check(name: str, value: float, ok: bool, rule: str) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+def _check(name: str, value, rule: str, test) -> None:
+    """Raise ValueError unless value is a finite real number passing test."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or not test(value):
         raise ValueError(f"Material.{name} = {value!r} {rule}")
 
 
@@ -52,16 +54,15 @@ class Material:
     kt_ratio: float = 2.0 / 7.0
 
     def __post_init__(self):
-        _check("young", self.young, self.young > 0, "must be finite and > 0 [Pa]")
-        _check("poisson", self.poisson, -1 < self.poisson < 0.5, "must be in (-1, 0.5)")
-        _check("density", self.density, self.density > 0, "must be finite and > 0 [kg/m^3]")
-        _check("restitution", self.restitution, 0 < self.restitution <= 1,
-               "must be in (0, 1]")
-        _check("friction", self.friction, self.friction >= 0, "must be finite and >= 0")
-        _check("rolling_friction", self.rolling_friction, self.rolling_friction >= 0,
-               "must be finite and >= 0")
-        _check("kn", self.kn, self.kn > 0, "must be finite and > 0 [N/m]")
-        _check("kt_ratio", self.kt_ratio, self.kt_ratio >= 0, "must be finite and >= 0")
+        _check("young", self.young, "must be finite and > 0 [Pa]", lambda v: v > 0)
+        _check("poisson", self.poisson, "must be in (-1, 0.5)", lambda v: -1 < v < 0.5)
+        _check("density", self.density, "must be finite and > 0 [kg/m^3]", lambda v: v > 0)
+        _check("restitution", self.restitution, "must be in (0, 1]", lambda v: 0 < v <= 1)
+        _check("friction", self.friction, "must be finite and >= 0", lambda v: v >= 0)
+        _check("rolling_friction", self.rolling_friction, "must be finite and >= 0",
+               lambda v: v >= 0)
+        _check("kn", self.kn, "must be finite and > 0 [N/m]", lambda v: v > 0)
+        _check("kt_ratio", self.kt_ratio, "must be finite and >= 0", lambda v: v >= 0)
 
     def as_row(self) -> tuple:
         """The eight properties in the core's order."""

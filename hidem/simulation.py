@@ -410,7 +410,11 @@ class Simulation:
             raise ValueError(f"positions must have shape (m, 3), got {np.shape(positions)}")
         m = pos.shape[0]
         pos = _as_vectors("positions", pos, m)
-        r = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=np.float64), (m,)))
+        r = np.asarray(radii, dtype=np.float64)
+        if r.ndim > 1 or (r.ndim == 1 and r.shape[0] != m):
+            raise ValueError(f"radii must be one number or an array of shape ({m},) to match "
+                             f"the {m} positions, got shape {r.shape}")
+        r = np.ascontiguousarray(np.broadcast_to(r, (m,)))
         bad = ~(np.isfinite(r) & (r > 0))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
