@@ -359,6 +359,7 @@ contains
             p%radius(s) = p%radius(g)
             p%mass(s) = p%mass(g)
             p%mat(s) = p%mat(g)
+            p%fixed(s) = p%fixed(g)
             p%force(:, s) = 0.0_dp
             if (rotation) p%torque(:, s) = 0.0_dp
         end do

@@ -699,7 +699,7 @@ contains
                 call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
                     sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%vel, sim%p%omega, &
                     sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, sim%p%torque, &
-                    sim%rotation, sim%dt, incr, t)
+                    sim%rotation, sim%dt, incr, t, fixed=sim%p%fixed)
             else
                 if (sim%p%cap < sim%p%n + max_halo(sim%div)) then
                     call particles_reserve(sim%p, sim%p%n + max_halo(sim%div), stat)
@@ -715,7 +715,8 @@ contains
                     call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
                         sim%walls, nown, .false., sim%div%members(sim%div%start(r) + 1:), &
                         sim%p%pos, sim%p%vel, sim%p%omega, sim%p%radius, sim%p%mass, sim%p%mat, &
-                        sim%p%force, sim%p%torque, sim%rotation, sim%dt, incr, t)
+                        sim%p%force, sim%p%torque, sim%rotation, sim%dt, incr, t, &
+                        fixed=sim%p%fixed)
                     call halo_return(sim%div, r, sim%p, sim%rotation, sim%msg)
                 end do
             end if

@@ -245,11 +245,6 @@ def test_moving_wall_impact(dem, law, e):
     assert sim.wall_state(0)["point"][0] == pytest.approx(u * sim.time, rel=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="m* of a pair with a prescribed (fixed) particle "
-                   "uses its finite mass, so the damping is that of a free pair and e = "
-                   "0.5 comes out as 0.615. hidem_forces.buffer_forces takes an optional "
-                   "fixed= argument now; hidem_simulation must pass sim%p%fixed and "
-                   "halo_gather copy it (patch in the Engine report)")
 @pytest.mark.parametrize("regions", [1, 8])
 @pytest.mark.parametrize("law", ["hertz", "linear"])
 def test_restitution_against_a_prescribed_sphere(dem, law, regions):
@@ -267,3 +262,154 @@ def test_restitution_against_a_prescribed_sphere(dem, law, regions):
     assert sim.counts()["pair_contacts"] == 0
     assert np.array_equal(sim.velocities[0], [0, 0, 0])
     assert _rel(sim.velocities[1, 0] / v, e) < TOL, sim.velocities[1, 0]
+
+
+# ---------------------------------------------------------------------------------------
+# the same impact on every kind of wall, faces, edges and corners
+# ---------------------------------------------------------------------------------------
+
+_SQUARE = [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]
+_DIAG = np.array([1.0, 1.0, 1.0]) / math.sqrt(3.0)
+_EDGE = np.array([1.0, 0.0, 1.0]) / math.sqrt(2.0)
+# (wall, contact point on the wall, unit normal from it to the sphere centre)
+_WALLS = {
+    "plane": (lambda: hidem.Plane((0, 0, 0), (0, 0, 1)), (0.3, 0.2, 0), (0, 0, 1)),
+    "polygon face": (lambda: hidem.Polygon(_SQUARE), (0.3, 0.2, 0), (0, 0, 1)),
+    "polygon back face": (lambda: hidem.Polygon(_SQUARE), (0.3, 0.2, 0), (0, 0, -1)),
+    "polygon edge": (lambda: hidem.Polygon(_SQUARE), (1, 0.3, 0), _EDGE),
+    "polygon corner": (lambda: hidem.Polygon(_SQUARE), (1, 1, 0), _DIAG),
+    "drum (inside)": (lambda: hidem.Cylinder((0, 0, 0), (0, 0, 1), 1.0, inside=True),
+                      (1, 0, 0), (-1, 0, 0)),
+    "post (outside)": (lambda: hidem.Cylinder((0, 0, 0), (0, 0, 1), 0.05, inside=False),
+                       (0, 0.05, 0), (0, 1, 0)),
+}
+
+
+@pytest.mark.parametrize("kind", list(_WALLS))
+def test_chung_ooi_2_on_every_wall_kind(dem, kind):
+    """Test 2 (aluminium alloy, R = 0.1 m, 0.2 m/s, elastic) against each wall kind, the
+    sphere moving along the normal of the contact point: a wall is a rigid partner of
+    infinite radius in every case (R* = R, hidem_contact), so the Hertz maxima and the
+    duration are those of the plane (within 1 %), the sphere leaves straight back, and
+    the overlap is measured here from the geometry (distance of the centre to the
+    contact point)."""
+    R, v, E, nu, rho = 0.10, 0.2, 70e9, 0.30, 2699.0
+    make, cp, nrm = _WALLS[kind]
+    cp, nrm = np.array(cp, float), np.array(nrm, float)
+    mat = hidem.Material(young=E, poisson=nu, density=rho, restitution=1.0, friction=0.0)
+    th = dem.hertz_impact(dem.sphere_mass(R, rho), R, dem.estar_pair(E, nu), v)
+    dt = th["duration"] / 500
+    sim = hidem.Simulation(law="hertz", dt=dt)
+    k = sim.add_material(mat)
+    sim.add_wall(make())
+    sim.add_particles([cp + (R * 1.001) * nrm], R, material=k, velocities=[-v * nrm])
+    rec = dem.Recorder(sim, lambda s: (s.time, R - np.linalg.norm(s.positions[0] - cp),
+                                       np.linalg.norm(s.forces[0]), 0.0))
+    sim.run(steps=int((1e-3 * R / v + 1.3 * th["duration"]) / dt), progress=False)
+    got = _measure(dem, rec)
+    for key in ("delta_max", "force_max", "duration"):
+        assert _rel(got[key], th[key]) < TOL, (kind, key, got[key], th[key])
+    assert np.allclose(sim.velocities[0], v * nrm, rtol=0, atol=1e-5 * v)
+
+
+# ---------------------------------------------------------------------------------------
+# oblique impact, gross sliding (Chung & Ooi tests 6-7, the high-angle end)
+# ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("mu", [0.1, 0.3])
+@pytest.mark.parametrize("e", [1.0, 0.5])
+def test_oblique_impact_in_gross_sliding(dem, e, mu):
+    """Alumina sphere (R = 2.5 mm) onto a rigid plane at v_n = 3.9 m/s with a tangential
+    speed three times the limit of gross sliding, tan(theta) > 7/2 mu (1 + e) (Maw,
+    Barber & Fawcett 1976; Wu, Thornton & Li 2003): the contact slides throughout, so
+    the tangential impulse is mu times the normal one and
+
+        v_t' = v_t - mu (1 + e) v_n,   omega' R = 5/2 mu (1 + e) v_n  (I = 2/5 m R^2).
+
+    Asserted for e = 1 (Hertz without damping, so the normal force never changes sign):
+    the tangential speed change within 1e-3, the spin within 1 % (the lever arm is the
+    contact point's R - delta, which lowers it by <delta>/R ~ 0.3 %). With damping the
+    Tsuji dashpot makes the normal force attractive at the end of the contact and the
+    slider is limited by mu max(fn, 0) (hidem_contact): the tangential impulse is then
+    mu sum(max(F_n, 0)) dt exactly (to 1e-6, from the recorded forces) and above
+    mu (1 + e) m v_n (by 3.4 % for e = 0.5)."""
+    R, vn = R3, V3
+    mat = hidem.Material(restitution=e, friction=mu, **ALUMINA)
+    vt = 3 * 3.5 * mu * (1 + e) * vn
+    m = dem.sphere_mass(R, ALUMINA["density"])
+    th = dem.hertz_impact(m, R, dem.estar_pair(ALUMINA["young"], ALUMINA["poisson"]), vn)
+    dt = th["duration"] / 2000
+    sim = hidem.Simulation(law="hertz", dt=dt)
+    k = sim.add_material(mat)
+    sim.add_wall(hidem.Plane((0, 0, 0), (0, 0, 1)))
+    sim.add_particles([[0, 0, R * 1.0001]], R, material=k, velocities=[[vt, 0, -vn]])
+    rec = dem.Recorder(sim, lambda s: (s.forces[0, 2], s.forces[0, 0]))
+    sim.run(steps=int((1e-4 * R / vn + 2.0 * th["duration"]) / dt), progress=False)
+    assert sim.counts()["wall_contacts"] == 0
+    v, w = sim.velocities[0], sim.angular_velocities[0]
+    dvt = vt - v[0]
+    fz, fx = rec.array().T
+    # the slider acts at the limit at every step in contact: F_t = -mu max(F_n, 0)
+    touching = fz != 0
+    assert np.allclose(fx[touching], -mu * np.maximum(fz[touching], 0), rtol=1e-9, atol=0)
+    # velocity Verlet applies each force for dt (two half kicks): impulse = sum F dt
+    assert dvt == pytest.approx(mu * np.maximum(fz, 0).sum() * dt / m, rel=1e-6)
+    assert v[2] == pytest.approx(e * vn, rel=1e-3)
+    slide = mu * (1 + e) * vn
+    print(f"\n[oblique, e={e}, mu={mu}] dv_t err {dvt / slide - 1:.2e}, "
+          f"omega R err {w[1] * R / (2.5 * slide) - 1:.2e}")
+    if e == 1.0:
+        assert dvt == pytest.approx(slide, rel=1e-3)
+        assert w[1] * R == pytest.approx(2.5 * slide, rel=0.01)
+    else:
+        assert dvt > slide * (1 - 1e-3)
+
+
+# ---------------------------------------------------------------------------------------
+# two different materials and radii: the combining rules
+# ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("order", ["glass first", "steel first"])
+def test_mixed_pair_combining_rules(dem, order):
+    """A glass sphere (R = 10 mm) and a steel one (R = 4 mm) head-on at 2 m/s each:
+    1/E* = sum (1 - nu^2)/E, R* = R1 R2 / (R1 + R2), m* = m1 m2 / (m1 + m2)
+    (hidem_materials; Johnson 1985) give the Hertz maxima and duration (elastic run,
+    within 1 %), and with e1 = 0.9, e2 = 0.6 the restitution of the pair is their
+    geometric mean sqrt(e1 e2) (within 1 %). Either particle may own the card."""
+    glass = hidem.Material(young=48e9, poisson=0.20, density=2800.0, friction=0.0)
+    steel = hidem.Material(young=208e9, poisson=0.30, density=7850.0, friction=0.0)
+    r1, r2, v = 0.010, 0.004, 2.0
+    m1, m2 = dem.sphere_mass(r1, 2800.0), dem.sphere_mass(r2, 7850.0)
+    th = dem.hertz_impact(m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2),
+                          dem.estar_pair(48e9, 0.20, 208e9, 0.30), 2 * v)
+    dt = th["duration"] / 1000
+    for e1, e2 in ((1.0, 1.0), (0.9, 0.6)):
+        sim = hidem.Simulation(law="hertz", dt=dt)
+        a = sim.add_material(hidem.Material(**{**glass.__dict__, "restitution": e1}))
+        b = sim.add_material(hidem.Material(**{**steel.__dict__, "restitution": e2}))
+        gap = 1e-4 * r2
+        spheres = [([-r1 - gap / 2, 0, 0], r1, a, [v, 0, 0]),
+                   ([r2 + gap / 2, 0, 0], r2, b, [-v, 0, 0])]
+        if order == "steel first":
+            spheres.reverse()
+        for p, r, mat, vel in spheres:
+            sim.add_particles([p], r, material=mat, velocities=[vel])
+        ig, ist = (0, 1) if order == "glass first" else (1, 0)
+
+        def row(s):
+            p, f = s.positions, s.forces
+            return (s.time, r1 + r2 - np.linalg.norm(p[1] - p[0]), np.linalg.norm(f[0]),
+                    f[0, 0] + f[1, 0])
+
+        rec = dem.Recorder(sim, row)
+        sim.run(steps=int((gap / (2 * v) + 2.0 * th["duration"]) / dt), progress=False)
+        vel = sim.velocities
+        e_got = (vel[ist, 0] - vel[ig, 0]) / (2 * v)
+        assert _rel(e_got, math.sqrt(e1 * e2)) < TOL, (e1, e2, e_got)
+        # momentum is conserved whatever the damping
+        p_out = m1 * vel[ig, 0] + m2 * vel[ist, 0]
+        assert abs(p_out - (m1 - m2) * v) < 1e-9 * (m1 + m2) * v
+        if e1 == 1.0:
+            got = _measure(dem, rec)
+            for key in ("delta_max", "force_max", "duration"):
+                assert _rel(got[key], th[key]) < TOL, (key, got[key], th[key])
