@@ -147,9 +147,6 @@ def test_wrong_shape_of_the_state_setters(sim):
             r"velocities must have shape \(2, 3\)")
 
 
-@pytest.mark.xfail(strict=True, reason="hidem/simulation.py add_particles: radii of the "
-                   "wrong length give NumPy's broadcast message, which names neither "
-                   "'radii' nor the shapes expected (patch in the Engine report)")
 def test_radii_of_the_wrong_length_are_named(sim):
     refused(sim, lambda: sim.add_particles([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2]],
                                            [0.001, 0.001, 0.001]), r"radii")
@@ -180,9 +177,6 @@ def test_bad_material(sim, name, value, pattern):
     sim.run(steps=1, progress=False)      # the old materials are still in force
 
 
-@pytest.mark.xfail(strict=True, reason="hidem/materials.py _check evaluates the rule "
-                   "before the type test, so a string gives TypeError, not ValueError "
-                   "(patch in the Engine report)")
 def test_material_of_the_wrong_type():
     with pytest.raises(ValueError, match=r"young"):
         hidem.Material(young="1e9")
@@ -269,9 +263,6 @@ def test_degenerate_polygons_refused_by_the_core(sim, verts, pattern):
     assert iw == 1 and sim.counts()["walls"] == 2
 
 
-@pytest.mark.xfail(strict=True, reason="fortran/hidem_walls.f90 wall_polygon_ok: a zero "
-                   "area (Newell normal = 0) passes every test, and the local convexity "
-                   "test accepts a pentagram (patch in the Engine report)")
 @pytest.mark.parametrize("verts", [
     [[0, 0, 0], [1, 0, 0], [2, 0, 0]],                                  # collinear
     [[0, 0, 0], [1, 1, 0], [1, 0, 0], [0, 1, 0]],                       # bow tie
