@@ -119,7 +119,7 @@ def test_ledger_closes_in_a_damped_frictional_run(rng, law):
     velocity and the Hertz-Mindlin spring stiffness of the step before with the overlap
     estimated as delta + vn dt. With dt = 0.02 t_R and t_c of several t_R that is below
     1 % of what is booked; the bound is 2 % of the dissipated energy (measured: 0.2 %). Before the fix of the tangential and rolling ledger
-    (hidem_contact_tangential / _rolling) it was 30 % (Hertz) and 2.5 % (linear)."""
+    (hidem_contact_tangential / _rolling) it was 20 % (Hertz) and 2.8 % (linear) here."""
     sim = _box_scene(rng, law, e=0.5, mu=0.5, mur=0.05)
     side = 0.02
     sim.set_wall_motion(5, velocity=(0.0, 0.0, -0.05))       # the lid (+z face)
