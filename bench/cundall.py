@@ -19,10 +19,11 @@ the median over the repeats is reported. One thread (OMP_NUM_THREADS=1). The CPU
 time of the process over the same runs is reported beside it (cundall_number_cpu): on a
 loaded machine the wall-clock figure drops while the CPU-time one does not.
 
-Variants of the same scene: ``--frictionless`` (friction 0: no tangential history kept
-and no rotation integrated), ``--no-rotation`` (rotation off with friction, where the
+Variants of the same scene: ``--frictionless`` (friction 0 on the same settled packing:
+no tangential history kept and no rotation integrated), ``--no-rotation`` (rotation off with friction, where the
 core offers it), ``--law linear`` (linear spring-dashpot, kn = 1e4 N/m; its own settled
-packing), ``--regions K`` (internal division into K sub-regions, computed serially).
+packing), ``--regions K`` (internal division into K sub-regions, computed serially), ``--order``
+(memory order of the spheres: morton (default), none = as constructed, random).
 
 The last line of the output is one JSON object: n, steps, seconds, cundall_number,
 peak_rss_bytes, bytes_per_particle (peak RSS / n), contacts_per_particle, law, regions,
@@ -90,11 +91,15 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--block", type=_positive_int, default=10000,
                    help="largest n settled directly; larger n tiles a settled block")
+    p.add_argument("--order", choices=["morton", "none", "random"], default="morton",
+                   help="memory order of the spheres (dense_box order=; default morton)")
     p.add_argument("--cache-dir", default=None, help="default bench/results/")
     p.add_argument("--quiet", action="store_true", help="only the JSON line")
     a = p.parse_args(argv)
     if a.cache_dir is None:
         a.cache_dir = str(_common.repo_root() / "bench" / "results")
+    # the packing: the friction it settled with (variants keep the default scene's)
+    a.packing_friction = a.friction
     if a.frictionless:
         a.friction = 0.0
     if not (a.friction >= 0):
@@ -111,8 +116,8 @@ def _core_has_rotation_switch(sim) -> bool:
 
 def ensure_cache(a, say) -> bool:
     """Settle the block in a child process when it is not cached; True if it was."""
-    f = scenes.dense_box_cache_file(a.n, a.radius, a.law, a.friction, a.seed, a.cache_dir,
-                                    a.block)
+    f = scenes.dense_box_cache_file(a.n, a.radius, a.law, a.packing_friction, a.seed,
+                                    a.cache_dir, a.block)
     if f.exists():
         return True
     say(f"settling the packing (not cached yet) in a child process -> {f}")
@@ -120,7 +125,7 @@ def ensure_cache(a, say) -> bool:
             "s = scenes.dense_box(%d, radius=%r, law=%r, friction=%r, seed=%d, "
             "cache_dir=%r, block=%d, verbose=%r); "
             "print('settled in %%.1f s' %% s.scene_info['settle_seconds'])"
-            % (str(_HERE), a.n, a.radius, a.law, a.friction,
+            % (str(_HERE), a.n, a.radius, a.law, a.packing_friction,
                a.seed, a.cache_dir, a.block, not a.quiet))
     # run from bench/ so that '' on sys.path is not the source tree's uncompiled hidem/
     subprocess.run([sys.executable, "-c", code], check=True, cwd=str(_HERE),
@@ -140,7 +145,8 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     sim = scenes.dense_box(a.n, radius=a.radius, law=a.law, friction=a.friction,
-                           seed=a.seed, cache_dir=a.cache_dir, block=a.block)
+                           packing_friction=a.packing_friction, seed=a.seed,
+                           cache_dir=a.cache_dir, block=a.block, order=a.order)
     rotation = a.friction > 0
     if a.no_rotation:
         if _core_has_rotation_switch(sim):
@@ -162,8 +168,10 @@ def main(argv=None) -> int:
     prepare_s = time.perf_counter() - t0
     c0 = sim.counts()
     z = (2.0 * c0["pair_contacts"] + c0["wall_contacts"]) / sim.n
-    say(f"scene: dense_box n = {sim.n}, {sim.scene_info['tiles']}^2 tile(s) of "
-        f"{sim.scene_info['block_n']}, law = {a.law}, friction = {a.friction:g}, "
+    tx, ty = sim.scene_info["tiles"]
+    say(f"scene: dense_box n = {sim.n}, {tx} x {ty} tile(s) of "
+        f"{sim.scene_info['block_n']}, order = {a.order}, law = {a.law}, "
+        f"friction = {a.friction:g} (packing settled with {a.packing_friction:g}), "
         f"rotation = {rotation}, regions = {sim.regions}, dt = {sim.dt:.3g} s, "
         f"contacts/particle = {z:.3f}; built in {build_s:.1f} s "
         f"(cache {'hit' if was_cached else 'made now'}), first force phase {prepare_s:.2f} s")
@@ -204,7 +212,8 @@ def main(argv=None) -> int:
         "contacts_per_particle": (2.0 * c["pair_contacts"] + c["wall_contacts"]) / n,
         "law": a.law, "regions": int(np.prod(sim.regions)),
         "bytes_per_card": mem["bytes_per_card"], "cards_per_particle": c["cards"] / n,
-        "friction": a.friction, "rotation": rotation, "repeats": a.repeats,
+        "friction": a.friction, "packing_friction": a.packing_friction,
+        "rotation": rotation, "order": a.order, "repeats": a.repeats,
         "cundall_numbers": [r["cundall_number"] for r in runs],
         "seconds_each": [r["seconds"] for r in runs],
         "cpu_seconds": cpu_secs, "cundall_number_cpu": n * steps / cpu_secs,
@@ -215,7 +224,7 @@ def main(argv=None) -> int:
         "rss_increment_per_particle": (peak - rss_import) / n,
         "core_bytes": core_bytes, "core_bytes_per_particle": core_bytes / n,
         "cells_peak_bytes": mem["cells_peak"],
-        "dt": sim.dt, "tiles": sim.scene_info["tiles"], "block_n": sim.scene_info["block_n"],
+        "dt": sim.dt, "tiles": [tx, ty], "block_n": sim.scene_info["block_n"],
         "cache_hit": was_cached, "build_seconds": build_s, "prepare_seconds": prepare_s,
         "kinetic_over_nmgd_end": (e["kinetic"] + e["rotational"]) / scale,
         "vmax_end": float(np.abs(v).max()) if n else 0.0,

@@ -35,7 +35,7 @@ from .walls import box, hexagonal_drum
 
 __all__ = [
     "lottery_drum", "DrumController", "set_drum_spin", "DRUM_BALL",
-    "dense_box", "dense_box_cache_file", "settle", "contacts_per_particle",
+    "dense_box", "dense_box_cache_file", "settle", "contacts_per_particle", "morton_order",
     "DENSE_MATERIAL", "CACHE_VERSION",
 ]
 
@@ -524,8 +524,25 @@ def _settle_block(n, r, law, mat, seed, verbose) -> dict:
     return {"positions": pos, "side": side, "top": top, "stats": stats}
 
 
-def _tile(block_pos, side, t, n, r):
-    """Mirror-tile a settled block t x t times laterally; keep the n lowest spheres.
+def _tiling(n: int, block: int) -> tuple:
+    """Tiles (tx, ty) for n spheres in blocks of at most ``block``: the fewest tiles
+    tx * ty >= ceil(n / block) with tx >= ty and tx <= 3 ty (near-square)."""
+    k = -(-n // block)
+    if k <= 1:
+        return (1, 1)
+    best = None
+    for ty in range(1, int(math.isqrt(k)) + 2):
+        tx = max(ty, -(-k // ty))
+        if tx > 3 * ty:
+            continue
+        key = (tx * ty, tx - ty)
+        if best is None or key < best[0]:
+            best = (key, (tx, ty))
+    return best[1]
+
+
+def _tile(block_pos, side, tiles, n):
+    """Mirror-tile a settled block tx x ty times laterally; keep the n lowest spheres.
 
     Tile (i, j) is the block reflected in x when i is odd and in y when j is odd, so
     that neighbouring tiles meet face to face: a sphere that leaned on the block's wall
@@ -533,9 +550,10 @@ def _tile(block_pos, side, t, n, r):
     rigid walls that pair force equals the wall force exactly (E*/2, R*/2, 2 delta), so
     the tiled bed starts in normal-force balance; only the wall friction at the seams is
     lost (the mirror pair has no tangential slip by symmetry)."""
+    tx, ty = tiles
     parts = []
-    for i in range(t):
-        for j in range(t):
+    for i in range(tx):
+        for j in range(ty):
             p = block_pos.copy()
             if i % 2:
                 p[:, 0] = side - p[:, 0]
@@ -551,6 +569,41 @@ def _tile(block_pos, side, t, n, r):
     return np.ascontiguousarray(pos)
 
 
+_ORDERS = ("morton", "none", "random")
+
+
+def _spread_bits(x: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between the 21 low bits of x (for 3-D Morton keys)."""
+    x = x.astype(np.uint64) & np.uint64(0x1FFFFF)
+    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return x
+
+
+def morton_order(positions, cell: float) -> np.ndarray:
+    """The permutation that sorts positions (m, 3) [m] along a Morton (Z-order) curve of
+    cubic cells of side ``cell`` [m] > 0: neighbours in space become neighbours in memory,
+    which the core's force loop rewards at large n (it keeps the order it is given)."""
+    p = np.asarray(positions, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"positions must have shape (m, 3), got {p.shape}")
+    c = _pos_float("cell", cell)
+    q = np.floor((p - p.min(axis=0)) / c).astype(np.int64)
+    key = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | \
+        (_spread_bits(q[:, 2]) << np.uint64(2))
+    return np.argsort(key, kind="stable")
+
+
+def _with_friction(base: Material, mu: float) -> Material:
+    return Material(young=base.young, poisson=base.poisson, density=base.density,
+                    restitution=base.restitution, friction=mu,
+                    rolling_friction=base.rolling_friction, kn=base.kn,
+                    kt_ratio=base.kt_ratio)
+
+
 def _dense_args(n, radius, law, friction, seed, block, material):
     n = _count("n", n)
     r = _pos_float("radius", radius)
@@ -561,12 +614,9 @@ def _dense_args(n, radius, law, friction, seed, block, material):
     base = DENSE_MATERIAL if material is None else material
     if not isinstance(base, Material):
         raise ValueError(f"material must be a hidem.Material, got {type(base)}")
-    mat = Material(young=base.young, poisson=base.poisson, density=base.density,
-                   restitution=base.restitution, friction=mu,
-                   rolling_friction=base.rolling_friction, kn=base.kn,
-                   kt_ratio=base.kt_ratio)
-    t = 1 if n <= block else int(math.ceil(math.sqrt(n / block)))
-    nb = int(math.ceil(n / (t * t)))
+    mat = _with_friction(base, mu)
+    t = _tiling(n, block)
+    nb = -(-n // (t[0] * t[1]))
     return n, r, law, mu, seed, block, mat, t, nb
 
 
@@ -584,6 +634,7 @@ def dense_box_cache_file(n: int, radius: float = 1.0e-3, law: str = "hertz",
 def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: float = 0.5,
               seed: int = 0, settle: bool = True, cache_dir=None, regions=1,
               block: int = 10000, material: Optional[Material] = None,
+              order: str = "morton", packing_friction: Optional[float] = None,
               verbose: bool = False) -> Simulation:
     """A dense packing of n equal spheres at rest under gravity in a box of rigid planes.
 
@@ -595,18 +646,24 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
     (``friction``) until the kinetic energy is below 1e-12 n m g d. The box is closed by a
     lid well above the bed (it is never touched). The velocities are zero on return.
 
-    Large n (> ``block``): a block of ceil(n / t^2) spheres, t = ceil(sqrt(n / block)), is
-    settled as above and tiled t x t laterally, each tile mirrored so that tiles meet
-    face to face (see ``_tile``); the bed is then as high as the block but t times wider,
-    and the highest spheres beyond n are removed. The seams start in normal-force
-    balance (exactly for Hertz, see ``_tile``; the linear law starts with twice the wall
-    force at the seams and the wall friction is missing there), so the tiled bed may
-    creep a little at the seams when run.
+    Large n (> ``block``): a block of nb = ceil(n / (tx ty)) spheres is settled as above
+    and tiled tx x ty times laterally (``_tiling``: the fewest near-square tiles of at
+    most ``block``; 10^5 -> 5 x 2 and 10^6 -> 10 x 10 tiles of 10^4), each tile mirrored
+    so that tiles meet face to face (see ``_tile``); the bed is then as high as the
+    block but wider, and the highest spheres beyond n are removed. The seams start in
+    normal-force balance (exactly for Hertz, see ``_tile``; the linear law starts with
+    twice the wall force at the seams), only the wall friction at the seams is missing,
+    so the tiled bed creeps a little at the seams when run (measured: KE < 1e-9 n m g d
+    and displacements < 1e-4 r over 5000 steps for 4 tiles of 250).
+
+    Rebuilding a Simulation from cached positions drops the tangential springs of the
+    settled contacts (they cannot be set through the API), so the returned bed adjusts
+    very slightly when run (KE ~ 1e-10 n m g d, speeds ~ 1e-5 m/s).
 
     Settled blocks are cached in ``cache_dir`` (default: $HIDEM_CACHE_DIR, else
     ``bench/results/`` of the source checkout, git-ignored; see ``_default_cache_dir``)
-    as ``.npz`` files keyed by n (of the block), radius, seed, law, friction and the
-    material; a hit skips the settling.
+    as ``.npz`` files keyed by n (of the block), radius, seed, law, packing friction and
+    the material; a hit skips the settling.
 
     Parameters
     ----------
@@ -618,6 +675,11 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
     friction : float >= 0
         Coulomb friction of sphere-sphere and sphere-wall contacts (0: frictionless, no
         tangential history, no rotation).
+    packing_friction : float >= 0, optional
+        Friction of the settling, i.e. which settled packing to use (default:
+        ``friction``). ``dense_box(n, friction=0, packing_friction=0.5)`` is the
+        default scene's packing run frictionless (it is in normal-force balance, so it
+        stays nearly at rest for a while).
     seed : int >= 0
         Seed of the random pouring.
     settle : bool
@@ -631,20 +693,31 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
     material : hidem.Material, optional
         Default ``DENSE_MATERIAL`` (E = 50 MPa, nu = 0.25, 2650 kg/m^3, e = 0.5, kn = 1e4
         N/m), its friction replaced by ``friction``.
+    order : "morton", "none" or "random"
+        Memory order of the spheres handed to the core: along a Morton curve of cells of
+        one diameter (default; what a spatially ordered set-up gives), the order of
+        construction ("none": random within each settled block, tile after tile), or a
+        seeded random permutation (the worst case for the caches). The core keeps the
+        order it is given, and at n = 10^5 random order runs about 2x slower.
     verbose : bool
         Report the settling progress on stderr.
 
     Returns
     -------
     Simulation
-        With ``scene_info``: name, box_lo, box_hi [m], tiles (t), block_n, cached (bool:
-        the block came from the cache), cache_file, settle_seconds (wall time of the
-        settling when not cached), settle_stats.
+        With ``scene_info``: name, order, box_lo, box_hi [m], tiles (tx, ty), block_n,
+        cached (bool: the block came from the cache), cache_file, settle_seconds (wall
+        time of the settling when not cached), settle_stats, settled, packing_friction.
     """
     n, r, law, mu, seed, block, mat, t, nb = _dense_args(n, radius, law, friction, seed,
                                                          block, material)
+    if order not in _ORDERS:
+        raise ValueError(f"order = {order!r} is unknown: use one of {list(_ORDERS)}")
+    pmu = mu if packing_friction is None else _pos_float("packing_friction",
+                                                         packing_friction, allow_zero=True)
+    pmat = _with_friction(mat, pmu)
     if not settle:
-        if t > 1:
+        if t != (1, 1):
             raise ValueError(f"settle=False is only for n <= block = {block}, got n = {n}")
         v1 = 4.0 / 3.0 * math.pi * r ** 3
         side = max((n * v1 / 0.62) ** (1.0 / 3.0), 6.0 * r)
@@ -655,12 +728,12 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
         sim = _box_sim(law, mat, np.zeros(3), (side, side, top), regions)
         sim.add_particles(pos, rad)
         sim.scene_info = {"name": "dense_box", "box_lo": np.zeros(3),
-                          "box_hi": np.array([side, side, top]), "tiles": 1, "block_n": n,
+                          "box_hi": np.array([side, side, top]), "tiles": (1, 1), "block_n": n,
                           "cached": False, "cache_file": None, "settle_seconds": 0.0,
                           "settle_stats": None, "settled": False}
         return sim
 
-    fname = dense_box_cache_file(n, r, law, mu, seed, cache_dir, block, material)
+    fname = dense_box_cache_file(n, r, law, pmu, seed, cache_dir, block, material)
     cdir = fname.parent
     cached = False
     settle_seconds = 0.0
@@ -676,24 +749,29 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
             cached = False
     if not cached:
         w0 = _time.perf_counter()
-        res = _settle_block(nb, r, law, mat, seed, verbose)
+        res = _settle_block(nb, r, law, pmat, seed, verbose)
         settle_seconds = _time.perf_counter() - w0
         bpos, side, top, stats = res["positions"], res["side"], res["top"], res["stats"]
         cdir.mkdir(parents=True, exist_ok=True)
         tmp = fname.with_suffix(f".tmp{os.getpid()}.npz")
         np.savez(tmp, positions=bpos, side=side, top=top,
                  meta=json.dumps({"n": nb, "radius": r, "seed": seed, "law": law,
-                                  "friction": mu, "material": list(mat.as_row()),
+                                  "friction": pmu, "material": list(pmat.as_row()),
                                   "version": CACHE_VERSION, "stats": stats}, default=str))
         os.replace(tmp, fname)
 
-    pos = _tile(bpos, side, t, n, r) if t > 1 else bpos
-    hi = np.array([t * side, t * side, top])
+    pos = _tile(bpos, side, t, n) if t != (1, 1) else bpos
+    if order == "morton":
+        pos = np.ascontiguousarray(pos[morton_order(pos, 2.0 * r)])
+    elif order == "random":
+        pos = np.ascontiguousarray(pos[np.random.default_rng(seed).permutation(len(pos))])
+    hi = np.array([t[0] * side, t[1] * side, top])
     # the settled overlaps (and doubled ones at tile seams) are part of the state
     sim = _box_sim(law, mat, np.zeros(3), hi, regions, initial_overlap=0.2)
     sim.add_particles(pos, r)
-    sim.scene_info = {"name": "dense_box", "box_lo": np.zeros(3), "box_hi": hi, "tiles": t,
+    sim.scene_info = {"name": "dense_box", "order": order, "box_lo": np.zeros(3),
+                      "box_hi": hi, "tiles": t,
                       "block_n": nb, "cached": cached, "cache_file": str(fname),
                       "settle_seconds": settle_seconds, "settle_stats": stats,
-                      "settled": True}
+                      "settled": True, "packing_friction": pmu}
     return sim

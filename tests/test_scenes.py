@@ -181,7 +181,8 @@ def test_dense_box_contacts_and_rest(box500):
     assert sim.n == 500
     assert sim.law == "hertz"
     assert sim.materials[0].friction == 0.5
-    assert sim.scene_info["settled"] and sim.scene_info["tiles"] == 1
+    assert sim.scene_info["settled"] and sim.scene_info["tiles"] == (1, 1)
+    assert sim.scene_info["order"] == "morton"
     z = scenes.contacts_per_particle(sim)
     # about 6 in the bulk of a dense random packing; 500 spheres have many at the walls
     # and the free top (measured 5.3 here, 5.9 for n = 10^4)
@@ -210,13 +211,16 @@ def test_dense_box_contacts_and_rest(box500):
 def test_dense_box_cache_hit(box500, cache):
     f = scenes.dense_box_cache_file(500, cache_dir=cache)
     assert f.exists() and f.parent == Path(cache)
-    again = scenes.dense_box(500, cache_dir=cache)
+    again = scenes.dense_box(500, cache_dir=cache, order="none")
     assert again.scene_info["cached"]
     assert again.scene_info["cache_file"] == str(f)
-    # the same state as the first build's (box500 may have been run since: compare the
-    # cached file instead)
+    # the state of the cache file (order="none": as stored), and the same set of
+    # positions as the first build's in Morton order
     with np.load(f) as z:
         np.testing.assert_array_equal(again.positions, z["positions"])
+        o = scenes.morton_order(z["positions"], 2.0 * again.radii[0])
+        np.testing.assert_array_equal(scenes.dense_box(500, cache_dir=cache).positions,
+                                      z["positions"][o])
     # another friction is another cache entry
     assert scenes.dense_box_cache_file(500, friction=0.3, cache_dir=cache) != f
 
@@ -224,7 +228,7 @@ def test_dense_box_cache_hit(box500, cache):
 def test_dense_box_tiled_is_at_rest(cache):
     # block = 250 -> 2 x 2 mirrored tiles of 250
     sim = scenes.dense_box(1000, block=250, cache_dir=cache)
-    assert sim.n == 1000 and sim.scene_info["tiles"] == 2
+    assert sim.n == 1000 and sim.scene_info["tiles"] == (2, 2)
     assert sim.scene_info["block_n"] == 250
     p0 = sim.positions
     z = scenes.contacts_per_particle(sim)
@@ -233,6 +237,40 @@ def test_dense_box_tiled_is_at_rest(cache):
     e = sim.energies()
     assert (e["kinetic"] + e["rotational"]) < 1e-7 * _scale(sim)
     assert np.abs(sim.positions - p0).max() < 0.01 * sim.radii[0]
+
+
+def test_tiling_choice():
+    t = scenes._tiling
+    assert t(500, 1000) == (1, 1)
+    assert t(10 ** 5, 10 ** 4) == (5, 2)
+    assert t(10 ** 6, 10 ** 4) == (10, 10)
+    assert t(12000, 10 ** 4) == (2, 1)
+    for n in (2001, 7000, 33333, 123456):
+        tx, ty = t(n, 1000)
+        assert tx * ty * 1000 >= n and ty <= tx <= 3 * ty
+
+
+def test_morton_order_is_a_permutation_that_localises():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0.0, 1.0, (4000, 3))
+    o = scenes.morton_order(p, 0.05)
+    assert sorted(o.tolist()) == list(range(4000))
+    # consecutive spheres are much closer in Morton order than in random order
+    step = lambda q: np.median(np.linalg.norm(np.diff(q, axis=0), axis=1))  # noqa: E731
+    assert step(p[o]) < 0.3 * step(p)
+    with pytest.raises(ValueError, match="cell"):
+        scenes.morton_order(p, 0.0)
+
+
+def test_dense_box_frictionless_variant_shares_the_packing(box500, cache):
+    sim = scenes.dense_box(500, friction=0.0, packing_friction=0.5, cache_dir=cache,
+                           order="none")
+    assert sim.scene_info["cached"] and sim.materials[0].friction == 0.0
+    assert sim.counts()["history_per_card"] in (0, 3)   # set at the first force phase
+    sim.prepare()
+    assert sim.counts()["history_per_card"] == 0       # no tangential history kept
+    with np.load(scenes.dense_box_cache_file(500, cache_dir=cache)) as z:
+        np.testing.assert_array_equal(sim.positions, z["positions"])
 
 
 def test_dense_box_unsettled_and_variants(cache):
@@ -250,6 +288,8 @@ def test_dense_box_unsettled_and_variants(cache):
     ({"n": 100, "seed": -2}, "seed"),
     ({"n": 100, "block": 10}, "block"),
     ({"n": 20000, "settle": False}, "settle"),
+    ({"n": 100, "order": "hilbert"}, "order"),
+    ({"n": 100, "packing_friction": -1.0}, "packing_friction"),
 ])
 def test_dense_box_bad_input(kw, word):
     with pytest.raises(ValueError, match=word):
