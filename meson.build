@@ -79,6 +79,7 @@ core_module_source = custom_target('_coremodule',
 fortranobject = static_library('fortranobject',
   incdir_f2py / 'fortranobject.c',
   include_directories: inc_np,
+  c_args: f2py_c_args,
   dependencies: py_dep,
   pic: true,
 )
