@@ -51,7 +51,7 @@ def plan(quick: bool, balls):
     schedule = [(0.0, 0.0), (0.5, 3.0),        # spin up while the balls fall in
                 (2.5, 3.0), (3.0, 5.0),        # run, then faster: cataracting
                 (4.5, 5.0), (5.0, 2.5)]        # and slower again
-    return dict(n=n, schedule=schedule, stop=math.radians(90.0), decel=2.0,
+    return dict(n=n, schedule=schedule, stop=math.radians(120.0), decel=2.0,   # flat side down
                 rest=1.0, frames=[0.0, 0.5, 2.5, 4.5, 6.0], t_max=30.0, out_interval=0.05)
 
 

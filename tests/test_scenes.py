@@ -313,3 +313,34 @@ def test_lottery_example_quick(tmp_path):
     assert "Cundall number" in text
     assert "closure error" in text
     assert "drum stopped" in text
+
+
+# ---------------------------------------------------------------------------------------
+# the benchmark script (a smoke test: the JSON last line and its keys, no timings)
+# ---------------------------------------------------------------------------------------
+
+def test_cundall_bench_json_last_line(tmp_path):
+    import json
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "cundall.py"), "--n", "300",
+                           "--steps", "5", "--repeats", "2", "--cache-dir", str(tmp_path)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    d = json.loads(proc.stdout.strip().splitlines()[-1])
+    for key in ("n", "steps", "seconds", "cundall_number", "peak_rss_bytes",
+                "bytes_per_particle", "contacts_per_particle", "law", "regions",
+                "bytes_per_card", "cards_per_particle"):
+        assert key in d, key
+    assert d["n"] == 300 and d["steps"] == 5 and d["law"] == "hertz" and d["regions"] == 1
+    assert d["cundall_number"] > 0 and d["peak_rss_bytes"] > 0
+    assert d["bytes_per_particle"] == pytest.approx(d["peak_rss_bytes"] / 300)
+    assert 4.0 <= d["contacts_per_particle"] <= 6.5
+    # the frictionless variant keeps no tangential history: smaller cards
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "cundall.py"), "--n", "300",
+                           "--steps", "5", "--repeats", "1", "--frictionless", "--quiet",
+                           "--cache-dir", str(tmp_path)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    f = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert f["friction"] == 0.0 and f["rotation"] is False
+    assert f["bytes_per_card"] < d["bytes_per_card"]
+    assert f["contacts_per_particle"] == pytest.approx(d["contacts_per_particle"], abs=0.3)
