@@ -45,14 +45,16 @@ def plan(quick: bool, balls):
     if quick:
         n = balls or 150
         schedule = [(0.0, 0.0), (0.05, 3.0), (0.15, 5.0), (0.25, 2.0)]
-        return dict(n=n, schedule=schedule, stop=math.radians(60.0), decel=20.0,
-                    rest=0.05, frames=[0.0, 0.2], t_max=2.0, out_interval=0.05)
+        return dict(n=n, schedule=schedule, stop=math.radians(60.0), period=2 * math.pi,
+                    decel=20.0, rest=0.05, frames=[0.0, 0.2], t_max=2.0, out_interval=0.05)
     n = balls or 3000
     schedule = [(0.0, 0.0), (0.5, 3.0),        # spin up while the balls fall in
-                (2.5, 3.0), (3.0, 5.0),        # run, then faster: cataracting
-                (4.5, 5.0), (5.0, 2.5)]        # and slower again
-    return dict(n=n, schedule=schedule, stop=math.radians(120.0), decel=2.0,   # flat side down
-                rest=1.0, frames=[0.0, 0.5, 2.5, 4.5, 6.0], t_max=30.0, out_interval=0.05)
+                (2.0, 3.0), (2.4, 5.0),        # run, then faster: cataracting
+                (3.6, 5.0), (4.0, 2.5)]        # and slower again
+    # then brake (at most 2 rad/s^2) to stop with a flat side down: the hexagon's
+    # orientation 0 modulo 60 degrees
+    return dict(n=n, schedule=schedule, stop=0.0, period=math.pi / 3, decel=2.0,
+                rest=0.5, frames=[0.0, 0.5, 2.0, 3.6, 5.0], t_max=30.0, out_interval=0.05)
 
 
 def main(argv=None) -> int:
@@ -76,7 +78,7 @@ def main(argv=None) -> int:
           f"L = {sim.scene_info['drum_length']} m; dt = {sim.dt * 1e6:.1f} us")
 
     ctrl = scenes.DrumController(p["schedule"], stop_orientation=p["stop"],
-                                 deceleration=p["decel"], verbose=True)
+                                 period=p["period"], deceleration=p["decel"], verbose=True)
     ctrl.attach(sim, every=20)
 
     writer = sim.output(out / "lottery.h5", interval=p["out_interval"],
@@ -135,7 +137,7 @@ def main(argv=None) -> int:
           f"(balls x steps / wall second of sim.run)")
     if reached is not None:
         print(f"  drum stopped at {reached:.4f} rad turned (target {target:.4f} rad = "
-              f"{target / (2 * math.pi):.3f} turns; error {reached - target:+.2e} rad), "
+              f"{math.degrees(target):.1f} deg; error {reached - target:+.2e} rad), "
               f"at t = {ctrl.stop_time:.2f} s")
     else:
         print("  drum did not stop within the time limit")

@@ -236,8 +236,9 @@ class DrumController:
     reaches the target, then its angular velocity is set to zero.
 
     The last approach is exact up to rounding: when the remaining angle is less than
-    one observer interval's rotation, omega is set to remaining / interval, so that the
-    next call finds the target reached and sets omega = 0.
+    one observer interval's rotation, omega is set to remaining / interval (the interval
+    measured between the last two calls), so that the next call finds the target reached
+    and sets omega = 0. (Exact while dt stays the same, i.e. within one ``run`` call.)
 
     Parameters
     ----------
@@ -246,8 +247,11 @@ class DrumController:
         Total turned angle at which to stop. Must not be passed before the schedule ends
         plus the braking distance, else the drum stops at the next whole turn beyond.
     stop_orientation : float [rad], optional
-        Alternatively: stop at the first angle congruent to this (mod 2 pi) that the
-        braking can reach once the schedule is over.
+        Alternatively: stop at the first angle congruent to this (mod ``period``) that
+        the braking can reach once the schedule is over.
+    period : float [rad] > 0
+        Period of ``stop_orientation`` and of the whole turns added to an unreachable
+        ``stop_angle`` (default 2 pi; pi/3 for any equivalent pose of a hexagonal drum).
     deceleration : float [rad/s^2] > 0
         Largest braking rate of the last part.
     wall : int
@@ -263,7 +267,8 @@ class DrumController:
 
     def __init__(self, schedule: Sequence, stop_angle: Optional[float] = None,
                  stop_orientation: Optional[float] = None, deceleration: float = 2.0,
-                 wall: Optional[int] = None, verbose: bool = False):
+                 wall: Optional[int] = None, verbose: bool = False,
+                 period: float = 2.0 * math.pi):
         pts = [(float(t), float(w)) for t, w in schedule]
         if not pts:
             raise ValueError("schedule must have at least one (t, omega) point")
@@ -282,6 +287,7 @@ class DrumController:
         self.target = None if stop_angle is None else float(stop_angle)
         self.stop_orientation = stop_orientation
         self.deceleration = _pos_float("deceleration", deceleration)
+        self.period = _pos_float("period", period)
         self.wall = wall
         self.verbose = verbose
         self.stopped = False
@@ -292,6 +298,7 @@ class DrumController:
         self._interval = None
         self._final = False
         self._alpha = self.deceleration
+        self._last_t = None
 
     # -- helpers
     def omega_at(self, t: float) -> float:
@@ -316,6 +323,11 @@ class DrumController:
     def __call__(self, sim: Simulation) -> None:
         t = sim.time
         theta = self._angle(sim)
+        # the interval between calls, measured (dt="auto" is resolved when a run starts,
+        # so the estimate made at attach may differ from the step in use)
+        if self._last_t is not None and t > self._last_t:
+            self._interval = t - self._last_t
+        self._last_t = t
         if self.stopped:
             return
         if self._interval is None:
@@ -337,13 +349,14 @@ class DrumController:
             self.braking = True
             a = self.deceleration
             brake = w_now ** 2 / (2.0 * a)
+            P = self.period
             if self.target is None:
-                phi = float(self.stop_orientation) % (2.0 * math.pi)
-                k = math.ceil((theta + brake - phi) / (2.0 * math.pi))
-                self.target = phi + 2.0 * math.pi * max(k, 0)
+                phi = float(self.stop_orientation) % P
+                k = math.ceil((theta + brake - phi) / P)
+                self.target = phi + P * max(k, 0)
             elif self.target < theta + brake:
-                k = math.ceil((theta + brake - self.target) / (2.0 * math.pi))
-                self.target += 2.0 * math.pi * k
+                k = math.ceil((theta + brake - self.target) / P)
+                self.target += P * k
             # brake evenly over the whole remaining angle (at most ``deceleration``)
             rem0 = self.target - theta
             self._alpha = a if rem0 <= 0 else min(a, w_now ** 2 / (2.0 * rem0))
@@ -428,11 +441,14 @@ def settle(sim: Simulation, max_time: float, min_time: float = 0.0, tol: float =
     ratio = float("inf")
     converged = False
     try:
-        dt = sim.dt
-        total = max(1, int(round(max_time / dt)))
-        per = max(1, int(round(check / dt)))
-        while sim.step - s0 < total:
-            sim.run(steps=min(per, total - (sim.step - s0)), progress=False)
+        # by simulated time: dt="auto" may be re-resolved at each run (it follows the
+        # speeds and overlaps of the moment in newer cores)
+        while True:
+            left = max_time - (sim.time - t0)
+            dt = sim.dt
+            if left < 0.5 * dt:
+                break
+            sim.run(steps=max(1, int(round(min(check, left) / dt))), progress=False)
             e = sim.energies()
             # the quench may just have zeroed the velocities: judge by the peak too
             ratio = max(e["kinetic"] + e["rotational"], peak[0]) / scale
@@ -653,12 +669,13 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
     block but wider, and the highest spheres beyond n are removed. The seams start in
     normal-force balance (exactly for Hertz, see ``_tile``; the linear law starts with
     twice the wall force at the seams), only the wall friction at the seams is missing,
-    so the tiled bed creeps a little at the seams when run (measured: KE < 1e-9 n m g d
-    and displacements < 1e-4 r over 5000 steps for 4 tiles of 250).
+    so the spheres next to a seam creep a little when run (measured at 10^5: speeds up to
+    ~1 mm/s in the first steps, all of them within ~1 r of a seam).
 
     Rebuilding a Simulation from cached positions drops the tangential springs of the
     settled contacts (they cannot be set through the API), so the returned bed adjusts
-    very slightly when run (KE ~ 1e-10 n m g d, speeds ~ 1e-5 m/s).
+    slightly when run (measured: kinetic energy up to ~3e-7 n m g d in the first few
+    hundred steps, decaying; speeds below 1 mm/s).
 
     Settled blocks are cached in ``cache_dir`` (default: $HIDEM_CACHE_DIR, else
     ``bench/results/`` of the source checkout, git-ignored; see ``_default_cache_dir``)
