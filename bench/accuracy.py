@@ -1,0 +1,23 @@
+#!/usr/bin/env python
+"""Work-precision of hidem: error against run time for each contact law on four
+reference problems (binary impact, sliding-to-rolling, solitary wave in a Hertz chain,
+a settling packing), the measured stability limits, and the cost of the energy guard.
+
+    .venv/bin/python bench/accuracy.py --quick          # a few minutes
+    .venv/bin/python bench/accuracy.py --guard-cost 10000   # the full sweep (docs/)
+
+The same as ``hidem accuracy``; the problems, measures and references are described in
+hidem/accuracy.py. Writes docs/work_precision.csv, .md and .png (``--out`` to change the
+folder). One thread (bench/_common.py).
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402,F401  (first: one thread before numpy/hidem load)
+
+from hidem.accuracy import main  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main())
