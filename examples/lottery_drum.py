@@ -4,8 +4,8 @@
     .venv/bin/python examples/lottery_drum.py --out out/lottery
     .venv/bin/python examples/lottery_drum.py --quick --out /tmp/lottery   # seconds
 
-A hexagonal drum on a horizontal axis holds 3000 balls of two colours (red on the
-y < 0 side, blue on the other). The balls fall into the turning drum and the script
+A hexagonal drum on a horizontal axis holds 3000 balls of two colours (material 0 on the
+y < 0 side, material 1 on the other). The balls fall into the turning drum and the script
 steers the run from an observer (``hidem.scenes.DrumController``): it spins the drum up,
 runs it, spins it faster, slows it down, and finally brakes it so that it stops at a
 chosen orientation; the balls then come to rest. On the way it writes the trajectory
@@ -22,17 +22,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-import hidem
 from hidem import scenes
 
 
 def mixing(sim) -> float:
-    """Segregation of the colours across the drum: |red fraction on the y < 0 side minus
-    red fraction on the y > 0 side| (1 at the start, 0 when mixed)."""
+    """Segregation of the colours across the drum: |fraction of colour 0 on the y < 0 side
+    minus that on the y > 0 side| (1 at the start, 0 when mixed)."""
     y = sim.positions[:, 1]
-    red = sim.material_indices == 0
+    red = sim.material_indices == 0     # colour 0
     left = y < 0
     if left.all() or not left.any():
         return 1.0

@@ -39,11 +39,12 @@ __all__ = [
     "DENSE_MATERIAL", "CACHE_VERSION",
 ]
 
-#: The lottery balls: soft rubbery plastic, so that dt="auto" is about 0.1 ms.
+#: The lottery balls: soft rubbery plastic, so that dt="auto" is some 50-100 us for 1 cm
+#: balls (depending on the core's critical-step estimate).
 DRUM_BALL = Material(young=1.0e7, poisson=0.3, density=1000.0, restitution=0.5,
                      friction=0.5)
 
-#: The dense-box spheres: a softened "numerical sand" (dt="auto" ~ 8 us at r = 1 mm).
+#: The dense-box spheres: a softened "numerical sand" (dt="auto" a few us at r = 1 mm).
 #: ``friction`` is replaced by the argument of ``dense_box``.
 DENSE_MATERIAL = Material(young=5.0e7, poisson=0.25, density=2650.0, restitution=0.5,
                           friction=0.5, kn=1.0e4)
@@ -109,9 +110,9 @@ def lottery_drum(n_balls: int = 3000, ball_radius: float = 0.01, drum_radius: fl
     with its axis along x; gravity points along -z. The balls are placed at random
     (random sequential addition in the cylinder inscribed in the hexagon, keeping the
     lowest ``n_balls`` of about 1.7 times as many candidates), so they start loose in the
-    lower part of the drum and fall; the half with y < 0 gets material 0 ("red"), the
-    other half material 1 ("blue") -- two materials with identical properties, so the
-    colour is a tag. The drum is spinning at ``omega`` from t = 0 (change it with
+    lower part of the drum and fall; the half with y < 0 gets material 0, the other half
+    material 1 -- two materials with identical properties, so the colour
+    (``render_frame(..., color_by="material")``) is only a tag. The drum is spinning at ``omega`` from t = 0 (change it with
     ``set_drum_spin`` or a ``DrumController``).
 
     Parameters
@@ -201,7 +202,7 @@ def lottery_drum(n_balls: int = 3000, ball_radius: float = 0.01, drum_radius: fl
     sim.scene_info = {
         "name": "lottery_drum", "center": center, "axis": axis, "drum_walls": idx,
         "drum_radius": R, "drum_length": L, "ball_radius": r,
-        "colours": {red: "red", blue: "blue"},
+        "colours": {red: "y < 0 at the start", blue: "y >= 0 at the start"},
     }
     set_drum_spin(sim, float(omega))
     return sim

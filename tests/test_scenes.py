@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import hidem
 from hidem import scenes
 
 ROOT = Path(__file__).resolve().parents[1]
