@@ -626,7 +626,9 @@ def stability_thresholds(quick: bool = False, log=None) -> list:
                            friction=mu, kn=scenes.DENSE_MATERIAL.kn)
             build = _copy_scene(boxes[mu], law, mat)
             record("dense box (500)", law, e, mu,
-                   _bisect(lambda f: _persistent_stable(build, f, steps), 0.1, 16.0))
+                   _bisect(lambda f: _persistent_stable(build, f, steps), 0.1, 16.0),
+                   note="" if mu > 0 else "frictionless: the pile creeps, collisions "
+                        "bias the dashpot ledger (check the kinetic energy)")
         for b in boxes.values():
             b.close()
     # a sphere at rest on a plane (one wall contact); with rolling friction
