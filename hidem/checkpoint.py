@@ -67,7 +67,8 @@ _PARTICLES = (("position", 3, "<f8", "m"), ("velocity", 3, "<f8", "m/s"),
               ("torque", 3, "<f8", "N m"), ("position_at_rebuild", 3, "<f8", "m"),
               ("radius", 1, "<f8", "m"), ("mass", 1, "<f8", "kg"),
               ("inertia", 1, "<f8", "kg m^2"), ("material", 1, "<i4", None),
-              ("id", 1, "<i4", None), ("fixed", 1, "<i4", None))
+              ("id", 1, "<i4", None), ("fixed", 1, "<i4", None),
+              ("user_index", 1, "<i4", None))
 
 PathLike = Union[str, os.PathLike]
 
@@ -214,14 +215,17 @@ def _sync_python(sim) -> None:
             walls.append(Cylinder(info[2:5].copy(), info[5:8].copy(), float(info[8]),
                                   float(info[9]), bool(info[10]), **kw))
         elif kind == 4:
+            c = kw.pop("center")    # Sphere's first argument is its centre
             walls.append(Sphere(info[2:5].copy(), float(info[8]), bool(info[10]), **kw))
+            walls[-1].motion.center = c
         else:
             raise HidemError(f"wall {iw - 1} has an unknown kind {kind}")
     sim.law = _LAWS[iset[0]]
     sim._materials = mats
     sim._walls = walls
-    sim._dt_spec = rset[1]
-    sim._skin_spec = rset[2]
+    # 0 in the core: never resolved (dt="auto" / skin=None before the first run)
+    sim._dt_spec = rset[1] if rset[1] > 0 else "auto"
+    sim._skin_spec = rset[2] if rset[2] > 0 else None
     sim._max_overlap = rset[3]
     sim._initial_overlap = rset[4]
     sim._check_dt = bool(flags & 1)
@@ -254,14 +258,13 @@ def _fletcher(chunks) -> tuple:
     (whole words, little-endian)."""
     a, b = 1, 0
     step = 1 << 22
-    for raw in chunks:
-        words = np.frombuffer(raw, dtype="<u4")
-        for s in range(0, len(words), step):
-            w = words[s:s + step].astype(np.uint64) % np.uint64(_P)
-            k = len(w)
-            coef = np.arange(k, 0, -1, dtype=np.uint64) % np.uint64(_P)
-            b = (b + k * a + int(((w * coef) % np.uint64(_P)).sum(dtype=np.uint64))) % _P
-            a = (a + int(w.sum(dtype=np.uint64))) % _P
+    words = np.frombuffer(b"".join(chunks), dtype="<u4")
+    for s in range(0, len(words), step):
+        w = words[s:s + step].astype(np.uint64) % np.uint64(_P)
+        k = len(w)
+        coef = np.arange(k, 0, -1, dtype=np.uint64) % np.uint64(_P)
+        b = (b + k * a + int(((w * coef) % np.uint64(_P)).sum(dtype=np.uint64))) % _P
+        a = (a + int(w.sum(dtype=np.uint64))) % _P
     return a, b
 
 
@@ -289,7 +292,7 @@ def read(path: PathLike) -> dict:
     ``sim_settings_pack`` in fortran/hidem_simulation.f90), materials (nmat, 8),
     particles {position, velocity, angular_velocity, force, torque,
     position_at_rebuild (n, 3); radius, mass, inertia (n,); material (1-based), id,
-    fixed (n,)}, walls [{kind, material (0 = rigid, else 1-based), nv, inside, the 28
+    fixed, user_index (1-based place in the user's arrays) (n,)} in the core's order, walls [{kind, material (0 = rigid, else 1-based), nv, inside, the 28
     reals by name, vertices (nv, 3)}], cards {count (n,), partner, partner_local, flags
     (m,), history (m, nhist)}, division (None or {halo, maxbuf, start, members, hstart,
     halo_list}) and checksum (a, b).
@@ -324,6 +327,9 @@ def read(path: PathLike) -> dict:
         a = r.take(dt, width * n, "particles")
         parts[name] = a.reshape(n, 3) if width == 3 else a
     out["particles"] = parts
+    ui = parts["user_index"]
+    if n and (ui.min() < 1 or ui.max() > n):
+        raise HidemError(f"{path} is corrupt (particle order): refused")
     walls = []
     for _ in range(nwall):
         wi = r.take("<i4", 4, "walls")
@@ -358,6 +364,12 @@ def read(path: PathLike) -> dict:
                            "members": r.take("<i4", n, "division"),
                            "hstart": r.take("<i4", nreg + 1, "division"),
                            "halo_list": r.take("<i4", nhalo, "division")}
+        dv = out["division"]
+        span = np.diff(dv["start"].astype(np.int64)) + np.diff(dv["hstart"].astype(np.int64))
+        if len(span) and maxbuf != int(span.max()):
+            # maxbuf is outside the core's checksum: check it against the lists
+            raise HidemError(f"{path} is corrupt (division buffer size {maxbuf}, the "
+                             f"lists need {int(span.max())}): refused")
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
         raise HidemError(f"{path} is truncated (no end marker): refused")
     sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
@@ -508,6 +520,8 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                 if unit:
                     ds.attrs["unit"] = unit
             pg["material"].attrs["note"] = "1-based material index (core numbering)"
+            pg["user_index"].attrs["note"] = ("1-based index of each particle in the user's "
+                                              "arrays (the core keeps them in its own order)")
             wg = f.create_group("walls")
             ws = d["walls"]
             wg.attrs["count"] = len(ws)
