@@ -316,7 +316,7 @@ def read(path: PathLike) -> dict:
     rset = r.take("<f8", _NRSET, "header")
     law, nmat, n, nwall, nh = (int(x) for x in iset[:5])
     m = int(iset[13])
-    nreg = int(iset[5] * iset[6] * iset[7])
+    nreg = int(iset[5]) * int(iset[6]) * int(iset[7])
     if law not in _LAWS or nmat < 1 or n < 0 or nwall < 0 or nh not in (0, 3, 6) \
             or m < 0 or nreg < 1:
         raise HidemError(f"{path} has an invalid header (corrupt file?): refused")
@@ -391,8 +391,8 @@ def _encode(d: dict) -> bytes:
                          f"{iset.shape} and {rset.shape}")
     n, nwall, nh, m = int(iset[2]), int(iset[3]), int(iset[4]), int(iset[13])
     nmat = int(iset[1])
-    nreg = int(iset[5] * iset[6] * iset[7])
-    head, mixed, tail = [], [], []
+    nreg = int(iset[5]) * int(iset[6]) * int(iset[7])
+    mixed = []
 
     def put(a, dtype, shape, what):
         a = np.asarray(a)

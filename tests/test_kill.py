@@ -138,7 +138,7 @@ def _run_with_kills(tmp: Path, kills: int, total: int, frame_every: int, ck_ever
         proc, t0 = _start(script, work, args)
         if done_kills == kills:
             break
-        delay = rng.uniform(0.0, 0.2 * t_run)
+        delay = rng.uniform(0.0, 1.5 * t_run / kills)   # 3/4 of the run on average
         time.sleep(delay)
         if proc.poll() is not None:          # it finished before the kill
             break
