@@ -25,6 +25,10 @@ if get_option('native')
   fortran_flags += ['-march=native']
 endif
 add_project_arguments(fc.get_supported_arguments(fortran_flags), language: 'fortran')
+# No link-time optimisation: the core's objects are compiled once and the extension and
+# the program run the very same machine code, so the two give bit-identical results
+# (LTO would inline differently in each and contract different multiply-adds into FMAs;
+# measured, it saved 7 % of the instructions and no measurable time).
 
 core_sources = files(
   'fortran/hidem_kinds.f90',
@@ -41,6 +45,7 @@ core_sources = files(
   'fortran/hidem_forces.f90',
   'fortran/hidem_integrator.f90',
   'fortran/hidem_division.f90',
+  'fortran/hidem_sort.f90',
   'fortran/hidem_simulation.f90',
   'fortran/hidem_handles.f90',
   'fortran/hidem_checkpoint.f90',

@@ -117,12 +117,13 @@ contains
         associate (p => sim%p)
             write(u) p%pos(:, 1:n), p%vel(:, 1:n), p%omega(:, 1:n), p%force(:, 1:n), &
                 p%torque(:, 1:n), p%pos0(:, 1:n), p%radius(1:n), p%mass(1:n), p%inertia(1:n), &
-                p%mat(1:n), p%id(1:n), int(p%fixed(1:n), i4)
+                p%mat(1:n), p%id(1:n), int(p%fixed(1:n), i4), p%uidx(1:n)
             call mix(s, p%pos(:, 1:n)); call mix(s, p%vel(:, 1:n)); call mix(s, p%omega(:, 1:n))
             call mix(s, p%force(:, 1:n)); call mix(s, p%torque(:, 1:n))
             call mix(s, p%pos0(:, 1:n)); call mix(s, p%radius(1:n)); call mix(s, p%mass(1:n))
             call mix(s, p%inertia(1:n)); call mix(s, p%mat(1:n)); call mix(s, p%id(1:n))
             call mix(s, int(p%fixed(1:n), i4))
+            call mix(s, p%uidx(1:n))
         end associate
         do w = 1, sim%nwall
             call wall_pack(sim%walls(w), u, s)
@@ -199,7 +200,7 @@ contains
         character(len=8) :: mg, em
         real(dp), allocatable :: props(:, :), hist(:, :), fpos(:, :), fvel(:, :), fom(:, :)
         real(dp), allocatable :: ffor(:, :), ftor(:, :), fpos0(:, :), frad(:), fmass(:), fin(:)
-        integer(i4), allocatable :: fmat(:), fid(:), ffix(:), ncard(:), cint(:, :)
+        integer(i4), allocatable :: fmat(:), fid(:), ffix(:), fuidx(:), ncard(:), cint(:, :)
         integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
         real(dp) :: dgeo(1)
         type(wall_type), allocatable :: walls(:)
@@ -242,7 +243,8 @@ contains
             return
         end if
         allocate(props(8, nmat), fpos(3, n), fvel(3, n), fom(3, n), ffor(3, n), ftor(3, n), &
-            fpos0(3, n), frad(n), fmass(n), fin(n), fmat(n), fid(n), ffix(n), walls(nwall), &
+            fpos0(3, n), frad(n), fmass(n), fin(n), fmat(n), fid(n), ffix(n), fuidx(n), &
+            walls(nwall), &
             ncard(max(n, 1)), cint(3, max(m, 1)), hist(max(nh, 1), max(m, 1)), stat=stat)
         if (stat /= 0) then
             call fail(trim(path) // ': not enough memory to read it')
@@ -250,7 +252,7 @@ contains
         end if
         read(u, iostat=ios) props
         if (ios == 0) read(u, iostat=ios) fpos, fvel, fom, ffor, ftor, fpos0, frad, fmass, fin, &
-            fmat, fid, ffix
+            fmat, fid, ffix, fuidx
         if (ios /= 0) then
             call fail(trim(path) // ' is truncated (particles)')
             return
@@ -259,6 +261,13 @@ contains
         call mix(s, fpos); call mix(s, fvel); call mix(s, fom); call mix(s, ffor)
         call mix(s, ftor); call mix(s, fpos0); call mix(s, frad); call mix(s, fmass)
         call mix(s, fin); call mix(s, fmat); call mix(s, fid); call mix(s, ffix)
+        call mix(s, fuidx)
+        if (n > 0) then
+            if (minval(fuidx) < 1 .or. maxval(fuidx) > n) then
+                call fail(trim(path) // ' is corrupt (particle order)')
+                return
+            end if
+        end if
         do w = 1, nwall
             read(u, iostat=ios) wi, wr
             if (ios /= 0 .or. wi(3) < 0 .or. wi(3) > 4096) then
@@ -339,6 +348,7 @@ contains
         sim%p%pos = fpos; sim%p%vel = fvel; sim%p%omega = fom; sim%p%force = ffor
         sim%p%torque = ftor; sim%p%pos0 = fpos0; sim%p%radius = frad; sim%p%mass = fmass
         sim%p%inertia = fin; sim%p%mat = fmat; sim%p%id = fid; sim%p%fixed = int(ffix, i1)
+        sim%p%uidx = fuidx
         call move_alloc(walls, sim%walls)
         sim%nwall = nwall
         call sim_settings_unpack(sim, iset, rset)

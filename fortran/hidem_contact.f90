@@ -40,10 +40,17 @@ contains
         real(dp), intent(inout), contiguous :: hist(:)
         real(dp), intent(out) :: fn, ft(3), mr(3), edamp, efric
         real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, fn_pos, kr, e1, e2, delta0, kt0, k_tan0
+        real(dp) :: sr, sd, q, sm
 
         vn = vrel(1) * nrm(1) + vrel(2) * nrm(2) + vrel(3) * nrm(3)
         if (m%law == law_hertz) then
-            call hertz_normal(pr%estar, reff, meff, pr%damp, delta, vn, fn, k_tan, gamma)
+            ! the square roots the Hertz-Mindlin parts share, taken once
+            sr = sqrt(reff)
+            sd = sqrt(delta)
+            q = sqrt(sd)
+            sm = sqrt(sr * meff)
+            call hertz_normal(pr%estar, pr%sqkh, pr%damp, sr, sd, q, sm, delta, vn, fn, &
+                k_tan, gamma)
         else
             call linear_normal(pr%kn, pr%damp, meff, delta, vn, fn, k_tan, gamma)
         end if
@@ -63,9 +70,10 @@ contains
         if (m%tangential .and. pr%mu > 0.0_dp) then
             vt = vrel - vn * nrm
             if (m%law == law_hertz) then
-                kt = 8.0_dp * pr%gstar * sqrt(reff * delta)
-                kt0 = 8.0_dp * pr%gstar * sqrt(reff * delta0)
-                gt = (2.0_dp / sqrt(6.0_dp)) * pr%damp * sqrt(kt * meff)
+                ! Mindlin: kt = 8 G* sqrt(R* delta); gt = 2/sqrt(6) alpha sqrt(kt m*)
+                kt = 8.0_dp * pr%gstar * sr * sd
+                kt0 = 8.0_dp * pr%gstar * sr * sqrt(delta0)
+                gt = (2.0_dp / sqrt(6.0_dp)) * pr%damp * pr%sqkt * sm * q
             else
                 kt = pr%kt
                 kt0 = kt
@@ -78,7 +86,7 @@ contains
         if (m%rolling .and. pr%mur > 0.0_dp) then
             kr = rolling_stiffness(k_tan, pr%mur, reff)
             if (m%law == law_hertz) then
-                k_tan0 = 2.0_dp * pr%estar * sqrt(reff * delta0)
+                k_tan0 = 2.0_dp * pr%estar * sr * sqrt(delta0)
             else
                 k_tan0 = k_tan
             end if

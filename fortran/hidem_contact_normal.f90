@@ -29,14 +29,15 @@ contains
         k_tan = kn
     end subroutine linear_normal
 
-    !> Hertz with restitution damping. k_tan = 2 E* sqrt(R* delta) [N/m].
-    pure subroutine hertz_normal(estar, reff, meff, alpha, delta, vn, fn, k_tan, gamma)
-        real(dp), intent(in) :: estar, reff, meff, alpha, delta, vn
+    !> Hertz with restitution damping, from the roots the caller shares with the
+    !! tangential part: sr = sqrt(R*), sd = sqrt(delta), q = sqrt(sd), sm = sqrt(sr m*),
+    !! sqkh = sqrt(4/3 E*) (so sqrt(kh m* sd) = sqkh sm q). k_tan = 2 E* sqrt(R* delta) [N/m].
+    pure subroutine hertz_normal(estar, sqkh, alpha, sr, sd, q, sm, delta, vn, fn, k_tan, gamma)
+        real(dp), intent(in) :: estar, sqkh, alpha, sr, sd, q, sm, delta, vn
         real(dp), intent(out) :: fn, k_tan, gamma
-        real(dp) :: kh, sd
-        kh = (4.0_dp / 3.0_dp) * estar * sqrt(reff)
-        sd = sqrt(delta)
-        gamma = alpha * sqrt(kh * meff * sd)
+        real(dp) :: kh
+        kh = (4.0_dp / 3.0_dp) * estar * sr
+        gamma = alpha * sqkh * sm * q
         fn = kh * delta * sd - gamma * vn
         k_tan = 1.5_dp * kh * sd
     end subroutine hertz_normal

@@ -3,6 +3,8 @@
 !!
 !! Arrays of vectors are (3, n): the memory of a C-ordered NumPy (n, 3) array, so Python
 !! passes arr.T without a copy. Indices are 1-based here; the Python layer shifts them.
+!! Particle arrays cross in the user's order (the core keeps its own, spatially sorted,
+!! order and maps through p%uidx).
 
 subroutine hd_create(h, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int
@@ -170,12 +172,12 @@ subroutine hd_set_vector(h, field, n, values, ierr, errmsg)
         e0 = sim_energy_now(sim)
         select case (field)
         case (1)
-            sim%p%pos(:, 1:n) = values
+            sim%p%pos(:, 1:n) = values(:, sim%p%uidx(1:n))
             sim%cards_valid = .false.
         case (2)
-            sim%p%vel(:, 1:n) = values
+            sim%p%vel(:, 1:n) = values(:, sim%p%uidx(1:n))
         case (3)
-            sim%p%omega(:, 1:n) = values
+            sim%p%omega(:, 1:n) = values(:, sim%p%uidx(1:n))
         end select
         sim%forces_valid = .false.
         if (sim%ledger_set) sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
@@ -203,15 +205,15 @@ subroutine hd_get_vector(h, field, n, values, ierr, errmsg)
     if (err%code == 0) then
         select case (field)
         case (1)
-            values = sim%p%pos(:, 1:n)
+            values(:, sim%p%uidx(1:n)) = sim%p%pos(:, 1:n)
         case (2)
-            values = sim%p%vel(:, 1:n)
+            values(:, sim%p%uidx(1:n)) = sim%p%vel(:, 1:n)
         case (3)
-            values = sim%p%omega(:, 1:n)
+            values(:, sim%p%uidx(1:n)) = sim%p%omega(:, 1:n)
         case (4)
-            values = sim%p%force(:, 1:n)
+            values(:, sim%p%uidx(1:n)) = sim%p%force(:, 1:n)
         case (5)
-            values = sim%p%torque(:, 1:n)
+            values(:, sim%p%uidx(1:n)) = sim%p%torque(:, 1:n)
         case default
             call raise(err, err_input, 'unknown field')
         end select
@@ -239,11 +241,11 @@ subroutine hd_get_scalar(h, field, n, values, ierr, errmsg)
     if (err%code == 0) then
         select case (field)
         case (1)
-            values = sim%p%radius(1:n)
+            values(sim%p%uidx(1:n)) = sim%p%radius(1:n)
         case (2)
-            values = sim%p%mass(1:n)
+            values(sim%p%uidx(1:n)) = sim%p%mass(1:n)
         case (3)
-            values = sim%p%inertia(1:n)
+            values(sim%p%uidx(1:n)) = sim%p%inertia(1:n)
         case default
             call raise(err, err_input, 'unknown field')
         end select
@@ -271,11 +273,11 @@ subroutine hd_get_integer(h, field, n, values, ierr, errmsg)
     if (err%code == 0) then
         select case (field)
         case (1)
-            values = sim%p%mat(1:n)
+            values(sim%p%uidx(1:n)) = sim%p%mat(1:n)
         case (2)
-            values = sim%p%id(1:n)
+            values(sim%p%uidx(1:n)) = sim%p%id(1:n)
         case (3)
-            values = int(sim%p%fixed(1:n), c_int)
+            values(sim%p%uidx(1:n)) = int(sim%p%fixed(1:n), c_int)
         case default
             call raise(err, err_input, 'unknown field')
         end select
@@ -729,3 +731,47 @@ subroutine hd_set_energy_guard(h, on, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_energy_guard
+
+!> Steps between spatial sorts of the particles and compactions of the cards (0: never).
+subroutine hd_set_sort(h, every, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int64_t), intent(in) :: every
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. every < 0) call raise(err, err_input, 'sort_every must be >= 0')
+    if (err%code == 0) sim%sort_every = every
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_sort
+
+!> Rotation: -1 integrate it when friction or rolling friction needs it (default),
+!! 0 never (a frictional scene without rotation), 1 always.
+subroutine hd_set_rotation(h, mode, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, mode
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. (mode < -1 .or. mode > 1)) &
+        call raise(err, err_input, 'rotation mode must be -1 (auto), 0 (off) or 1 (on)')
+    if (err%code == 0) then
+        sim%rotation_mode = mode
+        sim%prepared = .false.
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_rotation

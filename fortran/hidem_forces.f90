@@ -54,7 +54,7 @@ contains
     !> Add the contact forces of the chains of the owned particles gidx(1:nown) to
     !! force/torque. ident: the owned particles are 1..nown (gidx unused). rotation:
     !! compute torques.
-    !! fixed (optional, per particle slot): a particle whose motion is prescribed is, for
+    !! fixed (per particle slot): a particle whose motion is prescribed is, for
     !! its partners, of infinite mass like a wall: m* is then the free partner's mass (as
     !! LAMMPS does for frozen particles), so the damping gives the restitution asked for.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
@@ -74,7 +74,7 @@ contains
         real(dp), intent(inout) :: force(3, *), torque(3, *)
         real(dp), intent(in) :: dt
         type(force_tally_type), intent(inout) :: tally
-        integer(i1), intent(in), optional :: fixed(*)
+        integer(i1), intent(in) :: fixed(*)
         type(card_type), pointer :: c
         integer :: li, lj, gi, w, b, k, mask
         real(dp) :: xi(3), vi(3), wi(3), ri, mi, fi(3), ti(3), d(3), dist2, rsum, dist
@@ -191,10 +191,10 @@ contains
             integer, intent(in) :: a, bb
             real(dp), intent(in) :: ma, mb
             pair_mass = ma * mb / (ma + mb)
-            if (present(fixed)) then
-                if (fixed(bb) /= 0 .and. fixed(a) == 0) then
+            if (fixed(bb) /= fixed(a)) then
+                if (fixed(a) == 0) then
                     pair_mass = ma
-                else if (fixed(a) /= 0 .and. fixed(bb) == 0) then
+                else
                     pair_mass = mb
                 end if
             end if

@@ -44,6 +44,8 @@ module hidem_materials
         real(dp) :: damp = 0.0_dp     !< zeta (linear) or alpha (Hertz), see the contact modules
         real(dp) :: mu = 0.0_dp       !< sliding friction [-]
         real(dp) :: mur = 0.0_dp      !< rolling friction [-]
+        real(dp) :: sqkh = 0.0_dp     !< sqrt(4/3 E*), so that sqrt(kh m*) = sqkh sqrt(sqrt(R*) m*)
+        real(dp) :: sqkt = 0.0_dp     !< sqrt(8 G*), likewise for the Mindlin stiffness
     end type pair_type
 
 contains
@@ -89,6 +91,8 @@ contains
                 end if
                 table(a, b)%estar = 1.0_dp / inv_e
                 table(a, b)%gstar = 1.0_dp / inv_g
+                table(a, b)%sqkh = sqrt(4.0_dp / 3.0_dp * table(a, b)%estar)
+                table(a, b)%sqkt = sqrt(8.0_dp * table(a, b)%gstar)
                 if (law == law_hertz) then
                     ! the ODE root-find is the only costly part: reuse it for equal e
                     found = .false.

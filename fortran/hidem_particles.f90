@@ -21,6 +21,8 @@ module hidem_particles
         real(dp), allocatable :: inertia(:)      !< moment of inertia 2/5 m r^2 [kg m^2]
         integer(i4), allocatable :: mat(:)       !< material index (1-based)
         integer(i4), allocatable :: id(:)        !< persistent particle id
+        integer(i4), allocatable :: uidx(:)      !< the particle's index in the user's arrays
+                                                 !! (the core reorders particles in space)
         integer(i1), allocatable :: fixed(:)     !< 1: motion prescribed (velocity kept)
     end type particles_type
 
@@ -31,9 +33,9 @@ contains
         type(particles_type), intent(inout) :: p
         integer, intent(in) :: n
         integer, intent(out) :: stat
-        integer :: s(12)
+        integer :: s(13), i
         if (allocated(p%pos)) deallocate(p%pos, p%vel, p%omega, p%force, p%torque, p%pos0, &
-            p%radius, p%mass, p%inertia, p%mat, p%id, p%fixed)
+            p%radius, p%mass, p%inertia, p%mat, p%id, p%fixed, p%uidx)
         s = 0
         allocate(p%pos(3, n), stat=s(1))
         allocate(p%vel(3, n), stat=s(2))
@@ -47,12 +49,16 @@ contains
         allocate(p%mat(n), stat=s(10))
         allocate(p%id(n), stat=s(11))
         allocate(p%fixed(n), stat=s(12))
+        allocate(p%uidx(n), stat=s(13))
         stat = maxval(s)
         if (stat /= 0) return
         p%n = n
         p%cap = n
         p%pos = 0; p%vel = 0; p%omega = 0; p%force = 0; p%torque = 0; p%pos0 = 0
         p%radius = 0; p%mass = 0; p%inertia = 0; p%mat = 1; p%id = 0; p%fixed = 0
+        do i = 1, n
+            p%uidx(i) = i
+        end do
     end subroutine particles_allocate
 
     !> Make room for at least cap slots (the particles 1..n keep their values; the slots
@@ -66,7 +72,7 @@ contains
         call grow2(p%pos); call grow2(p%vel); call grow2(p%omega); call grow2(p%force)
         call grow2(p%torque); call grow2(p%pos0)
         call grow1(p%radius); call grow1(p%mass); call grow1(p%inertia)
-        call growi(p%mat); call growi(p%id)
+        call growi(p%mat); call growi(p%id); call growi(p%uidx)
         call growb(p%fixed)
         if (stat == 0) p%cap = cap
     contains
@@ -116,6 +122,6 @@ contains
     pure function particles_bytes(p) result(b)
         type(particles_type), intent(in) :: p
         integer(8) :: b
-        b = int(max(p%cap, p%n), 8) * (18_8 * 8 + 3_8 * 8 + 4 + 4 + 1)
+        b = int(max(p%cap, p%n), 8) * (18_8 * 8 + 3_8 * 8 + 4 + 4 + 4 + 1)
     end function particles_bytes
 end module hidem_particles

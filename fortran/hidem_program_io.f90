@@ -91,8 +91,10 @@ contains
         type(sim_type), intent(in) :: sim
         character(len=*), intent(in) :: path
         type(error_type), intent(inout) :: err
-        integer :: u, ios, w
+        integer :: u, ios, w, n
         real(dp) :: e(n_energies)
+        real(dp), allocatable :: v3(:, :), s1(:)
+        integer(i4), allocatable :: i1(:)
         call sim_energies(sim, e)
         open(newunit=u, file=trim(path) // '.tmp', access='stream', form='unformatted', &
             status='replace', action='write', iostat=ios)
@@ -102,8 +104,18 @@ contains
         end if
         write(u) snapshot_magic, 1_i4, int(sim%step, i8), sim%time, int(sim%p%n, i4), &
             int(sim%nwall, i4)
-        write(u) sim%p%pos(:, 1:sim%p%n), sim%p%vel(:, 1:sim%p%n), sim%p%omega(:, 1:sim%p%n), &
-            sim%p%radius(1:sim%p%n), sim%p%id(1:sim%p%n), e
+        ! in the order of the particle file (the core keeps its own order: p%uidx maps)
+        n = sim%p%n
+        allocate(v3(3, n), s1(n), i1(n))
+        v3(:, sim%p%uidx(1:n)) = sim%p%pos(:, 1:n)
+        write(u) v3
+        v3(:, sim%p%uidx(1:n)) = sim%p%vel(:, 1:n)
+        write(u) v3
+        v3(:, sim%p%uidx(1:n)) = sim%p%omega(:, 1:n)
+        write(u) v3
+        s1(sim%p%uidx(1:n)) = sim%p%radius(1:n)
+        i1(sim%p%uidx(1:n)) = sim%p%id(1:n)
+        write(u) s1, i1, e
         do w = 1, sim%nwall
             write(u) sim%walls(w)%angle, sim%walls(w)%shift, sim%walls(w)%force
         end do

@@ -12,6 +12,7 @@ module hidem_simulation
     use hidem_walls, only: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_sphere, &
         wall_gap, wall_move, wall_set_polygon, wall_polygon_ok
     use hidem_contact, only: contact_model_type, contact_force
+    use hidem_sort, only: spatial_sort
     use hidem_walls, only: wall_contact, wall_velocity_at
     use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
     use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
@@ -59,18 +60,24 @@ module hidem_simulation
         integer(i8) :: nrebuild = 0
         integer(i8) :: cards_added = 0, cards_removed = 0
         logical :: rotation = .true.          !< integrate rotations (friction or rolling)
+        integer :: rotation_mode = -1         !< -1: when friction or rolling needs it, 0 off, 1 on
         logical :: prepared = .false.
         logical :: cards_valid = .false.
         logical :: forces_valid = .false.
         logical :: check_dt = .true.          !< refuse dt above the critical step
+        real(dp) :: dt_checked = -1.0_dp      !< the last dt found below the critical step [s]
         real(dp) :: max_overlap = 0.5_dp      !< guard: overlap / min radius that stops a run
         real(dp) :: initial_overlap = 0.01_dp !< allowed overlap / min radius at the start
         logical :: energy_guard = .true.      !< stop when kinetic energy exceeds the input
+        real(dp) :: pe0 = 0.0_dp              !< potential energy when the ledger started [J]
+        integer(i8) :: sort_every = 1000      !< steps between spatial sorts (0: never)
+        integer(i8) :: last_sort = -huge(1_i8) !< step of the last spatial sort
         real(dp) :: energy_floor = 0.0_dp     !< absolute slack of the energy guard [J]
         real(dp) :: acc(n_energies) = 0.0_dp  !< damping, friction, boundary, external, reference
         logical :: ledger_set = .false.
         integer(i8) :: npair = 0, nwallc = 0  !< touching contacts at the last force phase
         integer(i8) :: cells_peak = 0         !< bytes of the largest transient cells
+        real(dp) :: box_lo(3) = 0.0_dp, box_hi(3) = 0.0_dp !< particle bounding box at the last rebuild [m]
         integer(i4), allocatable :: cand(:), candl(:)
     end type sim_type
 
@@ -659,7 +666,10 @@ contains
             call raise(err, err_input, m)
             return
         end if
-        if (sim%check_dt) then
+        ! the step is checked when a run starts and whenever it changes (not again at every
+        ! chunk: the estimate follows speeds and overlaps, and a run in progress is watched
+        ! by the guards)
+        if (sim%check_dt .and. (.not. sim%ledger_set .or. sim%dt /= sim%dt_checked)) then
             dtc = sim_critical_dt(sim)
             if (sim%dt > dtc) then
                 write(m, '(a,es12.5,a,es12.5,a,a)') 'time step dt = ', sim%dt, &
@@ -668,6 +678,7 @@ contains
                 call raise(err, err_input, m)
                 return
             end if
+            sim%dt_checked = sim%dt
         end if
         if (.not. sim%prepared) then
             if (allocated(sim%pairs)) deallocate(sim%pairs)
@@ -694,7 +705,14 @@ contains
                 call pool_init(sim%pool, nhist)
             end if
             sim%model%nhist = nhist
-            sim%rotation = has_t .or. has_r
+            select case (sim%rotation_mode)
+            case (0)
+                sim%rotation = .false.
+            case (1)
+                sim%rotation = .true.
+            case default
+                sim%rotation = has_t .or. has_r
+            end select
             sim%prepared = .true.
         end if
         if (.not. sim%cards_valid) then
@@ -702,21 +720,28 @@ contains
             if (err%code /= 0) return
         end if
         if (.not. sim%forces_valid) then
-            call sim_forces(sim, .false., sim%initial_overlap, 'at the start', err)
+            ! at the start the initial overlap tolerance applies; after the script changed
+            ! the state of a run in progress, the guard's limit
+            if (sim%ledger_set) then
+                call sim_forces(sim, .false., sim%max_overlap, 'after the state was set', err)
+            else
+                call sim_forces(sim, .false., sim%initial_overlap, 'at the start', err)
+            end if
             if (err%code /= 0) return
             sim%forces_valid = .true.
         end if
         if (.not. sim%ledger_set) then
             sim%acc = 0.0_dp
             sim%acc(e_reference) = sim_energy_now(sim)
+            sim%pe0 = potential_energy(sim%bf, sim%p)
             sim%ledger_set = .true.
         end if
         call set_energy_floor(sim)
     end subroutine sim_prepare
 
-    !> The energy guard's absolute slack: 1e-3 of the energy scale of the scene (the
-    !! kinetic energy at 1 m/s... taken as the larger of the reference energy, the
-    !! potential energy and the energy of each particle lifted by its own diameter).
+    !> The energy guard's absolute slack: 1e-3 of the energy of lifting every particle by
+    !! the largest diameter in the body forces (at least 1 m/s^2), an energy scale that
+    !! does not depend on where the origin of the potential is.
     subroutine set_energy_floor(sim)
         type(sim_type), intent(inout) :: sim
         real(dp) :: scale, g
@@ -727,7 +752,6 @@ contains
         if (sim%bf%central) g = g + sim%bf%mu / max(minval(sum((sim%p%pos(:, 1:n) &
             - spread(sim%bf%center, 2, n))**2, dim=1)), tiny(1.0_dp))
         scale = sum(sim%p%mass(1:n)) * max(g, 1.0_dp) * 2.0_dp * maxval(sim%p%radius(1:n))
-        scale = max(scale, abs(sim%acc(e_reference)))
         sim%energy_floor = 1.0e-3_dp * scale
     end subroutine set_energy_floor
 
@@ -746,6 +770,13 @@ contains
         if (sim%p%n == 0) then
             sim%cards_valid = .true.
             return
+        end if
+        ! spatial sort: particles in Z-curve order of cells about a diameter wide, cards
+        ! compacted in walk order (hidem_sort); skipped when it fails for memory
+        if (sim%sort_every > 0 .and. sim%step - sim%last_sort >= sim%sort_every) then
+            call spatial_sort(sim%p, sim%heads, sim%pool, &
+                2.0_dp * sum(sim%p%radius(1:sim%p%n)) / sim%p%n, stat)
+            sim%last_sort = sim%step
         end if
         if (sim%div%nreg <= 1) then
             call cells_build(cells, sim%p%n, sim%p%pos, sim%p%radius, sim%skin, stat)
@@ -810,6 +841,11 @@ contains
         sim%p%pos0(:, 1:sim%p%n) = sim%p%pos(:, 1:sim%p%n)
         do w = 1, sim%nwall
             sim%walls(w)%disp = 0.0_dp
+        end do
+        ! the bounding box of the particles at this rebuild (for the walls' lever arms)
+        do w = 1, 3
+            sim%box_lo(w) = minval(sim%p%pos0(w, 1:sim%p%n))
+            sim%box_hi(w) = maxval(sim%p%pos0(w, 1:sim%p%n))
         end do
         sim%nrebuild = sim%nrebuild + 1
         sim%cards_valid = .true.
@@ -907,11 +943,27 @@ contains
         end if
     end subroutine sim_forces
 
+    !> Largest distance from the rotation axis (through c along omega) of the corners of
+    !! the box [lo, hi] [m]: bounds how far a wall point near any particle moves per radian.
+    pure function axis_lever(c, omega, lo, hi) result(d)
+        real(dp), intent(in) :: c(3), omega(3), lo(3), hi(3)
+        real(dp) :: d, a(3), x(3), r(3)
+        integer :: k
+        a = omega / norm2(omega)
+        d = 0.0_dp
+        do k = 0, 7
+            x = merge(hi, lo, [btest(k, 0), btest(k, 1), btest(k, 2)])
+            r = x - c
+            r = r - dot_product(r, a) * a
+            d = max(d, norm2(r))
+        end do
+    end function axis_lever
+
     !> One time step (velocity Verlet; see hidem_integrator).
     subroutine sim_step(sim, err)
         type(sim_type), intent(inout) :: sim
         type(error_type), intent(inout) :: err
-        real(dp) :: dmax2, dmax, wfixed, lever, lo(3), hi(3), ke, re, pe, budget
+        real(dp) :: dmax2, dmax, wfixed, lever, lo(3), hi(3), ke, re, pe, budget, flow
         integer :: w, bad, k
         logical :: need
         character(len=400) :: m
@@ -921,19 +973,12 @@ contains
         dmax = sqrt(dmax2)
         need = 2.0_dp * dmax > sim%skin
         if (sim%nwall > 0) then
-            if (sim%p%n > 0) then
-                do k = 1, 3
-                    lo(k) = minval(sim%p%pos0(k, 1:sim%p%n))
-                    hi(k) = maxval(sim%p%pos0(k, 1:sim%p%n))
-                end do
-            else
-                lo = 0.0_dp
-                hi = 0.0_dp
-            end if
+            lo = sim%box_lo
+            hi = sim%box_hi
             do w = 1, sim%nwall
                 if (any(sim%walls(w)%omega /= 0.0_dp)) then
-                    lever = norm2(max(abs(lo - sim%walls(w)%center), &
-                        abs(hi - sim%walls(w)%center))) + sim%skin
+                    lever = axis_lever(sim%walls(w)%center, sim%walls(w)%omega, lo, hi) &
+                        + sim%skin
                 else
                     lever = 0.0_dp
                 end if
@@ -960,11 +1005,18 @@ contains
             return
         end if
         ! energy guard: elastic energy and dissipation are >= 0, so the kinetic energy can
-        ! never exceed what came in: reference + work of walls and the user - potential.
-        ! A margin of 2x plus a floor keeps the O(dt^2) ledger error of stable runs clear.
+        ! never exceed what came in: budget = reference + work of walls and the user -
+        ! potential. A stable run can overshoot it only by its integration error, a small
+        ! fraction of the energy that has flowed (the energy at the start above its
+        ! potential, the potential released, the work done, the energy dissipated); the
+        ! guard allows a quarter of that flow, plus a floor, and catches a divergence
+        ! (energy grows by factors) within a few steps.
         if (sim%energy_guard .and. sim%ledger_set) then
             budget = sim%acc(e_reference) + sim%acc(e_boundary) + sim%acc(e_external) - pe
-            if (ke + re > 2.0_dp * max(budget, 0.0_dp) + sim%energy_floor) then
+            flow = abs(sim%acc(e_reference) - sim%pe0) + abs(pe - sim%pe0) &
+                + abs(sim%acc(e_boundary)) + abs(sim%acc(e_external)) &
+                + sim%acc(e_damping) + abs(sim%acc(e_friction))
+            if (ke + re > max(budget, 0.0_dp) + 0.25_dp * flow + sim%energy_floor) then
                 ! name the fastest free particle (only now: the loop costs nothing otherwise)
                 bad = 0
                 lever = -1.0_dp
@@ -1070,7 +1122,8 @@ contains
         m = int(sim%pool%nused)
     end function sim_card_count
 
-    !> Every card: ij(1) the owner particle, ij(2) the partner (1-based; a wall as -w),
+    !> Every card: ij(1) the owner particle, ij(2) the partner (1-based user indices; a
+    !! wall as -w),
     !! and hist(1:6) its history (tangential spring, rolling spring; zeros where unused).
     subroutine sim_cards(sim, m, ij, hist)
         type(sim_type), intent(in) :: sim
@@ -1088,20 +1141,28 @@ contains
             do while (associated(c))
                 k = k + 1
                 if (k > m) return
-                ij(1, k) = i
+                ij(1, k) = sim%p%uidx(i)
                 ij(2, k) = c%j
+                if (c%j > 0) ij(2, k) = sim%p%uidx(c%j)
                 if (sim%pool%nhist > 0) then
                     b = ishft(c%slot - 1, -sim%pool%shift) + 1
                     kk = iand(c%slot - 1, mask) + 1
                     hist(1:sim%pool%nhist, k) = sim%pool%blocks(b)%hist(1:sim%pool%nhist, kk)
+                end if
+                ! reported from the side of the lower user index (the history of j on i
+                ! is minus that of i on j)
+                if (ij(2, k) > 0 .and. ij(2, k) < ij(1, k)) then
+                    ij(:, k) = [ij(2, k), ij(1, k)]
+                    hist(:, k) = -hist(:, k)
                 end if
                 c => c%next
             end do
         end do
     end subroutine sim_cards
 
-    !> The touching contacts now (at most m): ij as in sim_cards, force(3) on the owner
-    !! particle [N] and the contact point cp(3) [m]; mc returns the count found.
+    !> The touching contacts now (at most m): ij as in sim_cards (the lower user index
+    !! first), force(3) on the first particle [N] and the contact point cp(3) [m]; mc
+    !! returns the count found.
     subroutine sim_contacts(sim, m, ij, force, cp, mc)
         type(sim_type), intent(in) :: sim
         integer, intent(in) :: m
@@ -1147,9 +1208,13 @@ contains
                             sim%dt, .false., h, fn, ft, mr, ed, ef)
                         mc = mc + 1
                         if (mc <= m) then
-                            ij(:, mc) = [i, j]
+                            ij(:, mc) = [sim%p%uidx(i), sim%p%uidx(j)]
                             force(:, mc) = fn * nrm + ft
                             cp(:, mc) = sim%p%pos(:, i) - ai * nrm
+                            if (ij(2, mc) < ij(1, mc)) then
+                                ij(:, mc) = [ij(2, mc), ij(1, mc)]
+                                force(:, mc) = -force(:, mc)
+                            end if
                         end if
                     end if
                 else
@@ -1165,7 +1230,7 @@ contains
                             .false., h, fn, ft, mr, ed, ef)
                         mc = mc + 1
                         if (mc <= m) then
-                            ij(:, mc) = [i, c%j]
+                            ij(:, mc) = [sim%p%uidx(i), c%j]
                             force(:, mc) = fn * nrm + ft
                             cp(:, mc) = d
                         end if
@@ -1237,9 +1302,12 @@ contains
     !! iset: 1 law, 2 materials, 3 particles, 4 walls, 5 history per card, 6:8 regions,
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
-    !! 6 tangential, 7 rolling, 8 energy guard), 14 cards, 15 division stored, 16 reserved.
+    !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1), 14 cards,
+    !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
-    !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23:32 reserved.
+    !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23 potential energy
+    !! at the start of the ledger, 24:29 particle bounding box at the last rebuild,
+    !! 30 the dt last checked against the critical step, 31:32 reserved.
     subroutine sim_settings_pack(sim, iset, rset)
         type(sim_type), intent(in) :: sim
         integer(i8), intent(out) :: iset(n_iset)
@@ -1257,17 +1325,23 @@ contains
         if (sim%model%tangential) f = ibset(f, 6)
         if (sim%model%rolling) f = ibset(f, 7)
         if (sim%energy_guard) f = ibset(f, 8)
+        f = ior(f, ishft(int(sim%rotation_mode + 1, i8), 9))
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
         iset(9:13) = [sim%step, sim%nrebuild, sim%cards_added, sim%cards_removed, f]
         iset(14) = sim%pool%nused
         if (sim%div%nreg > 1 .and. allocated(sim%div%members)) iset(15) = 1
+        iset(16) = sim%last_sort
         rset(1:5) = [sim%time, sim%dt, sim%skin, sim%max_overlap, sim%initial_overlap]
         rset(6:8) = sim%bf%g
         rset(9:11) = sim%bf%center
         rset(12) = sim%bf%mu
         rset(13:22) = sim%acc
+        rset(23) = sim%pe0
+        rset(24:26) = sim%box_lo
+        rset(27:29) = sim%box_hi
+        rset(30) = sim%dt_checked
     end subroutine sim_settings_pack
 
     !> Inverse of sim_settings_pack for a restart (the pair table is rebuilt at prepare).
@@ -1293,6 +1367,8 @@ contains
         sim%model%tangential = btest(iset(13), 6)
         sim%model%rolling = btest(iset(13), 7)
         sim%energy_guard = btest(iset(13), 8)
+        sim%rotation_mode = int(iand(ishft(iset(13), -9), 3_i8)) - 1
+        sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1
         sim%model%ir = merge(4, 1, sim%model%tangential)
@@ -1305,6 +1381,10 @@ contains
         sim%bf%center = rset(9:11)
         sim%bf%mu = rset(12)
         sim%acc = rset(13:22)
+        sim%pe0 = rset(23)
+        sim%box_lo = rset(24:26)
+        sim%box_hi = rset(27:29)
+        sim%dt_checked = rset(30)
         sim%prepared = .false.
     end subroutine sim_settings_unpack
 
@@ -1334,7 +1414,7 @@ contains
         end do
         nh = merge(3, 0, has_t) + merge(3, 0, has_r)
         ! the particles themselves (halo slots are counted with the transient part)
-        est(1) = int(sim%p%n, i8) * (18_i8 * 8 + 3 * 8 + 9)
+        est(1) = int(sim%p%n, i8) * (18_i8 * 8 + 3 * 8 + 13)
         est(2) = 8_i8 * sim%p%n
         if (sim%cards_valid) then
             ncards = sim%pool%nused
@@ -1375,7 +1455,7 @@ contains
             est(4) = division_bytes(div)
             ! rebuild scratch and cells of the largest region, the halo slots, the message
             est(5) = buffer_bytes(div%maxbuf) + cells_bytes(div%maxbuf) &
-                + int(max_halo(div), i8) * (18_i8 * 8 + 3 * 8 + 9 + 56)
+                + int(max_halo(div), i8) * (18_i8 * 8 + 3 * 8 + 13 + 56)
             call division_free(div)
         end if
         est(6) = sum(est(1:5))

@@ -111,6 +111,10 @@ class Simulation:
         Overlap (fraction of the smaller radius) tolerated in the initial state.
     check_dt : bool
         Refuse a dt above the critical estimate (turn off only to study instability).
+    rotation : bool, optional
+        Integrate rotations. Default (None): when some pair has friction or rolling
+        friction (a frictionless scene never needs it). False turns it off for a
+        frictional scene (the spheres slide but never spin).
     memory_limit : int, optional
         Bytes the run may use. Before a run starts its memory is estimated (particle
         attributes, cards, division lists, the transient cells and working buffer); a run
@@ -122,7 +126,8 @@ class Simulation:
     def __init__(self, law: str = "hertz", dt: Union[float, str] = "auto",
                  skin: Optional[float] = None, gravity=(0.0, 0.0, 0.0), regions=1,
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
-                 check_dt: bool = True, memory_limit: Optional[int] = None):
+                 check_dt: bool = True, memory_limit: Optional[int] = None,
+                 rotation: Optional[bool] = None):
         if law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
         self._h = call_core(_core.hd_create)
@@ -132,10 +137,11 @@ class Simulation:
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
         self._writers: list = []
-        self._prepared_once = False
         self._stop = False
         self._failed: Optional[str] = None
         self._dt_spec = None
+        self._dt_resolved = None
+        self._prepared_once = False
         self._skin_spec = None
         self._max_overlap = 0.5
         self._initial_overlap = 0.01
@@ -157,6 +163,10 @@ class Simulation:
             raise ValueError(f"memory_limit = {memory_limit!r} must be a positive number of "
                              f"bytes, or None")
         self.memory_limit = memory_limit
+        if rotation is not None and not isinstance(rotation, bool):
+            raise ValueError(f"rotation = {rotation!r}: give True, False or None (automatic)")
+        self.rotation = rotation
+        call_core(_core.hd_set_rotation, self.handle, -1 if rotation is None else int(rotation))
 
     # ---- lifetime -------------------------------------------------------------------
     def close(self) -> None:
@@ -189,8 +199,13 @@ class Simulation:
     # ---- settings -------------------------------------------------------------------
     @property
     def dt(self) -> float:
-        """Time step [s] (resolved from "auto" once particles and materials exist)."""
+        """Time step [s]. With dt="auto" it is fixed when a run first starts (as
+        ``AUTO_DT_FRACTION`` of ``critical_dt`` then) and kept for the runs that follow,
+        until particles or materials are added or dt is set again; before that it reads
+        as the value it would take now."""
         if self._dt_spec == "auto":
+            if self._dt_resolved is not None:
+                return self._dt_resolved
             dtc = self.critical_dt
             return AUTO_DT_FRACTION * dtc if math.isfinite(dtc) else float("nan")
         return self._dt_spec
@@ -206,6 +221,8 @@ class Simulation:
         else:
             value = float(value)
         self._dt_spec = value
+        self._dt_resolved = None
+        self._prepared_once = False
         self._push_settings()
 
     @property
@@ -373,6 +390,8 @@ class Simulation:
         props = np.asfortranarray(np.array([m.as_row() for m in mats], dtype=float).T)
         call_core(_core.hd_set_materials, self.handle, props)
         self._materials = mats
+        self._dt_resolved = None
+        self._prepared_once = False
         return len(mats) - 1
 
     @property
@@ -460,6 +479,7 @@ class Simulation:
                   id_all.astype(np.int32))
         self._failed = None
         self._prepared_once = False
+        self._dt_resolved = None
         self._push_settings()
         return np.arange(n0, n0 + m)
 
@@ -646,8 +666,10 @@ class Simulation:
     @property
     def critical_dt(self) -> float:
         """Critical time step estimate [s] from the stiffest contact (Rayleigh time for
-        Hertz, sqrt(m/k) for the linear law; see docs/physics.md); inf without particles."""
-        return float(call_core(_core.hd_times, self.handle)[2])
+        Hertz, sqrt(m/k) for the linear law, with the damping, the overlaps and the impact
+        speeds present now; see docs/stability.md); inf without particles."""
+        dtc = float(call_core(_core.hd_times, self.handle)[2])
+        return math.inf if dtc >= 1e300 else dtc
 
     # ---- running --------------------------------------------------------------------
     def attach(self, fn: Callable, every: Optional[int] = None,
@@ -680,17 +702,23 @@ class Simulation:
         if self._failed:
             raise HidemError(f"this run diverged earlier ({self._failed}); set a new state "
                              f"before running again")
-        if self.n and self._dt_spec != "auto":
+        first = self.n and not self._prepared_once
+        if first and self._dt_spec != "auto":
             dtc = self.critical_dt
             if self._check_dt and self._dt_spec > dtc:
                 raise ValueError(f"dt = {self._dt_spec:.6g} s is above the critical step "
                                  f"{dtc:.6g} s of the stiffest contact; use dt <= "
-                                 f"{AUTO_DT_FRACTION * dtc:.6g} s (0.2 of it) or dt='auto'")
+                                 f"{AUTO_DT_FRACTION * dtc:.6g} s ({AUTO_DT_FRACTION:g} of "
+                                 f"it) or dt='auto'")
+        if first and self._dt_spec == "auto":
+            self._dt_resolved = None
+            self._dt_resolved = self.dt
         self._push_settings_resolved()
-        if self.n and not self._prepared_once:
+        if first:
             self._check_memory()
-            self._prepared_once = True
         call_core(_core.hd_prepare, self.handle)
+        if first:
+            self._prepared_once = True
 
     def _push_settings_resolved(self) -> None:
         dt = self.dt if self.n else (self._dt_spec if self._dt_spec != "auto" else 1.0)

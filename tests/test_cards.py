@@ -82,7 +82,8 @@ def test_cards_equal_brute_force_after_rebuilds(dem, rng, regions):
     """A flowing scene (gravity, random velocities up to ~1 m/s, 300 spheres of size
     ratio 5, skin 0.3 r_min): 500 steps and about 150 rebuilds. After every rebuild
     the list equals brute force on the rebuild positions; at every step every touching
-    pair is a card."""
+    pair is a card. (The run is as long as it takes for 150 rebuilds: dt="auto" follows
+    the critical-step estimate.)"""
     sim, walls = _scene(dem, rng, 300, 5.0, 0.3, regions, gravity=(0, 0, -9.81),
                         speed=0.5, cylinder=False)
     sim.prepare()
@@ -105,7 +106,8 @@ def test_cards_equal_brute_force_after_rebuilds(dem, rng, regions):
                                       sorted(cards - brute)[:3]))
 
     sim.attach(obs, every=1)
-    sim.run(steps=500, progress=False)
+    while state["checked"] < 150 and sim.step < 5000:
+        sim.run(steps=100, progress=False)
     assert state["checked"] >= 50, "too few rebuilds for the test to mean anything"
     assert not state["diff"], state["diff"][:3]
     assert not state["missed"], state["missed"][:3]

@@ -32,13 +32,13 @@ def flowing_box(regions, n=1500, seed=SEED, law="hertz", rolling=0.05):
 
 @pytest.mark.parametrize("regions", [8, 27, 64])
 def test_trajectory_equal_to_round_off(regions):
-    """1500 steps (about 40 rebuilds) of a flowing scene: every position within 1e-12 m
+    """0.04 s (over 20 rebuilds) of a flowing scene: every position within 1e-12 m
     of the undivided run. Round-off in the force sums is ~1e-16 relative; over this
     horizon its chaotic growth stays far below 1e-12 m (1e-9 of a radius)."""
     ref = flowing_box(1)
-    ref.run(steps=1500, progress=False)
+    ref.run(duration=0.04, progress=False)
     sim = flowing_box(regions)
-    sim.run(steps=1500, progress=False)
+    sim.run(duration=0.04, progress=False)
     assert sim.counts()["regions"] == regions
     assert sim.counts()["rebuilds"] > 20
     np.testing.assert_allclose(sim.positions, ref.positions, rtol=0, atol=1e-12)

@@ -62,9 +62,21 @@ def test_free_fall_is_exact():
 # energy conservation and the ledger
 # ---------------------------------------------------------------------------------------
 
+def _classic_step(mat, rmin, law):
+    """The classic critical-step estimates the tests were sized with: the Rayleigh time
+    pi r sqrt(rho/G) / (0.1631 nu + 0.8766) (Hertz) or sqrt(m/k) with k the larger of kn
+    and 3.5 kt (linear), for the smallest sphere."""
+    if law == "hertz":
+        g = mat.young / (2 * (1 + mat.poisson))
+        return math.pi * rmin * math.sqrt(mat.density / g) / (0.1631 * mat.poisson + 0.8766)
+    m = 4 / 3 * math.pi * rmin ** 3 * mat.density
+    return math.sqrt(m / max(mat.kn, 3.5 * mat.kt_ratio * mat.kn))
+
+
 def _box_scene(rng, law, e, mu, mur=0.0, n=80, dt_fraction=0.02, speed=0.3):
     """n spheres (r 0.8-1.5 mm) at random in a 20 mm box of rigid planes, gravity on,
-    random velocities; dt = dt_fraction * critical_dt (the Rayleigh time for Hertz)."""
+    random velocities; dt = dt_fraction of the classic estimate (_classic_step), which is
+    below hidem's critical-step estimate for these fractions."""
     mat = hidem.Material(young=5e7, poisson=0.25, density=2650.0, restitution=e,
                          friction=mu, rolling_friction=mur, kn=2e3)
     sim = hidem.Simulation(law=law, dt=1.0, gravity=(0.0, 0.0, -G))
@@ -74,7 +86,8 @@ def _box_scene(rng, law, e, mu, mur=0.0, n=80, dt_fraction=0.02, speed=0.3):
     pos, r = hidem.packing.random_box(n, ("uniform", 0.8e-3, 1.5e-3), (0, 0, 0),
                                       (side, side, side), rng=rng)
     sim.add_particles(pos, r, material=k, velocities=rng.normal(0.0, speed, (n, 3)))
-    sim.dt = dt_fraction * sim.critical_dt
+    sim.dt = dt_fraction * _classic_step(mat, r.min(), law)
+    assert sim.dt < sim.critical_dt
     return sim
 
 

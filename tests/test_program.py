@@ -125,7 +125,8 @@ def test_program_is_installed():
 
 def test_hertz_box_with_moving_wall(tmp_path):
     sim = box_scene("hertz")
-    d, _ = cross_validate(sim, tmp_path, 500)
+    # long enough for the lid (0.5 m/s) to come down onto the spheres
+    d, _ = cross_validate(sim, tmp_path, max(500, int(0.12 / sim.dt)))
     c = sim.counts()
     e = sim.energies()
     # the scene did something: contacts, friction and the lid's work
@@ -142,7 +143,7 @@ def test_linear_box(tmp_path):
 
 def test_drum_polygons_and_cylinder(tmp_path):
     sim = drum_scene("hertz")
-    d, _ = cross_validate(sim, tmp_path, 600)
+    d, _ = cross_validate(sim, tmp_path, 2000)
     # the drum turned and touched the particles
     assert sim.wall_state(0)["angle"] > 0
     assert any(np.any(sim.wall_state(i)["force"] != 0) for i in range(sim.n_walls))
@@ -194,7 +195,7 @@ def test_sphere_walls_and_central_gravity(tmp_path):
     keep = (d > 0.01 + 1.2 * r) & (d < 0.045 - 1.2 * r)
     sim.add_particles(pos[keep], rad[keep], velocities=rng.normal(0, 0.2, (keep.sum(), 3)))
     assert sim.n > 150
-    cross_validate(sim, tmp_path, 500)
+    cross_validate(sim, tmp_path, 2000)
     assert "kind = 'sphere'" in (tmp_path / "run.nml").read_text()
     assert any(np.any(sim.wall_state(i)["force"] != 0) for i in range(2))
 

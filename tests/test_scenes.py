@@ -256,7 +256,12 @@ def test_dense_box_tiled_is_at_rest(cache):
     p0 = sim.positions
     z = scenes.contacts_per_particle(sim)
     assert 4.8 <= z <= 6.5
-    sim.run(steps=500, progress=False)
+    # 500 steps of 0.2 Rayleigh times (the step this bound was sized with; dt="auto"
+    # is smaller now that the critical step covers damping and dense packings)
+    m = sim.materials[0]
+    g = m.young / (2 * (1 + m.poisson))
+    t_r = np.pi * sim.radii.min() * np.sqrt(m.density / g) / (0.1631 * m.poisson + 0.8766)
+    sim.run(duration=500 * 0.2 * t_r, progress=False)
     e = sim.energies()
     assert (e["kinetic"] + e["rotational"]) < 2e-6 * _scale(sim)
     assert np.abs(sim.positions - p0).max() < 0.01 * sim.radii[0]

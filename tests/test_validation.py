@@ -217,14 +217,16 @@ def test_bad_dt_and_skin(value):
 
 def test_divergence_is_reported_and_blocks_further_runs():
     """dt 3x above the critical step with the check off: two spheres meeting at 4 m/s
-    overlap beyond max_overlap (here at the first step in contact); HidemInstabilityError names the step and the pair, and the
-    simulation refuses to go on until a new state is set."""
+    diverge at the first steps in contact; HidemInstabilityError names the step and the
+    particles (the pair, when the overlap guard fires first; the fastest one, when the
+    energy guard does), and the simulation refuses to go on until a new state is set."""
     s = hidem.Simulation(law="hertz", dt=1.0, check_dt=False)
     s.add_material(hidem.Material(young=1e7, restitution=1.0, friction=0.0))
     s.add_particles([[0, 0, 0], [0.0205, 0, 0]], 0.01,
                     velocities=[[2, 0, 0], [-2, 0, 0]], ids=[7, 8])
     s.dt = 3.0 * s.critical_dt
-    with pytest.raises(HidemInstabilityError, match=r"at step \d+: particles 7 and 8"):
+    with pytest.raises(HidemInstabilityError,
+                       match=r"at step \d+.*(particles 7 and 8|particle 7 )"):
         s.run(steps=1000, progress=False)
     with pytest.raises(HidemError, match=r"diverged earlier"):
         s.run(steps=1, progress=False)
