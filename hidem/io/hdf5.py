@@ -390,6 +390,9 @@ class TrajectoryWriter:
             off[m + 1] = start + cnt
         self._time.resize(m + 1, axis=0)
         self._time[m] = float(fr["time"])
+        # two flushes: the frame's data first, then the step that marks it complete, so
+        # that a kill during a flush never leaves the step ahead of the other datasets
+        self._f.flush()
         self._step.resize(m + 1, axis=0)   # the step last: it marks the frame complete
         self._step[m] = step
         self._last_step = step
