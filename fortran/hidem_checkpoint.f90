@@ -159,6 +159,7 @@ contains
                 write(u) d%halo, int(d%maxbuf, i4), int(size(d%halo_list), i4)
                 write(u) d%start, d%members, d%hstart, d%halo_list
                 call mix(s, [d%halo])
+                call mix(s, [int(d%maxbuf, i4), int(size(d%halo_list), i4)])
                 call mix(s, d%start); call mix(s, d%members); call mix(s, d%hstart)
                 call mix(s, d%halo_list)
             end associate
@@ -195,7 +196,7 @@ contains
         type(sum_type) :: s
         integer :: u, ios, i, k, w, n, m, nh, nmat, nwall, stat, b, kk, mask, nreg, nhalo
         integer(i4) :: version, wi(4), maxbuf
-        integer(i8) :: iset(n_iset), sa, sb
+        integer(i8) :: iset(n_iset), sa, sb, fsize
         real(dp) :: rset(n_rset), wr(28)
         character(len=8) :: mg, em
         real(dp), allocatable :: props(:, :), hist(:, :), fpos(:, :), fvel(:, :), fom(:, :)
@@ -213,6 +214,7 @@ contains
             call raise(err, err_io, 'cannot open the checkpoint ' // trim(path))
             return
         end if
+        inquire(unit=u, size=fsize)
         read(u, iostat=ios) mg, version
         if (ios /= 0 .or. mg /= magic) then
             call fail(trim(path) // ' is not a hidem checkpoint')
@@ -238,8 +240,16 @@ contains
         m = int(iset(14))
         nreg = int(iset(6) * iset(7) * iset(8))
         if ((iset(1) /= law_linear .and. iset(1) /= law_hertz) .or. nmat < 1 .or. n < 0 &
-            .or. nwall < 0 .or. (nh /= 0 .and. nh /= 3 .and. nh /= 6) .or. m < 0 .or. nreg < 1) then
+            .or. nwall < 0 .or. (nh /= 0 .and. nh /= 3 .and. nh /= 6) .or. m < 0 &
+            .or. any(iset(6:8) < 1) .or. any(iset(6:8) > 65536) &
+            .or. iset(6) * iset(7) * iset(8) > 16777216_i8) then
             call fail(trim(path) // ' has an invalid header (corrupt file?)')
+            return
+        end if
+        ! sizes the file cannot hold are refused before anything is allocated
+        if (8_i8 * 8 * nmat + 188_i8 * n + 12_i8 * m + 8_i8 * nh * m + 240_i8 * nwall &
+            > fsize) then
+            call fail(trim(path) // ' is truncated or corrupt (sizes beyond the file)')
             return
         end if
         allocate(props(8, nmat), fpos(3, n), fvel(3, n), fom(3, n), ffor(3, n), ftor(3, n), &
@@ -309,7 +319,8 @@ contains
         end if
         if (iset(15) /= 0) then
             read(u, iostat=ios) dgeo, maxbuf, nhalo
-            if (ios /= 0 .or. nhalo < 0) then
+            if (ios /= 0 .or. nhalo < 0 .or. 4_i8 * nhalo > fsize .or. maxbuf < 0 &
+                .or. maxbuf > n) then
                 call fail(trim(path) // ' is truncated (division)')
                 return
             end if
@@ -320,6 +331,7 @@ contains
                 return
             end if
             call mix(s, dgeo)
+            call mix(s, [maxbuf, int(nhalo, i4)])
             call mix(s, dstart); call mix(s, dmem); call mix(s, dhstart); call mix(s, dhalo)
         end if
         read(u, iostat=ios) sa, sb, em

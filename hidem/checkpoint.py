@@ -356,7 +356,7 @@ def read(path: PathLike) -> dict:
     out["division"] = None
     if iset[14] != 0:
         halo = r.take("<f8", 1, "division")
-        maxbuf, nhalo = (int(x) for x in r.take("<i4", 2, "division", mix=False))
+        maxbuf, nhalo = (int(x) for x in r.take("<i4", 2, "division"))
         if nhalo < 0:
             raise HidemError(f"{path} is truncated (division): refused")
         out["division"] = {"halo": float(halo[0]), "maxbuf": maxbuf,
@@ -432,7 +432,7 @@ def _encode(d: dict) -> bytes:
         raise ValueError("the division is present exactly when iset[14] (0-based) is 1")
     if dv is not None:
         body.append(put([dv["halo"]], "<f8", (1,), "division/halo"))
-        body.append(np.array([dv["maxbuf"], len(dv["halo_list"])], dtype="<i4").tobytes())
+        body.append(put([dv["maxbuf"], len(dv["halo_list"])], "<i4", (2,), "division/sizes"))
         body.append(put(dv["start"], "<i4", (nreg + 1,), "division/start"))
         body.append(put(dv["members"], "<i4", (n,), "division/members"))
         body.append(put(dv["hstart"], "<i4", (nreg + 1,), "division/hstart"))
