@@ -107,7 +107,9 @@ def _trajectory(path: Path) -> dict:
                 assert obj.shape[0] >= k, f"{name} holds {obj.shape[0]} < {k} frames"
                 out[name] = obj[:k]
         f.visititems(visit)
-        out["time"] = f["particles/all/position/time"][()]
+        # a kill inside a frame's write can leave the time one entry ahead of the steps:
+        # the frame is incomplete and, like every reader here, ignored
+        out["time"] = f["particles/all/position/time"][:k]
     return out
 
 
