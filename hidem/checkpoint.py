@@ -232,6 +232,9 @@ def _sync_python(sim) -> None:
     sim._gravity = np.array(rset[5:8])
     sim._central = (bool(flags & 32), np.array(rset[8:11]), rset[11])
     sim._regions = (iset[5], iset[6], iset[7])
+    if hasattr(sim, "rotation"):   # -1 automatic, 0 off, 1 on (flags bits 9-10, + 1)
+        mode = ((flags >> 9) & 3) - 1
+        sim.rotation = None if mode < 0 else bool(mode)
     sim._failed = None
 
 
@@ -367,7 +370,7 @@ def read(path: PathLike) -> dict:
         dv = out["division"]
         span = np.diff(dv["start"].astype(np.int64)) + np.diff(dv["hstart"].astype(np.int64))
         if len(span) and maxbuf != int(span.max()):
-            # maxbuf is outside the core's checksum: check it against the lists
+            # a structural check on top of the checksum
             raise HidemError(f"{path} is corrupt (division buffer size {maxbuf}, the "
                              f"lists need {int(span.max())}): refused")
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:

@@ -254,7 +254,8 @@ def test_hdf5_round_trip_is_byte_identical_and_restarts(case, tmp_path):
 
 def test_restart_rebuilds_the_python_side(tmp_path):
     sim = hidem.Simulation(law="linear", dt=2e-5, skin=7e-4, gravity=(0.1, 0.0, -3.0),
-                           regions=(1, 2, 1), max_overlap=0.3, initial_overlap=0.02)
+                           regions=(1, 2, 1), max_overlap=0.3, initial_overlap=0.02,
+                           rotation=False)
     sim.set_central_gravity((0.0, 0.0, -1.0), mu=0.5)
     a = sim.add_material(hidem.Material(kn=2e4, friction=0.4, rolling_friction=0.05))
     b = sim.add_material(hidem.Material(kn=3e4, friction=0.2, density=3000.0))
@@ -281,6 +282,7 @@ def test_restart_rebuilds_the_python_side(tmp_path):
             else:
                 assert np.array_equal(new_st[k], old_st[k]), f"settings()[{k!r}]"
         assert new.materials == sim.materials
+        assert new.rotation is False
         assert [type(w) for w in new.walls] == [type(w) for w in sim.walls]
         for w in range(sim.n_walls):
             o, n_ = sim.wall_state(w), new.wall_state(w)
