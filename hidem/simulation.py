@@ -115,6 +115,11 @@ class Simulation:
         Integrate rotations. Default (None): when some pair has friction or rolling
         friction (a frictionless scene never needs it). False turns it off for a
         frictional scene (the spheres slide but never spin).
+    sort_every : int
+        Steps between spatial sorts (0: never). At a candidate rebuild after so many
+        steps the core puts the particles in Z-curve order of space and its cards in the
+        order the force loop walks them, for cache locality; the arrays a script sees
+        stay in its own order. Results change only by the order of force sums (round-off).
     memory_limit : int, optional
         Bytes the run may use. Before a run starts its memory is estimated (particle
         attributes, cards, division lists, the transient cells and working buffer); a run
@@ -127,7 +132,7 @@ class Simulation:
                  skin: Optional[float] = None, gravity=(0.0, 0.0, 0.0), regions=1,
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
                  check_dt: bool = True, memory_limit: Optional[int] = None,
-                 rotation: Optional[bool] = None):
+                 rotation: Optional[bool] = None, sort_every: int = 1000):
         if law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
         self._h = call_core(_core.hd_create)
@@ -163,10 +168,11 @@ class Simulation:
             raise ValueError(f"memory_limit = {memory_limit!r} must be a positive number of "
                              f"bytes, or None")
         self.memory_limit = memory_limit
-        if rotation is not None and not isinstance(rotation, bool):
-            raise ValueError(f"rotation = {rotation!r}: give True, False or None (automatic)")
         self.rotation = rotation
-        call_core(_core.hd_set_rotation, self.handle, -1 if rotation is None else int(rotation))
+        if not (isinstance(sort_every, (int, np.integer)) and sort_every >= 0):
+            raise ValueError(f"sort_every = {sort_every!r} must be an int >= 0 [steps]")
+        call_core(_core.hd_set_sort, self.handle, int(sort_every))
+        self.sort_every = int(sort_every)
 
     # ---- lifetime -------------------------------------------------------------------
     def close(self) -> None:
@@ -325,6 +331,19 @@ class Simulation:
             shape = _regions_shape(value)
         call_core(_core.hd_set_regions, self.handle, *shape)
         self._regions = shape
+
+    @property
+    def rotation(self) -> Optional[bool]:
+        """Whether rotations are integrated: None (automatic: when some pair has friction or
+        rolling friction), True or False (a frictional scene whose spheres never spin)."""
+        return self._rotation
+
+    @rotation.setter
+    def rotation(self, value: Optional[bool]) -> None:
+        if value is not None and not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"rotation = {value!r}: give True, False or None (automatic)")
+        call_core(_core.hd_set_rotation, self.handle, -1 if value is None else int(value))
+        self._rotation = None if value is None else bool(value)
 
     def memory_estimate(self, regions=None) -> dict:
         """Bytes a run would need with ``regions`` (default: the present division):

@@ -215,3 +215,29 @@ def test_rolling_resistance(dem, law):
     assert -slope == pytest.approx(decel, rel=0.02)
     assert v[-1] == pytest.approx(v0 - decel * duration, rel=0.02)
     assert np.abs(speeds[0.0][:, 1] / v0 - 1).max() < 1e-6
+
+
+def test_rotation_off_keeps_a_frictional_sphere_sliding(dem):
+    """rotation=False: a sphere launched along a frictional plane never spins, so it
+    slides with dv/dt = -mu g until it stops, at t = v0 / (mu g) after covering
+    v0^2 / (2 mu g) (Coulomb; the friction force stays at mu m g while it slides)."""
+    mu, v0, R = 0.4, 0.3, 0.01
+    mat = hidem.Material(young=1e7, poisson=0.3, density=2500.0, restitution=0.5,
+                         friction=mu)
+    sim = hidem.Simulation(law="hertz", gravity=(0.0, 0.0, -G), rotation=False)
+    sim.add_material(mat)
+    sim.add_wall(hidem.Plane((0, 0, 0), (0, 0, 1)))
+    m = 4 / 3 * math.pi * R ** 3 * mat.density
+    # resting overlap of Hertz under its weight: m g = 4/3 E* sqrt(R) d^(3/2)
+    estar = mat.young / (1 - mat.poisson ** 2)
+    d = (m * G / (4 / 3 * estar * math.sqrt(R))) ** (2 / 3)
+    sim.add_particles([[0.0, 0.0, R - d]], R, velocities=[[v0, 0.0, 0.0]])
+    sim.set_guard(initial_overlap=0.1)
+    t_stop = v0 / (mu * G)
+    sim.run(duration=0.5 * t_stop, progress=False)
+    v = sim.velocities[0, 0]
+    assert np.all(sim.angular_velocities == 0.0)
+    assert v == pytest.approx(v0 - mu * G * sim.time, rel=1e-3)
+    sim.run(duration=0.7 * t_stop, progress=False)
+    assert abs(sim.velocities[0, 0]) < 0.01 * v0
+    assert sim.positions[0, 0] == pytest.approx(v0 ** 2 / (2 * mu * G), rel=0.01)
