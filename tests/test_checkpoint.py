@@ -600,3 +600,18 @@ def test_hdf5_edits_travel_back(small_ck, tmp_path):
         want[0, 2] += 0.25
         assert np.array_equal(sim.velocities, want)
         assert math.isfinite(sim.run(steps=5, progress=False)["energy_closure"])
+
+
+def test_restart_keeps_sort_every(tmp_path):
+    """The spatial sort changes round-off, so its period must survive a restart."""
+    ref = scene(1, n=120)
+    ref.sort_every = 300
+    call_core(_core.hd_set_sort, ref.handle, 300)
+    ref.run(steps=500, progress=False)
+    ref.checkpoint(tmp_path / "s.ck")
+    ref.run(steps=1500, progress=False)
+    with hidem.Simulation.restart(tmp_path / "s.ck") as new:
+        assert new.sort_every == 300
+        new.run(steps=1500, progress=False)
+        assert_same(state(new), state(ref), "restart with sort_every=300")
+    ref.close()
