@@ -52,9 +52,14 @@ core_sources = files(
   'fortran/hidem_program_io.f90',
 )
 
+# OpenMP runs the sub-regions of the internal division on several threads (the sums
+# are taken in region order, so the result does not depend on the thread count).
+omp = dependency('openmp', language: 'fortran', required: get_option('openmp'))
+
 # One static library of the core modules, linked into both the extension and the program.
 hidem_core = static_library('hidem_core', core_sources,
   pic: true,
+  dependencies: omp,
   install: false,
 )
 
@@ -94,7 +99,7 @@ py.extension_module('_core',
   include_directories: inc_np,
   c_args: f2py_c_args,
   link_with: [hidem_core, fortranobject],
-  dependencies: py_dep,
+  dependencies: [py_dep, omp],
   subdir: 'hidem',
   install: true,
 )
@@ -102,6 +107,7 @@ py.extension_module('_core',
 # ---- the standalone program ----
 hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
   link_with: hidem_core,
+  dependencies: omp,
   install: true,
   install_dir: py.get_install_dir() / 'hidem' / 'bin',
 )

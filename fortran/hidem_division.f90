@@ -14,9 +14,12 @@
 !!                   follow the particles in the particle arrays (the region's own
 !!                   particles stay where they are, as a rank's own arrays would)
 !!   (forces of the region's cards, see hidem_forces)
-!!   halo_return  -- forces out: the forces that this region's pairs put on halo slots,
-!!                   packed as an explicit message (global index, force, torque) and
-!!                   delivered to the halo particles' owners.
+!!   halo_pack    -- forces out: the forces that this region's pairs put on halo slots,
+!!                   packed as an explicit message (global index, force, torque);
+!!   message_deliver (after all regions, in region order) adds them to the owners.
+!! The regions of one step are independent until the delivery, so they run on several
+!! threads (OpenMP), each with its own halo slots, and give the same sums in the same
+!! order whatever the thread count.
 !! Nothing but those two copies passes between regions, so a region can later live in
 !! another process (MPI): the gather becomes a receive, the message a send. At a rebuild,
 !! buffer_gather copies a region's particles and halo (positions, radii) into a scratch
@@ -29,7 +32,8 @@ module hidem_division
 
     public :: division_type, buffer_type, boundary_message_type
     public :: division_plan, division_free, buffer_gather, division_bytes
-    public :: buffer_reserve, buffer_bytes, halo_gather, halo_return, max_halo
+    public :: buffer_reserve, buffer_bytes, halo_gather, halo_pack, max_halo
+    public :: message_reserve, message_deliver, halo_clear
 
     type :: division_type
         integer :: nx = 1, ny = 1, nz = 1
@@ -342,17 +346,17 @@ contains
         end do
     end subroutine buffer_gather
 
-    !> Halo in: copy region r's halo particles into the slots p%n + 1, p%n + 2, ...
-    !! (which must exist: particles_reserve to p%n + max_halo).
-    subroutine halo_gather(div, r, p, rotation)
+    !> Halo in: copy region r's halo particles into the slots p%n + base + 1, + 2, ...
+    !! (a thread's own slots: base = thread * max_halo; particles_reserve makes them).
+    subroutine halo_gather(div, r, p, rotation, base)
         type(division_type), intent(in) :: div
-        integer, intent(in) :: r
+        integer, intent(in) :: r, base
         type(particles_type), intent(inout) :: p
         logical, intent(in) :: rotation
         integer :: k, g, s
         do k = 1, div%hstart(r + 1) - div%hstart(r)
             g = div%halo_list(div%hstart(r) + k)
-            s = p%n + k
+            s = p%n + base + k
             p%pos(:, s) = p%pos(:, g)
             p%vel(:, s) = p%vel(:, g)
             p%omega(:, s) = p%omega(:, g)
@@ -365,43 +369,70 @@ contains
         end do
     end subroutine halo_gather
 
-    !> Forces out: pack the forces on region r's halo slots into the boundary message and
-    !! deliver it to the owners of the halo particles.
-    subroutine halo_return(div, r, p, rotation, msg)
+    !> Forces out: pack the forces on region r's halo slots (p%n + base + k) into the
+    !! boundary message, at the region's place in it (msg%f(:, hstart(r) + k)).
+    subroutine halo_pack(div, r, p, rotation, base, msg)
         type(division_type), intent(in) :: div
-        integer, intent(in) :: r
-        type(particles_type), intent(inout) :: p
+        integer, intent(in) :: r, base
+        type(particles_type), intent(in) :: p
         logical, intent(in) :: rotation
         type(boundary_message_type), intent(inout) :: msg
-        integer :: k, g, m, s
-        m = div%hstart(r + 1) - div%hstart(r)
-        if (.not. allocated(msg%gid)) then
-            allocate(msg%gid(max(m, 16)), msg%f(3, max(m, 16)), msg%t(3, max(m, 16)))
-        else if (size(msg%gid) < m) then
-            deallocate(msg%gid, msg%f, msg%t)
-            allocate(msg%gid(m), msg%f(3, m), msg%t(3, m))
-        end if
-        msg%n = 0
-        do k = 1, m
-            s = p%n + k
-            if (all(p%force(:, s) == 0.0_dp)) then
-                if (.not. rotation) cycle
-                if (all(p%torque(:, s) == 0.0_dp)) cycle
-            end if
-            msg%n = msg%n + 1
-            msg%gid(msg%n) = div%halo_list(div%hstart(r) + k)
-            msg%f(:, msg%n) = p%force(:, s)
+        integer :: k, s, q
+        do k = 1, div%hstart(r + 1) - div%hstart(r)
+            s = p%n + base + k
+            q = div%hstart(r) + k
+            msg%gid(q) = div%halo_list(q)
+            msg%f(:, q) = p%force(:, s)
             if (rotation) then
-                msg%t(:, msg%n) = p%torque(:, s)
+                msg%t(:, q) = p%torque(:, s)
             else
-                msg%t(:, msg%n) = 0.0_dp
+                msg%t(:, q) = 0.0_dp
             end if
         end do
-        ! deliver it (in an MPI run: send to the owner's rank, which adds on receipt)
+    end subroutine halo_pack
+
+    !> Region r has no particles of its own, so nothing in its halo is loaded: its part
+    !! of the message carries zeros.
+    subroutine halo_clear(div, r, msg)
+        type(division_type), intent(in) :: div
+        integer, intent(in) :: r
+        type(boundary_message_type), intent(inout) :: msg
+        integer :: q
+        do q = div%hstart(r) + 1, div%hstart(r + 1)
+            msg%gid(q) = div%halo_list(q)
+            msg%f(:, q) = 0.0_dp
+            msg%t(:, q) = 0.0_dp
+        end do
+    end subroutine halo_clear
+
+    !> Make the message hold every region's halo (its size is the sum of the halos).
+    subroutine message_reserve(div, msg, stat)
+        type(division_type), intent(in) :: div
+        type(boundary_message_type), intent(inout) :: msg
+        integer, intent(out) :: stat
+        integer :: m
+        stat = 0
+        m = max(div%hstart(div%nreg + 1), 1)
+        msg%n = div%hstart(div%nreg + 1)
+        if (allocated(msg%gid)) then
+            if (size(msg%gid) >= m) return
+            deallocate(msg%gid, msg%f, msg%t)
+        end if
+        allocate(msg%gid(m), msg%f(3, m), msg%t(3, m), stat=stat)
+    end subroutine message_reserve
+
+    !> Deliver the message to the owners of the halo particles, region by region in
+    !! order (in an MPI run: each region's part is sent to its owners' ranks). The order
+    !! is fixed, so the sums do not depend on which thread computed which region.
+    subroutine message_deliver(msg, p, rotation)
+        type(boundary_message_type), intent(in) :: msg
+        type(particles_type), intent(inout) :: p
+        logical, intent(in) :: rotation
+        integer :: k, g
         do k = 1, msg%n
             g = msg%gid(k)
             p%force(:, g) = p%force(:, g) + msg%f(:, k)
             if (rotation) p%torque(:, g) = p%torque(:, g) + msg%t(:, k)
         end do
-    end subroutine halo_return
+    end subroutine message_deliver
 end module hidem_division

@@ -775,3 +775,27 @@ subroutine hd_set_rotation(h, mode, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_rotation
+
+!> Threads that compute the sub-regions of the internal division at once (>= 1; with
+!! one region there is nothing to share). Results do not depend on it. nmax returns
+!! the processors OpenMP sees (1 in a build without OpenMP).
+subroutine hd_set_threads(h, nthreads, nmax, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    !$ use omp_lib, only: omp_get_num_procs
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, nthreads
+    integer(c_int), intent(out) :: nmax, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    nmax = 1
+    !$ nmax = omp_get_num_procs()
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. nthreads < 1) call raise(err, err_input, 'threads must be >= 1')
+    if (err%code == 0) sim%threads = nthreads
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_threads

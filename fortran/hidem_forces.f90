@@ -57,15 +57,20 @@ contains
     !! fixed (per particle slot): a particle whose motion is prescribed is, for
     !! its partners, of infinite mass like a wall: m* is then the free partner's mass (as
     !! LAMMPS does for frozen particles), so the damping gives the restitution asked for.
+    !! Walls are read only: the forces on them go into wforce/wtorque (3, nwall), so that
+    !! regions can run on several threads at once. Halo partners (card%jl > nreal) are
+    !! found hshift slots further on (the thread's own halo slots).
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
-            fixed)
+            fixed, wforce, wtorque, nreal, hshift)
         type(contact_model_type), intent(in) :: model
         integer, intent(in) :: nmat
         type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
         type(card_pool_type), intent(inout) :: pool
         type(card_ptr_type), intent(in) :: heads(*)
-        type(wall_type), intent(inout) :: walls(:)
+        type(wall_type), intent(in) :: walls(:)
+        real(dp), intent(inout) :: wforce(:, :), wtorque(:, :)
+        integer, intent(in) :: nreal, hshift
         integer, intent(in) :: nown
         logical, intent(in) :: ident, rotation, incr
         integer(i4), intent(in) :: gidx(*)
@@ -103,6 +108,7 @@ contains
                 k = iand(c%slot - 1, mask) + 1
                 if (c%j > 0) then
                     lj = c%jl
+                    if (lj > nreal) lj = lj + hshift
                     d = xi - pos(:, lj)
                     dist2 = d(1)**2 + d(2)**2 + d(3)**2
                     rj = radius(lj)
@@ -165,8 +171,8 @@ contains
                     f = fn * nrm + ft
                     fi = fi + f
                     if (rotation) ti = ti - ai * cross(nrm, ft) + mr
-                    walls(w)%force = walls(w)%force - f
-                    walls(w)%torque = walls(w)%torque - cross(cp - walls(w)%center, f) - mr
+                    wforce(:, w) = wforce(:, w) - f
+                    wtorque(:, w) = wtorque(:, w) - cross(cp - walls(w)%center, f) - mr
                     if (incr) tally%wwall = tally%wwall + dt * (f(1) * uw(1) + f(2) * uw(2) &
                         + f(3) * uw(3) + dot_product(mr, walls(w)%omega))
                     tally%edamp = tally%edamp + ed

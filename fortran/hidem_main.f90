@@ -31,14 +31,14 @@ program hidem_main
     real(dp) :: dt = 0.0_dp, skin = 0.0_dp, gravity(3) = 0.0_dp, central_center(3) = 0.0_dp
     real(dp) :: central_mu = 0.0_dp, max_overlap = 0.5_dp, initial_overlap = 0.01_dp
     integer(i8) :: nsteps = 0, output_every = 0, checkpoint_every = 0
-    integer :: nmaterials = 1, nwalls = 0, regions(3) = 1
+    integer :: nmaterials = 1, nwalls = 0, regions(3) = 1, threads = 1
     logical :: central = .false., check_dt = .true.
     character(len=16) :: law = 'hertz'
     character(len=512) :: particle_file = 'particles.bin', output_prefix = 'snap'
     character(len=512) :: checkpoint_file = 'checkpoint.bin', restart_file = ''
     namelist /run/ dt, nsteps, output_every, skin, law, gravity, central, central_center, &
         central_mu, regions, max_overlap, initial_overlap, check_dt, nmaterials, nwalls, &
-        particle_file, output_prefix, checkpoint_every, checkpoint_file, restart_file
+        particle_file, output_prefix, checkpoint_every, checkpoint_file, restart_file, threads
     ! &material
     real(dp) :: young, poisson, density, restitution, friction, rolling_friction, kn, kt_ratio
     namelist /material/ young, poisson, density, restitution, friction, rolling_friction, kn, &
@@ -66,6 +66,7 @@ program hidem_main
         close(u)
         call checkpoint_read(sim, trim(restart_file), err)
         call check()
+        sim%threads = max(1, threads)
         call sim_prepare(sim, err)
         call check()
         call time_loop()
@@ -141,6 +142,7 @@ program hidem_main
     sim%check_dt = check_dt
     call sim_set_regions(sim, regions(1), regions(2), regions(3), err)
     call check()
+    sim%threads = max(1, threads)
     call sim_prepare(sim, err)
     call check()
     if (output_every > 0) call snapshot()

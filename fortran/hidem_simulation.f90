@@ -19,8 +19,10 @@ module hidem_simulation
         potential_energy
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_plan, division_free, buffer_gather, buffer_reserve, division_bytes, &
-        buffer_bytes, halo_gather, halo_return, max_halo
+        buffer_bytes, halo_gather, halo_pack, max_halo, message_reserve, message_deliver, &
+        halo_clear
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
+    !$ use omp_lib, only: omp_get_num_procs, omp_get_thread_num
     implicit none
     private
 
@@ -61,6 +63,7 @@ module hidem_simulation
         integer(i8) :: cards_added = 0, cards_removed = 0
         logical :: rotation = .true.          !< integrate rotations (friction or rolling)
         integer :: rotation_mode = -1         !< -1: when friction or rolling needs it, 0 off, 1 on
+        integer :: threads = 1                !< threads over the sub-regions (OpenMP builds)
         logical :: prepared = .false.
         logical :: cards_valid = .false.
         logical :: forces_valid = .false.
@@ -877,44 +880,85 @@ contains
         character(len=*), intent(in) :: when
         type(error_type), intent(inout) :: err
         type(force_tally_type) :: t
-        integer :: r, w, nown, stat
+        type(force_tally_type), allocatable :: rt(:)
+        integer :: r, w, nown, stat, nw, nreg, mh, nth, base
         integer(i4) :: dummy(1)
+        real(dp), allocatable :: wf(:, :), wt(:, :), rwf(:, :, :), rwt(:, :, :)
         character(len=600) :: m
 
         call tally_reset(t)
         sim%p%force(:, 1:sim%p%n) = 0.0_dp
         if (sim%rotation) sim%p%torque(:, 1:sim%p%n) = 0.0_dp
-        do w = 1, sim%nwall
-            sim%walls(w)%force = 0.0_dp
-            sim%walls(w)%torque = 0.0_dp
-        end do
+        nw = max(sim%nwall, 1)
+        allocate(wf(3, nw), wt(3, nw))
+        wf = 0.0_dp
+        wt = 0.0_dp
         if (sim%p%n > 0) then
             if (sim%div%nreg <= 1) then
                 call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
                     sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%vel, sim%p%omega, &
                     sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, sim%p%torque, &
-                    sim%rotation, sim%dt, incr, t, fixed=sim%p%fixed)
+                    sim%rotation, sim%dt, incr, t, sim%p%fixed, wf, wt, sim%p%n, 0)
             else
-                if (sim%p%cap < sim%p%n + max_halo(sim%div)) then
-                    call particles_reserve(sim%p, sim%p%n + max_halo(sim%div), stat)
-                    if (stat /= 0) then
-                        call raise(err, err_memory, 'cannot allocate the halo slots')
-                        return
-                    end if
+                ! the regions of a step are independent until the boundary message is
+                ! delivered: they run on the threads there are, each with its own halo
+                ! slots, and every sum is then taken in region order (the same result
+                ! whatever the thread count)
+                nreg = sim%div%nreg
+                mh = max_halo(sim%div)
+                nth = max(1, min(sim%threads, nreg))
+                !$ nth = min(nth, omp_get_num_procs())
+                stat = 0
+                if (sim%p%cap < sim%p%n + nth * mh) &
+                    call particles_reserve(sim%p, sim%p%n + nth * mh, stat)
+                if (stat == 0) call message_reserve(sim%div, sim%msg, stat)
+                if (stat == 0) allocate(rt(nreg), rwf(3, nw, nreg), rwt(3, nw, nreg), stat=stat)
+                if (stat /= 0) then
+                    call raise(err, err_memory, 'cannot allocate the halo slots')
+                    return
                 end if
-                do r = 1, sim%div%nreg
+                rwf = 0.0_dp
+                rwt = 0.0_dp
+                !$omp parallel do schedule(dynamic, 1) num_threads(nth) private(r, nown, base)
+                do r = 1, nreg
+                    call tally_reset(rt(r))
                     nown = sim%div%start(r + 1) - sim%div%start(r)
-                    if (nown == 0) cycle
-                    call halo_gather(sim%div, r, sim%p, sim%rotation)
+                    if (nown == 0) then
+                        call halo_clear(sim%div, r, sim%msg)
+                        cycle
+                    end if
+                    base = 0
+                    !$ base = omp_get_thread_num() * mh
+                    call halo_gather(sim%div, r, sim%p, sim%rotation, base)
                     call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
                         sim%walls, nown, .false., sim%div%members(sim%div%start(r) + 1:), &
-                        sim%p%pos, sim%p%vel, sim%p%omega, sim%p%radius, sim%p%mass, sim%p%mat, &
-                        sim%p%force, sim%p%torque, sim%rotation, sim%dt, incr, t, &
-                        fixed=sim%p%fixed)
-                    call halo_return(sim%div, r, sim%p, sim%rotation, sim%msg)
+                        sim%p%pos, sim%p%vel, sim%p%omega, sim%p%radius, sim%p%mass, &
+                        sim%p%mat, sim%p%force, sim%p%torque, sim%rotation, sim%dt, incr, &
+                        rt(r), sim%p%fixed, rwf(:, :, r), rwt(:, :, r), sim%p%n, base)
+                    call halo_pack(sim%div, r, sim%p, sim%rotation, base, sim%msg)
+                end do
+                !$omp end parallel do
+                call message_deliver(sim%msg, sim%p, sim%rotation)
+                do r = 1, nreg
+                    wf = wf + rwf(:, :, r)
+                    wt = wt + rwt(:, :, r)
+                    t%edamp = t%edamp + rt(r)%edamp
+                    t%efric = t%efric + rt(r)%efric
+                    t%wwall = t%wwall + rt(r)%wwall
+                    t%npair = t%npair + rt(r)%npair
+                    t%nwall = t%nwall + rt(r)%nwall
+                    if (rt(r)%worst > t%worst) then
+                        t%worst = rt(r)%worst
+                        t%worst_i = rt(r)%worst_i
+                        t%worst_j = rt(r)%worst_j
+                    end if
                 end do
             end if
         end if
+        do w = 1, sim%nwall
+            sim%walls(w)%force = wf(:, w)
+            sim%walls(w)%torque = wt(:, w)
+        end do
         sim%npair = t%npair
         sim%nwallc = t%nwall
         if (incr) then
@@ -1307,7 +1351,8 @@ contains
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23 potential energy
     !! at the start of the ledger, 24:29 particle bounding box at the last rebuild,
-    !! 30 the dt last checked against the critical step, 31:32 reserved.
+    !! 30 the dt last checked against the critical step, 31 steps between spatial sorts,
+    !! 32 reserved.
     subroutine sim_settings_pack(sim, iset, rset)
         type(sim_type), intent(in) :: sim
         integer(i8), intent(out) :: iset(n_iset)
@@ -1342,6 +1387,7 @@ contains
         rset(24:26) = sim%box_lo
         rset(27:29) = sim%box_hi
         rset(30) = sim%dt_checked
+        rset(31) = real(sim%sort_every, dp)
     end subroutine sim_settings_pack
 
     !> Inverse of sim_settings_pack for a restart (the pair table is rebuilt at prepare).
@@ -1385,6 +1431,7 @@ contains
         sim%box_lo = rset(24:26)
         sim%box_hi = rset(27:29)
         sim%dt_checked = rset(30)
+        sim%sort_every = nint(rset(31), i8)
         sim%prepared = .false.
     end subroutine sim_settings_unpack
 

@@ -177,7 +177,7 @@ def restart(path: PathLike, cls=None, law: Optional[str] = None):
             except HidemError as e:
                 raise HidemError(f"cannot restart {path} with law={law!r}: the run used "
                                  f"{sim.law!r} and {e}", e.code) from None
-            sim.law = law
+            sim._law = law
     except BaseException:
         sim.close()
         raise
@@ -220,7 +220,7 @@ def _sync_python(sim) -> None:
             walls[-1].motion.center = c
         else:
             raise HidemError(f"wall {iw - 1} has an unknown kind {kind}")
-    sim.law = _LAWS[iset[0]]
+    sim._law = _LAWS[iset[0]]
     sim._materials = mats
     sim._walls = walls
     # 0 in the core: never resolved (dt="auto" / skin=None before the first run)
@@ -235,6 +235,9 @@ def _sync_python(sim) -> None:
     if hasattr(sim, "rotation"):   # -1 automatic, 0 off, 1 on (flags bits 9-10, + 1)
         mode = ((flags >> 9) & 3) - 1
         sim.rotation = None if mode < 0 else bool(mode)
+    sim.sort_every = int(round(rset[30]))
+    sim._dt_resolved = sim._dt_spec if sim._dt_spec != "auto" else None
+    sim._prepared_once = bool(flags & 2)     # the ledger is set: the run has started
     sim._failed = None
 
 

@@ -115,6 +115,10 @@ class Simulation:
         Integrate rotations. Default (None): when some pair has friction or rolling
         friction (a frictionless scene never needs it). False turns it off for a
         frictional scene (the spheres slide but never spin).
+    threads : int
+        Threads that compute the sub-regions of the internal division at once (OpenMP;
+        with regions=1 there is nothing to share). The result is the same for any count:
+        the regions' sums are taken in region order. Default 1.
     sort_every : int
         Steps between spatial sorts (0: never). At a candidate rebuild after so many
         steps the core puts the particles in Z-curve order of space and its cards in the
@@ -132,12 +136,13 @@ class Simulation:
                  skin: Optional[float] = None, gravity=(0.0, 0.0, 0.0), regions=1,
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
                  check_dt: bool = True, memory_limit: Optional[int] = None,
-                 rotation: Optional[bool] = None, sort_every: int = 1000):
+                 rotation: Optional[bool] = None, sort_every: int = 1000,
+                 threads: int = 1):
         if law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
         self._h = call_core(_core.hd_create)
         self._closed = False
-        self.law = law
+        self._law = law
         self._materials: list[Material] = []
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
@@ -173,6 +178,7 @@ class Simulation:
             raise ValueError(f"sort_every = {sort_every!r} must be an int >= 0 [steps]")
         call_core(_core.hd_set_sort, self.handle, int(sort_every))
         self.sort_every = int(sort_every)
+        self.threads = threads
 
     # ---- lifetime -------------------------------------------------------------------
     def close(self) -> None:
@@ -331,6 +337,30 @@ class Simulation:
             shape = _regions_shape(value)
         call_core(_core.hd_set_regions, self.handle, *shape)
         self._regions = shape
+
+    @property
+    def law(self) -> str:
+        """The contact law, "hertz" or "linear" (chosen when the Simulation is made)."""
+        return self._law
+
+    @law.setter
+    def law(self, value) -> None:
+        raise HidemError(f"the contact law cannot be changed (asked for {value!r}): it is "
+                         f"chosen when the Simulation is made; use Simulation(law=...), or "
+                         f"Simulation.restart(path, law=...) before the run has history")
+
+    @property
+    def threads(self) -> int:
+        """Threads over the sub-regions of the internal division (see the constructor)."""
+        return self._threads
+
+    @threads.setter
+    def threads(self, value: int) -> None:
+        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+                and value >= 1):
+            raise ValueError(f"threads = {value!r} must be an int >= 1")
+        self.max_threads = int(call_core(_core.hd_set_threads, self.handle, int(value)))
+        self._threads = int(value)
 
     @property
     def rotation(self) -> Optional[bool]:

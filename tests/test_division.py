@@ -161,3 +161,20 @@ def test_program_with_division_matches_python(tmp_path):
     order = np.argsort(snap["id"])
     np.testing.assert_allclose(snap["position"][order], py.positions, rtol=0, atol=1e-12)
     np.testing.assert_allclose(snap["position"][order], ref.positions, rtol=0, atol=1e-12)
+
+
+def test_threads_give_the_same_result_bit_for_bit():
+    """Regions computed on two threads at once: the boundary message is delivered and
+    every sum taken in region order, so the state is the same bit for bit as on one
+    thread (in a build without OpenMP the second thread simply does not exist)."""
+    a = flowing_box(8, n=600)
+    a.run(steps=300, progress=False)
+    b = flowing_box(8, n=600)
+    b.threads = 2
+    b.run(steps=300, progress=False)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.velocities, b.velocities)
+    np.testing.assert_array_equal(a.angular_velocities, b.angular_velocities)
+    assert a.energies() == b.energies()
+    with pytest.raises(ValueError, match="threads"):
+        b.threads = 0
