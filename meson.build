@@ -109,7 +109,7 @@ hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
   link_with: hidem_core,
   dependencies: omp,
   install: true,
-  install_dir: py.get_install_dir() / 'hidem' / 'bin',
+  install_dir: get_option('bindir'),   # the wheel's scripts: on PATH beside `hidem`
 )
 
 # ---- the Python package: every file under hidem/ ----

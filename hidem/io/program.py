@@ -48,15 +48,21 @@ PathLike = Union[str, os.PathLike]
 def program_path() -> Path:
     """The path of the installed standalone program ``hidem-run``.
 
-    ``$HIDEM_PROGRAM`` overrides it. Raises HidemError when it is missing (hidem was
-    installed without it: rebuild with ``make install``).
+    It is installed beside the ``hidem`` command (the environment's scripts folder, so it
+    is on PATH in an activated environment); ``$HIDEM_PROGRAM`` overrides it. Raises
+    HidemError when it is missing (reinstall with ``make install``).
     """
     env = os.environ.get("HIDEM_PROGRAM")
     if env:
         p = Path(env)
     else:
-        import hidem  # noqa: PLC0415
-        p = Path(hidem.__file__).resolve().parent / "bin" / "hidem-run"
+        import shutil  # noqa: PLC0415
+        import sysconfig  # noqa: PLC0415
+        p = Path(sysconfig.get_path("scripts")) / "hidem-run"
+        if not p.is_file():
+            p = Path(sys.executable).resolve().parent / "hidem-run"
+        if not p.is_file() and shutil.which("hidem-run"):
+            p = Path(shutil.which("hidem-run"))
     if not p.is_file():
         raise HidemError(f"the standalone program is missing at {p} (reinstall hidem with "
                          f"`make install`, or point $HIDEM_PROGRAM at hidem-run)")
