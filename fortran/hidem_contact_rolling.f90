@@ -11,6 +11,7 @@
 !! energy kr |theta|^2 / 2 is dissipated (kr0: the stiffness of the step before).
 module hidem_contact_rolling
     use hidem_kinds, only: dp
+    use hidem_contact_tangential, only: turn_into_plane, cap_length
     implicit none
     private
 
@@ -33,28 +34,18 @@ contains
         logical, intent(in) :: incr
         real(dp), intent(inout) :: theta(3)
         real(dp), intent(out) :: mr(3), ediss
-        real(dp) :: wr(3), tn, old2, new2, mlim, m2, theta0(3), th(3)
+        real(dp) :: wr(3), mlim, m2, theta0(3), th(3)
         ! work on a copy: a force-only evaluation (incr false) leaves the history as it is
         th = theta
         wr = wrel - (wrel(1) * nrm(1) + wrel(2) * nrm(2) + wrel(3) * nrm(3)) * nrm
-        tn = th(1) * nrm(1) + th(2) * nrm(2) + th(3) * nrm(3)
-        if (tn /= 0.0_dp) then
-            old2 = th(1)**2 + th(2)**2 + th(3)**2
-            th = th - tn * nrm
-            new2 = th(1)**2 + th(2)**2 + th(3)**2
-            if (new2 > 0.0_dp) th = th * sqrt(old2 / new2)
-        end if
+        call turn_into_plane(th, nrm)
         theta0 = th
         if (incr) th = th + wr * dt
         mr = -kr * th
         mlim = mur * reff * fn_pos
         m2 = mr(1)**2 + mr(2)**2 + mr(3)**2
         if (m2 > mlim * mlim) then
-            if (m2 > 0.0_dp) then
-                mr = mr * (mlim / sqrt(m2))
-            else
-                mr = 0.0_dp
-            end if
+            call cap_length(mr, m2, mlim)
             if (kr > 0.0_dp) then
                 th = -mr / kr
             else

@@ -20,9 +20,35 @@ module hidem_contact_tangential
     implicit none
     private
 
-    public :: tangential_force
+    public :: tangential_force, turn_into_plane, cap_length
 
 contains
+
+    !> Turn a spring vector v into the plane normal to nrm, keeping its length (the
+    !! contact plane turns with the particles between steps).
+    pure subroutine turn_into_plane(v, nrm)
+        real(dp), intent(inout) :: v(3)
+        real(dp), intent(in) :: nrm(3)
+        real(dp) :: vn, old2, new2
+        vn = v(1) * nrm(1) + v(2) * nrm(2) + v(3) * nrm(3)
+        if (vn /= 0.0_dp) then
+            old2 = v(1)**2 + v(2)**2 + v(3)**2
+            v = v - vn * nrm
+            new2 = v(1)**2 + v(2)**2 + v(3)**2
+            if (new2 > 0.0_dp) v = v * sqrt(old2 / new2)
+        end if
+    end subroutine turn_into_plane
+
+    !> Scale v (|v|^2 = v2) down to length lim (the Coulomb or rolling limit).
+    pure subroutine cap_length(v, v2, lim)
+        real(dp), intent(inout) :: v(3)
+        real(dp), intent(in) :: v2, lim
+        if (v2 > 0.0_dp) then
+            v = v * (lim / sqrt(v2))
+        else
+            v = 0.0_dp
+        end if
+    end subroutine cap_length
 
     !> kt [N/m] (kt0: its value at the previous step), gt [N s/m], mu [-],
     !! fn_pos = max(fn, 0) [N], vt tangential relative velocity [m/s], nrm unit normal,
@@ -33,16 +59,10 @@ contains
         logical, intent(in) :: incr
         real(dp), intent(inout) :: xi(3)
         real(dp), intent(out) :: ft(3), ediss
-        real(dp) :: xn, old2, new2, flim, f2, xi0(3), gd, x(3)
+        real(dp) :: flim, f2, xi0(3), gd, x(3)
         ! work on a copy: a force-only evaluation (incr false) leaves the history as it is
         x = xi
-        xn = x(1) * nrm(1) + x(2) * nrm(2) + x(3) * nrm(3)
-        if (xn /= 0.0_dp) then
-            old2 = x(1)**2 + x(2)**2 + x(3)**2
-            x = x - xn * nrm
-            new2 = x(1)**2 + x(2)**2 + x(3)**2
-            if (new2 > 0.0_dp) x = x * sqrt(old2 / new2)
-        end if
+        call turn_into_plane(x, nrm)
         xi0 = x
         if (incr) x = x + vt * dt
         ft = -kt * x - gt * vt
@@ -50,11 +70,7 @@ contains
         flim = mu * fn_pos
         f2 = ft(1)**2 + ft(2)**2 + ft(3)**2
         if (f2 > flim * flim) then
-            if (f2 > 0.0_dp) then
-                ft = ft * (flim / sqrt(f2))
-            else
-                ft = 0.0_dp
-            end if
+            call cap_length(ft, f2, flim)
             if (kt > 0.0_dp) then
                 x = -ft / kt
             else

@@ -27,6 +27,7 @@
 module hidem_division
     use hidem_kinds, only: dp, i4, i8
     use hidem_particles, only: particles_type
+    use hidem_sort, only: sort_reals
     implicit none
     private
 
@@ -77,7 +78,7 @@ contains
         integer :: i, r, nreg, ix, iy, jx, jy, jz, pass, n, k, a, b, ns, stride, own
         integer :: xlo, xhi, ylo, yhi, zlo, zhi
         real(dp) :: d(3), blo(3), bhi(3)
-        integer(i4), allocatable :: cnt(:), idx(:), sub(:)
+        integer(i4), allocatable :: cnt(:), idx(:)
         real(dp), allocatable :: key(:)
 
         stat = 0
@@ -90,7 +91,7 @@ contains
         ns = (n + stride - 1) / stride
         allocate(div%xcut(0:div%nx), div%ycut(0:div%ny, div%nx), &
             div%zcut(0:div%nz, div%ny, div%nx), div%start(nreg + 1), div%members(n), &
-            div%hstart(nreg + 1), cnt(nreg), idx(ns), key(ns), sub(ns), stat=stat)
+            div%hstart(nreg + 1), cnt(nreg), idx(ns), key(ns), stat=stat)
         if (stat /= 0) return
         ! recursive quantile cuts of the sample: x over all, y in each slab, z in each column
         do i = 1, ns
@@ -189,7 +190,7 @@ contains
             do c = aa, bb
                 key(c) = p%pos(ax, idx(c))
             end do
-            call sort_by_key(key(aa:bb), idx(aa:bb), sub(aa:bb))
+            call sort_reals(key(aa:bb), idx(aa:bb))
             do q = 1, m - 1
                 call range_of(q, m, cnt_, lo_, hi_)
                 if (hi_ < cnt_) then
@@ -226,49 +227,6 @@ contains
         end do
         k = lo
     end function find_bin
-
-    !> Sort key ascending carrying idx along (stable LSD radix sort on the order-preserving
-    !! 64-bit image of the keys; tmp is scratch of the same size).
-    subroutine sort_by_key(key, idx, tmp)
-        real(dp), intent(inout) :: key(:)
-        integer(i4), intent(inout) :: idx(:), tmp(:)
-        integer(i8), allocatable :: u(:), ut(:)
-        real(dp), allocatable :: kt(:)
-        integer :: m, i, pass, dgt
-        integer(i4) :: count(0:65535)
-        m = size(key)
-        if (m <= 1) return
-        allocate(u(m), ut(m), kt(m))
-        do i = 1, m
-            u(i) = transfer(key(i), 1_i8)
-            ! flip: negatives reverse all bits, positives flip the sign bit
-            if (u(i) < 0) then
-                u(i) = not(u(i))
-            else
-                u(i) = ieor(u(i), ishft(1_i8, 63))
-            end if
-        end do
-        do pass = 0, 3
-            count = 0
-            do i = 1, m
-                dgt = int(iand(ishft(u(i), -16 * pass), 65535_i8))
-                count(dgt) = count(dgt) + 1
-            end do
-            do i = 1, 65535
-                count(i) = count(i) + count(i - 1)
-            end do
-            do i = m, 1, -1
-                dgt = int(iand(ishft(u(i), -16 * pass), 65535_i8))
-                ut(count(dgt)) = u(i)
-                tmp(count(dgt)) = idx(i)
-                kt(count(dgt)) = key(i)
-                count(dgt) = count(dgt) - 1
-            end do
-            u = ut
-            idx = tmp
-            key = kt
-        end do
-    end subroutine sort_by_key
 
     pure function region_index(div, ix, iy, iz) result(r)
         type(division_type), intent(in) :: div

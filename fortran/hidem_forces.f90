@@ -11,7 +11,7 @@ module hidem_forces
     use hidem_materials, only: pair_type
     use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch
     use hidem_contact, only: contact_model_type, contact_force, contact_energy
-    use hidem_walls, only: wall_type, wall_contact, wall_velocity_at
+    use hidem_walls, only: wall_type, wall_contact, wall_velocity_at, cross
     implicit none
     private
 
@@ -43,13 +43,6 @@ contains
         t%worst_j = 0
     end subroutine tally_reset
 
-    pure function cross(a, b) result(c)
-        real(dp), intent(in) :: a(3), b(3)
-        real(dp) :: c(3)
-        c(1) = a(2) * b(3) - a(3) * b(2)
-        c(2) = a(3) * b(1) - a(1) * b(3)
-        c(3) = a(1) * b(2) - a(2) * b(1)
-    end function cross
 
     !> Add the contact forces of the chains of the owned particles gidx(1:nown) to
     !! force/torque. ident: the owned particles are 1..nown (gidx unused). rotation:

@@ -13,7 +13,7 @@ module hidem_simulation
         wall_gap, wall_move, wall_set_polygon, wall_polygon_ok
     use hidem_contact, only: contact_model_type, contact_force
     use hidem_sort, only: spatial_sort
-    use hidem_walls, only: wall_contact, wall_velocity_at
+    use hidem_walls, only: wall_contact, wall_velocity_at, cross
     use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
     use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
         potential_energy
@@ -1243,7 +1243,7 @@ contains
                         ai = sim%p%radius(i) - 0.5_dp * delta
                         aj = sim%p%radius(j) - 0.5_dp * delta
                         vrel = sim%p%vel(:, i) - sim%p%vel(:, j) &
-                            - cross3(ai * sim%p%omega(:, i) + aj * sim%p%omega(:, j), nrm)
+                            - cross(ai * sim%p%omega(:, i) + aj * sim%p%omega(:, j), nrm)
                         wrel = sim%p%omega(:, i) - sim%p%omega(:, j)
                         call contact_force(sim%model, sim%pairs(sim%p%mat(j), sim%p%mat(i)), &
                             delta, nrm, vrel, wrel, &
@@ -1267,7 +1267,7 @@ contains
                     if (hit .and. delta > 0.0_dp) then
                         uw = wall_velocity_at(sim%walls(-c%j), d)
                         ai = sim%p%radius(i) - delta
-                        vrel = sim%p%vel(:, i) - uw - ai * cross3(sim%p%omega(:, i), nrm)
+                        vrel = sim%p%vel(:, i) - uw - ai * cross(sim%p%omega(:, i), nrm)
                         wrel = sim%p%omega(:, i) - sim%walls(-c%j)%omega
                         call contact_force(sim%model, sim%pairs(sim%walls(-c%j)%mat, sim%p%mat(i)), &
                             delta, nrm, vrel, wrel, sim%p%radius(i), sim%p%mass(i), sim%dt, &
@@ -1283,14 +1283,6 @@ contains
                 c => c%next
             end do
         end do
-    contains
-        pure function cross3(a, bb) result(cc)
-            real(dp), intent(in) :: a(3), bb(3)
-            real(dp) :: cc(3)
-            cc(1) = a(2) * bb(3) - a(3) * bb(2)
-            cc(2) = a(3) * bb(1) - a(1) * bb(3)
-            cc(3) = a(1) * bb(2) - a(2) * bb(1)
-        end function cross3
     end subroutine sim_contacts
 
     !> Largest overlap among the given spheres and between them and the walls, as a

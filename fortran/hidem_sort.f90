@@ -15,7 +15,7 @@ module hidem_sort
     implicit none
     private
 
-    public :: spatial_sort
+    public :: spatial_sort, radix_sort, sort_reals
 
 contains
 
@@ -80,18 +80,23 @@ contains
         end do
     end function morton
 
-    !> Stable LSD radix sort of non-negative 63-bit keys, carrying idx.
-    subroutine radix_sort(key, idx)
+    !> Stable LSD radix sort of 64-bit keys carrying idx: non-negative keys, or with
+    !! unsigned all 64 bits as an unsigned number.
+    subroutine radix_sort(key, idx, unsigned)
         integer(i8), intent(inout) :: key(:)
         integer(i4), intent(inout) :: idx(:)
+        logical, intent(in), optional :: unsigned
         integer(i8), allocatable :: kt(:)
         integer(i4), allocatable :: it(:)
         integer(i4) :: cnt(0:65535)
         integer :: m, i, pass, d
+        logical :: all_bits
         m = size(key)
+        all_bits = .false.
+        if (present(unsigned)) all_bits = unsigned
         allocate(kt(m), it(m))
         do pass = 0, 3
-            if (all(ishft(key, -16 * pass) == 0)) exit
+            if (.not. all_bits .and. all(ishft(key, -16 * pass) == 0)) exit
             cnt = 0
             do i = 1, m
                 d = int(iand(ishft(key(i), -16 * pass), 65535_i8))
@@ -110,6 +115,32 @@ contains
             idx = it
         end do
     end subroutine radix_sort
+
+    !> Sort real keys ascending carrying idx: the keys are mapped to integers of the same
+    !! order (IEEE bits, sign flipped), radix sorted, and mapped back.
+    subroutine sort_reals(key, idx)
+        real(dp), intent(inout) :: key(:)
+        integer(i4), intent(inout) :: idx(:)
+        integer(i8), allocatable :: u(:)
+        integer :: i
+        allocate(u(size(key)))
+        do i = 1, size(key)
+            u(i) = transfer(key(i), 1_i8)
+            if (u(i) < 0) then
+                u(i) = not(u(i))
+            else
+                u(i) = ieor(u(i), ishft(1_i8, 63))
+            end if
+        end do
+        call radix_sort(u, idx, unsigned=.true.)
+        do i = 1, size(key)
+            if (u(i) < 0) then
+                key(i) = transfer(ieor(u(i), ishft(1_i8, 63)), 1.0_dp)
+            else
+                key(i) = transfer(not(u(i)), 1.0_dp)
+            end if
+        end do
+    end subroutine sort_reals
 
     !> Move every particle attribute to its new place: new(i) = old(perm(i)).
     subroutine permute_particles(p, perm)

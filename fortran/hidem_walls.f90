@@ -11,7 +11,7 @@ module hidem_walls
 
     public :: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_sphere
     public :: wall_gap, wall_contact, wall_move, wall_velocity_at, wall_set_polygon
-    public :: wall_polygon_ok
+    public :: wall_polygon_ok, cross
 
     integer, parameter :: wall_plane = 1     !< infinite plane; particles on the +normal side
     integer, parameter :: wall_polygon = 2   !< finite planar convex polygon, both faces
@@ -118,6 +118,7 @@ contains
         ok = .true.
     end function wall_polygon_ok
 
+    !> The cross product a x b.
     pure function cross(a, b) result(c)
         real(dp), intent(in) :: a(3), b(3)
         real(dp) :: c(3)
