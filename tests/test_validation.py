@@ -5,7 +5,11 @@ before and after). Then the wrapper's contract: array passing, and the one choke
 """
 
 import math
+import os
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -318,38 +322,57 @@ def test_call_core_turns_status_into_exceptions():
         s.n
 
 
-def _report_copies(capfd) -> bool:
-    """Whether this build of hidem._core reports f2py array copies (meson option
-    report_array_copy): probe it with a float32 array, which f2py must copy."""
-    s = hidem.Simulation()
-    s.add_material(hidem.SAND)
-    s.add_particles(np.random.default_rng(1).uniform(0, 1, (20, 3)), 1e-3)
-    capfd.readouterr()
-    _core.hd_set_vector(s.handle, 2, np.zeros((20, 3), np.float32).T)
-    return "copied an array" in capfd.readouterr().err
+_COPY_PROBE = r"""
+import sys
+import numpy as np
+import hidem
+from hidem import _core
+s = hidem.Simulation()
+s.add_material(hidem.SAND)
+s.add_particles(np.random.default_rng(1).uniform(0, 1, (20, 3)), 1e-3)
+print("PROBE", flush=True)
+sys.stdout.flush()
+_core.hd_set_vector(s.handle, 2, np.zeros((20, 3), np.float32).T)   # must be copied
+sys.stderr.flush()
+print("HOT", file=sys.stderr, flush=True)
+rng = np.random.default_rng(2)
+s = hidem.Simulation(law="hertz", dt="auto")
+s.add_material(hidem.SAND)
+pos, r = hidem.packing.random_box(200, 1e-3, (0, 0, 0), (0.03, 0.03, 0.03), rng=rng)
+s.add_particles(pos, r, velocities=rng.normal(0, 0.1, (200, 3)))
+s.positions = s.positions
+s.velocities = s.velocities
+s.run(steps=20, progress=False)
+s.forces, s.cards(), s.contacts(), s.energies(), s.snapshot()
+_core.hd_set_vector(s.handle, 2, s.velocities.T)
+"""
 
 
-def test_hot_calls_copy_nothing(capfd, rng):
+def test_hot_calls_copy_nothing(tmp_path):
     """(n, 3) C-ordered float64 arrays reach the core as they are: the Fortran (3, n)
-    dummy arguments are their memory (hidem_particles). Needs a build with
-    -Dreport_array_copy=true, whose f2py prints every copy on stderr."""
-    if not _report_copies(capfd):
-        pytest.skip("hidem._core was built without F2PY_REPORT_ON_ARRAY_COPY (meson "
-                    "option report_array_copy; it must also reach fortranobject.c, see "
-                    "the Engine report). Build: pip install . -Csetup-args="
-                    "-Dreport_array_copy=true")
-    s = hidem.Simulation(law="hertz", dt="auto")
-    s.add_material(hidem.SAND)
-    pos, r = hidem.packing.random_box(200, 1e-3, (0, 0, 0), (0.03, 0.03, 0.03), rng=rng)
-    capfd.readouterr()
-    s.add_particles(pos, r, velocities=rng.normal(0, 0.1, (200, 3)))
-    s.positions = s.positions
-    s.velocities = s.velocities
-    s.run(steps=20, progress=False)
-    s.forces, s.cards(), s.contacts(), s.energies(), s.snapshot()
-    _core.hd_set_vector(s.handle, 2, s.velocities.T)
-    err = capfd.readouterr().err
-    assert "copied an array" not in err and "created an array" not in err, err
+    dummy arguments are their memory (hidem_particles). A build with
+    -Dreport_array_copy=true (f2py then prints every copy on stderr) is made from this
+    source tree into a scratch folder; in it a float32 array is reported as copied (the
+    probe works) and the hot calls of a run report nothing."""
+    src = Path(__file__).resolve().parents[1]
+    if not (src / "meson.build").is_file():
+        pytest.skip("needs the source tree (meson.build) beside tests/")
+    site = tmp_path / "site"
+    env = dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep
+               + os.environ.get("PATH", ""))
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-build-isolation",
+                    "--no-deps", "--target", str(site), str(src),
+                    "-Csetup-args=-Dreport_array_copy=true"],
+                   check=True, env=env, capture_output=True, timeout=900)
+    script = tmp_path / "probe.py"
+    script.write_text(_COPY_PROBE)
+    out = subprocess.run([sys.executable, "-P", str(script)], cwd=tmp_path,
+                         env=dict(env, PYTHONPATH=str(site)), capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    probe, _, hot = out.stderr.partition("HOT")
+    assert "copied an array" in probe, "the reporting build does not report copies"
+    assert "copied an array" not in hot and "created an array" not in hot, hot
 
 
 @pytest.mark.parametrize("convert", [
