@@ -59,16 +59,17 @@ def _as_vectors(name: str, a, n: int) -> np.ndarray:
     return arr
 
 
-def _regions_shape(regions) -> tuple:
-    if isinstance(regions, (int, np.integer)):
+def _regions_shape(regions, extents=None) -> tuple:
+    """(nx, ny, nz) for a region count: the split nx ny nz = k whose cut planes have the
+    least area over a box of the given extents (a cube when None), i.e. regions as close
+    to cubes as the occupied volume allows; the halos (copies) scale with that area."""
+    if isinstance(regions, (int, np.integer)) and not isinstance(regions, bool):
         k = int(regions)
         if k < 1:
             raise ValueError(f"regions = {regions!r} must be >= 1")
-        c = round(k ** (1.0 / 3.0))
-        if c ** 3 == k:
-            return (c, c, c)
-        # the most cube-like nx * ny * nz = k
-        best = (k, 1, 1)
+        lx, ly, lz = (1.0, 1.0, 1.0) if extents is None else \
+            (max(float(e), 1e-300) for e in extents)
+        best, cost = (k, 1, 1), math.inf
         for nx in range(1, k + 1):
             if k % nx:
                 continue
@@ -76,8 +77,9 @@ def _regions_shape(regions) -> tuple:
                 if (k // nx) % ny:
                     continue
                 nz = k // nx // ny
-                if max(nx, ny, nz) < max(best):
-                    best = (nx, ny, nz)
+                c = (nx - 1) * ly * lz + (ny - 1) * lx * lz + (nz - 1) * lx * ly
+                if c < cost * (1 - 1e-12):
+                    best, cost = (nx, ny, nz), c
         return best
     shape = tuple(int(x) for x in regions)
     if len(shape) != 3 or min(shape) < 1:
@@ -327,6 +329,7 @@ class Simulation:
 
     @regions.setter
     def regions(self, value) -> None:
+        self._regions_count = None
         if isinstance(value, str):
             if value != "auto":
                 raise ValueError(f"regions = {value!r}: give an int, (nx, ny, nz) or 'auto'")
@@ -334,9 +337,19 @@ class Simulation:
             shape = (1, 1, 1)
         else:
             self._regions_auto = False
-            shape = _regions_shape(value)
+            shape = _regions_shape(value, self._extents())
+            if isinstance(value, (int, np.integer)):
+                # an int is split by the shape of the occupied volume when a run starts
+                self._regions_count = int(value)
         call_core(_core.hd_set_regions, self.handle, *shape)
         self._regions = shape
+
+    def _extents(self):
+        """Extents of the particles' bounding box [m], or None without particles."""
+        if not hasattr(self, "_h") or self._closed or self.n == 0:
+            return None
+        p = self.positions
+        return p.max(axis=0) - p.min(axis=0)
 
     @property
     def law(self) -> str:
@@ -380,7 +393,7 @@ class Simulation:
         particles, chain_heads, cards (the present candidates, at the history size the
         materials need), division (member and halo lists), transient (largest cells plus
         the working buffer) and total. Nothing is changed."""
-        shape = self._regions if regions is None else _regions_shape(regions)
+        shape = self._regions if regions is None else _regions_shape(regions, self._extents())
         self._push_settings_resolved()
         est = call_core(_core.hd_memory_estimate, self.handle, *shape)
         keys = ("particles", "chain_heads", "cards", "division", "transient", "total")
@@ -403,7 +416,8 @@ class Simulation:
             return
         tried = {}
         for k in (1, 8, 27, 64, 125, 216, 343, 512, 1000):
-            e = est if _regions_shape(k) == self._regions else self.memory_estimate(k)
+            e = est if _regions_shape(k, self._extents()) == self._regions \
+                else self.memory_estimate(k)
             tried[k] = e["total"]
             if e["total"] <= limit:
                 if self._regions_auto:
@@ -763,6 +777,11 @@ class Simulation:
             self._dt_resolved = None
             self._dt_resolved = self.dt
         self._push_settings_resolved()
+        if first and self._regions_count is not None:
+            shape = _regions_shape(self._regions_count, self._extents())
+            if shape != self._regions:
+                call_core(_core.hd_set_regions, self.handle, *shape)
+                self._regions = shape
         if first:
             self._check_memory()
         call_core(_core.hd_prepare, self.handle)
