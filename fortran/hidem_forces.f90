@@ -11,7 +11,7 @@ module hidem_forces
     use hidem_materials, only: pair_type
     use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch
     use hidem_contact, only: contact_model_type, contact_force, contact_energy
-    use hidem_walls, only: wall_type, wall_contact, wall_velocity_at, cross
+    use hidem_walls, only: wall_type, wall_contact, wall_velocity_at
     implicit none
     private
 
@@ -24,7 +24,8 @@ module hidem_forces
         real(dp) :: wwall = 0.0_dp        !< work done by the walls on the particles [J]
         integer(i8) :: npair = 0          !< touching particle pairs
         integer(i8) :: nwall = 0          !< touching particle-wall contacts
-        real(dp) :: worst = 0.0_dp        !< largest overlap / min radius seen
+        real(dp) :: limit = huge(1.0_dp)  !< overlap / min radius worth recording (the guard's)
+        real(dp) :: worst = 0.0_dp        !< largest overlap / min radius above limit
         integer(i4) :: worst_i = 0        !< global index of the particle with it
         integer(i4) :: worst_j = 0        !< its partner (> 0 particle, < 0 wall)
     end type force_tally_type
@@ -43,6 +44,17 @@ contains
         t%worst_j = 0
     end subroutine tally_reset
 
+    !> The cross product a x b. Kept here, beside the loop that calls it five times per
+    !! contact, and not taken from hidem_walls: without link-time optimisation a function
+    !! of another module is not inlined, and the call cost 13% of the dense-box step
+    !! (measured: 3.26e6 against 3.77e6 CPU-Cundall, dense_box(20000) A/B).
+    pure function cross(a, b) result(c)
+        real(dp), intent(in) :: a(3), b(3)
+        real(dp) :: c(3)
+        c(1) = a(2) * b(3) - a(3) * b(2)
+        c(2) = a(3) * b(1) - a(1) * b(3)
+        c(3) = a(1) * b(2) - a(2) * b(1)
+    end function cross
 
     !> Add the contact forces of the chains of the owned particles gidx(1:nown) to
     !! force/torque. ident: the owned particles are 1..nown (gidx unused). rotation:
@@ -117,7 +129,7 @@ contains
                     c%flags = ior(c%flags, flag_touch)
                     dist = sqrt(dist2)
                     delta = rsum - dist
-                    nrm = d / dist
+                    nrm = d * (1.0_dp / dist)
                     reff = ri * rj / rsum
                     meff = pair_mass(gi, lj, mi, mass(lj))
                     ai = ri - 0.5_dp * delta
@@ -137,11 +149,13 @@ contains
                     tally%edamp = tally%edamp + ed
                     tally%efric = tally%efric + ef
                     tally%npair = tally%npair + 1
-                    ratio = delta / min(ri, rj)
-                    if (ratio > tally%worst) then
-                        tally%worst = ratio
-                        tally%worst_i = gi
-                        tally%worst_j = c%j
+                    if (delta > tally%limit * min(ri, rj)) then
+                        ratio = delta / min(ri, rj)
+                        if (ratio > tally%worst) then
+                            tally%worst = ratio
+                            tally%worst_i = gi
+                            tally%worst_j = c%j
+                        end if
                     end if
                 else
                     w = -c%j
@@ -171,11 +185,13 @@ contains
                     tally%edamp = tally%edamp + ed
                     tally%efric = tally%efric + ef
                     tally%nwall = tally%nwall + 1
-                    ratio = delta / ri
-                    if (ratio > tally%worst) then
-                        tally%worst = ratio
-                        tally%worst_i = gi
-                        tally%worst_j = c%j
+                    if (delta > tally%limit * ri) then
+                        ratio = delta / ri
+                        if (ratio > tally%worst) then
+                            tally%worst = ratio
+                            tally%worst_i = gi
+                            tally%worst_j = c%j
+                        end if
                     end if
                 end if
                 c => c%next

@@ -887,6 +887,7 @@ contains
         character(len=600) :: m
 
         call tally_reset(t)
+        t%limit = limit
         sim%p%force(:, 1:sim%p%n) = 0.0_dp
         if (sim%rotation) sim%p%torque(:, 1:sim%p%n) = 0.0_dp
         nw = max(sim%nwall, 1)
@@ -922,6 +923,7 @@ contains
                 !$omp parallel do schedule(dynamic, 1) num_threads(nth) private(r, nown, base)
                 do r = 1, nreg
                     call tally_reset(rt(r))
+                    rt(r)%limit = limit
                     nown = sim%div%start(r + 1) - sim%div%start(r)
                     if (nown == 0) then
                         call halo_clear(sim%div, r, sim%msg)
