@@ -8,6 +8,7 @@ project('hidem', 'fortran', 'c',
     'b_ndebug=if-release',
     'warning_level=1',
     'fortran_std=f2018',
+    'b_lto=true',
   ],
 )
 
@@ -25,10 +26,12 @@ if get_option('native')
   fortran_flags += ['-march=native']
 endif
 add_project_arguments(fc.get_supported_arguments(fortran_flags), language: 'fortran')
-# No link-time optimisation: the core's objects are compiled once and the extension and
-# the program run the very same machine code, so the two give bit-identical results
-# (LTO would inline differently in each and contract different multiply-adds into FMAs;
-# measured, it saved 7 % of the instructions and no measurable time).
+# Link-time optimisation (b_lto, default on): it inlines the contact law of
+# hidem_contact into the force loop of hidem_forces, which a separate compile of each
+# module cannot; measured +9 % Cundall number on the dense box (4.09e6 against 3.75e6,
+# dense_box(20000), one core). The extension and the program are linked from the same
+# objects and still give bit-identical results (tests/test_program.py compares to the
+# last bit); a build with -Db_lto=false is a valid fallback for compilers without LTO.
 
 core_sources = files(
   'fortran/hidem_kinds.f90',

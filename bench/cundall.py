@@ -15,7 +15,8 @@ excluded), run a short warm-up that also calibrates the step rate (excluded), th
 ``--repeats`` runs of the same number of steps, chosen so that each takes at least
 ``--min-seconds`` (or ``--steps``). The Cundall number is n x steps / seconds of each
 timed run as ``Simulation.run`` reports it (its wall clock around the stepping loop);
-the median over the repeats is reported. One thread (OMP_NUM_THREADS=1). The CPU
+the median over the repeats is reported. One thread (OMP_NUM_THREADS=1; ``--threads T``
+runs T OpenMP threads over the sub-regions, e.g. ``--regions 8 --threads 2``). The CPU
 time of the process over the same runs is reported beside it (cundall_number_cpu): on a
 loaded machine the wall-clock figure drops while the CPU-time one does not.
 
@@ -83,6 +84,9 @@ def parse_args(argv=None):
                    help="do not integrate rotations (needs core support with friction)")
     p.add_argument("--regions", type=_positive_int, default=1,
                    help="internal division into K sub-regions")
+    p.add_argument("--threads", type=_positive_int, default=1,
+                   help="OpenMP threads over the sub-regions (needs --regions >= threads; "
+                        "default 1: the per-core figure)")
     p.add_argument("--repeats", type=_positive_int, default=3, help="timed runs")
     p.add_argument("--min-seconds", type=_positive_float, default=4.0,
                    help="least wall time of each timed run [s] (default 4; 3 runs >= 12 s)")
@@ -106,6 +110,9 @@ def parse_args(argv=None):
         p.error(f"--friction {a.friction} must be >= 0")
     if a.seed < 0:
         p.error(f"--seed {a.seed} must be >= 0")
+    if a.threads > 1 and a.regions < a.threads:
+        p.error(f"--threads {a.threads} needs --regions >= {a.threads} (the threads share "
+                f"out the sub-regions of the internal division)")
     return a
 
 
@@ -162,6 +169,8 @@ def main(argv=None) -> int:
             return 2
     if a.regions != 1:
         sim.regions = a.regions
+    if a.threads != 1:
+        sim.threads = a.threads
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim.prepare()
@@ -172,7 +181,7 @@ def main(argv=None) -> int:
     say(f"scene: dense_box n = {sim.n}, {tx} x {ty} tile(s) of "
         f"{sim.scene_info['block_n']}, order = {a.order}, law = {a.law}, "
         f"friction = {a.friction:g} (packing settled with {a.packing_friction:g}), "
-        f"rotation = {rotation}, regions = {sim.regions}, dt = {sim.dt:.3g} s, "
+        f"rotation = {rotation}, regions = {sim.regions}, threads = {sim.threads}, dt = {sim.dt:.3g} s, "
         f"contacts/particle = {z:.3f}; built in {build_s:.1f} s "
         f"(cache {'hit' if was_cached else 'made now'}), first force phase {prepare_s:.2f} s")
 
@@ -210,7 +219,7 @@ def main(argv=None) -> int:
         "n": n, "steps": steps, "seconds": secs, "cundall_number": cundall,
         "peak_rss_bytes": peak, "bytes_per_particle": peak / n,
         "contacts_per_particle": (2.0 * c["pair_contacts"] + c["wall_contacts"]) / n,
-        "law": a.law, "regions": int(np.prod(sim.regions)),
+        "law": a.law, "regions": int(np.prod(sim.regions)), "threads": sim.threads,
         "bytes_per_card": mem["bytes_per_card"], "cards_per_particle": c["cards"] / n,
         "friction": a.friction, "packing_friction": a.packing_friction,
         "rotation": rotation, "order": a.order, "repeats": a.repeats,

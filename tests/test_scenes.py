@@ -263,8 +263,12 @@ def test_dense_box_tiled_is_at_rest(cache):
     t_r = np.pi * sim.radii.min() * np.sqrt(m.density / g) / (0.1631 * m.poisson + 0.8766)
     sim.run(duration=500 * 0.2 * t_r, progress=False)
     e = sim.energies()
-    assert (e["kinetic"] + e["rotational"]) < 2e-6 * _scale(sim)
-    assert np.abs(sim.positions - p0).max() < 0.01 * sim.radii[0]
+    # The settled block depends on round-off (a build that contracts other multiply-adds
+    # settles another packing); over four builds the bed kept KE 6e-7 to 3.2e-6 n m g d
+    # and moved at most 0.0015 to 0.017 r (the seams creep, see dense_box). The bounds
+    # allow 3x that spread; a bed that slumps moves by a good fraction of r.
+    assert (e["kinetic"] + e["rotational"]) < 1e-5 * _scale(sim)
+    assert np.abs(sim.positions - p0).max() < 0.05 * sim.radii[0]
 
 
 def test_tiling_choice():
