@@ -26,9 +26,8 @@ if get_option('native')
   fortran_flags += ['-march=native']
 endif
 add_project_arguments(fc.get_supported_arguments(fortran_flags), language: 'fortran')
-# Link-time optimisation (b_lto, default on): it inlines the contact law of
-# hidem_contact into the force loop of hidem_forces, which a separate compile of each
-# module cannot; measured +9 % Cundall number on the dense box (4.09e6 against 3.75e6,
+# Link-time optimisation (b_lto, default on): the compiler optimises across the module
+# files (calls from the force loop into the contact modules); measured +9 % Cundall number on the dense box (4.09e6 against 3.75e6,
 # dense_box(20000), one core). The extension and the program are linked from the same
 # objects and still give bit-identical results (tests/test_program.py compares to the
 # last bit); a build with -Db_lto=false is a valid fallback for compilers without LTO.

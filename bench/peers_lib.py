@@ -44,13 +44,16 @@ Optional scene keys for the contact model (defaults in brackets):
 
 Public API: find_peers, ensure_peers, peer_version, write_particle_file, read_dump,
 run_liggghts, run_lammps, run_peer (its docstring lists the returned keys), lattice_scene,
-rayleigh_time, hertz_alpha_from_restitution, damping_inputs, tsuji_alpha_lammps,
-baseline_rss_bytes, packing_fraction. Checks: bench/peers/checks.py, bench/peers/verify.py.
+flow_scene, rayleigh_time, hertz_alpha_from_restitution, damping_inputs, tsuji_alpha_lammps,
+baseline_rss_bytes, packing_fraction, contact_stats; hidem's side, measured the same way in
+a child process (bench/peers/hidem_run.py): run_hidem, run_code, hidem_python,
+hidem_build_info, hidem_baseline_rss_bytes. The benchmark: bench/peers.py. Checks: bench/peers/checks.py, bench/peers/verify.py.
 """
 
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
 import re
@@ -259,6 +262,13 @@ def _parse_log(text: str, steps: int) -> dict:
         _, keep = np.unique(arr[:, 0], return_index=True)
         out["thermo"] = arr[np.sort(keep)]
     return out
+
+
+def _parse_cpu_use(text: str):
+    """LAMMPS' '43.5% CPU use with 1 MPI tasks' of the main run as a fraction (None if the
+    code does not print it; LIGGGHTS 3.8 does not)."""
+    m = re.findall(r"([0-9.]+)% CPU use with", text)
+    return float(m[-1]) / 100.0 if m else None
 
 
 def _render(template_name: str, values: dict) -> str:
@@ -565,31 +575,81 @@ def _common_values(sc: dict, data_file: str, dump_file: str) -> dict:
 
 # --------------------------------------------------------------------------- running
 
-def _run_measured(cmd, cwd, timeout=None):
+_WRAPPER = r"""
+import os, re, resource, subprocess, sys, time
+tick = os.sysconf("SC_CLK_TCK")
+def cpu_of(pid):
+    try:
+        with open("/proc/%d/stat" % pid) as fh:
+            f = fh.read()
+        f = f[f.rindex(")") + 2:].split()
+        return (int(f[11]) + int(f[12])) / tick
+    except (OSError, ValueError, IndexError):
+        return -1.0
+t0 = time.perf_counter()
+screen = open("screen.txt", "wb")
+p = subprocess.Popen(sys.argv[2:], stdout=screen, stderr=subprocess.STDOUT)
+marks = {"start": None, "end": None}
+buf, pos = "", 0
+start_re = re.compile(r"^\s*Step\s.*\n\s*\d+\s", re.M)
+end_re = re.compile(r"Loop time of")
+while p.poll() is None:
+    time.sleep(0.1)
+    try:
+        with open("screen.txt", "rb") as fh:
+            fh.seek(pos)
+            new = fh.read().decode("utf-8", "replace")
+    except OSError:
+        new = ""
+    pos += len(new.encode("utf-8"))
+    buf = (buf + new)[-4000:]
+    if marks["start"] is None and start_re.search(buf):
+        marks["start"] = (time.perf_counter() - t0, cpu_of(p.pid))
+    if marks["start"] is not None and marks["end"] is None and end_re.search(buf):
+        marks["end"] = (time.perf_counter() - t0, cpu_of(p.pid))
+rc = p.returncode
+t = time.perf_counter() - t0
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+s0 = marks["start"] or (-1.0, -1.0)
+s1 = marks["end"] or (-1.0, -1.0)
+open(sys.argv[1], "w").write("%d %r %d %r %r %r %r %r\n" % (rc, t, ru.ru_maxrss,
+                             ru.ru_utime + ru.ru_stime, s0[0], s0[1], s1[0], s1[1]))
+"""
+
+
+def _run_measured(cmd, cwd, timeout=None, env=None):
     """Run cmd in cwd with one thread; return (rc, wall seconds, peak RSS bytes).
 
     Peak RSS is the child's ru_maxrss, taken in a fresh Python wrapper process so that
-    earlier children of this process do not count."""
-    wrapper = ("import resource, subprocess, sys, time\n"
-               "t = time.perf_counter()\n"
-               "rc = subprocess.call(sys.argv[2:], stdout=open('screen.txt', 'w'), "
-               "stderr=subprocess.STDOUT)\n"
-               "t = time.perf_counter() - t\n"
-               "ru = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
-               "open(sys.argv[1], 'w').write('%d %r %d\\n' % (rc, t, ru.ru_maxrss))\n")
+    earlier children of this process do not count. The wrapper also polls (every 0.1 s) the
+    child's screen output for the first thermo row of the run (after set-up) and for
+    'Loop time of', and reads the child's CPU time (/proc/PID/stat) at each: the CPU time
+    of the loop, to +-0.1 s (0 when the loop is shorter than the poll). The child's CPU
+    time in all (user + system) and that of the loop (None when the markers were not
+    seen) are kept in ``_LAST_CPU``."""
     stats = os.path.join(cwd, "run_stats.txt")
     if os.path.exists(stats):
         os.remove(stats)
-    proc = subprocess.Popen([sys.executable, "-c", wrapper, stats, *cmd], cwd=cwd,
-                            env=_run_env(), start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-c", _WRAPPER, stats, *cmd], cwd=cwd,
+                            env=_run_env() if env is None else env, start_new_session=True)
     try:
         proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, 9)  # the wrapper and the code under it (own session)
         proc.wait()
         raise
-    rc, wall, maxrss_kb = open(stats).read().split()
-    return int(rc), float(wall), int(maxrss_kb) * 1024
+    f = open(stats).read().split()
+    rc, wall, maxrss_kb, cpu = int(f[0]), float(f[1]), int(f[2]), float(f[3])
+    w0, c0, w1, c1 = (float(x) for x in f[4:8])
+    loop_cpu = c1 - c0 if min(c0, c1) >= 0 else None
+    loop_wall = w1 - w0 if min(w0, w1) >= 0 else None
+    _LAST_CPU.clear()
+    _LAST_CPU.update(process=cpu, loop=loop_cpu, loop_wall_polled=loop_wall)
+    return rc, wall, maxrss_kb * 1024
+
+
+_LAST_CPU: dict = {}
+
 
 
 @functools.lru_cache(maxsize=None)
@@ -604,6 +664,7 @@ def baseline_rss_bytes(code: str, exe: str) -> int:
 
 
 def _finish(code, exe, sc, from_frame, workdir, log_file, dump_file, rc, wall, rss, extra):
+    cpu = dict(_LAST_CPU)  # of the run just made (baseline_rss_bytes below runs another)
     text = open(os.path.join(workdir, log_file)).read() if os.path.exists(
         os.path.join(workdir, log_file)) else ""
     if rc != 0 or re.search(r"^ERROR", text, re.M):
@@ -633,7 +694,9 @@ def _finish(code, exe, sc, from_frame, workdir, log_file, dump_file, rc, wall, r
            "baseline_rss_bytes": base,
            "bytes_per_particle_net": (rss - base) / n,
            "reported_mbytes": parsed["reported_mbytes"],
-           "process_seconds": wall,
+           "process_seconds": wall, "process_cpu_seconds": cpu.get("process"),
+           "loop_cpu_seconds": cpu.get("loop"),
+           "cpu_use": _parse_cpu_use(text),
            "ke_history": ke, "final_ids": dump["ids"], "final_positions": pos,
            "final_velocities": vel, "workdir": os.path.abspath(workdir),
            "log": os.path.join(os.path.abspath(workdir), log_file)}
@@ -747,6 +810,231 @@ def run_peer(code: str, scene: dict, workdir, **kw) -> dict:
     """
     fn = {"liggghts": run_liggghts, "lammps": run_lammps}[code]
     return fn(scene, workdir, **kw)
+
+
+# --------------------------------------------------------------------------- hidem
+
+HIDEM_CHILD = os.path.join(TEMPLATES, "hidem_run.py")
+
+
+def _repo_root() -> str:
+    return os.path.dirname(HERE)
+
+
+def hidem_python() -> str:
+    """The Python that has hidem installed: $HIDEM_PYTHON, else the repository's .venv, else
+    this interpreter."""
+    env = os.environ.get("HIDEM_PYTHON")
+    if env:
+        return env
+    venv = os.path.join(_repo_root(), ".venv", "bin", "python")
+    return venv if os.path.exists(venv) else sys.executable
+
+
+@functools.lru_cache(maxsize=None)
+def hidem_build_info(python: str | None = None) -> dict:
+    """Which hidem build runs: the repository's commit, whether the core's sources differ from
+    it (another developer may be editing them), and the installed extension's path and mtime."""
+    python = python or hidem_python()
+    root = _repo_root()
+    info = {"python": python}
+
+    def git(*args):
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                                  timeout=30).stdout.rstrip("\n")
+        except (OSError, subprocess.TimeoutExpired):
+            return ""
+
+    info["commit"] = git("rev-parse", "HEAD")
+    info["commit_date"] = git("log", "-1", "--format=%ci")
+    dirty = git("status", "--porcelain", "--", "fortran", "hidem", "meson.build",
+                "meson.options")
+    info["core_sources_modified"] = [l[3:] for l in dirty.splitlines() if l.strip()]
+    code = ("import hidem, hidem._core as c, os, json; print(json.dumps({'file': c.__file__, "
+            "'mtime': os.path.getmtime(c.__file__), 'version': getattr(hidem, '__version__', '')}))")
+    try:
+        r = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=120,
+                           cwd=_scratch_dir(), env=_run_env())
+        info.update(json.loads(r.stdout.strip().splitlines()[-1]))
+        info["core_built"] = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(info["mtime"]))
+    except (OSError, subprocess.TimeoutExpired, ValueError, IndexError) as exc:
+        info["error"] = f"cannot import hidem with {python}: {exc}"
+    return info
+
+
+@functools.lru_cache(maxsize=None)
+def hidem_baseline_rss_bytes(python: str) -> int:
+    """Peak RSS of the hidem child doing nothing (Python, numpy and hidem imported, one empty
+    Simulation): the counterpart of baseline_rss_bytes for the peers."""
+    d = os.path.join(_scratch_dir(), "baseline_hidem")
+    os.makedirs(d, exist_ok=True)
+    rc, _, rss = _run_measured([python, HIDEM_CHILD, "--baseline", "out.json"], d)
+    if rc != 0:
+        raise RuntimeError(f"hidem baseline failed (rc {rc}): {open(os.path.join(d, 'screen.txt')).read()[-2000:]}")
+    return rss
+
+
+def run_hidem(scene: dict, workdir, python: str | None = None,
+              timeout: float | None = None) -> dict:
+    """Run the scene in hidem in a separate process (bench/peers/hidem_run.py, one thread),
+    measured like the peers: peak RSS = the process's ru_maxrss, seconds = the stepping only
+    (``Simulation.run``'s wall clock; the set-up and the first force phase excluded), KE
+    sampled every ``thermo_every`` steps. Returns the keys of run_peer(); walls must be the
+    planar box (no drum), rigid (``wall_material='rigid'``) with the exact restitution
+    damping and tangential damping (hidem's only Hertz-Mindlin variant)."""
+    python = python or hidem_python()
+    if scene.get("drum"):
+        raise ValueError("run_hidem: drum scenes are not mapped (use the planar box)")
+    if scene.get("wall_material", "rigid") != "rigid":
+        raise ValueError("run_hidem: only rigid walls (hidem's material 0)")
+    if scene.get("damping_match", "exact") != "exact" or not scene.get("tangential_damping", True):
+        raise ValueError("run_hidem: hidem has damping_match='exact' with tangential damping only")
+    workdir = _workdir(workdir)
+    sc, _, _ = _prepare(scene)
+    n = int(sc["n"])
+    steps = int(sc["steps"])
+    every = int(sc.get("thermo_every", max(1, steps // 100)))
+    scene_file = os.path.join(workdir, "scene.npz")
+    np.savez(scene_file, pos=sc["pos"], radius=sc["radius"], vel=sc["vel"],
+             density=float(sc["density"]), young=float(sc["young"]),
+             poisson=float(sc["poisson"]), restitution=float(sc["restitution"]),
+             friction=float(sc["friction"]), box=np.asarray(sc["box"], dtype=float),
+             open_top=bool(sc.get("open_top", False)),
+             gravity=np.asarray(sc["gravity"], dtype=float), dt=float(sc["dt"]),
+             skin=float(sc["skin"]), steps=steps, thermo_every=every,
+             initial_overlap=float(sc.get("initial_overlap", 0.2)),
+             check_dt=bool(sc.get("check_dt", True)))
+    out_json = os.path.join(workdir, "hidem_out.json")
+    if os.path.exists(out_json):
+        os.remove(out_json)
+    cmd = [python, HIDEM_CHILD, "scene.npz", "hidem_out.json", "final.npz"]
+    rc, wall, rss = _run_measured(cmd, workdir, timeout)
+    cpu_proc = _LAST_CPU.get("process")
+    if rc != 0 or not os.path.exists(out_json):
+        tail = open(os.path.join(workdir, "screen.txt")).read()[-3000:]
+        raise RuntimeError(f"hidem failed (rc {rc}) in {workdir}:\n{tail}")
+    with open(out_json) as fh:
+        out = json.load(fh)
+    with np.load(os.path.join(workdir, "final.npz")) as z:
+        pos, vel = np.array(z["positions"]), np.array(z["velocities"])
+    th = np.array(out["thermo"], dtype=float)
+    _, keep = np.unique(th[:, 0], return_index=True)
+    th = th[np.sort(keep)]
+    ke = {"step": th[:, 0].astype(int), "time": th[:, 0] * float(sc["dt"]),
+          "ke_trans": th[:, 1], "ke_rot": th[:, 2], "ke": th[:, 1] + th[:, 2]}
+    base = hidem_baseline_rss_bytes(python)
+    secs = float(out["seconds"])
+    info = hidem_build_info(python)
+    commit = info.get("commit", "")[:10]
+    mod = " + uncommitted core changes" if info.get("core_sources_modified") else ""
+    return {"code": "hidem", "version": f"hidem {commit}{mod} (core built {info.get('core_built')})",
+            "executable": python + " " + HIDEM_CHILD, "n": n, "steps": int(out["steps"]),
+            "dt": float(sc["dt"]), "seconds": secs,
+            "cundall_number": n * steps / secs if secs > 0 else float("inf"),
+            "peak_rss_bytes": rss, "bytes_per_particle": rss / n,
+            "baseline_rss_bytes": base, "bytes_per_particle_net": (rss - base) / n,
+            "reported_mbytes": sum(out["memory"][k] for k in
+                                   ("particles", "card_pool", "chain_heads", "division",
+                                    "cells_peak")) / 2 ** 20,
+            "process_seconds": wall, "process_cpu_seconds": cpu_proc,
+            "loop_cpu_seconds": float(out["cpu_seconds"]),
+            "cpu_use": out["cpu_seconds"] / secs if secs > 0 else None,
+            "ke_history": ke, "final_ids": np.arange(1, n + 1), "final_positions": pos,
+            "final_velocities": vel, "workdir": os.path.abspath(workdir),
+            "log": out_json, "input": scene_file, "command": " ".join(cmd),
+            "hidem": {k: out[k] for k in ("counts_start", "counts", "memory", "energy_closure",
+                                          "build_seconds", "prepare_seconds", "dt", "skin",
+                                          "critical_dt", "check_dt")},
+            "build": info,
+            "core_built_this_run": time.strftime("%Y-%m-%d %H:%M:%S",
+                                                 time.localtime(out["core_mtime"]))}
+
+
+def run_code(code: str, scene: dict, workdir, **kw) -> dict:
+    """run_hidem / run_liggghts / run_lammps by name."""
+    if code == "hidem":
+        return run_hidem(scene, workdir, **kw)
+    return run_peer(code, scene, workdir, **kw)
+
+
+# --------------------------------------------------------------------------- analysis
+
+def contact_stats(pos, radius, box=None) -> dict:
+    """Touching contacts of a packing (pure numpy cell list): pairs with |xi - xj| < ri + rj
+    and spheres crossing the planes of ``box`` ((xlo, xhi), (ylo, yhi), (zlo, zhi); None: no
+    walls). Returns n, pair_contacts, wall_contacts, contacts_per_particle (2 pairs + walls)
+    / n as hidem's counts, mean and max pair overlap over the mean radius, mean wall overlap,
+    rattlers (spheres with no contact)."""
+    pos = np.ascontiguousarray(pos, dtype=float).reshape(-1, 3)
+    n = len(pos)
+    r = np.broadcast_to(np.asarray(radius, dtype=float), (n,))
+    cell = 2.0 * float(r.max()) * (1.0 + 1e-9)
+    lo = pos.min(axis=0)
+    q = np.floor((pos - lo) / cell).astype(np.int64)
+    dims = q.max(axis=0) + 1
+    key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    overl = []
+    pi_all = []
+    pj_all = []
+    offsets = [(0, 0, 0)] + [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
+                             if (a, b, c) > (0, 0, 0)]
+    for off in offsets:
+        qq = q + np.array(off)
+        ok = np.all((qq >= 0) & (qq < dims), axis=1)
+        idx = np.nonzero(ok)[0]
+        tk = (qq[idx, 0] * dims[1] + qq[idx, 1]) * dims[2] + qq[idx, 2]
+        s = np.searchsorted(ks, tk, "left")
+        e = np.searchsorted(ks, tk, "right")
+        cnt = e - s
+        if cnt.sum() == 0:
+            continue
+        i = np.repeat(idx, cnt)
+        first = np.repeat(s - np.cumsum(cnt) + cnt, cnt)
+        j = order[first + np.arange(cnt.sum())]
+        if off == (0, 0, 0):
+            m = j > i
+            i, j = i[m], j[m]
+        d = np.linalg.norm(pos[i] - pos[j], axis=1)
+        ov = r[i] + r[j] - d
+        m = ov > 0
+        overl.append(ov[m])
+        pi_all.append(i[m])
+        pj_all.append(j[m])
+    ov = np.concatenate(overl) if overl else np.zeros(0)
+    touch = np.zeros(n, dtype=np.int64)
+    for a in pi_all + pj_all:
+        np.add.at(touch, a, 1)
+    wall_ov = []
+    if box is not None:
+        b = np.asarray(box, dtype=float).reshape(3, 2)
+        for k in range(3):
+            for side, val in ((0, b[k, 0]), (1, b[k, 1])):
+                o = r - (pos[:, k] - val if side == 0 else val - pos[:, k])
+                m = o > 0
+                wall_ov.append(o[m])
+                touch[m] += 1
+    wov = np.concatenate(wall_ov) if wall_ov else np.zeros(0)
+    rm = float(np.mean(r))
+    return {"n": n, "pair_contacts": int(len(ov)), "wall_contacts": int(len(wov)),
+            "contacts_per_particle": (2.0 * len(ov) + len(wov)) / n if n else 0.0,
+            "mean_overlap_over_r": float(ov.mean() / rm) if len(ov) else 0.0,
+            "max_overlap_over_r": float(ov.max() / rm) if len(ov) else 0.0,
+            "mean_wall_overlap_over_r": float(wov.mean() / rm) if len(wov) else 0.0,
+            "rattlers": int(np.sum(touch == 0))}
+
+
+def flow_scene(n=100000, steps=15000, radius=1.0e-3, spacing=2.6, thermo_every=None, **kw):
+    """The loose, flowing scene: lattice_scene's spheres (E = 1e7 Pa, rho = 2500, e = 0.5,
+    mu = 0.5, dt = dt_rayleigh t_Rayleigh (default 0.2; bench/peers.py uses 0.15), skin 0.1 d) on a jittered cubic lattice of spacing
+    ``spacing`` r (solid fraction 0.24 at 2.6) in a closed box of rigid planes whose side is
+    60 diameters at n = 10^5 (scaled with n^(1/3)), collapsing and flowing onto the floor
+    under gravity: the column is about as high as wide and falls about one bed height."""
+    side = 60.0 * 2.0 * radius * (n / 1.0e5) ** (1.0 / 3.0)
+    return lattice_scene(n=n, radius=radius, spacing=spacing, box_side=side, steps=steps,
+                         thermo_every=thermo_every, **kw)
 
 
 if __name__ == "__main__":  # quick smoke test: python bench/peers_lib.py [n] [steps]

@@ -45,9 +45,10 @@ contains
     end subroutine tally_reset
 
     !> The cross product a x b. Kept here, beside the loop that calls it five times per
-    !! contact, and not taken from hidem_walls: without link-time optimisation a function
-    !! of another module is not inlined, and the call cost 13% of the dense-box step
-    !! (measured: 3.26e6 against 3.77e6 CPU-Cundall, dense_box(20000) A/B).
+    !! contact, and not taken from hidem_walls: a function of another module is inlined
+    !! only by link-time optimisation, and not reliably; as a call it cost 13% of the
+    !! dense-box step (measured without LTO: 3.26e6 against 3.77e6 CPU-Cundall,
+    !! dense_box(20000) A/B).
     pure function cross(a, b) result(c)
         real(dp), intent(in) :: a(3), b(3)
         real(dp) :: c(3)

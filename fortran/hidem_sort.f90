@@ -147,23 +147,29 @@ contains
         type(particles_type), intent(inout) :: p
         integer(i4), intent(in) :: perm(:)
         integer :: n
+        real(dp), allocatable :: t(:)
         n = size(perm)
+        allocate(t(n))
         call v3(p%pos); call v3(p%vel); call v3(p%omega); call v3(p%force)
         call v3(p%torque); call v3(p%pos0)
         call s1(p%radius); call s1(p%mass); call s1(p%inertia)
         call i1d(p%mat); call i1d(p%id); call i1d(p%uidx)
         p%fixed(1:n) = p%fixed(perm)
     contains
+        ! one component at a time through one n-long scratch: the sort's transient is
+        ! 8n bytes (plus perm and inv), not the 24n of a whole (3, n) copy
         subroutine v3(a)
             real(dp), intent(inout) :: a(:, :)
-            real(dp), allocatable :: t(:, :)
-            allocate(t(3, n))
-            t = a(:, perm)
-            a(:, 1:n) = t
+            integer :: k
+            do k = 1, 3
+                t(1:n) = a(k, perm)
+                a(k, 1:n) = t(1:n)
+            end do
         end subroutine v3
         subroutine s1(a)
             real(dp), intent(inout) :: a(:)
-            a(1:n) = a(perm)
+            t(1:n) = a(perm)
+            a(1:n) = t(1:n)
         end subroutine s1
         subroutine i1d(a)
             integer(i4), intent(inout) :: a(:)
