@@ -799,3 +799,31 @@ subroutine hd_set_threads(h, nthreads, nmax, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_threads
+
+!> The particles' bounding box: lo(3), hi(3) [m] (zeros without particles). Read in the
+!! core, so that a caller needing only the extents copies no (n, 3) array.
+subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    real(c_double), intent(out) :: lo(3), hi(3)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: k
+    lo = 0.0_c_double
+    hi = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. sim%p%n > 0) then
+        do k = 1, 3
+            lo(k) = minval(sim%p%pos(k, 1:sim%p%n))
+            hi(k) = maxval(sim%p%pos(k, 1:sim%p%n))
+        end do
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_bounds

@@ -348,8 +348,8 @@ class Simulation:
         """Extents of the particles' bounding box [m], or None without particles."""
         if not hasattr(self, "_h") or self._closed or self.n == 0:
             return None
-        p = self.positions
-        return p.max(axis=0) - p.min(axis=0)
+        lo, hi = call_core(_core.hd_get_bounds, self.handle)
+        return np.asarray(hi, dtype=float) - np.asarray(lo, dtype=float)
 
     @property
     def law(self) -> str:

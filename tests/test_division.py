@@ -178,3 +178,15 @@ def test_threads_give_the_same_result_bit_for_bit():
     assert a.energies() == b.energies()
     with pytest.raises(ValueError, match="threads"):
         b.threads = 0
+
+
+def test_extents_come_from_the_core_and_match_the_positions():
+    # the region shape of an int count is chosen from the bounding box, which the core
+    # computes (no (n, 3) copy); it must equal the extents of the positions exactly
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-0.3, 0.7, (400, 3)) * [1.0, 2.0, 0.5]
+    sim = hidem.Simulation(law="hertz", dt=1e-6)
+    sim.add_material(hidem.Material(young=1e7))
+    assert sim._extents() is None
+    sim.add_particles(pos * 10, np.full(400, 1e-3))   # spacing ~1 m: no overlaps
+    np.testing.assert_array_equal(sim._extents(), np.ptp(sim.positions, axis=0))
