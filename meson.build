@@ -8,7 +8,6 @@ project('hidem', 'fortran', 'c',
     'b_ndebug=if-release',
     'warning_level=1',
     'fortran_std=f2018',
-    'b_lto=true',
   ],
 )
 
@@ -26,11 +25,15 @@ if get_option('native')
   fortran_flags += ['-march=native']
 endif
 add_project_arguments(fc.get_supported_arguments(fortran_flags), language: 'fortran')
-# Link-time optimisation (b_lto, default on): the compiler optimises across the module
-# files (calls from the force loop into the contact modules); measured +9 % Cundall number on the dense box (4.09e6 against 3.75e6,
-# dense_box(20000), one core). The extension and the program are linked from the same
-# objects and still give bit-identical results (tests/test_program.py compares to the
-# last bit); a build with -Db_lto=false is a valid fallback for compilers without LTO.
+# The core is optimised as one whole (option `prelink`, default on): its modules are
+# compiled to LTO objects (-flto, with -finline-limit=2000 so that the contact law is
+# inlined into the force loop) and pre-linked once into a single relocatable object,
+# hidem_core_prelinked.o, which the extension and the program both link. The two then run
+# the very same machine code, so they stay bit-identical (tests/test_program.py compares
+# them to the last bit), which a separate LTO of each final link does not guarantee
+# (measured: 1e-11 m apart). Measured on dense_box(20000), one core: 4.58e6 Cundall
+# number against 4.12e6 with LTO at each final link and 3.75e6 without LTO.
+# -Dprelink=false builds the plain static library (compilers without LTO).
 
 core_sources = files(
   'fortran/hidem_kinds.f90',
@@ -59,11 +62,24 @@ core_sources = files(
 omp = dependency('openmp', language: 'fortran', required: get_option('openmp'))
 
 # One static library of the core modules, linked into both the extension and the program.
+core_lto = get_option('prelink') ? ['-flto', '-ffat-lto-objects', '-finline-limit=2000'] : []
 hidem_core = static_library('hidem_core', core_sources,
   pic: true,
   dependencies: omp,
+  fortran_args: core_lto,
   install: false,
 )
+core_objects = []
+if get_option('prelink')
+  # no -fopenmp here (it would pull libgomp into the object); the final links add it
+  core_objects = custom_target('hidem_core_prelinked',
+    input: hidem_core.extract_all_objects(recursive: false),
+    output: 'hidem_core_prelinked.o',
+    command: [fc.cmd_array(), '-r', '-nostdlib', '-fPIC', '-flinker-output=nolto-rel',
+              '-O3'] + fc.get_supported_arguments(fortran_flags) + core_lto
+             + ['-o', '@OUTPUT@', '@INPUT@'],
+  )
+endif
 
 # ---- f2py extension: generated at build time from the wrapper file only ----
 # Meson refuses absolute include paths inside the source tree (a .venv in the checkout),
@@ -100,6 +116,7 @@ py.extension_module('_core',
   ['fortran/hidem_f2py.f90', core_module_source],
   include_directories: inc_np,
   c_args: f2py_c_args,
+  objects: core_objects,   # first: the linker takes the core from it, not the archive
   link_with: [hidem_core, fortranobject],
   dependencies: [py_dep, omp],
   subdir: 'hidem',
@@ -108,6 +125,7 @@ py.extension_module('_core',
 
 # ---- the standalone program ----
 hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
+  objects: core_objects,
   link_with: hidem_core,
   dependencies: omp,
   install: true,
