@@ -48,7 +48,9 @@ contains
     !! contact, and not taken from hidem_walls: a function of another module is inlined
     !! only by link-time optimisation, and not reliably; as a call it cost 13% of the
     !! dense-box step (measured without LTO: 3.26e6 against 3.77e6 CPU-Cundall,
-    !! dense_box(20000) A/B).
+    !! dense_box(20000) A/B). With the pre-linked core (meson.build, prelink) the walls'
+    !! copy would be inlined too, but measured 1-2 % slower, and -Dprelink=false builds
+    !! would lose the 13 % again.
     pure function cross(a, b) result(c)
         real(dp), intent(in) :: a(3), b(3)
         real(dp) :: c(3)
