@@ -804,6 +804,7 @@ end subroutine hd_set_threads
 !! core, so that a caller needing only the extents copies no (n, 3) array.
 subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_particles, only: particles_bounds
     use hidem_handles, only: handle_get
     use hidem_simulation, only: sim_type
     use hidem_errors, only: error_type
@@ -814,16 +815,10 @@ subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
-    integer :: k
     lo = 0.0_c_double
     hi = 0.0_c_double
     call handle_get(h, sim, err)
-    if (err%code == 0 .and. sim%p%n > 0) then
-        do k = 1, 3
-            lo(k) = minval(sim%p%pos(k, 1:sim%p%n))
-            hi(k) = maxval(sim%p%pos(k, 1:sim%p%n))
-        end do
-    end if
+    if (err%code == 0 .and. sim%p%n > 0) call particles_bounds(sim%p, lo, hi)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_bounds

@@ -6,6 +6,7 @@ module hidem_particles
     private
 
     public :: particles_type, particles_allocate, particles_bytes, particles_reserve
+    public :: particles_bounds
 
     type :: particles_type
         integer :: n = 0                         !< number of particles
@@ -124,4 +125,16 @@ contains
         integer(8) :: b
         b = int(max(p%cap, p%n), 8) * (18_8 * 8 + 3_8 * 8 + 4 + 4 + 4 + 1)
     end function particles_bytes
+    !> The bounding box lo(3), hi(3) [m] of the positions of particles 1..n (for n = 0,
+    !! as minval/maxval of nothing: +huge and -huge).
+    pure subroutine particles_bounds(p, lo, hi)
+        type(particles_type), intent(in) :: p
+        real(dp), intent(out) :: lo(3), hi(3)
+        integer :: k
+        do k = 1, 3
+            lo(k) = minval(p%pos(k, 1:p%n))
+            hi(k) = maxval(p%pos(k, 1:p%n))
+        end do
+    end subroutine particles_bounds
+
 end module hidem_particles

@@ -4,7 +4,7 @@ module hidem_simulation
     use hidem_kinds, only: dp, i4, i8, i1, pi
     use hidem_errors, only: error_type, raise, err_input, err_unstable, err_memory, err_state
     use hidem_materials, only: material_type, pair_type, build_pair_table, law_linear, law_hertz
-    use hidem_particles, only: particles_type, particles_allocate, particles_bytes, &
+    use hidem_particles, only: particles_type, particles_allocate, particles_bytes, particles_bounds, &
         particles_reserve
     use hidem_cards, only: card_ptr_type, card_pool_type, card_type, pool_init, pool_free, &
         chain_merge, chain_release, pool_bytes, card_bytes
@@ -846,10 +846,7 @@ contains
             sim%walls(w)%disp = 0.0_dp
         end do
         ! the bounding box of the particles at this rebuild (for the walls' lever arms)
-        do w = 1, 3
-            sim%box_lo(w) = minval(sim%p%pos0(w, 1:sim%p%n))
-            sim%box_hi(w) = maxval(sim%p%pos0(w, 1:sim%p%n))
-        end do
+        call particles_bounds(sim%p, sim%box_lo, sim%box_hi)
         sim%nrebuild = sim%nrebuild + 1
         sim%cards_valid = .true.
     end subroutine sim_rebuild
