@@ -69,6 +69,9 @@ hidem_core = static_library('hidem_core', core_sources,
   fortran_args: core_lto,
   install: false,
 )
+# the allocator policy (hidem_malloc.c, plain C: large freed arrays go back to the system)
+hidem_malloc = static_library('hidem_malloc', 'fortran/hidem_malloc.c', pic: true,
+  install: false)
 core_objects = []
 if get_option('prelink')
   # no -fopenmp here (it would pull libgomp into the object); the final links add it
@@ -117,7 +120,7 @@ py.extension_module('_core',
   include_directories: inc_np,
   c_args: f2py_c_args,
   objects: core_objects,   # first: the linker takes the core from it, not the archive
-  link_with: [hidem_core, fortranobject],
+  link_with: [hidem_core, hidem_malloc, fortranobject],
   dependencies: [py_dep, omp],
   subdir: 'hidem',
   install: true,
@@ -126,7 +129,7 @@ py.extension_module('_core',
 # ---- the standalone program ----
 hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
   objects: core_objects,
-  link_with: hidem_core,
+  link_with: [hidem_core, hidem_malloc],
   dependencies: omp,
   install: true,
   install_dir: get_option('bindir'),   # the wheel's scripts: on PATH beside `hidem`

@@ -67,6 +67,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=200, help="timed steps")
     ap.add_argument("--warmup", type=int, default=20, help="untimed steps first")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sort-every", type=int, default=None,
+                    help="steps between spatial sorts (default: the simulation's, 1000); "
+                         "a value below the step count puts a sort of the cards, the "
+                         "largest transient of a run, inside the measurement")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -74,7 +78,8 @@ def main(argv=None) -> dict:
 
     data = np.load(cached_shell(args.n, args.seed))
     pos, rad = data["pos"], data["rad"]
-    sim = hidem.Simulation(law="hertz", dt="auto", regions=args.regions)
+    extra = {} if args.sort_every is None else {"sort_every": args.sort_every}
+    sim = hidem.Simulation(law="hertz", dt="auto", regions=args.regions, **extra)
     sim.add_material(hidem.Material(young=1e7, poisson=0.25, density=2500.0,
                                     restitution=0.5, friction=0.5))
     sim.add_wall(hidem.Sphere((0, 0, 0), R_CORE, inside=False))
@@ -99,6 +104,7 @@ def main(argv=None) -> dict:
         "contacts_per_particle": (2 * c["pair_contacts"] + c["wall_contacts"]) / args.n,
         "transient_cells_peak_bytes": mem["cells_peak"], "division_bytes": mem["division"],
         "dt": sim.dt, "energy_closure": out["energy_closure"],
+        "sort_every": sim.sort_every, "rebuilds": c["rebuilds"],
     }
     print(f"{'n':>10} {'regions':>8} {'steps':>6} {'Cundall':>10} {'peak RSS MiB':>13} "
           f"{'attr MiB':>9} {'peak/attr':>9}")

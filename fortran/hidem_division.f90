@@ -66,23 +66,24 @@ module hidem_division
 
 contains
 
-    !> Lay the regions over the particles and find owners and halos. The cuts are the
+    !> Lay the regions over the particles 1..n at pos(:, 1:n) [m] and find owners and
+    !! halos (halo: reach [m]). The cuts are the
     !! quantiles of a deterministic sample of at most max_sample particles, so planning
     !! needs no memory proportional to n beyond the member and halo lists it keeps.
-    subroutine division_plan(div, p, halo, stat)
+    subroutine division_plan(div, n, pos, halo, stat)
         type(division_type), intent(inout) :: div
-        type(particles_type), intent(in) :: p
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(:, :)
         real(dp), intent(in) :: halo
         integer, intent(out) :: stat
         integer, parameter :: max_sample = 32768
-        integer :: i, r, nreg, ix, iy, jx, jy, jz, pass, n, k, a, b, ns, stride, own
+        integer :: i, r, nreg, ix, iy, jx, jy, jz, pass, k, a, b, ns, stride, own
         integer :: xlo, xhi, ylo, yhi, zlo, zhi
         real(dp) :: d(3), blo(3), bhi(3)
         integer(i4), allocatable :: cnt(:), idx(:)
         real(dp), allocatable :: key(:)
 
         stat = 0
-        n = p%n
         nreg = div%nx * div%ny * div%nz
         div%nreg = nreg
         call division_free(div)
@@ -109,7 +110,7 @@ contains
         ! owners: count, then fill (the region is recomputed rather than stored)
         cnt = 0
         do i = 1, n
-            r = region_of(p%pos(:, i))
+            r = region_of(pos(:, i))
             cnt(r) = cnt(r) + 1
         end do
         div%start(1) = 0
@@ -118,7 +119,7 @@ contains
         end do
         cnt = 0
         do i = 1, n
-            r = region_of(p%pos(:, i))
+            r = region_of(pos(:, i))
             cnt(r) = cnt(r) + 1
             div%members(div%start(r) + cnt(r)) = i
         end do
@@ -135,21 +136,21 @@ contains
                 cnt = 0
             end if
             do i = 1, n
-                own = region_of(p%pos(:, i))
-                xlo = find_bin(div%xcut, div%nx, p%pos(1, i) - halo)
-                xhi = find_bin(div%xcut, div%nx, p%pos(1, i) + halo)
+                own = region_of(pos(:, i))
+                xlo = find_bin(div%xcut, div%nx, pos(1, i) - halo)
+                xhi = find_bin(div%xcut, div%nx, pos(1, i) + halo)
                 do jx = xlo, xhi
-                    ylo = find_bin(div%ycut(:, jx), div%ny, p%pos(2, i) - halo)
-                    yhi = find_bin(div%ycut(:, jx), div%ny, p%pos(2, i) + halo)
+                    ylo = find_bin(div%ycut(:, jx), div%ny, pos(2, i) - halo)
+                    yhi = find_bin(div%ycut(:, jx), div%ny, pos(2, i) + halo)
                     do jy = ylo, yhi
-                        zlo = find_bin(div%zcut(:, jy, jx), div%nz, p%pos(3, i) - halo)
-                        zhi = find_bin(div%zcut(:, jy, jx), div%nz, p%pos(3, i) + halo)
+                        zlo = find_bin(div%zcut(:, jy, jx), div%nz, pos(3, i) - halo)
+                        zhi = find_bin(div%zcut(:, jy, jx), div%nz, pos(3, i) + halo)
                         do jz = zlo, zhi
                             r = region_index(div, jx, jy, jz)
                             if (r == own) cycle
                             blo = [div%xcut(jx - 1), div%ycut(jy - 1, jx), div%zcut(jz - 1, jy, jx)]
                             bhi = [div%xcut(jx), div%ycut(jy, jx), div%zcut(jz, jy, jx)]
-                            d = max(blo - p%pos(:, i), 0.0_dp, p%pos(:, i) - bhi)
+                            d = max(blo - pos(:, i), 0.0_dp, pos(:, i) - bhi)
                             if (d(1)**2 + d(2)**2 + d(3)**2 >= halo * halo) cycle
                             cnt(r) = cnt(r) + 1
                             if (pass == 2) div%halo_list(div%hstart(r) + cnt(r)) = i
@@ -188,7 +189,7 @@ contains
                 return
             end if
             do c = aa, bb
-                key(c) = p%pos(ax, idx(c))
+                key(c) = pos(ax, idx(c))
             end do
             call sort_reals(key(aa:bb), idx(aa:bb))
             do q = 1, m - 1

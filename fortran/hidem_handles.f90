@@ -1,6 +1,6 @@
 !> The table of live simulations behind the integer handles of the Python wrapper.
 module hidem_handles
-    use hidem_simulation, only: sim_type, sim_reset
+    use hidem_simulation, only: sim_type, sim_reset, hidem_malloc_policy
     use hidem_errors, only: error_type, raise, err_state
     implicit none
     private
@@ -20,6 +20,7 @@ contains
         integer, intent(out) :: h
         type(sim_slot_type), allocatable :: tmp(:)
         integer :: k
+        call hidem_malloc_policy()
         if (.not. allocated(table)) allocate(table(16))
         do k = 1, size(table)
             if (.not. associated(table(k)%s)) then

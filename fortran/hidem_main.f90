@@ -9,10 +9,10 @@ program hidem_main
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type
     use hidem_materials, only: law_linear, law_hertz
-    use hidem_simulation, only: sim_type, sim_set_materials, sim_set_law, sim_set_particles, &
+    use hidem_simulation, only: sim_type, hidem_malloc_policy, sim_set_materials, sim_set_law, &
         sim_add_wall, sim_set_wall_motion, sim_prepare, sim_step, sim_set_regions, &
         sim_energies, n_energies, e_closure
-    use hidem_program_io, only: read_particle_file, write_snapshot, write_checkpoint_atomic
+    use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
     implicit none
 
@@ -22,8 +22,7 @@ program hidem_main
     character(len=1024) :: input, msg
     integer :: u, ios, k, n, iw, nv_
     integer(i8) :: s
-    real(dp), allocatable :: props(:, :), pos(:, :), vel(:, :), omega(:, :), radius(:)
-    integer(i4), allocatable :: mat(:), fixed(:), id(:)
+    real(dp), allocatable :: props(:, :)
     real(dp) :: e(n_energies)
     character(len=16) :: kind_name
 
@@ -52,6 +51,7 @@ program hidem_main
     namelist /wall/ kind, point, normal, wall_radius, half_length, inside, nv, vertices, &
         wall_material, velocity, angular_velocity, center
 
+    call hidem_malloc_policy()
     if (command_argument_count() < 1) then
         write(error_unit, '(a)') 'usage: hidem-run input.nml'
         stop 1
@@ -94,11 +94,8 @@ program hidem_main
     end select
     call check()
 
-    call read_particle_file(trim(particle_file), n, pos, vel, omega, radius, mat, fixed, id, err)
+    call load_particle_file(sim, trim(particle_file), err)
     call check()
-    call sim_set_particles(sim, n, pos, vel, omega, radius, mat, fixed, id, err)
-    call check()
-    deallocate(pos, vel, omega, radius, mat, fixed, id)
 
     do k = 1, nwalls
         kind = 'plane'; point = 0; normal = [0.0_dp, 0.0_dp, 1.0_dp]; wall_radius = 0

@@ -29,32 +29,36 @@ module hidem_particles
 
 contains
 
-    !> Allocate every array for n particles (zeroed).
-    subroutine particles_allocate(p, n, stat)
+    !> Allocate every array for n particles (zeroed), with room for cap slots in all
+    !! (default n; the slots beyond n take a division's halo without growing the arrays).
+    subroutine particles_allocate(p, n, stat, cap)
         type(particles_type), intent(inout) :: p
         integer, intent(in) :: n
         integer, intent(out) :: stat
-        integer :: s(13), i
+        integer, intent(in), optional :: cap
+        integer :: s(13), i, m
         if (allocated(p%pos)) deallocate(p%pos, p%vel, p%omega, p%force, p%torque, p%pos0, &
             p%radius, p%mass, p%inertia, p%mat, p%id, p%fixed, p%uidx)
+        m = n
+        if (present(cap)) m = max(n, cap)
         s = 0
-        allocate(p%pos(3, n), stat=s(1))
-        allocate(p%vel(3, n), stat=s(2))
-        allocate(p%omega(3, n), stat=s(3))
-        allocate(p%force(3, n), stat=s(4))
-        allocate(p%torque(3, n), stat=s(5))
-        allocate(p%pos0(3, n), stat=s(6))
-        allocate(p%radius(n), stat=s(7))
-        allocate(p%mass(n), stat=s(8))
-        allocate(p%inertia(n), stat=s(9))
-        allocate(p%mat(n), stat=s(10))
-        allocate(p%id(n), stat=s(11))
-        allocate(p%fixed(n), stat=s(12))
-        allocate(p%uidx(n), stat=s(13))
+        allocate(p%pos(3, m), stat=s(1))
+        allocate(p%vel(3, m), stat=s(2))
+        allocate(p%omega(3, m), stat=s(3))
+        allocate(p%force(3, m), stat=s(4))
+        allocate(p%torque(3, m), stat=s(5))
+        allocate(p%pos0(3, m), stat=s(6))
+        allocate(p%radius(m), stat=s(7))
+        allocate(p%mass(m), stat=s(8))
+        allocate(p%inertia(m), stat=s(9))
+        allocate(p%mat(m), stat=s(10))
+        allocate(p%id(m), stat=s(11))
+        allocate(p%fixed(m), stat=s(12))
+        allocate(p%uidx(m), stat=s(13))
         stat = maxval(s)
         if (stat /= 0) return
         p%n = n
-        p%cap = n
+        p%cap = m
         p%pos = 0; p%vel = 0; p%omega = 0; p%force = 0; p%torque = 0; p%pos0 = 0
         p%radius = 0; p%mass = 0; p%inertia = 0; p%mat = 1; p%id = 0; p%fixed = 0
         do i = 1, n

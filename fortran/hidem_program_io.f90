@@ -4,7 +4,8 @@
 module hidem_program_io
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type, raise, err_io, err_input
-    use hidem_simulation, only: sim_type, sim_energies, n_energies
+    use hidem_simulation, only: sim_type, sim_energies, n_energies, sim_begin_particles, &
+        sim_put_particles, sim_end_particles
     use, intrinsic :: iso_c_binding, only: c_char, c_int, c_null_char
     use hidem_checkpoint, only: checkpoint_write
     implicit none
@@ -34,26 +35,32 @@ module hidem_program_io
         end function c_close
     end interface
 
-    public :: read_particle_file, write_snapshot, particle_magic, snapshot_magic
+    public :: load_particle_file, write_snapshot, particle_magic, snapshot_magic
     public :: write_checkpoint_atomic
+
+    !> Particles read or written per piece: the program's file buffers stay this small
+    !! (92 bytes a particle), whatever the particle count.
+    integer, parameter :: piece = 65536
 
     character(len=8), parameter :: particle_magic = 'HIDEMP01'
     character(len=8), parameter :: snapshot_magic = 'HIDEMS01'
 
 contains
 
-    !> Read a particle file: magic, n (int32), pos(3,n), vel(3,n), omega(3,n), radius(n)
-    !! (float64), material(n) (int32, 0-based), fixed(n) (int32), id(n) (int32).
-    subroutine read_particle_file(path, n, pos, vel, omega, radius, mat, fixed, id, err)
+    !> Read a particle file into sim: magic, n (int32), pos(3,n), vel(3,n), omega(3,n),
+    !! radius(n) (float64), material(n) (int32, 0-based), fixed(n) (int32), id(n) (int32).
+    !! Read piece by piece straight into the core's arrays (positioned stream reads), so
+    !! the file never needs a second copy of the particles in memory.
+    subroutine load_particle_file(sim, path, err)
+        type(sim_type), intent(inout) :: sim
         character(len=*), intent(in) :: path
-        integer, intent(out) :: n
-        real(dp), allocatable, intent(out) :: pos(:, :), vel(:, :), omega(:, :), radius(:)
-        integer(i4), allocatable, intent(out) :: mat(:), fixed(:), id(:)
         type(error_type), intent(inout) :: err
-        integer :: u, ios
+        integer :: u, ios, n, a, m
         character(len=8) :: magic
         integer(i4) :: n4
-        n = 0
+        integer(i8) :: base, nn, k
+        real(dp), allocatable :: pos(:, :), vel(:, :), omega(:, :), radius(:)
+        integer(i4), allocatable :: mat(:), fixed(:), id(:)
         open(newunit=u, file=path, access='stream', form='unformatted', status='old', &
             action='read', iostat=ios)
         if (ios /= 0) then
@@ -73,15 +80,37 @@ contains
             return
         end if
         n = n4
-        allocate(pos(3, n), vel(3, n), omega(3, n), radius(n), mat(n), fixed(n), id(n))
-        read(u, iostat=ios) pos, vel, omega, radius, mat, fixed, id
-        close(u)
-        if (ios /= 0) then
-            call raise(err, err_io, trim(path) // ' is truncated')
+        call sim_begin_particles(sim, n, n, err)
+        if (err%code /= 0) then
+            close(u)
             return
         end if
-        mat = mat + 1
-    end subroutine read_particle_file
+        allocate(pos(3, piece), vel(3, piece), omega(3, piece), radius(piece), mat(piece), &
+            fixed(piece), id(piece))
+        base = 13                 ! first byte after the magic and the count
+        nn = n
+        do a = 1, n, piece
+            m = min(piece, n - a + 1)
+            k = a - 1
+            read(u, pos=base + 24 * k, iostat=ios) pos(:, 1:m)
+            if (ios == 0) read(u, pos=base + 24 * nn + 24 * k, iostat=ios) vel(:, 1:m)
+            if (ios == 0) read(u, pos=base + 48 * nn + 24 * k, iostat=ios) omega(:, 1:m)
+            if (ios == 0) read(u, pos=base + 72 * nn + 8 * k, iostat=ios) radius(1:m)
+            if (ios == 0) read(u, pos=base + 80 * nn + 4 * k, iostat=ios) mat(1:m)
+            if (ios == 0) read(u, pos=base + 84 * nn + 4 * k, iostat=ios) fixed(1:m)
+            if (ios == 0) read(u, pos=base + 88 * nn + 4 * k, iostat=ios) id(1:m)
+            if (ios /= 0) then
+                call raise(err, err_io, trim(path) // ' is truncated')
+                exit
+            end if
+            mat(1:m) = mat(1:m) + 1
+            call sim_put_particles(sim, a, m, pos(:, 1:m), vel(:, 1:m), omega(:, 1:m), &
+                radius(1:m), mat(1:m), fixed(1:m), id(1:m), err)
+            if (err%code /= 0) exit
+        end do
+        close(u)
+        if (err%code == 0) call sim_end_particles(sim)
+    end subroutine load_particle_file
 
     !> Write a snapshot: magic, version (int32 = 1), step (int64), time (float64),
     !! n (int32), nwall (int32), pos, vel, omega (3,n float64), radius (n float64),
@@ -91,10 +120,10 @@ contains
         type(sim_type), intent(in) :: sim
         character(len=*), intent(in) :: path
         type(error_type), intent(inout) :: err
-        integer :: u, ios, w, n
+        integer :: u, ios, w, n, a, m, i
         real(dp) :: e(n_energies)
         real(dp), allocatable :: v3(:, :), s1(:)
-        integer(i4), allocatable :: i1(:)
+        integer(i4), allocatable :: i1(:), inv(:)
         call sim_energies(sim, e)
         open(newunit=u, file=trim(path) // '.tmp', access='stream', form='unformatted', &
             status='replace', action='write', iostat=ios)
@@ -104,24 +133,49 @@ contains
         end if
         write(u) snapshot_magic, 1_i4, int(sim%step, i8), sim%time, int(sim%p%n, i4), &
             int(sim%nwall, i4)
-        ! in the order of the particle file (the core keeps its own order: p%uidx maps)
+        ! in the order of the particle file (the core keeps its own order: p%uidx maps),
+        ! piece by piece through the inverse map: 4 bytes a particle, not a copy of a field
         n = sim%p%n
-        allocate(v3(3, n), s1(n), i1(n))
-        v3(:, sim%p%uidx(1:n)) = sim%p%pos(:, 1:n)
-        write(u) v3
-        v3(:, sim%p%uidx(1:n)) = sim%p%vel(:, 1:n)
-        write(u) v3
-        v3(:, sim%p%uidx(1:n)) = sim%p%omega(:, 1:n)
-        write(u) v3
-        s1(sim%p%uidx(1:n)) = sim%p%radius(1:n)
-        i1(sim%p%uidx(1:n)) = sim%p%id(1:n)
-        write(u) s1, i1, e
+        allocate(inv(max(n, 1)), v3(3, piece), s1(piece), i1(piece))
+        do i = 1, n
+            inv(sim%p%uidx(i)) = i
+        end do
+        call put3(sim%p%pos)
+        call put3(sim%p%vel)
+        call put3(sim%p%omega)
+        do a = 1, n, piece
+            m = min(piece, n - a + 1)
+            do i = 1, m
+                s1(i) = sim%p%radius(inv(a + i - 1))
+            end do
+            write(u) s1(1:m)
+        end do
+        do a = 1, n, piece
+            m = min(piece, n - a + 1)
+            do i = 1, m
+                i1(i) = sim%p%id(inv(a + i - 1))
+            end do
+            write(u) i1(1:m)
+        end do
+        write(u) e
         do w = 1, sim%nwall
             write(u) sim%walls(w)%angle, sim%walls(w)%shift, sim%walls(w)%force
         end do
         close(u)
         ios = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
         if (ios /= 0) call raise(err, err_io, 'cannot rename the snapshot to ' // trim(path))
+    contains
+        subroutine put3(x)
+            real(dp), intent(in) :: x(:, :)
+            integer :: aa, mm, q
+            do aa = 1, n, piece
+                mm = min(piece, n - aa + 1)
+                do q = 1, mm
+                    v3(:, q) = x(:, inv(aa + q - 1))
+                end do
+                write(u) v3(:, 1:mm)
+            end do
+        end subroutine put3
     end subroutine write_snapshot
 
     !> Write a checkpoint atomically: to path.tmp, flushed to disk (fsync), then renamed

@@ -27,6 +27,7 @@ module hidem_simulation
     private
 
     public :: sim_type, sim_reset, sim_set_materials, sim_set_law, sim_set_particles
+    public :: hidem_malloc_policy, sim_begin_particles, sim_put_particles, sim_end_particles
     public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_step
     public :: sim_energies, sim_critical_dt, sim_rebuild, sim_forces, sim_set_regions
     public :: sim_memory, sim_energy_now, n_energies, sim_card_count, sim_cards, sim_contacts
@@ -83,6 +84,12 @@ module hidem_simulation
         real(dp) :: box_lo(3) = 0.0_dp, box_hi(3) = 0.0_dp !< particle bounding box at the last rebuild [m]
         integer(i4), allocatable :: cand(:), candl(:)
     end type sim_type
+
+    interface
+        !> hidem_malloc.c: large arrays go back to the system when freed (glibc).
+        subroutine hidem_malloc_policy() bind(c, name='hidem_malloc_policy')
+        end subroutine hidem_malloc_policy
+    end interface
 
 contains
 
@@ -207,15 +214,14 @@ contains
     end subroutine sim_set_law
 
     !> Replace all particles. Arrays are (3, n) / (n); mat is 1-based; fixed = 1 marks a
-    !! particle whose velocity and angular velocity are prescribed.
+    !! particle whose velocity and angular velocity are prescribed. Everything is checked
+    !! before anything changes (a refused call leaves the simulation as it was).
     subroutine sim_set_particles(sim, n, pos, vel, omega, radius, mat, fixed, id, err)
         type(sim_type), intent(inout) :: sim
         integer, intent(in) :: n
         real(dp), intent(in) :: pos(3, n), vel(3, n), omega(3, n), radius(n)
         integer(i4), intent(in) :: mat(n), fixed(n), id(n)
         type(error_type), intent(inout) :: err
-        integer :: i, stat
-        character(len=200) :: m
         if (n < 0) then
             call raise(err, err_input, 'the particle count must be >= 0')
             return
@@ -224,29 +230,34 @@ contains
             call raise(err, err_state, 'set the materials before the particles')
             return
         end if
-        do i = 1, n
-            if (.not. (ieee_is_finite(radius(i)) .and. radius(i) > 0.0_dp)) then
-                write(m, '(a,i0,a,es12.5,a)') 'particle ', i - 1, ': radius = ', radius(i), &
-                    ' must be finite and > 0'
-                call raise(err, err_input, m)
-                return
-            end if
-            if (.not. (all(ieee_is_finite(pos(:, i))) .and. all(ieee_is_finite(vel(:, i))) &
-                .and. all(ieee_is_finite(omega(:, i))))) then
-                write(m, '(a,i0,a)') 'particle ', i - 1, &
-                    ': position, velocity and angular velocity must be finite'
-                call raise(err, err_input, m)
-                return
-            end if
-            if (mat(i) < 1 .or. mat(i) > sim%nmat) then
-                write(m, '(a,i0,a,i0,a,i0,a)') 'particle ', i - 1, ': material ', mat(i) - 1, &
-                    ' does not exist (there are ', sim%nmat, ')'
-                call raise(err, err_input, m)
-                return
-            end if
-        end do
+        call check_particles(sim, 0, n, pos, vel, omega, radius, mat, err)
+        if (err%code /= 0) return
+        call sim_begin_particles(sim, n, halo_capacity(sim, n, pos, radius), err)
+        if (err%code /= 0) return
+        call sim_put_particles(sim, 1, n, pos, vel, omega, radius, mat, fixed, id, err)
+        call sim_end_particles(sim)
+    end subroutine sim_set_particles
+
+    !> The particles in pieces (the program reads its particle file so, never holding a
+    !! second copy of it): sim_begin_particles makes room for n particles in cap >= n
+    !! slots (the extra ones for a division's halo), sim_put_particles fills particles
+    !! i0 .. i0 + m - 1 (checked as sim_set_particles does), sim_end_particles finishes.
+    !! A refused piece leaves the particles incomplete: the caller stops.
+    subroutine sim_begin_particles(sim, n, cap, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: n, cap
+        type(error_type), intent(inout) :: err
+        integer :: stat
+        if (n < 0) then
+            call raise(err, err_input, 'the particle count must be >= 0')
+            return
+        end if
+        if (sim%nmat < 1) then
+            call raise(err, err_state, 'set the materials before the particles')
+            return
+        end if
         call release_cards(sim)
-        call particles_allocate(sim%p, n, stat)
+        call particles_allocate(sim%p, n, stat, cap)
         if (stat == 0) then
             if (allocated(sim%heads)) deallocate(sim%heads)
             allocate(sim%heads(max(n, 1)), stat=stat)
@@ -256,20 +267,97 @@ contains
             sim%p%n = 0
             return
         end if
-        sim%p%pos = pos
-        sim%p%vel = vel
-        sim%p%omega = omega
-        sim%p%radius = radius
-        sim%p%mat = mat
-        sim%p%fixed = int(fixed, i1)
-        sim%p%id = id
-        sim%p%pos0 = pos
-        call update_masses(sim)
         sim%cards_valid = .false.
         sim%forces_valid = .false.
         sim%ledger_set = .false.
         sim%prepared = .false.
-    end subroutine sim_set_particles
+    end subroutine sim_begin_particles
+
+    !> Fill particles i0 .. i0 + m - 1 (1-based) from (3, m) / (m) arrays.
+    subroutine sim_put_particles(sim, i0, m, pos, vel, omega, radius, mat, fixed, id, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: i0, m
+        real(dp), intent(in) :: pos(3, m), vel(3, m), omega(3, m), radius(m)
+        integer(i4), intent(in) :: mat(m), fixed(m), id(m)
+        type(error_type), intent(inout) :: err
+        integer :: ie
+        if (i0 < 1 .or. m < 0 .or. i0 + m - 1 > sim%p%n) then
+            call raise(err, err_input, 'particles beyond the count given to sim_begin_particles')
+            return
+        end if
+        call check_particles(sim, i0 - 1, m, pos, vel, omega, radius, mat, err)
+        if (err%code /= 0) return
+        ie = i0 + m - 1
+        sim%p%pos(:, i0:ie) = pos
+        sim%p%vel(:, i0:ie) = vel
+        sim%p%omega(:, i0:ie) = omega
+        sim%p%radius(i0:ie) = radius
+        sim%p%mat(i0:ie) = mat
+        sim%p%fixed(i0:ie) = int(fixed, i1)
+        sim%p%id(i0:ie) = id
+        sim%p%pos0(:, i0:ie) = pos
+    end subroutine sim_put_particles
+
+    !> After the last piece: masses and moments of inertia from the radii and materials.
+    subroutine sim_end_particles(sim)
+        type(sim_type), intent(inout) :: sim
+        call update_masses(sim)
+    end subroutine sim_end_particles
+
+    !> Check m particles (numbered from offset + 1 in the messages, 0-based there):
+    !! finite positive radii, finite state, existing materials.
+    subroutine check_particles(sim, offset, m, pos, vel, omega, radius, mat, err)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: offset, m
+        real(dp), intent(in) :: pos(3, m), vel(3, m), omega(3, m), radius(m)
+        integer(i4), intent(in) :: mat(m)
+        type(error_type), intent(inout) :: err
+        integer :: i
+        character(len=200) :: msg
+        do i = 1, m
+            if (.not. (ieee_is_finite(radius(i)) .and. radius(i) > 0.0_dp)) then
+                write(msg, '(a,i0,a,es12.5,a)') 'particle ', offset + i - 1, ': radius = ', &
+                    radius(i), ' must be finite and > 0'
+                call raise(err, err_input, msg)
+                return
+            end if
+            if (.not. (all(ieee_is_finite(pos(:, i))) .and. all(ieee_is_finite(vel(:, i))) &
+                .and. all(ieee_is_finite(omega(:, i))))) then
+                write(msg, '(a,i0,a)') 'particle ', offset + i - 1, &
+                    ': position, velocity and angular velocity must be finite'
+                call raise(err, err_input, msg)
+                return
+            end if
+            if (mat(i) < 1 .or. mat(i) > sim%nmat) then
+                write(msg, '(a,i0,a,i0,a,i0,a)') 'particle ', offset + i - 1, ': material ', &
+                    mat(i) - 1, ' does not exist (there are ', sim%nmat, ')'
+                call raise(err, err_input, msg)
+                return
+            end if
+        end do
+    end subroutine check_particles
+
+    !> Slots to allocate for n particles at pos [m] with radii radius [m]: n, and with
+    !! internal division also the halo slots of the threads (each the largest region's
+    !! halo, with a quarter more for the halos to grow as the particles move). Made at
+    !! once with the particles, the halo slots do not have to be added later by growing
+    !! every array (which would hold old and new copies of one (3, n) array at once: a
+    !! transient of 24 bytes per particle, the largest of a divided run).
+    function halo_capacity(sim, n, pos, radius) result(cap)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(3, n), radius(n)
+        integer :: cap, nth, mh, stat
+        cap = n
+        if (sim%div%nreg <= 1 .or. n < 2) return
+        call division_plan(sim%div, n, pos, 2.0_dp * maxval(radius) + sim%skin, stat)
+        if (stat /= 0) return
+        mh = max_halo(sim%div)
+        nth = max(1, min(sim%threads, sim%div%nreg))
+        !$ nth = min(nth, omp_get_num_procs())
+        cap = n + nth * (mh + mh / 4)
+        call division_free(sim%div)
+    end function halo_capacity
 
     subroutine release_cards(sim)
         type(sim_type), intent(inout) :: sim
@@ -747,13 +835,20 @@ contains
     !! does not depend on where the origin of the potential is.
     subroutine set_energy_floor(sim)
         type(sim_type), intent(inout) :: sim
-        real(dp) :: scale, g
-        integer :: n
+        real(dp) :: scale, g, d2
+        integer :: n, i
         n = sim%p%n
         if (n == 0) return
         g = norm2(sim%bf%g)
-        if (sim%bf%central) g = g + sim%bf%mu / max(minval(sum((sim%p%pos(:, 1:n) &
-            - spread(sim%bf%center, 2, n))**2, dim=1)), tiny(1.0_dp))
+        if (sim%bf%central) then
+            ! the nearest particle to the centre, in a loop: an array expression here
+            ! made a (3, n) temporary, the largest transient of a central-gravity run
+            d2 = huge(1.0_dp)
+            do i = 1, n
+                d2 = min(d2, sum((sim%p%pos(:, i) - sim%bf%center)**2))
+            end do
+            g = g + sim%bf%mu / max(d2, tiny(1.0_dp))
+        end if
         scale = sum(sim%p%mass(1:n)) * max(g, 1.0_dp) * 2.0_dp * maxval(sim%p%radius(1:n))
         sim%energy_floor = 1.0e-3_dp * scale
     end subroutine set_energy_floor
@@ -799,7 +894,7 @@ contains
             call cells_free(cells)
         else
             rmax = maxval(sim%p%radius(1:sim%p%n))
-            call division_plan(sim%div, sim%p, 2.0_dp * rmax + sim%skin, stat)
+            call division_plan(sim%div, sim%p%n, sim%p%pos, 2.0_dp * rmax + sim%skin, stat)
             if (stat == 0) call buffer_reserve(sim%buf, sim%div%maxbuf, stat)
             if (stat == 0) call particles_reserve(sim%p, sim%p%n + max_halo(sim%div), stat)
             if (stat /= 0) then
@@ -1484,7 +1579,7 @@ contains
             div%nx = nx
             div%ny = ny
             div%nz = nz
-            call division_plan(div, sim%p, 2.0_dp * maxval(sim%p%radius(1:sim%p%n)) &
+            call division_plan(div, sim%p%n, sim%p%pos, 2.0_dp * maxval(sim%p%radius(1:sim%p%n)) &
                 + sim%skin, stat)
             if (stat /= 0) then
                 call raise(err, err_memory, 'cannot plan the division for the estimate')

@@ -10,7 +10,7 @@
 !! Users never see the order: p%uidx keeps each particle's index in the user's arrays.
 module hidem_sort
     use hidem_kinds, only: dp, i4, i8, i1
-    use hidem_particles, only: particles_type
+    use hidem_particles, only: particles_type, particles_bounds
     use hidem_cards, only: card_type, card_ptr_type, card_pool_type
     implicit none
     private
@@ -21,17 +21,22 @@ contains
 
     !> Sort the particles along a Z-curve of cells of edge h [m] and compact the cards.
     !! stat /= 0: not enough memory (nothing changed).
+    !!
+    !! Memory: the transient is 8 bytes per particle plus 4 per card at most (32-bit
+    !! keys and the permutation sorted in place; the cards' own fields carry the new
+    !! partners while they are moved), and 12 bytes per particle while the attributes
+    !! are permuted. Sorting is a rare event, but at its moment this is the largest
+    !! transient of a run, so it is kept below the size of one (3, n) array.
     subroutine spatial_sort(p, heads, pool, h, stat)
         type(particles_type), intent(inout) :: p
         type(card_ptr_type), intent(inout) :: heads(:)
         type(card_pool_type), intent(inout) :: pool
         real(dp), intent(in) :: h
         integer, intent(out) :: stat
-        integer(i8), allocatable :: key(:)
-        integer(i4), allocatable :: perm(:), inv(:)
-        real(dp) :: lo(3)
-        integer :: i, n, k
-        integer(i8) :: c(3)
+        integer(i4), allocatable :: key(:), perm(:), inv(:)
+        real(dp) :: lo(3), hi(3), hh
+        integer :: i, n
+        integer(i4) :: c(3)
         logical :: same
 
         stat = 0
@@ -39,15 +44,16 @@ contains
         if (n < 2) return
         allocate(key(n), perm(n), stat=stat)
         if (stat /= 0) return
-        do k = 1, 3
-            lo(k) = minval(p%pos(k, 1:n))
-        end do
+        call particles_bounds(p, lo, hi)
+        ! 10 bits per axis: cells of edge h, coarser where the particles span more than
+        ! 1024 of them (locality is then that of the coarser cells)
+        hh = max(h, maxval(hi - lo) / 1023.0_dp)
         do i = 1, n
-            c = min(int((p%pos(:, i) - lo) / h, i8), 2097151_i8)
-            key(i) = morton(c)
+            c = min(int((p%pos(:, i) - lo) / hh, i4), 1023_i4)
+            key(i) = ior(ior(spread3(c(1)), ishft(spread3(c(2)), 1)), ishft(spread3(c(3)), 2))
             perm(i) = i
         end do
-        call radix_sort(key, perm)
+        call flag_sort(key, perm, 1, n, 24)
         deallocate(key)
         same = .true.
         do i = 1, n
@@ -62,23 +68,96 @@ contains
         do i = 1, n
             inv(perm(i)) = i
         end do
-        call compact_cards(heads, pool, n, perm, inv, stat)
+        deallocate(perm)
+        call compact_cards(heads, pool, n, inv, stat)
         if (stat /= 0) return
+        allocate(perm(n), stat=stat)
+        if (stat /= 0) return      ! cannot happen: inv's 4n bytes are about to be freed
+        do i = 1, n
+            perm(inv(i)) = i
+        end do
+        deallocate(inv)
         call permute_particles(p, perm)
     end subroutine spatial_sort
 
-    !> Interleave the low 21 bits of three coordinates.
-    pure function morton(c) result(m)
-        integer(i8), intent(in) :: c(3)
-        integer(i8) :: m
-        integer :: b
-        m = 0
-        do b = 0, 20
-            m = ior(m, ishft(iand(ishft(c(1), -b), 1_i8), 3 * b))
-            m = ior(m, ishft(iand(ishft(c(2), -b), 1_i8), 3 * b + 1))
-            m = ior(m, ishft(iand(ishft(c(3), -b), 1_i8), 3 * b + 2))
+    !> The low 10 bits of x spread to every third bit (bit b to bit 3b).
+    pure integer(i4) function spread3(x) result(v)
+        integer(i4), intent(in) :: x
+        v = iand(x, 1023_i4)
+        v = iand(ior(v, ishft(v, 16)), int(z'030000FF', i4))
+        v = iand(ior(v, ishft(v, 8)), int(z'0300F00F', i4))
+        v = iand(ior(v, ishft(v, 4)), int(z'030C30C3', i4))
+        v = iand(ior(v, ishft(v, 2)), int(z'09249249', i4))
+    end function spread3
+
+    !> In-place MSD radix sort (American flag sort) of the non-negative 32-bit keys
+    !! key(lo:hi), carrying idx, by the 8-bit digit at shift and the digits below it.
+    !! Not stable, but deterministic; no scratch beyond 3 x 256 counters per level.
+    recursive subroutine flag_sort(key, idx, lo, hi, shift)
+        integer(i4), intent(inout) :: key(:), idx(:)
+        integer, intent(in) :: lo, hi, shift
+        integer :: cnt(0:255), nxt(0:255), fin(0:255), b, d, i, j, a
+        integer(i4) :: kv, iv, tk, ti
+        if (hi - lo < 32) then
+            ! short runs: insertion sort
+            do i = lo + 1, hi
+                kv = key(i)
+                iv = idx(i)
+                j = i - 1
+                do while (j >= lo)
+                    if (key(j) <= kv) exit
+                    key(j + 1) = key(j)
+                    idx(j + 1) = idx(j)
+                    j = j - 1
+                end do
+                key(j + 1) = kv
+                idx(j + 1) = iv
+            end do
+            return
+        end if
+        cnt = 0
+        do i = lo, hi
+            d = iand(ishft(key(i), -shift), 255_i4)
+            cnt(d) = cnt(d) + 1
         end do
-    end function morton
+        a = lo
+        do b = 0, 255
+            nxt(b) = a
+            a = a + cnt(b)
+            fin(b) = a
+        end do
+        ! each bucket in turn: carry a misplaced key to the next free place of its bucket,
+        ! picking up the one there, until a key of this bucket comes back
+        do b = 0, 255
+            do while (nxt(b) < fin(b))
+                i = nxt(b)
+                kv = key(i)
+                iv = idx(i)
+                d = iand(ishft(kv, -shift), 255_i4)
+                do while (d /= b)
+                    j = nxt(d)
+                    nxt(d) = j + 1
+                    tk = key(j)
+                    ti = idx(j)
+                    key(j) = kv
+                    idx(j) = iv
+                    kv = tk
+                    iv = ti
+                    d = iand(ishft(kv, -shift), 255_i4)
+                end do
+                key(i) = kv
+                idx(i) = iv
+                nxt(b) = i + 1
+            end do
+        end do
+        if (shift > 0) then
+            a = lo
+            do b = 0, 255
+                if (cnt(b) > 1) call flag_sort(key, idx, a, a + cnt(b) - 1, shift - 8)
+                a = a + cnt(b)
+            end do
+        end if
+    end subroutine flag_sort
 
     !> Stable LSD radix sort of 64-bit keys carrying idx: non-negative keys, or with
     !! unsigned all 64 bits as an unsigned number.
@@ -146,61 +225,79 @@ contains
     subroutine permute_particles(p, perm)
         type(particles_type), intent(inout) :: p
         integer(i4), intent(in) :: perm(:)
-        integer :: n
+        integer :: n, i
         real(dp), allocatable :: t(:)
+        integer(i4), allocatable :: ti(:)
+        integer(i1), allocatable :: tb(:)
         n = size(perm)
+        ! the integer attributes first through a 4n scratch, then the reals through one of
+        ! 8n: the transient is that scratch (plus perm), never a whole (3, n) copy
+        allocate(ti(n))
+        call i1d(p%mat); call i1d(p%id); call i1d(p%uidx)
+        deallocate(ti)
+        allocate(tb(n))
+        do i = 1, n
+            tb(i) = p%fixed(perm(i))
+        end do
+        p%fixed(1:n) = tb
+        deallocate(tb)
         allocate(t(n))
         call v3(p%pos); call v3(p%vel); call v3(p%omega); call v3(p%force)
         call v3(p%torque); call v3(p%pos0)
         call s1(p%radius); call s1(p%mass); call s1(p%inertia)
-        call i1d(p%mat); call i1d(p%id); call i1d(p%uidx)
-        p%fixed(1:n) = p%fixed(perm)
     contains
-        ! one component at a time through one n-long scratch: the sort's transient is
-        ! 8n bytes (plus perm and inv), not the 24n of a whole (3, n) copy
         subroutine v3(a)
             real(dp), intent(inout) :: a(:, :)
-            integer :: k
+            integer :: k, q
             do k = 1, 3
-                t(1:n) = a(k, perm)
-                a(k, 1:n) = t(1:n)
+                do q = 1, n
+                    t(q) = a(k, perm(q))
+                end do
+                a(k, 1:n) = t
             end do
         end subroutine v3
         subroutine s1(a)
             real(dp), intent(inout) :: a(:)
-            t(1:n) = a(perm)
-            a(1:n) = t(1:n)
+            integer :: q
+            do q = 1, n
+                t(q) = a(perm(q))
+            end do
+            a(1:n) = t
         end subroutine s1
         subroutine i1d(a)
             integer(i4), intent(inout) :: a(:)
-            a(1:n) = a(perm)
+            integer :: q
+            do q = 1, n
+                ti(q) = a(perm(q))
+            end do
+            a(1:n) = ti
         end subroutine i1d
     end subroutine permute_particles
 
-    !> Renumber the cards for the new particle order and store them in the pool in walk
-    !! order: slot 1, 2, ... hold the cards of particle 1 (by partner), then particle 2 ...
-    subroutine compact_cards(heads, pool, n, perm, inv, stat)
+    !> Renumber the cards for the new particle order (inv(old) = new index) and store
+    !! them in the pool in walk order: slot 1, 2, ... hold the cards of particle 1 (by
+    !! partner), then particle 2 ... The scratch is start (4n) and slot (4 per card): the
+    !! new partner of a card rides in its own jl field (set afresh by the rebuild that
+    !! follows every sort) and the swap of owner in its flags, and the contents are moved
+    !! along the chains and cycles of the permutation without a second index array.
+    subroutine compact_cards(heads, pool, n, inv, stat)
         type(card_ptr_type), intent(inout) :: heads(:)
         type(card_pool_type), intent(inout) :: pool
         integer, intent(in) :: n
-        integer(i4), intent(in) :: perm(:), inv(:)
+        integer(i4), intent(in) :: inv(:)
         integer, intent(out) :: stat
-        integer(i4), allocatable :: start(:), slot(:), newj(:), target(:)
-        integer(i1), allocatable :: flip(:)
+        integer(i4), parameter :: flag_flip = 2   !< scratch bit: history to negate
+        integer(i4), allocatable :: start(:), slot(:)
         type(card_type), pointer :: c
-        integer :: a, o, m, k, q, cap, s, t, own, nh, bs, mask, pos
-        integer(i4) :: jn, cj, cf, tj, tf, sw
+        integer :: a, o, m, k, q, s, own, nh, mask, pos, cur, first
+        integer(i4) :: jn, tj, tjl, tf, cj, cjl, cf
         real(dp) :: ch(6), th(6)
-        integer(i1) :: tfl
 
         stat = 0
         m = int(pool%nused)
-        bs = ishft(1, pool%shift)
-        mask = bs - 1
-        cap = pool%nblocks * bs
+        mask = ishft(1, pool%shift) - 1
         nh = pool%nhist
-        allocate(start(n + 1), slot(max(m, 1)), newj(max(m, 1)), flip(max(m, 1)), &
-            target(max(cap, 1)), stat=stat)
+        allocate(start(n + 1), slot(max(m, 1)), stat=stat)
         if (stat /= 0) return
         ! count the cards of each new owner
         start = 0
@@ -215,7 +312,8 @@ contains
         do a = 1, n
             start(a + 1) = start(a + 1) + start(a)
         end do
-        ! place them (start(a) counts up while filling, then is restored)
+        ! place them (start(a) counts up while filling, then is restored); the new
+        ! partner goes into the card's jl, a change of owner into its flags
         do o = 1, n
             c => heads(o)%p
             do while (associated(c))
@@ -224,16 +322,14 @@ contains
                 pos = start(own)
                 slot(pos) = c%slot
                 if (c%j < 0) then
-                    newj(pos) = c%j
-                    flip(pos) = 0
+                    c%jl = c%j
                 else
                     jn = inv(c%j)
                     if (jn > inv(o)) then
-                        newj(pos) = jn
-                        flip(pos) = 0
+                        c%jl = jn
                     else
-                        newj(pos) = inv(o)
-                        flip(pos) = 1
+                        c%jl = inv(o)
+                        c%flags = ior(c%flags, flag_flip)
                     end if
                 end if
                 c => c%next
@@ -246,61 +342,65 @@ contains
         ! each chain in partner order (walls, negative, first)
         do a = 1, n
             do k = start(a) + 2, start(a + 1)
-                tj = newj(k)
                 s = slot(k)
-                tfl = flip(k)
+                tj = jl_at(s)
                 q = k - 1
                 do while (q > start(a))
-                    if (newj(q) <= tj) exit
-                    newj(q + 1) = newj(q)
+                    if (jl_at(slot(q)) <= tj) exit
                     slot(q + 1) = slot(q)
-                    flip(q + 1) = flip(q)
                     q = q - 1
                 end do
-                newj(q + 1) = tj
                 slot(q + 1) = s
-                flip(q + 1) = tfl
             end do
         end do
-        ! move the card contents: the k-th card in walk order goes to slot k. target(s) is
-        ! the destination of the contents of slot s (0: free); it turns negative once moved.
-        target = 0
-        do k = 1, m
-            target(slot(k)) = k
+        ! move the contents: slot k gets those of slot(k) (k = 1..m). A slot in 1..m that
+        ! holds no card starts an open chain k <- slot(k) <- slot(slot(k)) ... that ends at
+        ! a source beyond m; what is left are closed cycles, moved with one carried card.
+        ! slot(k) turns negative once slot k is filled.
+        do first = 1, m
+            if (slot(first) <= 0) cycle
+            if (j_at(first) /= 0) cycle
+            cur = first
+            do
+                s = slot(cur)
+                slot(cur) = -s
+                call load(s, cj, cjl, cf, ch)
+                call store(cur, cj, cjl, cf, ch)
+                if (s > m) exit
+                cur = s
+            end do
         end do
-        do s = 1, cap
-            if (target(s) <= 0) cycle
-            if (target(s) == s) then
-                target(s) = -s
+        do first = 1, m
+            if (slot(first) <= 0) cycle
+            if (slot(first) == first) then
+                slot(first) = -first
                 cycle
             end if
-            call load(s, cj, cf, ch)
-            t = target(s)
-            target(s) = -t
+            call load(first, tj, tjl, tf, th)
+            cur = first
             do
-                if (target(t) > 0) then
-                    ! slot t holds contents still to move: swap them with the carried ones
-                    call load(t, tj, tf, th)
-                    call store(t, cj, cf, ch)
-                    sw = target(t)
-                    target(t) = -sw
-                    cj = tj
-                    cf = tf
-                    ch = th
-                    t = sw
-                else
-                    call store(t, cj, cf, ch)
+                s = slot(cur)
+                slot(cur) = -s
+                if (s == first) then
+                    call store(cur, tj, tjl, tf, th)
                     exit
                 end if
+                call load(s, cj, cjl, cf, ch)
+                call store(cur, cj, cjl, cf, ch)
+                cur = s
             end do
         end do
+        deallocate(slot)
         ! the contents are in walk order: apply the new partners (and flips), relink
         do a = 1, n
             heads(a)%p => null()
             do k = start(a + 1), start(a) + 1, -1
                 c => card_at(k)
-                c%j = newj(k)
-                if (flip(k) /= 0 .and. nh > 0) call negate(k)
+                c%j = c%jl
+                if (iand(c%flags, flag_flip) /= 0) then
+                    c%flags = iand(c%flags, not(flag_flip))
+                    if (nh > 0) call negate(k)
+                end if
                 if (k < start(a + 1)) then
                     c%next => card_at(k + 1)
                 else
@@ -310,7 +410,7 @@ contains
             end do
         end do
         pool%free => null()
-        do k = cap, m + 1, -1
+        do k = pool%nblocks * (mask + 1), m + 1, -1
             c => card_at(k)
             c%j = 0
             c%next => pool%free
@@ -333,26 +433,38 @@ contains
             cp => pool%blocks(ishft(sl - 1, -pool%shift) + 1)%cards(iand(sl - 1, mask) + 1)
         end function card_at
 
-        subroutine load(sl, j, f, hh)
+        integer(i4) function jl_at(sl)
             integer, intent(in) :: sl
-            integer(i4), intent(out) :: j, f
+            jl_at = pool%blocks(ishft(sl - 1, -pool%shift) + 1)%cards(iand(sl - 1, mask) + 1)%jl
+        end function jl_at
+
+        integer(i4) function j_at(sl)
+            integer, intent(in) :: sl
+            j_at = pool%blocks(ishft(sl - 1, -pool%shift) + 1)%cards(iand(sl - 1, mask) + 1)%j
+        end function j_at
+
+        subroutine load(sl, j, jl, f, hh)
+            integer, intent(in) :: sl
+            integer(i4), intent(out) :: j, jl, f
             real(dp), intent(out) :: hh(6)
             type(card_type), pointer :: cp
             cp => card_at(sl)
             j = cp%j
+            jl = cp%jl
             f = cp%flags
             hh = 0.0_dp
             if (nh > 0) hh(1:nh) = pool%blocks(ishft(sl - 1, -pool%shift) + 1)% &
                 hist(1:nh, iand(sl - 1, mask) + 1)
         end subroutine load
 
-        subroutine store(sl, j, f, hh)
+        subroutine store(sl, j, jl, f, hh)
             integer, intent(in) :: sl
-            integer(i4), intent(in) :: j, f
+            integer(i4), intent(in) :: j, jl, f
             real(dp), intent(in) :: hh(6)
             type(card_type), pointer :: cp
             cp => card_at(sl)
             cp%j = j
+            cp%jl = jl
             cp%flags = f
             if (nh > 0) pool%blocks(ishft(sl - 1, -pool%shift) + 1)% &
                 hist(1:nh, iand(sl - 1, mask) + 1) = hh(1:nh)

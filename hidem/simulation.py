@@ -155,6 +155,8 @@ class Simulation:
         self._dt_resolved = None
         self._prepared_once = False
         self._skin_spec = None
+        self._median_radius = None       # ((n, particles version), median radius [m])
+        self._particles_version = 0
         self._max_overlap = 0.5
         self._initial_overlap = 0.01
         self._check_dt = True
@@ -247,7 +249,12 @@ class Simulation:
         n = self.n
         if n == 0:
             return float("nan")
-        return 0.2 * float(np.median(self.radii))
+        # the median radius is kept between calls (it is asked for at every run, and
+        # reading the radii costs n doubles and a copy); it changes with the particles
+        key = (n, self._particles_version)
+        if self._median_radius is None or self._median_radius[0] != key:
+            self._median_radius = (key, float(np.median(self.radii)))
+        return 0.2 * self._median_radius[1]
 
     @skin.setter
     def skin(self, value) -> None:
@@ -504,14 +511,21 @@ class Simulation:
         vel = np.zeros((m, 3)) if velocities is None else _as_vectors("velocities", velocities, m)
         om = (np.zeros((m, 3)) if angular_velocities is None
               else _as_vectors("angular_velocities", angular_velocities, m))
-        mat = np.ascontiguousarray(np.broadcast_to(np.asarray(material), (m,)))
+        # the integer columns are made once, as the int32 the core takes (at 10^6
+        # particles every extra copy is 4 MB more at the peak of the set-up)
+        mat = np.asarray(material)
         if not np.issubdtype(mat.dtype, np.integer):
             raise ValueError(f"material must be integer indices, got dtype {mat.dtype}")
+        if mat.ndim > 1 or (mat.ndim == 1 and mat.shape[0] != m):
+            raise ValueError(f"material must be one index or an array of shape ({m},), "
+                             f"got shape {mat.shape}")
         if m and (mat.min() < 0 or mat.max() >= len(self._materials)):
             raise ValueError(f"material index {int(mat.max() if mat.max() >= len(self._materials) else mat.min())} "
                              f"does not exist: materials are 0..{len(self._materials) - 1}")
+        mat1 = np.full(m, int(mat) + 1, dtype=np.int32) if mat.ndim == 0 else \
+            (mat + 1).astype(np.int32)       # 1-based for the core
         fx = np.zeros(m, dtype=np.int32) if fixed is None else \
-            np.ascontiguousarray(np.broadcast_to(np.asarray(fixed, dtype=bool), (m,))).astype(np.int32)
+            np.broadcast_to(np.asarray(fixed, dtype=bool), (m,)).astype(np.int32)
         n0 = self.n
         if ids is None:
             idv = np.arange(n0, n0 + m, dtype=np.int32)
@@ -532,14 +546,14 @@ class Simulation:
         if old is not None:
             vel_all = np.concatenate([old["velocity"], vel])
             om_all = np.concatenate([old["angular_velocity"], om])
-            mat_all = np.concatenate([old["material"], mat.astype(np.int32)])
-            fx_all = np.concatenate([old["fixed"], fx])
-            id_all = np.concatenate([old["id"], idv])
+            mat_all = np.concatenate([old["material"] + 1, mat1]).astype(np.int32, copy=False)
+            fx_all = np.concatenate([old["fixed"], fx]).astype(np.int32, copy=False)
+            id_all = np.concatenate([old["id"], idv]).astype(np.int32, copy=False)
         else:
-            vel_all, om_all, mat_all, fx_all, id_all = vel, om, mat.astype(np.int32), fx, idv
+            vel_all, om_all, mat_all, fx_all, id_all = vel, om, mat1, fx, idv
+        self._particles_version += 1
         call_core(_core.hd_set_particles, self.handle, pos_all.T, vel_all.T, om_all.T, r_all,
-                  (mat_all + 1).astype(np.int32), fx_all.astype(np.int32),
-                  id_all.astype(np.int32))
+                  mat_all, fx_all, id_all)
         self._failed = None
         self._prepared_once = False
         self._dt_resolved = None

@@ -190,3 +190,23 @@ def test_extents_come_from_the_core_and_match_the_positions():
     assert sim._extents() is None
     sim.add_particles(pos * 10, np.full(400, 1e-3))   # spacing ~1 m: no overlaps
     np.testing.assert_array_equal(sim._extents(), np.ptp(sim.positions, axis=0))
+
+
+def test_halo_slots_are_made_with_the_particles():
+    """With a division set before the particles, the particle arrays are allocated once
+    with room for the halo slots (planned from the positions given), so the first
+    divided step does not grow them: growing would hold an old and a new copy of each
+    (3, n) array at once, 24 bytes per particle, the largest transient of a run. The
+    slots are few: the largest region's halo and a quarter more."""
+    sim = flowing_box(27)
+    n = sim.n
+    before = sim.memory()["particles"]
+    per_particle = 18 * 8 + 3 * 8 + 13       # bytes of one slot (hidem_particles)
+    slots = before // per_particle
+    assert n < slots < 2 * n, (n, slots)
+    sim.run(steps=50, progress=False)
+    assert sim.counts()["rebuilds"] >= 1
+    assert sim.memory()["particles"] == before
+    # undivided: no spare slots at all
+    one = flowing_box(1)
+    assert one.memory()["particles"] == n * per_particle

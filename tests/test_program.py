@@ -492,3 +492,23 @@ def test_console_script_entry_point(tmp_path):
     assert r.returncode == 0
     for cmd in ("run", "convert", "render", "info", "xdmf"):
         assert cmd in r.stdout
+
+
+def test_particle_file_of_many_pieces(tmp_path):
+    """The program reads its particle file and writes its snapshots in pieces of 65536
+    particles (hidem_program_io: no second copy of the particles in memory). A scene of
+    more than one piece, given in a scattered order, must come back in the file's order
+    and equal the Python run to the last bit."""
+    rng = np.random.default_rng(11)
+    n = 70_000                                  # two pieces
+    r = 0.001
+    pos, rad = hidem.packing.lattice(n, r, spacing=2.05 * r)
+    order = rng.permutation(n)
+    sim = hidem.Simulation(law="hertz", gravity=(0.0, 0.0, -9.81))
+    sim.add_material(SOFT)
+    lo = pos.min(axis=0) - r
+    sim.add_walls(hidem.walls.box(lo, pos.max(axis=0) + 3 * r))
+    sim.add_particles(pos[order], rad[order] * rng.uniform(0.95, 1.0, n),
+                      velocities=rng.normal(0.0, 0.05, (n, 3)), ids=np.arange(n) + 7)
+    cross_validate(sim, tmp_path, 20)          # also compares the ids, particle by particle
+    np.testing.assert_array_equal(sim.ids, np.arange(n) + 7)
