@@ -62,7 +62,13 @@ core_sources = files(
 omp = dependency('openmp', language: 'fortran', required: get_option('openmp'))
 
 # One static library of the core modules, linked into both the extension and the program.
-core_lto = get_option('prelink') ? ['-flto', '-ffat-lto-objects', '-finline-limit=2000'] : []
+# The growth limits are raised so that the whole contact law (contact_force and
+# tangential_force) stays inlined into the force loop whatever else the core holds: with
+# GCC's defaults an unrelated change elsewhere (6b594e2) tipped contact_force out of the
+# loop again, -8 % on dense_box(20000) (4.19e6 against 4.52e6 CPU-Cundall); with these
+# 4.77e6 (perf: sim_forces 80 %, no contact routine called).
+core_lto = get_option('prelink') ? ['-flto', '-ffat-lto-objects', '-finline-limit=2000',
+  '--param=large-function-growth=400', '--param=inline-unit-growth=200'] : []
 hidem_core = static_library('hidem_core', core_sources,
   pic: true,
   dependencies: omp,
