@@ -514,6 +514,8 @@ class Simulation:
         # the integer columns are made once, as the int32 the core takes (at 10^6
         # particles every extra copy is 4 MB more at the peak of the set-up)
         mat = np.asarray(material)
+        if mat.shape == (1,):
+            mat = mat.reshape(())              # one index, broadcast as before
         if not np.issubdtype(mat.dtype, np.integer):
             raise ValueError(f"material must be integer indices, got dtype {mat.dtype}")
         if mat.ndim > 1 or (mat.ndim == 1 and mat.shape[0] != m):
