@@ -36,7 +36,7 @@ contains
         integer(i4), allocatable :: key(:), perm(:), inv(:)
         real(dp) :: lo(3), hi(3), hh
         integer :: i, n
-        integer(i4) :: c(3)
+        integer(i4) :: c(3), j, prev, nxt
         logical :: same
 
         stat = 0
@@ -71,13 +71,23 @@ contains
         deallocate(perm)
         call compact_cards(heads, pool, n, inv, stat)
         if (stat /= 0) return
-        allocate(perm(n), stat=stat)
-        if (stat /= 0) return      ! cannot happen: inv's 4n bytes are about to be freed
+        ! the cards are renumbered: turn inv into perm in place (perm(inv(i)) = i, each
+        ! cycle followed once, visited entries negative), so that no allocation can fail
+        ! between the cards' renumbering and the particles' move
         do i = 1, n
-            perm(inv(i)) = i
+            if (inv(i) < 0) cycle
+            prev = i
+            j = inv(i)
+            do while (j /= i)
+                nxt = inv(j)
+                inv(j) = -prev
+                prev = j
+                j = nxt
+            end do
+            inv(i) = -prev
         end do
-        deallocate(inv)
-        call permute_particles(p, perm)
+        inv = -inv
+        call permute_particles(p, inv)
     end subroutine spatial_sort
 
     !> The low 10 bits of x spread to every third bit (bit b to bit 3b).
