@@ -222,14 +222,8 @@ contains
         real(dp), intent(in) :: pos(3, n), vel(3, n), omega(3, n), radius(n)
         integer(i4), intent(in) :: mat(n), fixed(n), id(n)
         type(error_type), intent(inout) :: err
-        if (n < 0) then
-            call raise(err, err_input, 'the particle count must be >= 0')
-            return
-        end if
-        if (sim%nmat < 1) then
-            call raise(err, err_state, 'set the materials before the particles')
-            return
-        end if
+        call check_particle_count(sim, n, err)
+        if (err%code /= 0) return
         call check_particles(sim, 0, n, pos, vel, omega, radius, mat, err)
         if (err%code /= 0) return
         call sim_begin_particles(sim, n, halo_capacity(sim, n, pos, radius), err)
@@ -248,14 +242,8 @@ contains
         integer, intent(in) :: n, cap
         type(error_type), intent(inout) :: err
         integer :: stat
-        if (n < 0) then
-            call raise(err, err_input, 'the particle count must be >= 0')
-            return
-        end if
-        if (sim%nmat < 1) then
-            call raise(err, err_state, 'set the materials before the particles')
-            return
-        end if
+        call check_particle_count(sim, n, err)
+        if (err%code /= 0) return
         call release_cards(sim)
         call particles_allocate(sim%p, n, stat, cap)
         if (stat == 0) then
@@ -303,6 +291,18 @@ contains
         type(sim_type), intent(inout) :: sim
         call update_masses(sim)
     end subroutine sim_end_particles
+
+    !> A particle count the simulation can take: n >= 0, with the materials set.
+    subroutine check_particle_count(sim, n, err)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: n
+        type(error_type), intent(inout) :: err
+        if (n < 0) then
+            call raise(err, err_input, 'the particle count must be >= 0')
+        else if (sim%nmat < 1) then
+            call raise(err, err_state, 'set the materials before the particles')
+        end if
+    end subroutine check_particle_count
 
     !> Check m particles (numbered from offset + 1 in the messages, 0-based there):
     !! finite positive radii, finite state, existing materials.

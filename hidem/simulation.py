@@ -422,8 +422,9 @@ class Simulation:
         if est["total"] <= limit:
             return
         tried = {}
+        extents = self._extents()          # one pass over the particles, not one per k
         for k in (1, 8, 27, 64, 125, 216, 343, 512, 1000):
-            e = est if _regions_shape(k, self._extents()) == self._regions \
+            e = est if _regions_shape(k, extents) == self._regions \
                 else self.memory_estimate(k)
             tried[k] = e["total"]
             if e["total"] <= limit:
