@@ -20,7 +20,12 @@ py_dep = py.dependency()
 #   -funroll-loops      the 3-vector arithmetic in the contact kernels unrolls well
 #   -fno-math-errno     sqrt needs no errno check; IEEE semantics stay (no -ffast-math:
 #                       the divergence guard relies on NaN and Inf behaving as IEEE says)
-fortran_flags = ['-fno-math-errno', '-funroll-loops', '-fno-semantic-interposition']
+#   -fno-trapping-math  no floating-point traps are enabled, so a root or division may be
+#                       taken where the source selects it away: without this GCC keeps
+#                       them behind branches and cannot vectorise the batched contact law
+#                       (hidem_contact_batch.f90); values, NaN and Inf are as IEEE says
+fortran_flags = ['-fno-math-errno', '-fno-trapping-math', '-funroll-loops',
+                 '-fno-semantic-interposition']
 if get_option('native')
   fortran_flags += ['-march=native']
 endif
@@ -47,6 +52,7 @@ core_sources = files(
   'fortran/hidem_contact_tangential.f90',
   'fortran/hidem_contact_rolling.f90',
   'fortran/hidem_contact.f90',
+  'fortran/hidem_contact_batch.f90',
   'fortran/hidem_forces.f90',
   'fortran/hidem_integrator.f90',
   'fortran/hidem_division.f90',

@@ -21,6 +21,7 @@ module hidem_contact
         integer :: nhist = 3             !< history values per card
         integer :: it = 1                !< offset of xi in the history
         integer :: ir = 4                !< offset of theta in the history
+        logical :: batch = .true.        !< pairs through the vector kernel (hidem_contact_batch)
     end type contact_model_type
 
 contains

@@ -732,6 +732,25 @@ subroutine hd_set_energy_guard(h, on, ierr, errmsg)
     errmsg = err%msg
 end subroutine hd_set_energy_guard
 
+!> The contact kernel of particle pairs: 1 the batched, vectorised law (the default),
+!! 0 the scalar law (the reference it is tested against, tests/test_contact_batch.py).
+subroutine hd_set_kernel(h, batched, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, batched
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) sim%model%batch = batched /= 0
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_kernel
+
 !> Steps between spatial sorts of the particles and compactions of the cards (0: never).
 subroutine hd_set_sort(h, every, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_int64_t

@@ -12,6 +12,7 @@ module hidem_forces
     use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch
     use hidem_contact, only: contact_model_type, contact_force, contact_energy
     use hidem_walls, only: wall_type, wall_contact, wall_velocity_at
+    use hidem_contact_batch, only: nbatch, contact_batch_type, batch_put_pair, batch_forces
     implicit none
     private
 
@@ -68,7 +69,331 @@ contains
     !! Walls are read only: the forces on them go into wforce/wtorque (3, nwall), so that
     !! regions can run on several threads at once. Halo partners (card%jl > nreal) are
     !! found hshift slots further on (the thread's own halo slots).
+    !! Particle pairs go through the batched law (hidem_contact_batch) unless the scene has
+    !! rolling resistance or model%batch is off; walls always through the scalar law.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
+            pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
+            fixed, wforce, wtorque, nreal, hshift)
+        type(contact_model_type), intent(in) :: model
+        integer, intent(in) :: nmat
+        type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(*)
+        type(wall_type), intent(in) :: walls(:)
+        real(dp), intent(inout) :: wforce(:, :), wtorque(:, :)
+        integer, intent(in) :: nreal, hshift
+        integer, intent(in) :: nown
+        logical, intent(in) :: ident, rotation, incr
+        integer(i4), intent(in) :: gidx(*)
+        real(dp), intent(in) :: pos(3, *), vel(3, *), omega(3, *), radius(*), mass(*)
+        integer(i4), intent(in) :: mat(*)
+        real(dp), intent(inout) :: force(3, *), torque(3, *)
+        real(dp), intent(in) :: dt
+        type(force_tally_type), intent(inout) :: tally
+        integer(i1), intent(in) :: fixed(*)
+        if (model%batch .and. .not. model%rolling) then
+            call batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
+                pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
+                fixed, wforce, wtorque, nreal, hshift)
+        else
+            call scalar_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
+                pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
+                fixed, wforce, wtorque, nreal, hshift)
+        end if
+    end subroutine buffer_forces
+
+    !> buffer_forces with the particle pairs in batches: the chain walk puts each touching
+    !! pair into the batch (and does the walls at once, with the scalar law); a full batch
+    !! goes through batch_forces, then batch_add adds its forces, torques, springs and
+    !! tallies in the order the cards were met.
+    subroutine batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
+            pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
+            fixed, wforce, wtorque, nreal, hshift)
+        type(contact_model_type), intent(in) :: model
+        integer, intent(in) :: nmat
+        type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(*)
+        type(wall_type), intent(in) :: walls(:)
+        real(dp), intent(inout) :: wforce(:, :), wtorque(:, :)
+        integer, intent(in) :: nreal, hshift
+        integer, intent(in) :: nown
+        logical, intent(in) :: ident, rotation, incr
+        integer(i4), intent(in) :: gidx(*)
+        real(dp), intent(in) :: pos(3, *), vel(3, *), omega(3, *), radius(*), mass(*)
+        integer(i4), intent(in) :: mat(*)
+        real(dp), intent(inout) :: force(3, *), torque(3, *)
+        real(dp), intent(in) :: dt
+        type(force_tally_type), intent(inout) :: tally
+        integer(i1), intent(in) :: fixed(*)
+        type(contact_batch_type) :: bt
+        type(card_type), pointer :: c
+        integer :: li, lj, gi, b, k, mask, e, it, sh, slot, nr, hs
+        real(dp) :: xi(3), vi(3), wi(3), ri, mi, d(3), dist2, rsum, rj, fi(3), ti(3)
+        logical :: hist, walled
+        integer(i1) :: fxi
+
+        sh = pool%shift
+        mask = ishft(1, sh) - 1
+        nr = nreal
+        hs = hshift
+        hist = model%tangential .and. pool%nhist > 0
+        it = model%it
+        bt%n = 0
+        do li = 1, nown
+            if (ident) then
+                gi = li
+            else
+                gi = gidx(li)
+            end if
+            c => heads(gi)%p
+            if (.not. associated(c)) cycle
+            xi = pos(:, gi)
+            vi = vel(:, gi)
+            wi = omega(:, gi)
+            ri = radius(gi)
+            mi = mass(gi)
+            fxi = fixed(gi)
+            fi = 0.0_dp
+            ti = 0.0_dp
+            walled = .false.
+            do while (associated(c))
+                slot = c%slot - 1
+                b = ishft(slot, -sh) + 1
+                k = iand(slot, mask) + 1
+                if (c%j > 0) then
+                    lj = c%jl
+                    if (lj > nr) lj = lj + hs
+                    d = xi - pos(:, lj)
+                    dist2 = d(1)**2 + d(2)**2 + d(3)**2
+                    rj = radius(lj)
+                    rsum = ri + rj
+                    if (dist2 >= rsum * rsum) then
+                        if (iand(c%flags, flag_touch) /= 0) then
+                            c%flags = iand(c%flags, not(flag_touch))
+                            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
+                        end if
+                        c => c%next
+                        cycle
+                    end if
+                    c%flags = ior(c%flags, flag_touch)
+                    e = bt%n + 1
+                    bt%n = e
+                    bt%own(e) = gi
+                    bt%part(e) = lj
+                    bt%pj(e) = c%j
+                    bt%blk(e) = b
+                    bt%slot(e) = k
+                    bt%dx(e) = d(1)
+                    bt%dy(e) = d(2)
+                    bt%dz(e) = d(3)
+                    bt%dist2(e) = dist2
+                    bt%ri(e) = ri
+                    bt%rj(e) = rj
+                    bt%mi(e) = mi
+                    bt%mj(e) = mass(lj)
+                    bt%fix(e) = fixed_case(fxi, fixed(lj))
+                    bt%vx(e) = vi(1) - vel(1, lj)
+                    bt%vy(e) = vi(2) - vel(2, lj)
+                    bt%vz(e) = vi(3) - vel(3, lj)
+                    bt%wix(e) = wi(1)
+                    bt%wiy(e) = wi(2)
+                    bt%wiz(e) = wi(3)
+                    bt%wjx(e) = omega(1, lj)
+                    bt%wjy(e) = omega(2, lj)
+                    bt%wjz(e) = omega(3, lj)
+                    call batch_put_pair(model, pairs(mat(lj), mat(gi)), bt, e)
+                    if (hist) then
+                        bt%hx(e) = pool%blocks(b)%hist(it, k)
+                        bt%hy(e) = pool%blocks(b)%hist(it + 1, k)
+                        bt%hz(e) = pool%blocks(b)%hist(it + 2, k)
+                    end if
+                    if (e == nbatch) call batch_add(model, bt, dt, incr, rotation, hist, it, &
+                        pool, force, torque, tally)
+                else
+                    call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, vi, wi, &
+                        ri, mi, mat, rotation, dt, incr, tally, wforce, wtorque, fi, ti)
+                    walled = .true.
+                end if
+                c => c%next
+            end do
+            if (walled) then
+                force(:, gi) = force(:, gi) + fi
+                if (rotation) torque(:, gi) = torque(:, gi) + ti
+            end if
+        end do
+        call batch_add(model, bt, dt, incr, rotation, hist, it, pool, force, torque, tally)
+    end subroutine batched_forces
+
+    !> The law for the contacts of batch bt, then its results added where they belong:
+    !! forces and torques to both particles, the springs to the cards' history (hist: the
+    !! scene keeps one, at offset it; only when incr), the tallies. Empties the batch.
+    subroutine batch_add(model, bt, dt, incr, rotation, hist, it, pool, force, torque, tally)
+        type(contact_model_type), intent(in) :: model
+        type(contact_batch_type), intent(inout) :: bt
+        real(dp), intent(in) :: dt
+        logical, intent(in) :: incr, rotation, hist
+        integer, intent(in) :: it
+        type(card_pool_type), intent(inout) :: pool
+        real(dp), intent(inout) :: force(3, *), torque(3, *)
+        type(force_tally_type), intent(inout) :: tally
+        integer :: e, gi, gp, lj, b, k
+        real(dp) :: f(3), tt(3), fi(3), ti(3), ratio, rmin, edamp, efric
+        if (bt%n == 0) return
+        call batch_forces(model, bt, dt, incr)
+        ! the contacts of one particle i follow one another: its sums stay in registers
+        ! until the next particle's contacts begin
+        gp = bt%own(1)
+        fi = 0.0_dp
+        ti = 0.0_dp
+        do e = 1, bt%n
+            gi = bt%own(e)
+            if (gi /= gp) then
+                force(:, gp) = force(:, gp) + fi
+                if (rotation) torque(:, gp) = torque(:, gp) + ti
+                fi = 0.0_dp
+                ti = 0.0_dp
+                gp = gi
+            end if
+            lj = bt%part(e)
+            f = [bt%fx(e), bt%fy(e), bt%fz(e)]
+            fi = fi + f
+            force(:, lj) = force(:, lj) - f
+            if (rotation) then
+                tt = [bt%tx(e), bt%ty(e), bt%tz(e)]
+                ti = ti + bt%ai(e) * tt
+                torque(:, lj) = torque(:, lj) + bt%aj(e) * tt
+            end if
+        end do
+        force(:, gp) = force(:, gp) + fi
+        if (rotation) torque(:, gp) = torque(:, gp) + ti
+        if (hist .and. incr) then
+            do e = 1, bt%n
+                b = bt%blk(e)
+                k = bt%slot(e)
+                pool%blocks(b)%hist(it, k) = bt%hx(e)
+                pool%blocks(b)%hist(it + 1, k) = bt%hy(e)
+                pool%blocks(b)%hist(it + 2, k) = bt%hz(e)
+            end do
+        end if
+        edamp = tally%edamp
+        efric = tally%efric
+        do e = 1, bt%n
+            edamp = edamp + bt%ed(e)
+            efric = efric + bt%ef(e)
+        end do
+        tally%edamp = edamp
+        tally%efric = efric
+        do e = 1, bt%n
+            rmin = min(bt%ri(e), bt%rj(e))
+            if (bt%delta(e) > tally%limit * rmin) then
+                ratio = bt%delta(e) / rmin
+                if (ratio > tally%worst) then
+                    tally%worst = ratio
+                    tally%worst_i = bt%own(e)
+                    tally%worst_j = bt%pj(e)
+                end if
+            end if
+        end do
+        tally%npair = tally%npair + bt%n
+        bt%n = 0
+    end subroutine batch_add
+
+    !> How m* of a pair is found (hidem_contact_batch): 0 m_i m_j / (m_i + m_j), 1 m_i
+    !! (the partner's motion is prescribed), 2 m_j (particle i's is), from the fixed flags.
+    pure real(dp) function fixed_case(fa, fb)
+        integer(i1), intent(in) :: fa, fb
+        fixed_case = 0.0_dp
+        if (fb /= fa) then
+            if (fa == 0) then
+                fixed_case = 1.0_dp
+            else
+                fixed_case = 2.0_dp
+            end if
+        end if
+    end function fixed_case
+
+    !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's motion
+    !! is prescribed (fa, fb: the fixed flags of the two).
+    pure real(dp) function pair_mass(fa, fb, ma, mb)
+        integer(i1), intent(in) :: fa, fb
+        real(dp), intent(in) :: ma, mb
+        pair_mass = ma * mb / (ma + mb)
+        if (fb /= fa) then
+            if (fa == 0) then
+                pair_mass = ma
+            else
+                pair_mass = mb
+            end if
+        end if
+    end function pair_mass
+
+    !> One wall card of particle gi (at xi, velocity vi, spin wi, radius ri, mass mi): the
+    !! scalar law, its force and torque added to fi, ti, the wall's reaction to
+    !! wforce/wtorque, the card's touch flag and history kept up to date.
+    subroutine wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, vi, wi, ri, mi, &
+            mat, rotation, dt, incr, tally, wforce, wtorque, fi, ti)
+        type(contact_model_type), intent(in) :: model
+        integer, intent(in) :: nmat, b, k, gi
+        type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
+        type(card_pool_type), intent(inout) :: pool
+        type(wall_type), intent(in) :: walls(:)
+        type(card_type), intent(inout) :: c
+        real(dp), intent(in) :: xi(3), vi(3), wi(3), ri, mi, dt
+        integer(i4), intent(in) :: mat(*)
+        logical, intent(in) :: rotation, incr
+        type(force_tally_type), intent(inout) :: tally
+        real(dp), intent(inout) :: wforce(:, :), wtorque(:, :), fi(3), ti(3)
+        integer :: w
+        real(dp) :: delta, nrm(3), cp(3), uw(3), ai, vrel(3), wrel(3), fn, ft(3), mr(3)
+        real(dp) :: ed, ef, f(3), ratio
+        logical :: hit
+        w = -c%j
+        call wall_contact(walls(w), xi, ri, hit, delta, nrm, cp)
+        if (.not. hit .or. delta <= 0.0_dp) then
+            if (iand(c%flags, flag_touch) /= 0) then
+                c%flags = iand(c%flags, not(flag_touch))
+                if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
+            end if
+            return
+        end if
+        c%flags = ior(c%flags, flag_touch)
+        uw = wall_velocity_at(walls(w), cp)
+        ai = ri - delta
+        vrel = vi - uw - ai * cross(wi, nrm)
+        wrel = wi - walls(w)%omega
+        call contact_force(model, pairs(walls(w)%mat, mat(gi)), delta, nrm, vrel, &
+            wrel, ri, mi, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
+        f = fn * nrm + ft
+        fi = fi + f
+        if (rotation) ti = ti - ai * cross(nrm, ft) + mr
+        wforce(:, w) = wforce(:, w) - f
+        wtorque(:, w) = wtorque(:, w) - cross(cp - walls(w)%center, f) - mr
+        if (incr) tally%wwall = tally%wwall + dt * (f(1) * uw(1) + f(2) * uw(2) &
+            + f(3) * uw(3) + dot_product(mr, walls(w)%omega))
+        tally%edamp = tally%edamp + ed
+        tally%efric = tally%efric + ef
+        tally%nwall = tally%nwall + 1
+        if (delta > tally%limit * ri) then
+            ratio = delta / ri
+            if (ratio > tally%worst) then
+                tally%worst = ratio
+                tally%worst_i = gi
+                tally%worst_j = c%j
+            end if
+        end if
+    end subroutine wall_card
+
+    !> buffer_forces with the scalar contact law (hidem_contact) for every contact: the
+    !! path of scenes with rolling resistance, and the reference the batched path is
+    !! tested against (tests/test_contact_batch.py).
+    !! fixed (per particle slot): a particle whose motion is prescribed is, for
+    !! its partners, of infinite mass like a wall: m* is then the free partner's mass (as
+    !! LAMMPS does for frozen particles), so the damping gives the restitution asked for.
+    !! Walls are read only: the forces on them go into wforce/wtorque (3, nwall), so that
+    !! regions can run on several threads at once. Halo partners (card%jl > nreal) are
+    !! found hshift slots further on (the thread's own halo slots).
+    subroutine scalar_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
             fixed, wforce, wtorque, nreal, hshift)
         type(contact_model_type), intent(in) :: model
@@ -134,7 +459,7 @@ contains
                     delta = rsum - dist
                     nrm = d * (1.0_dp / dist)
                     reff = ri * rj / rsum
-                    meff = pair_mass(gi, lj, mi, mass(lj))
+                    meff = pair_mass(fixed(gi), fixed(lj), mi, mass(lj))
                     ai = ri - 0.5_dp * delta
                     aj = rj - 0.5_dp * delta
                     vrel = vi - vel(:, lj) - cross(ai * wi + aj * omega(:, lj), nrm)
@@ -161,63 +486,15 @@ contains
                         end if
                     end if
                 else
-                    w = -c%j
-                    call wall_contact(walls(w), xi, ri, hit, delta, nrm, cp)
-                    if (.not. hit .or. delta <= 0.0_dp) then
-                        if (iand(c%flags, flag_touch) /= 0) then
-                            c%flags = iand(c%flags, not(flag_touch))
-                            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
-                        end if
-                        c => c%next
-                        cycle
-                    end if
-                    c%flags = ior(c%flags, flag_touch)
-                    uw = wall_velocity_at(walls(w), cp)
-                    ai = ri - delta
-                    vrel = vi - uw - ai * cross(wi, nrm)
-                    wrel = wi - walls(w)%omega
-                    call contact_force(model, pairs(walls(w)%mat, mat(gi)), delta, nrm, vrel, &
-                        wrel, ri, mi, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
-                    f = fn * nrm + ft
-                    fi = fi + f
-                    if (rotation) ti = ti - ai * cross(nrm, ft) + mr
-                    wforce(:, w) = wforce(:, w) - f
-                    wtorque(:, w) = wtorque(:, w) - cross(cp - walls(w)%center, f) - mr
-                    if (incr) tally%wwall = tally%wwall + dt * (f(1) * uw(1) + f(2) * uw(2) &
-                        + f(3) * uw(3) + dot_product(mr, walls(w)%omega))
-                    tally%edamp = tally%edamp + ed
-                    tally%efric = tally%efric + ef
-                    tally%nwall = tally%nwall + 1
-                    if (delta > tally%limit * ri) then
-                        ratio = delta / ri
-                        if (ratio > tally%worst) then
-                            tally%worst = ratio
-                            tally%worst_i = gi
-                            tally%worst_j = c%j
-                        end if
-                    end if
+                    call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, vi, wi, &
+                        ri, mi, mat, rotation, dt, incr, tally, wforce, wtorque, fi, ti)
                 end if
                 c => c%next
             end do
             force(:, gi) = force(:, gi) + fi
             if (rotation) torque(:, gi) = torque(:, gi) + ti
         end do
-    contains
-        !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's
-        !! motion is prescribed.
-        pure real(dp) function pair_mass(a, bb, ma, mb)
-            integer, intent(in) :: a, bb
-            real(dp), intent(in) :: ma, mb
-            pair_mass = ma * mb / (ma + mb)
-            if (fixed(bb) /= fixed(a)) then
-                if (fixed(a) == 0) then
-                    pair_mass = ma
-                else
-                    pair_mass = mb
-                end if
-            end if
-        end function pair_mass
-    end subroutine buffer_forces
+    end subroutine scalar_forces
 
     !> Elastic energy stored in the contacts of the owned particles gidx(1:nown) [J].
     function buffer_elastic_energy(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &

@@ -82,7 +82,10 @@ contains
                         + (1.0_dp - mats(a)%poisson**2) / mats(a)%young
                     inv_g = (2.0_dp - mats(b)%poisson) / gb + (2.0_dp - mats(a)%poisson) / ga
                     table(a, b)%kn = 2.0_dp * mats(a)%kn * mats(b)%kn / (mats(a)%kn + mats(b)%kn)
-                    table(a, b)%kt = 2.0_dp * (mats(a)%kt_ratio * mats(a)%kn) &
+                    ! harmonic mean; 0 (not 0/0) when both materials have kt_ratio = 0
+                    table(a, b)%kt = 0.0_dp
+                    if (mats(a)%kt_ratio * mats(a)%kn + mats(b)%kt_ratio * mats(b)%kn > 0.0_dp) &
+                        table(a, b)%kt = 2.0_dp * (mats(a)%kt_ratio * mats(a)%kn) &
                         * (mats(b)%kt_ratio * mats(b)%kn) &
                         / (mats(a)%kt_ratio * mats(a)%kn + mats(b)%kt_ratio * mats(b)%kn)
                     table(a, b)%e = sqrt(mats(a)%restitution * mats(b)%restitution)

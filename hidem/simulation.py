@@ -383,6 +383,22 @@ class Simulation:
         self._threads = int(value)
 
     @property
+    def kernel(self) -> str:
+        """The contact kernel of particle pairs: "batched" (the default: the contact law
+        over batches of 64 contacts in the vector unit, hidem_contact_batch.f90) or
+        "scalar" (one contact at a time, hidem_contact.f90: the reference the batched
+        kernel is tested against). Both give the same result to round-off; a scene with
+        rolling friction always runs the scalar one, and walls always do."""
+        return getattr(self, "_kernel", "batched")
+
+    @kernel.setter
+    def kernel(self, value: str) -> None:
+        if value not in ("batched", "scalar"):
+            raise ValueError(f"kernel = {value!r}: give 'batched' or 'scalar'")
+        call_core(_core.hd_set_kernel, self.handle, int(value == "batched"))
+        self._kernel = value
+
+    @property
     def rotation(self) -> Optional[bool]:
         """Whether rotations are integrated: None (automatic: when some pair has friction or
         rolling friction), True or False (a frictional scene whose spheres never spin)."""

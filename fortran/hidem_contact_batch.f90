@@ -1,0 +1,255 @@
+!> The particle-pair contact law over a batch of contacts at once, so that the compiler
+!! runs it in the vector unit (SIMD): the same Hertz-Mindlin (or linear) normal force with
+!! damping, tangential spring with history, dashpot and Coulomb cap as hidem_contact,
+!! hidem_contact_normal and hidem_contact_tangential, written as loops over the contacts
+!! of a batch whose fields are held as separate arrays (structure of arrays) and whose
+!! branches are selects.
+!!
+!! Why: the scalar law is a chain of about ten dependent square roots and divisions per
+!! contact, too long for the processor to overlap one contact with the next, so the
+!! scalar loop waits on their latencies. Across the contacts of a batch there is no
+!! dependence: four or eight contacts go through each root at once. hidem_forces fills a
+!! batch while it walks the card chains (hidem_cards), calls batch_forces, then adds
+!! the forces to the particles in the order of the cards.
+!!
+!! The roots are arranged so that fewer are taken than in the scalar law, with the same
+!! values up to round-off: with a = sqrt(R* delta) and b = sqrt(m* a),
+!!     Hertz:   fn = 4/3 E* a delta - alpha sqrt(4/3 E*) b vn
+!!     Mindlin: kt = 8 G* a,  gt = 2/sqrt(6) alpha sqrt(8 G*) b
+!! Rolling resistance is not in the batch: a scene with rolling friction runs the scalar
+!! law (hidem_forces), as does every particle-wall contact.
+module hidem_contact_batch
+    use hidem_kinds, only: dp, i4
+    use hidem_materials, only: pair_type, law_hertz
+    use hidem_contact, only: contact_model_type
+    implicit none
+    private
+
+    public :: nbatch, contact_batch_type, batch_put_pair, batch_forces
+
+    integer, parameter :: nbatch = 64   !< contacts per batch (its arrays stay in L1 cache)
+
+    !> One batch of touching particle pairs: what the law needs, and what it gives back.
+    type :: contact_batch_type
+        integer :: n = 0                                 !< contacts held
+        integer(i4) :: own(nbatch), part(nbatch)         !< slots of particle i and partner j
+        integer(i4) :: pj(nbatch)                        !< the partner's global index
+        integer(i4) :: blk(nbatch), slot(nbatch)         !< the card's history (block, column)
+        ! in: geometry and motion (d = x_i - x_j [m], dist2 = |d|^2 [m^2])
+        real(dp) :: dx(nbatch), dy(nbatch), dz(nbatch), dist2(nbatch)
+        real(dp) :: ri(nbatch), rj(nbatch)               !< radii [m]
+        real(dp) :: mi(nbatch), mj(nbatch)               !< masses [kg]
+        real(dp) :: fix(nbatch)      !< m* = m_i m_j / (m_i + m_j) (0), m_i (1) or m_j (2)
+        real(dp) :: vx(nbatch), vy(nbatch), vz(nbatch)   !< v_i - v_j [m/s]
+        real(dp) :: wix(nbatch), wiy(nbatch), wiz(nbatch)   !< w_i [rad/s]
+        real(dp) :: wjx(nbatch), wjy(nbatch), wjz(nbatch)   !< w_j [rad/s]
+        ! in: the pair's constants (Hertz: E*, G*, alpha sqrt(4/3 E*), alpha sqrt(8 G*), mu;
+        ! linear: kn, kt, zeta, -, mu)
+        real(dp) :: p1(nbatch), p2(nbatch), p3(nbatch), p4(nbatch), mu(nbatch)
+        ! in and out: the tangential spring xi [m]
+        real(dp) :: hx(nbatch), hy(nbatch), hz(nbatch)
+        ! out: force on i [N], tt = -n x ft [N] (torque on i is ai tt, on j aj tt), lever
+        ! arms ai, aj [m], overlap [m], energies dissipated by the dashpots and the slider [J]
+        real(dp) :: fx(nbatch), fy(nbatch), fz(nbatch)
+        real(dp) :: tx(nbatch), ty(nbatch), tz(nbatch)
+        real(dp) :: ai(nbatch), aj(nbatch), delta(nbatch), ed(nbatch), ef(nbatch)
+        ! between the loops of batch_forces: m* [kg], R* [m], vn [m/s], fn [N], kt, kt0 [N/m],
+        ! gt [N s/m] (dx..dz then hold the unit normal, vx..vz the tangential velocity,
+        ! tx..tz the tangential force before they hold tt)
+        real(dp) :: meff(nbatch), reff(nbatch), vn(nbatch), fn(nbatch), kt(nbatch), kt0(nbatch), gt(nbatch)
+    end type contact_batch_type
+
+contains
+
+    !> Put the pair's constants of pr into entry e of the batch, for the law of m.
+    pure subroutine batch_put_pair(m, pr, bt, e)
+        type(contact_model_type), intent(in) :: m
+        type(pair_type), intent(in) :: pr
+        type(contact_batch_type), intent(inout) :: bt
+        integer, intent(in) :: e
+        if (m%law == law_hertz) then
+            bt%p1(e) = pr%estar
+            bt%p2(e) = pr%gstar
+            bt%p3(e) = pr%damp * pr%sqkh
+            bt%p4(e) = pr%damp * pr%sqkt
+        else
+            bt%p1(e) = pr%kn
+            bt%p2(e) = pr%kt
+            bt%p3(e) = pr%damp
+            bt%p4(e) = 0.0_dp
+        end if
+        if (m%tangential) then
+            bt%mu(e) = pr%mu
+        else
+            bt%mu(e) = 0.0_dp
+        end if
+    end subroutine batch_put_pair
+
+    !> The contact law for the bt%n contacts of the batch; dt [s], incr: stretch the
+    !! springs (false: a force-only evaluation; hx/hy/hz then come back as the spring
+    !! turned into the new plane, which the caller does not keep).
+    !! Four loops without branches (the compiler vectorises only such loops): geometry and
+    !! relative motion, the normal law (Hertz or linear), the tangential spring, the sums.
+    subroutine batch_forces(m, bt, dt, incr)
+        type(contact_model_type), intent(in) :: m
+        type(contact_batch_type), intent(inout) :: bt
+        real(dp), intent(in) :: dt
+        logical, intent(in) :: incr
+        real(dp), parameter :: c43 = 4.0_dp / 3.0_dp
+        real(dp), parameter :: c26 = 2.0_dp / 2.449489742783178098197284074705891391965947_dp
+        real(dp), parameter :: tiny2 = tiny(1.0_dp)
+        real(dp) :: dist, inv, nx, ny, nz, delta, a, b, vn, gamma
+        real(dp) :: ux, uy, uz, vtx, vty, vtz, hn, old2, new2, s, kt, kt0, gt
+        real(dp) :: x0x, x0y, x0z, xx, xy, xz, ftx, fty, ftz, flim, f2, gd, ef, rsum
+        real(dp) :: ai, aj, dtt, fn, gincr, r
+        logical :: slide, on
+        integer :: e, n
+
+        n = bt%n
+        dtt = merge(dt, 0.0_dp, incr)
+        gincr = merge(1.0_dp, 0.0_dp, incr)
+        ! geometry: unit normal n (from j to i), overlap, R*, lever arms, relative velocity
+        ! of the contact point split into vn and the tangential vt
+        do e = 1, n
+            dist = sqrt(bt%dist2(e))
+            inv = 1.0_dp / dist
+            rsum = bt%ri(e) + bt%rj(e)
+            nx = bt%dx(e) * inv
+            ny = bt%dy(e) * inv
+            nz = bt%dz(e) * inv
+            delta = rsum - dist
+            ai = bt%ri(e) - 0.5_dp * delta
+            aj = bt%rj(e) - 0.5_dp * delta
+            ! v_rel = v_i - v_j - (ai w_i + aj w_j) x n
+            ux = ai * bt%wix(e) + aj * bt%wjx(e)
+            uy = ai * bt%wiy(e) + aj * bt%wjy(e)
+            uz = ai * bt%wiz(e) + aj * bt%wjz(e)
+            vtx = bt%vx(e) - (uy * nz - uz * ny)
+            vty = bt%vy(e) - (uz * nx - ux * nz)
+            vtz = bt%vz(e) - (ux * ny - uy * nx)
+            vn = vtx * nx + vty * ny + vtz * nz
+            bt%reff(e) = bt%ri(e) * bt%rj(e) / rsum
+            a = bt%mi(e) * bt%mj(e) / (bt%mi(e) + bt%mj(e))
+            bt%meff(e) = merge(bt%mi(e), merge(bt%mj(e), a, bt%fix(e) == 2.0_dp), &
+                bt%fix(e) == 1.0_dp)
+            bt%dx(e) = nx
+            bt%dy(e) = ny
+            bt%dz(e) = nz
+            bt%vx(e) = vtx - vn * nx
+            bt%vy(e) = vty - vn * ny
+            bt%vz(e) = vtz - vn * nz
+            bt%vn(e) = vn
+            bt%ai(e) = ai
+            bt%aj(e) = aj
+            bt%delta(e) = delta
+        end do
+        ! the normal force, the damping it dissipates, and the tangential stiffness and
+        ! dashpot (kt0: the stiffness at the overlap of the step before)
+        if (m%law == law_hertz) then
+            do e = 1, n
+                a = sqrt(bt%reff(e) * bt%delta(e))
+                b = sqrt(bt%meff(e) * a)
+                gamma = bt%p3(e) * b
+                vn = bt%vn(e)
+                bt%fn(e) = c43 * bt%p1(e) * a * bt%delta(e) - gamma * vn
+                bt%ed(e) = gamma * vn * vn * dtt
+                bt%kt(e) = 8.0_dp * bt%p2(e) * a
+                bt%kt0(e) = 8.0_dp * bt%p2(e) * sqrt(bt%reff(e) * max(bt%delta(e) + vn * dt, 0.0_dp))
+                bt%gt(e) = c26 * bt%p4(e) * b
+            end do
+        else
+            do e = 1, n
+                gamma = 2.0_dp * bt%p3(e) * sqrt(bt%meff(e) * bt%p1(e))
+                vn = bt%vn(e)
+                bt%fn(e) = bt%p1(e) * bt%delta(e) - gamma * vn
+                bt%ed(e) = gamma * vn * vn * dtt
+                bt%kt(e) = bt%p2(e)
+                bt%kt0(e) = bt%p2(e)
+                bt%gt(e) = 2.0_dp * bt%p3(e) * sqrt(bt%meff(e) * bt%p2(e))
+            end do
+        end if
+        if (m%tangential) then
+            do e = 1, n
+                nx = bt%dx(e)
+                ny = bt%dy(e)
+                nz = bt%dz(e)
+                vtx = bt%vx(e)
+                vty = bt%vy(e)
+                vtz = bt%vz(e)
+                kt = bt%kt(e)
+                kt0 = bt%kt0(e)
+                gt = bt%gt(e)
+                ! the spring turned into the new contact plane, keeping its length
+                hn = bt%hx(e) * nx + bt%hy(e) * ny + bt%hz(e) * nz
+                old2 = bt%hx(e)**2 + bt%hy(e)**2 + bt%hz(e)**2
+                x0x = bt%hx(e) - hn * nx
+                x0y = bt%hy(e) - hn * ny
+                x0z = bt%hz(e) - hn * nz
+                new2 = x0x**2 + x0y**2 + x0z**2
+                ! (the tiny terms keep 0/0 out for a spring that is zero or along n; for
+                ! any other they change nothing)
+                s = sqrt((old2 + tiny2) / (new2 + tiny2))
+                x0x = x0x * s
+                x0y = x0y * s
+                x0z = x0z * s
+                xx = x0x + vtx * dtt
+                xy = x0y + vty * dtt
+                xz = x0z + vtz * dtt
+                ftx = -kt * xx - gt * vtx
+                fty = -kt * xy - gt * vty
+                ftz = -kt * xz - gt * vtz
+                flim = bt%mu(e) * max(bt%fn(e), 0.0_dp)
+                f2 = ftx**2 + fty**2 + ftz**2
+                slide = f2 > flim * flim
+                ! sliding: the force cut to mu fn and carried by the spring alone (none
+                ! without a spring stiffness); every root and division is taken for every
+                ! contact and the results selected, which keeps the loop free of branches
+                s = min(flim / sqrt(f2 + tiny2), 1.0_dp) &
+                    * merge(1.0_dp, 0.0_dp, kt > 0.0_dp .or. .not. slide)
+                ftx = ftx * s
+                fty = fty * s
+                ftz = ftz * s
+                r = -1.0_dp / (kt + merge(1.0_dp, 0.0_dp, kt <= 0.0_dp))
+                xx = merge(ftx * r, xx, slide)
+                xy = merge(fty * r, xy, slide)
+                xz = merge(ftz * r, xz, slide)
+                gd = merge(0.0_dp, gt, slide)
+                ef = gd * (vtx**2 + vty**2 + vtz**2) * dtt &
+                    + 0.5_dp * ((kt0 * x0x + kt * xx) * vtx + (kt0 * x0y + kt * xy) * vty &
+                    + (kt0 * x0z + kt * xz) * vtz) * dtt &
+                    - 0.5_dp * kt * (xx**2 + xy**2 + xz**2) &
+                    + 0.5_dp * kt0 * (x0x**2 + x0y**2 + x0z**2)
+                ! a pair without friction keeps no spring and feels no tangential force
+                on = bt%mu(e) > 0.0_dp
+                bt%tx(e) = merge(ftx, 0.0_dp, on)
+                bt%ty(e) = merge(fty, 0.0_dp, on)
+                bt%tz(e) = merge(ftz, 0.0_dp, on)
+                bt%ef(e) = merge(ef, 0.0_dp, on) * gincr
+                bt%hx(e) = merge(xx, bt%hx(e), on)
+                bt%hy(e) = merge(xy, bt%hy(e), on)
+                bt%hz(e) = merge(xz, bt%hz(e), on)
+            end do
+        else
+            bt%tx(1:n) = 0.0_dp
+            bt%ty(1:n) = 0.0_dp
+            bt%tz(1:n) = 0.0_dp
+            bt%ef(1:n) = 0.0_dp
+        end if
+        ! the force on i, and tt = -n x ft (the torque on i is ai tt, on j aj tt)
+        do e = 1, n
+            nx = bt%dx(e)
+            ny = bt%dy(e)
+            nz = bt%dz(e)
+            fn = bt%fn(e)
+            ftx = bt%tx(e)
+            fty = bt%ty(e)
+            ftz = bt%tz(e)
+            bt%fx(e) = fn * nx + ftx
+            bt%fy(e) = fn * ny + fty
+            bt%fz(e) = fn * nz + ftz
+            bt%tx(e) = -(ny * ftz - nz * fty)
+            bt%ty(e) = -(nz * ftx - nx * ftz)
+            bt%tz(e) = -(nx * fty - ny * ftx)
+        end do
+    end subroutine batch_forces
+end module hidem_contact_batch
