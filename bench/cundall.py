@@ -97,6 +97,9 @@ def parse_args(argv=None):
                    help="largest n settled directly; larger n tiles a settled block")
     p.add_argument("--order", choices=["morton", "none", "random"], default="morton",
                    help="memory order of the spheres (dense_box order=; default morton)")
+    p.add_argument("--kernel", choices=["batched", "scalar"], default="batched",
+                   help="pair contact kernel (Simulation.kernel; scalar: the reference, "
+                        "for A/B in one build)")
     p.add_argument("--cache-dir", default=None, help="default bench/results/")
     p.add_argument("--quiet", action="store_true", help="only the JSON line")
     a = p.parse_args(argv)
@@ -167,6 +170,7 @@ def main(argv=None) -> int:
                   "friction or rolling friction). Use --frictionless, or add a rotation "
                   "setting to the core.", file=sys.stderr)
             return 2
+    sim.kernel = a.kernel
     if a.regions != 1:
         sim.regions = a.regions
     if a.threads != 1:
@@ -222,7 +226,7 @@ def main(argv=None) -> int:
         "law": a.law, "regions": int(np.prod(sim.regions)), "threads": sim.threads,
         "bytes_per_card": mem["bytes_per_card"], "cards_per_particle": c["cards"] / n,
         "friction": a.friction, "packing_friction": a.packing_friction,
-        "rotation": rotation, "order": a.order, "repeats": a.repeats,
+        "rotation": rotation, "order": a.order, "kernel": a.kernel, "repeats": a.repeats,
         "cundall_numbers": [r["cundall_number"] for r in runs],
         "seconds_each": [r["seconds"] for r in runs],
         "cpu_seconds": cpu_secs, "cundall_number_cpu": n * steps / cpu_secs,
