@@ -33,10 +33,9 @@ module hidem_contact_batch
     type :: contact_batch_type
         integer :: n = 0                                 !< contacts held
         integer(i4) :: own(nbatch), part(nbatch)         !< slots of particle i and partner j
-        integer(i4) :: pj(nbatch)                        !< the partner's global index
-        integer(i4) :: blk(nbatch), slot(nbatch)         !< the card's history (block, column)
-        ! in: geometry and motion (d = x_i - x_j [m], dist2 = |d|^2 [m^2])
-        real(dp) :: dx(nbatch), dy(nbatch), dz(nbatch), dist2(nbatch)
+        integer(i4) :: slot(nbatch)                      !< the card's history slot - 1
+        ! in: geometry and motion (d = x_i - x_j [m])
+        real(dp) :: dx(nbatch), dy(nbatch), dz(nbatch)
         real(dp) :: ri(nbatch), rj(nbatch)               !< radii [m]
         real(dp) :: mi(nbatch), mj(nbatch)               !< masses [kg]
         real(dp) :: fix(nbatch)      !< m* = m_i m_j / (m_i + m_j) (0), m_i (1) or m_j (2)
@@ -44,8 +43,10 @@ module hidem_contact_batch
         real(dp) :: wix(nbatch), wiy(nbatch), wiz(nbatch)   !< w_i [rad/s]
         real(dp) :: wjx(nbatch), wjy(nbatch), wjz(nbatch)   !< w_j [rad/s]
         ! in: the pair's constants (Hertz: E*, G*, alpha sqrt(4/3 E*), alpha sqrt(8 G*), mu;
-        ! linear: kn, kt, zeta, -, mu)
-        real(dp) :: p1(nbatch), p2(nbatch), p3(nbatch), p4(nbatch), mu(nbatch)
+        ! linear: kn, kt, zeta, -, mu); with uniform set, the same for every contact, put
+        ! once in entry 0 (a scene of one material)
+        logical :: uniform = .false.
+        real(dp) :: p1(0:nbatch), p2(0:nbatch), p3(0:nbatch), p4(0:nbatch), mu(0:nbatch)
         ! in and out: the tangential spring xi [m]
         real(dp) :: hx(nbatch), hy(nbatch), hz(nbatch)
         ! out: force on i [N], tt = -n x ft [N] (torque on i is ai tt, on j aj tt), lever
@@ -106,12 +107,19 @@ contains
         integer :: e, n
 
         n = bt%n
+        if (bt%uniform) then
+            bt%p1(1:n) = bt%p1(0)
+            bt%p2(1:n) = bt%p2(0)
+            bt%p3(1:n) = bt%p3(0)
+            bt%p4(1:n) = bt%p4(0)
+            bt%mu(1:n) = bt%mu(0)
+        end if
         dtt = merge(dt, 0.0_dp, incr)
         gincr = merge(1.0_dp, 0.0_dp, incr)
         ! geometry: unit normal n (from j to i), overlap, R*, lever arms, relative velocity
         ! of the contact point split into vn and the tangential vt
         do e = 1, n
-            dist = sqrt(bt%dist2(e))
+            dist = sqrt(bt%dx(e)**2 + bt%dy(e)**2 + bt%dz(e)**2)
             inv = 1.0_dp / dist
             rsum = bt%ri(e) + bt%rj(e)
             nx = bt%dx(e) * inv

@@ -128,7 +128,8 @@ contains
         integer(i1), intent(in) :: fixed(*)
         type(contact_batch_type) :: bt
         type(card_type), pointer :: c
-        integer :: li, lj, gi, b, k, mask, e, it, sh, slot, nr, hs
+        real(dp), pointer, contiguous :: hp(:, :)
+        integer :: li, lj, gi, b, k, mask, e, it, sh, slot, nr, hs, bcur
         real(dp) :: xi(3), vi(3), wi(3), ri, mi, d(3), dist2, rsum, rj, fi(3), ti(3)
         logical :: hist, walled
         integer(i1) :: fxi
@@ -140,6 +141,10 @@ contains
         hist = model%tangential .and. pool%nhist > 0
         it = model%it
         bt%n = 0
+        bt%uniform = nmat == 1
+        if (bt%uniform) call batch_put_pair(model, pairs(1, 1), bt, 0)
+        bcur = 0
+        hp => null()
         do li = 1, nown
             if (ident) then
                 gi = li
@@ -181,13 +186,10 @@ contains
                     bt%n = e
                     bt%own(e) = gi
                     bt%part(e) = lj
-                    bt%pj(e) = c%j
-                    bt%blk(e) = b
-                    bt%slot(e) = k
+                    bt%slot(e) = slot
                     bt%dx(e) = d(1)
                     bt%dy(e) = d(2)
                     bt%dz(e) = d(3)
-                    bt%dist2(e) = dist2
                     bt%ri(e) = ri
                     bt%rj(e) = rj
                     bt%mi(e) = mi
@@ -202,14 +204,19 @@ contains
                     bt%wjx(e) = omega(1, lj)
                     bt%wjy(e) = omega(2, lj)
                     bt%wjz(e) = omega(3, lj)
-                    call batch_put_pair(model, pairs(mat(lj), mat(gi)), bt, e)
+                    if (.not. bt%uniform) call batch_put_pair(model, pairs(mat(lj), mat(gi)), &
+                        bt, e)
                     if (hist) then
-                        bt%hx(e) = pool%blocks(b)%hist(it, k)
-                        bt%hy(e) = pool%blocks(b)%hist(it + 1, k)
-                        bt%hz(e) = pool%blocks(b)%hist(it + 2, k)
+                        if (b /= bcur) then
+                            hp => pool%blocks(b)%hist
+                            bcur = b
+                        end if
+                        bt%hx(e) = hp(it, k)
+                        bt%hy(e) = hp(it + 1, k)
+                        bt%hz(e) = hp(it + 2, k)
                     end if
                     if (e == nbatch) call batch_add(model, bt, dt, incr, rotation, hist, it, &
-                        pool, force, torque, tally)
+                        pool, heads, hs, force, torque, tally)
                 else
                     call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, vi, wi, &
                         ri, mi, mat, rotation, dt, incr, tally, wforce, wtorque, fi, ti)
@@ -222,22 +229,28 @@ contains
                 if (rotation) torque(:, gi) = torque(:, gi) + ti
             end if
         end do
-        call batch_add(model, bt, dt, incr, rotation, hist, it, pool, force, torque, tally)
+        call batch_add(model, bt, dt, incr, rotation, hist, it, pool, heads, hs, force, torque, &
+            tally)
     end subroutine batched_forces
 
     !> The law for the contacts of batch bt, then its results added where they belong:
     !! forces and torques to both particles, the springs to the cards' history (hist: the
     !! scene keeps one, at offset it; only when incr), the tallies. Empties the batch.
-    subroutine batch_add(model, bt, dt, incr, rotation, hist, it, pool, force, torque, tally)
+    !! heads, hshift: to name the partner of an overlap beyond the guard's limit.
+    subroutine batch_add(model, bt, dt, incr, rotation, hist, it, pool, heads, hshift, force, &
+            torque, tally)
         type(contact_model_type), intent(in) :: model
         type(contact_batch_type), intent(inout) :: bt
         real(dp), intent(in) :: dt
         logical, intent(in) :: incr, rotation, hist
         integer, intent(in) :: it
         type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(*)
+        integer, intent(in) :: hshift
         real(dp), intent(inout) :: force(3, *), torque(3, *)
         type(force_tally_type), intent(inout) :: tally
-        integer :: e, gi, gp, lj, b, k
+        real(dp), pointer, contiguous :: hp(:, :)
+        integer :: e, gi, gp, lj, b, k, bcur, sh, mask
         real(dp) :: f(3), tt(3), fi(3), ti(3), ratio, rmin, edamp, efric
         if (bt%n == 0) return
         call batch_forces(model, bt, dt, incr)
@@ -268,12 +281,20 @@ contains
         force(:, gp) = force(:, gp) + fi
         if (rotation) torque(:, gp) = torque(:, gp) + ti
         if (hist .and. incr) then
+            sh = pool%shift
+            mask = ishft(1, sh) - 1
+            bcur = 0
+            hp => null()
             do e = 1, bt%n
-                b = bt%blk(e)
-                k = bt%slot(e)
-                pool%blocks(b)%hist(it, k) = bt%hx(e)
-                pool%blocks(b)%hist(it + 1, k) = bt%hy(e)
-                pool%blocks(b)%hist(it + 2, k) = bt%hz(e)
+                b = ishft(bt%slot(e), -sh) + 1
+                k = iand(bt%slot(e), mask) + 1
+                if (b /= bcur) then
+                    hp => pool%blocks(b)%hist
+                    bcur = b
+                end if
+                hp(it, k) = bt%hx(e)
+                hp(it + 1, k) = bt%hy(e)
+                hp(it + 2, k) = bt%hz(e)
             end do
         end if
         edamp = tally%edamp
@@ -291,12 +312,28 @@ contains
                 if (ratio > tally%worst) then
                     tally%worst = ratio
                     tally%worst_i = bt%own(e)
-                    tally%worst_j = bt%pj(e)
+                    tally%worst_j = partner_of(bt%own(e), bt%part(e))
                 end if
             end if
         end do
         tally%npair = tally%npair + bt%n
         bt%n = 0
+    contains
+        !> The global index of the partner in slot lj of particle gi's cards (only for
+        !! the guard's message: looked up rather than carried by every batch entry).
+        integer function partner_of(gi, lj)
+            integer, intent(in) :: gi, lj
+            type(card_type), pointer :: cc
+            partner_of = lj
+            cc => heads(gi)%p
+            do while (associated(cc))
+                if (cc%j > 0 .and. (cc%jl == lj .or. cc%jl + hshift == lj)) then
+                    partner_of = cc%j
+                    return
+                end if
+                cc => cc%next
+            end do
+        end function partner_of
     end subroutine batch_add
 
     !> How m* of a pair is found (hidem_contact_batch): 0 m_i m_j / (m_i + m_j), 1 m_i
