@@ -37,8 +37,7 @@ module hidem_contact_batch
         ! in: geometry and motion (d = x_i - x_j [m])
         real(dp) :: dx(nbatch), dy(nbatch), dz(nbatch)
         real(dp) :: ri(nbatch), rj(nbatch)               !< radii [m]
-        real(dp) :: mi(nbatch), mj(nbatch)               !< masses [kg]
-        real(dp) :: fix(nbatch)      !< m* = m_i m_j / (m_i + m_j) (0), m_i (1) or m_j (2)
+        real(dp) :: meff(nbatch)                         !< m* [kg]
         real(dp) :: vx(nbatch), vy(nbatch), vz(nbatch)   !< v_i - v_j [m/s]
         real(dp) :: wix(nbatch), wiy(nbatch), wiz(nbatch)   !< w_i [rad/s]
         real(dp) :: wjx(nbatch), wjy(nbatch), wjz(nbatch)   !< w_j [rad/s]
@@ -54,10 +53,10 @@ module hidem_contact_batch
         real(dp) :: fx(nbatch), fy(nbatch), fz(nbatch)
         real(dp) :: tx(nbatch), ty(nbatch), tz(nbatch)
         real(dp) :: ai(nbatch), aj(nbatch), delta(nbatch), ed(nbatch), ef(nbatch)
-        ! between the loops of batch_forces: m* [kg], R* [m], vn [m/s], fn [N], kt, kt0 [N/m],
+        ! between the loops of batch_forces: R* [m], vn [m/s], fn [N], kt, kt0 [N/m],
         ! gt [N s/m] (dx..dz then hold the unit normal, vx..vz the tangential velocity,
         ! tx..tz the tangential force before they hold tt)
-        real(dp) :: meff(nbatch), reff(nbatch), vn(nbatch), fn(nbatch), kt(nbatch), kt0(nbatch), gt(nbatch)
+        real(dp) :: reff(nbatch), vn(nbatch), fn(nbatch), kt(nbatch), kt0(nbatch), gt(nbatch)
     end type contact_batch_type
 
 contains
@@ -137,9 +136,6 @@ contains
             vtz = bt%vz(e) - (ux * ny - uy * nx)
             vn = vtx * nx + vty * ny + vtz * nz
             bt%reff(e) = bt%ri(e) * bt%rj(e) / rsum
-            a = bt%mi(e) * bt%mj(e) / (bt%mi(e) + bt%mj(e))
-            bt%meff(e) = merge(bt%mi(e), merge(bt%mj(e), a, bt%fix(e) == 2.0_dp), &
-                bt%fix(e) == 1.0_dp)
             bt%dx(e) = nx
             bt%dy(e) = ny
             bt%dz(e) = nz

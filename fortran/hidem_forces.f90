@@ -192,9 +192,7 @@ contains
                     bt%dz(e) = d(3)
                     bt%ri(e) = ri
                     bt%rj(e) = rj
-                    bt%mi(e) = mi
-                    bt%mj(e) = mass(lj)
-                    bt%fix(e) = fixed_case(fxi, fixed(lj))
+                    bt%meff(e) = pair_mass(fxi, fixed(lj), mi, mass(lj))
                     bt%vx(e) = vi(1) - vel(1, lj)
                     bt%vy(e) = vi(2) - vel(2, lj)
                     bt%vz(e) = vi(3) - vel(3, lj)
@@ -335,20 +333,6 @@ contains
             end do
         end function partner_of
     end subroutine batch_add
-
-    !> How m* of a pair is found (hidem_contact_batch): 0 m_i m_j / (m_i + m_j), 1 m_i
-    !! (the partner's motion is prescribed), 2 m_j (particle i's is), from the fixed flags.
-    pure real(dp) function fixed_case(fa, fb)
-        integer(i1), intent(in) :: fa, fb
-        fixed_case = 0.0_dp
-        if (fb /= fa) then
-            if (fa == 0) then
-                fixed_case = 1.0_dp
-            else
-                fixed_case = 2.0_dp
-            end if
-        end if
-    end function fixed_case
 
     !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's motion
     !! is prescribed (fa, fb: the fixed flags of the two).
