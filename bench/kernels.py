@@ -40,7 +40,11 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3, help="timed runs per kernel")
     p.add_argument("--dt", type=float, default=3.94e-6, help="time step [s] (the peers' "
                    "benchmark step; dense_box's own is smaller)")
+    p.add_argument("--cache-dir", default=None, help="settled packings (default "
+                   "bench/results/)")
     a = p.parse_args(argv)
+    if a.cache_dir is None:
+        a.cache_dir = str(_common.repo_root() / "bench" / "results")
     for name in ("n", "steps", "repeats"):
         if getattr(a, name) < 1:
             p.error(f"--{name} {getattr(a, name)} must be >= 1")
@@ -49,7 +53,7 @@ def main(argv=None) -> int:
 
     sims = {}
     for k in ("scalar", "batched"):
-        s = scenes.dense_box(a.n)
+        s = scenes.dense_box(a.n, cache_dir=a.cache_dir)
         s.dt = a.dt
         s.kernel = k
         s.run(steps=50, progress=False)        # warm up: caches, first rebuild

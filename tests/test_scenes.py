@@ -376,3 +376,18 @@ def test_cundall_bench_json_last_line(tmp_path):
     assert f["friction"] == 0.0 and f["rotation"] is False
     assert f["bytes_per_card"] < d["bytes_per_card"]
     assert f["contacts_per_particle"] == pytest.approx(d["contacts_per_particle"], abs=0.3)
+
+
+def test_kernels_bench_json_last_line(tmp_path):
+    """bench/kernels.py runs both pair kernels on one packing and reports them; the two
+    trajectories agree to round-off (tests/test_contact_batch.py says why)."""
+    import json
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "kernels.py"), "--n", "300",
+                           "--steps", "10", "--repeats", "1", "--cache-dir", str(tmp_path)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    d = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(d["cundall_number_cpu"]) == {"scalar", "batched"}
+    assert all(v > 0 for v in d["cundall_number_cpu"].values())
+    assert d["ratio_batched_over_scalar"] > 0
+    assert d["max_position_difference_m"] < 1e-12
