@@ -71,6 +71,11 @@ contains
     !! found hshift slots further on (the thread's own halo slots).
     !! Particle pairs go through the batched law (hidem_contact_batch) unless the scene has
     !! rolling resistance or model%batch is off; walls always through the scalar law.
+    !! The chain walk is written twice, in batched_forces and scalar_forces, on purpose:
+    !! one walk with a branch to either (the scalar law inlined beside the batch) measured
+    !! 4 % slower on the batched path (5.71e6 against 5.95e6 CPU-time Cundall number,
+    !! dense_box(20000), the two builds alternating), and gfortran 12 cannot keep a
+    !! routine out of line. Both walks share wall_card and pair_mass.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
             fixed, wforce, wtorque, nreal, hshift)
