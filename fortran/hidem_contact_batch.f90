@@ -96,7 +96,7 @@ contains
         real(dp), intent(in) :: dt
         logical, intent(in) :: incr
         real(dp), parameter :: c43 = 4.0_dp / 3.0_dp
-        real(dp), parameter :: c26 = 2.0_dp / 2.449489742783178098197284074705891391965947_dp
+        real(dp), parameter :: c26 = 2.0_dp / sqrt(6.0_dp)
         real(dp), parameter :: tiny2 = tiny(1.0_dp)
         real(dp) :: dist, inv, nx, ny, nz, delta, a, b, vn, gamma
         real(dp) :: ux, uy, uz, vtx, vty, vtz, hn, old2, new2, s, kt, kt0, gt

@@ -179,10 +179,7 @@ contains
                     rj = radius(lj)
                     rsum = ri + rj
                     if (dist2 >= rsum * rsum) then
-                        if (iand(c%flags, flag_touch) /= 0) then
-                            c%flags = iand(c%flags, not(flag_touch))
-                            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
-                        end if
+                        call card_apart(c, pool, b, k)
                         c => c%next
                         cycle
                     end if
@@ -339,6 +336,18 @@ contains
         end function partner_of
     end subroutine batch_add
 
+    !> A card whose pair does not touch (any more): if it touched until now, its touch
+    !! flag goes and its history (block b, column k) is zeroed, the contact having ended.
+    subroutine card_apart(c, pool, b, k)
+        type(card_type), intent(inout) :: c
+        type(card_pool_type), intent(inout) :: pool
+        integer, intent(in) :: b, k
+        if (iand(c%flags, flag_touch) /= 0) then
+            c%flags = iand(c%flags, not(flag_touch))
+            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
+        end if
+    end subroutine card_apart
+
     !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's motion
     !! is prescribed (fa, fb: the fixed flags of the two).
     pure real(dp) function pair_mass(fa, fb, ma, mb)
@@ -377,10 +386,7 @@ contains
         w = -c%j
         call wall_contact(walls(w), xi, ri, hit, delta, nrm, cp)
         if (.not. hit .or. delta <= 0.0_dp) then
-            if (iand(c%flags, flag_touch) /= 0) then
-                c%flags = iand(c%flags, not(flag_touch))
-                if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
-            end if
+            call card_apart(c, pool, b, k)
             return
         end if
         c%flags = ior(c%flags, flag_touch)
@@ -412,13 +418,7 @@ contains
 
     !> buffer_forces with the scalar contact law (hidem_contact) for every contact: the
     !! path of scenes with rolling resistance, and the reference the batched path is
-    !! tested against (tests/test_contact_batch.py).
-    !! fixed (per particle slot): a particle whose motion is prescribed is, for
-    !! its partners, of infinite mass like a wall: m* is then the free partner's mass (as
-    !! LAMMPS does for frozen particles), so the damping gives the restitution asked for.
-    !! Walls are read only: the forces on them go into wforce/wtorque (3, nwall), so that
-    !! regions can run on several threads at once. Halo partners (card%jl > nreal) are
-    !! found hshift slots further on (the thread's own halo slots).
+    !! tested against (tests/test_contact_batch.py). Arguments as for buffer_forces.
     subroutine scalar_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
             fixed, wforce, wtorque, nreal, hshift)
@@ -473,10 +473,7 @@ contains
                     rj = radius(lj)
                     rsum = ri + rj
                     if (dist2 >= rsum * rsum) then
-                        if (iand(c%flags, flag_touch) /= 0) then
-                            c%flags = iand(c%flags, not(flag_touch))
-                            if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
-                        end if
+                        call card_apart(c, pool, b, k)
                         c => c%next
                         cycle
                     end if

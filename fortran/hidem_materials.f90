@@ -16,7 +16,7 @@ module hidem_materials
     implicit none
     private
 
-    public :: material_type, pair_type, build_pair_table
+    public :: material_type, pair_type, build_pair_table, harmonic_mean
     public :: hertz_alpha_from_restitution, linear_zeta_from_restitution
     public :: law_linear, law_hertz
 
@@ -50,6 +50,15 @@ module hidem_materials
 
 contains
 
+    !> The combining rule of the linear law's stiffnesses [N/m]: 2 ka kb / (ka + kb),
+    !! and 0 (not 0/0) when both are 0 (kt_ratio = 0 in both materials).
+    pure function harmonic_mean(ka, kb) result(k)
+        real(dp), intent(in) :: ka, kb
+        real(dp) :: k
+        k = 0.0_dp
+        if (ka + kb > 0.0_dp) k = 2.0_dp * ka * kb / (ka + kb)
+    end function harmonic_mean
+
     !> Fill table(0:nmat, 1:nmat): table(a, b) is the pair of partner material a
     !! (0 = rigid) with particle material b.
     subroutine build_pair_table(mats, law, table)
@@ -81,13 +90,9 @@ contains
                     inv_e = (1.0_dp - mats(b)%poisson**2) / mats(b)%young &
                         + (1.0_dp - mats(a)%poisson**2) / mats(a)%young
                     inv_g = (2.0_dp - mats(b)%poisson) / gb + (2.0_dp - mats(a)%poisson) / ga
-                    table(a, b)%kn = 2.0_dp * mats(a)%kn * mats(b)%kn / (mats(a)%kn + mats(b)%kn)
-                    ! harmonic mean; 0 (not 0/0) when both materials have kt_ratio = 0
-                    table(a, b)%kt = 0.0_dp
-                    if (mats(a)%kt_ratio * mats(a)%kn + mats(b)%kt_ratio * mats(b)%kn > 0.0_dp) &
-                        table(a, b)%kt = 2.0_dp * (mats(a)%kt_ratio * mats(a)%kn) &
-                        * (mats(b)%kt_ratio * mats(b)%kn) &
-                        / (mats(a)%kt_ratio * mats(a)%kn + mats(b)%kt_ratio * mats(b)%kn)
+                    table(a, b)%kn = harmonic_mean(mats(a)%kn, mats(b)%kn)
+                    table(a, b)%kt = harmonic_mean(mats(a)%kt_ratio * mats(a)%kn, &
+                        mats(b)%kt_ratio * mats(b)%kn)
                     table(a, b)%e = sqrt(mats(a)%restitution * mats(b)%restitution)
                     table(a, b)%mu = sqrt(mats(a)%friction * mats(b)%friction)
                     table(a, b)%mur = sqrt(mats(a)%rolling_friction * mats(b)%rolling_friction)

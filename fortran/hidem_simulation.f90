@@ -3,7 +3,8 @@
 module hidem_simulation
     use hidem_kinds, only: dp, i4, i8, i1, pi
     use hidem_errors, only: error_type, raise, err_input, err_unstable, err_memory, err_state
-    use hidem_materials, only: material_type, pair_type, build_pair_table, law_linear, law_hertz
+    use hidem_materials, only: material_type, pair_type, build_pair_table, law_linear, law_hertz, &
+        harmonic_mean
     use hidem_particles, only: particles_type, particles_allocate, particles_bytes, particles_bounds, &
         particles_reserve
     use hidem_cards, only: card_ptr_type, card_pool_type, card_type, pool_init, pool_free, &
@@ -579,7 +580,8 @@ contains
             end if
             vwall = max(vwall, norm2(sim%walls(w)%vel) + norm2(sim%walls(w)%omega) * lever)
         end do
-        ! pair tables of the combining rules (as hidem_materials' build_pair_table)
+        ! pair tables of the combining rules (as hidem_materials' build_pair_table, whose
+        ! damping from restitution is a numerical solve too costly for this estimate)
         do b = 1, nm
             do a = 0, nm
                 if (a == 0) then
@@ -712,24 +714,14 @@ contains
             if (aa == 0) then
                 pair_kn = sim%mats(bb)%kn
             else
-                pair_kn = 2.0_dp * sim%mats(aa)%kn * sim%mats(bb)%kn &
-                    / (sim%mats(aa)%kn + sim%mats(bb)%kn)
+                pair_kn = harmonic_mean(sim%mats(aa)%kn, sim%mats(bb)%kn)
             end if
         end function pair_kn
         real(dp) function pair_kt(aa, bb)
             integer, intent(in) :: aa, bb
-            real(dp) :: ka, kb
-            kb = sim%mats(bb)%kn * sim%mats(bb)%kt_ratio
-            if (aa == 0) then
-                pair_kt = kb
-            else
-                ka = sim%mats(aa)%kn * sim%mats(aa)%kt_ratio
-                if (ka + kb > 0.0_dp) then
-                    pair_kt = 2.0_dp * ka * kb / (ka + kb)
-                else
-                    pair_kt = 0.0_dp
-                end if
-            end if
+            pair_kt = sim%mats(bb)%kn * sim%mats(bb)%kt_ratio
+            if (aa /= 0) pair_kt = harmonic_mean(sim%mats(aa)%kn * sim%mats(aa)%kt_ratio, &
+                pair_kt)
         end function pair_kt
     end function sim_critical_dt
 
