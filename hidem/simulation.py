@@ -157,6 +157,7 @@ class Simulation:
         self._skin_spec = None
         self._median_radius = None       # ((n, particles version), median radius [m])
         self._particles_version = 0
+        self._kernel = "batched"         # the core's default (contact_model_type%batch)
         self._max_overlap = 0.5
         self._initial_overlap = 0.01
         self._check_dt = True
@@ -389,7 +390,7 @@ class Simulation:
         "scalar" (one contact at a time, hidem_contact.f90: the reference the batched
         kernel is tested against). Both give the same result to round-off; a scene with
         rolling friction always runs the scalar one, and walls always do."""
-        return getattr(self, "_kernel", "batched")
+        return self._kernel
 
     @kernel.setter
     def kernel(self, value: str) -> None:

@@ -205,6 +205,14 @@ def card_set(sim) -> set:
     return s
 
 
+def sorted_cards(sim):
+    """The cards (ij, history) in (owner, partner) order, so that two runs whose cards
+    were made or stored in another order can be compared entry by entry."""
+    ij, hist = sim.cards()
+    k = np.lexsort((ij[:, 1], ij[:, 0]))
+    return ij[k], hist[k]
+
+
 @pytest.fixture
 def dem():
     """The helpers above, as one namespace."""
@@ -214,5 +222,6 @@ def dem():
         Recorder=Recorder, crossings=crossings, sphere_on_plane=sphere_on_plane,
         polydisperse_box=polydisperse_box, wall_gaps=wall_gaps,
         brute_candidates=brute_candidates, touching=touching, card_set=card_set,
+        sorted_cards=sorted_cards,
         SEED=SEED,
     )

@@ -68,7 +68,7 @@ def sliding_share(sim):
 
 
 @pytest.mark.parametrize("law", ["hertz", "linear"])
-def test_batched_kernel_equals_scalar(law):
+def test_batched_kernel_equals_scalar(law, dem):
     """Trajectories, spins, springs, contact counts and energy accounts of the two
     kernels agree to round-off over 400 steps of a shaken, partly sliding box."""
     a = scene("scalar", law)
@@ -84,16 +84,14 @@ def test_batched_kernel_equals_scalar(law):
     np.testing.assert_allclose(b.velocities, a.velocities, rtol=0, atol=1e-10)
     np.testing.assert_allclose(b.angular_velocities, a.angular_velocities, rtol=0,
                                atol=1e-7)
-    pa, ha = a.cards()
-    pb, hb = b.cards()
-    ka = np.lexsort((pa[:, 1], pa[:, 0]))
-    kb = np.lexsort((pb[:, 1], pb[:, 0]))
-    np.testing.assert_array_equal(pa[ka], pb[kb])
-    np.testing.assert_allclose(hb[kb], ha[ka], rtol=0, atol=1e-14)
+    pa, ha = dem.sorted_cards(a)
+    pb, hb = dem.sorted_cards(b)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_allclose(hb, ha, rtol=0, atol=1e-14)
     # the springs of frictionless pairs stay empty in both
     mats = a.material_indices
-    zero = (mats[pa[ka, 0]] == 1) | ((pa[ka, 1] >= 0) & (mats[np.maximum(pa[ka, 1], 0)] == 1))
-    assert np.all(hb[kb][zero] == 0.0)
+    zero = (mats[pa[:, 0]] == 1) | ((pa[:, 1] >= 0) & (mats[np.maximum(pa[:, 1], 0)] == 1))
+    assert np.all(hb[zero] == 0.0)
     ea, eb = a.energies(), b.energies()
     for key in ("kinetic", "rotational", "elastic", "damping", "friction",
                 "boundary_work"):

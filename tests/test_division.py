@@ -31,7 +31,7 @@ def flowing_box(regions, n=1500, seed=SEED, law="hertz", rolling=0.05):
 
 
 @pytest.mark.parametrize("regions", [8, 27, 64])
-def test_trajectory_equal_to_round_off(regions):
+def test_trajectory_equal_to_round_off(regions, dem):
     """0.04 s (over 20 rebuilds) of a flowing scene: every position within 1e-12 m
     of the undivided run. Round-off in the force sums is ~1e-16 relative; over this
     horizon its chaotic growth stays far below 1e-12 m (1e-9 of a radius)."""
@@ -46,12 +46,10 @@ def test_trajectory_equal_to_round_off(regions):
     np.testing.assert_allclose(sim.angular_velocities, ref.angular_velocities, rtol=0,
                                atol=1e-6)
     # the same cards, with the same history
-    pa, ha = ref.cards()
-    pb, hb = sim.cards()
-    ka = np.lexsort((pa[:, 1], pa[:, 0]))
-    kb = np.lexsort((pb[:, 1], pb[:, 0]))
-    np.testing.assert_array_equal(pa[ka], pb[kb])
-    np.testing.assert_allclose(ha[ka], hb[kb], rtol=0, atol=1e-12)
+    pa, ha = dem.sorted_cards(ref)
+    pb, hb = dem.sorted_cards(sim)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_allclose(ha, hb, rtol=0, atol=1e-12)
 
 
 def test_linear_law_and_two_regions_per_axis():

@@ -40,7 +40,7 @@ def test_user_order_and_ids_survive_sorting():
     assert np.abs(sim.positions - pos0).max() < 0.02
 
 
-def test_sorting_changes_only_round_off():
+def test_sorting_changes_only_round_off(dem):
     """Sorting every 7 steps (about every rebuild) against never: the same trajectory to
     1e-12 m over a short horizon (only the order of the force sums differs), and the
     same cards with the same history (reported from the lower user index's side)."""
@@ -51,12 +51,10 @@ def test_sorting_changes_only_round_off():
     np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.angular_velocities, a.angular_velocities, rtol=0,
                                atol=1e-7)
-    pa, ha = a.cards()
-    pb, hb = b.cards()
-    ka = np.lexsort((pa[:, 1], pa[:, 0]))
-    kb = np.lexsort((pb[:, 1], pb[:, 0]))
-    np.testing.assert_array_equal(pa[ka], pb[kb])
-    np.testing.assert_allclose(ha[ka], hb[kb], rtol=0, atol=1e-12)
+    pa, ha = dem.sorted_cards(a)
+    pb, hb = dem.sorted_cards(b)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_allclose(ha, hb, rtol=0, atol=1e-12)
     assert a.energies()["closure_error"] == pytest.approx(
         b.energies()["closure_error"], rel=1e-6, abs=1e-15)
 
