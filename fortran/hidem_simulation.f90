@@ -861,7 +861,7 @@ contains
             sim%cards_valid = .true.
             return
         end if
-        ! spatial sort: particles in Z-curve order of cells about a diameter wide, cards
+        ! spatial sort: particles in row order of cells about a diameter wide, cards
         ! compacted in walk order (hidem_sort); skipped when it fails for memory
         if (sim%sort_every > 0 .and. sim%step - sim%last_sort >= sim%sort_every) then
             call spatial_sort(sim%p, sim%heads, sim%pool, &

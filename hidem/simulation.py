@@ -123,8 +123,9 @@ class Simulation:
         the regions' sums are taken in region order. Default 1.
     sort_every : int
         Steps between spatial sorts (0: never). At a candidate rebuild after so many
-        steps the core puts the particles in Z-curve order of space and its cards in the
-        order the force loop walks them, for cache locality; the arrays a script sees
+        steps the core puts the particles in row order of cells about a diameter wide
+        (layer by layer) and its cards in the order the force loop walks them, for cache
+        locality; the arrays a script sees
         stay in its own order. Results change only by the order of force sums (round-off).
     memory_limit : int, optional
         Bytes the run may use. Before a run starts its memory is estimated (particle
