@@ -59,6 +59,9 @@ contains
     end function potential_energy
 
     !> Half kick and drift; returns the largest squared displacement since pos0.
+    !! Forces (and, with rotation, torques) are zeroed on the way, once read: the force
+    !! phase that follows adds to zero without a pass of its own over the arrays
+    !! (sim_forces' zeroed argument).
     subroutine first_half_kick(p, bf, dt, rotation, dmax2)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
@@ -72,8 +75,8 @@ contains
     subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, bf, &
             dt, rotation, dmax2)
         integer, intent(in) :: n
-        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *)
-        real(dp), intent(in) :: force(3, *), torque(3, *), mass(*), inertia(*), pos0(3, *)
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *)
         integer(i1), intent(in) :: fixed(*)
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
@@ -98,6 +101,8 @@ contains
                     omega(3, i) = omega(3, i) + hi * torque(3, i)
                 end if
             end if
+            force(:, i) = 0.0_dp
+            if (rotation) torque(:, i) = 0.0_dp
             pos(1, i) = pos(1, i) + dt * vel(1, i)
             pos(2, i) = pos(2, i) + dt * vel(2, i)
             pos(3, i) = pos(3, i) + dt * vel(3, i)

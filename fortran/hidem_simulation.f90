@@ -957,12 +957,16 @@ contains
     !> Force phase: contact forces and torques on every particle and wall. incr: advance
     !! the contact history and the energy accounts (false: evaluate only). limit: overlap
     !! / min radius beyond which the phase is an error; when says when, for the message.
-    subroutine sim_forces(sim, incr, limit, when, err)
+    !! zeroed: the forces and torques are zero already (first_half_kick zeroes them as it
+    !! reads them: one pass over the arrays fewer per step).
+    subroutine sim_forces(sim, incr, limit, when, err, zeroed)
         type(sim_type), intent(inout) :: sim
         logical, intent(in) :: incr
         real(dp), intent(in) :: limit
         character(len=*), intent(in) :: when
         type(error_type), intent(inout) :: err
+        logical, intent(in), optional :: zeroed
+        logical :: clear
         type(force_tally_type) :: t
         type(force_tally_type), allocatable :: rt(:)
         integer :: r, w, nown, stat, nw, nreg, mh, nth, base
@@ -972,8 +976,12 @@ contains
 
         call tally_reset(t)
         t%limit = limit
-        sim%p%force(:, 1:sim%p%n) = 0.0_dp
-        if (sim%rotation) sim%p%torque(:, 1:sim%p%n) = 0.0_dp
+        clear = .true.
+        if (present(zeroed)) clear = .not. zeroed
+        if (clear) then
+            sim%p%force(:, 1:sim%p%n) = 0.0_dp
+            if (sim%rotation) sim%p%torque(:, 1:sim%p%n) = 0.0_dp
+        end if
         nw = max(sim%nwall, 1)
         allocate(wf(3, nw), wt(3, nw))
         wf = 0.0_dp
@@ -1121,7 +1129,7 @@ contains
             if (err%code /= 0) return
         end if
         write(when, '(a,i0)') 'at step ', sim%step + 1
-        call sim_forces(sim, .true., sim%max_overlap, trim(when), err)
+        call sim_forces(sim, .true., sim%max_overlap, trim(when), err, zeroed=.true.)
         if (err%code /= 0) return
         call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, pe)
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
