@@ -88,8 +88,9 @@ contains
     !> The contact law for the bt%n contacts of the batch; dt [s], incr: stretch the
     !! springs (false: a force-only evaluation; hx/hy/hz then come back as the spring
     !! turned into the new plane, which the caller does not keep).
-    !! Four loops without branches (the compiler vectorises only such loops): geometry and
-    !! relative motion, the normal law (Hertz or linear), the tangential spring, the sums.
+    !! Loops without branches (the compiler vectorises only such loops): geometry and
+    !! relative motion, the normal law (Hertz or linear), then the tangential spring with
+    !! the sums (one loop: 6.08e6 against 6.03e6 for two, dense_box(10^5)), or the sums alone.
     subroutine batch_forces(m, bt, dt, incr)
         type(contact_model_type), intent(in) :: m
         type(contact_batch_type), intent(inout) :: bt
@@ -225,20 +226,28 @@ contains
                     + 0.5_dp * kt0 * (x0x**2 + x0y**2 + x0z**2)
                 ! a pair without friction keeps no spring and feels no tangential force
                 on = bt%mu(e) > 0.0_dp
-                bt%tx(e) = merge(ftx, 0.0_dp, on)
-                bt%ty(e) = merge(fty, 0.0_dp, on)
-                bt%tz(e) = merge(ftz, 0.0_dp, on)
+                ftx = merge(ftx, 0.0_dp, on)
+                fty = merge(fty, 0.0_dp, on)
+                ftz = merge(ftz, 0.0_dp, on)
                 bt%ef(e) = merge(ef, 0.0_dp, on) * gincr
                 bt%hx(e) = merge(xx, bt%hx(e), on)
                 bt%hy(e) = merge(xy, bt%hy(e), on)
                 bt%hz(e) = merge(xz, bt%hz(e), on)
+                ! the force on i, and tt = -n x ft (the torque on i is ai tt, on j aj tt)
+                fn = bt%fn(e)
+                bt%fx(e) = fn * nx + ftx
+                bt%fy(e) = fn * ny + fty
+                bt%fz(e) = fn * nz + ftz
+                bt%tx(e) = -(ny * ftz - nz * fty)
+                bt%ty(e) = -(nz * ftx - nx * ftz)
+                bt%tz(e) = -(nx * fty - ny * ftx)
             end do
-        else
-            bt%tx(1:n) = 0.0_dp
-            bt%ty(1:n) = 0.0_dp
-            bt%tz(1:n) = 0.0_dp
-            bt%ef(1:n) = 0.0_dp
+            return
         end if
+        bt%tx(1:n) = 0.0_dp
+        bt%ty(1:n) = 0.0_dp
+        bt%tz(1:n) = 0.0_dp
+        bt%ef(1:n) = 0.0_dp
         ! the force on i, and tt = -n x ft (the torque on i is ai tt, on j aj tt)
         do e = 1, n
             nx = bt%dx(e)

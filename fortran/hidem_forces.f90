@@ -250,36 +250,27 @@ contains
         real(dp), intent(inout) :: force(3, *), torque(3, *)
         type(force_tally_type), intent(inout) :: tally
         real(dp), pointer, contiguous :: hp(:, :)
-        integer :: e, gi, gp, lj, b, k, bcur, sh, mask
-        real(dp) :: f(3), tt(3), fi(3), ti(3), ratio, rmin, edamp, efric
+        integer :: e, gi, lj, b, k, bcur, sh, mask
+        real(dp) :: f(3), tt(3), ratio, rmin, edamp, efric
         if (bt%n == 0) return
         call batch_forces(model, bt, dt, incr)
-        ! the contacts of one particle i follow one another: its sums stay in registers
-        ! until the next particle's contacts begin
-        gp = bt%own(1)
-        fi = 0.0_dp
-        ti = 0.0_dp
+        ! each contact's force added to both particles at once: keeping particle i's sums in
+        ! registers until its next particle's contacts begin measured 1.2 % slower (a
+        ! branch on the owner changing, at every third contact, which the processor cannot
+        ! predict; 6.03e6 against 6.10e6 CPU-time Cundall number, dense_box(10^5), the two
+        ! builds alternating)
         do e = 1, bt%n
             gi = bt%own(e)
-            if (gi /= gp) then
-                force(:, gp) = force(:, gp) + fi
-                if (rotation) torque(:, gp) = torque(:, gp) + ti
-                fi = 0.0_dp
-                ti = 0.0_dp
-                gp = gi
-            end if
             lj = bt%part(e)
             f = [bt%fx(e), bt%fy(e), bt%fz(e)]
-            fi = fi + f
+            force(:, gi) = force(:, gi) + f
             force(:, lj) = force(:, lj) - f
             if (rotation) then
                 tt = [bt%tx(e), bt%ty(e), bt%tz(e)]
-                ti = ti + bt%ai(e) * tt
+                torque(:, gi) = torque(:, gi) + bt%ai(e) * tt
                 torque(:, lj) = torque(:, lj) + bt%aj(e) * tt
             end if
         end do
-        force(:, gp) = force(:, gp) + fi
-        if (rotation) torque(:, gp) = torque(:, gp) + ti
         if (hist .and. incr) then
             sh = pool%shift
             mask = ishft(1, sh) - 1
