@@ -109,8 +109,16 @@ contains
 
     !> buffer_forces with the particle pairs in batches: the chain walk puts each touching
     !! pair into the batch (and does the walls at once, with the scalar law); a full batch
-    !! goes through batch_forces, then batch_add adds its forces, torques, springs and
-    !! tallies in the order the cards were met.
+    !! is completed by batch_gather and goes through batch_forces, then batch_add adds its
+    !! forces, torques, springs and tallies in the order the cards were met.
+    !! The walk has no branch on whether a pair touches: it writes every candidate's
+    !! partner, slot, separation and radius into the next free entry and counts the entry
+    !! only when the pair touches (a touching pair keeps it, the next candidate overwrites
+    !! the others); only a change of the touch flag branches, which is rare. The branch on
+    !! the distance test, two of three candidates touching in no order the processor can
+    !! learn, cost about 8 %: 6.61e6 against 6.09e6 CPU-time Cundall number,
+    !! dense_box(10^5), the two builds alternating. (Writing every field of the entry for
+    !! every candidate instead lost 7 %: the stores, not the branch, then dominate.)
     subroutine batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
             fixed, wforce, wtorque, nreal, hshift)
@@ -133,11 +141,9 @@ contains
         integer(i1), intent(in) :: fixed(*)
         type(contact_batch_type) :: bt
         type(card_type), pointer :: c
-        real(dp), pointer, contiguous :: hp(:, :)
-        integer :: li, lj, gi, b, k, mask, e, it, sh, slot, nr, hs, bcur
+        integer :: li, lj, gi, b, k, mask, e, it, sh, slot, nr, hs, ne
         real(dp) :: xi(3), vi(3), wi(3), ri, mi, d(3), dist2, rsum, rj, fi(3), ti(3)
-        logical :: hist, walled
-        integer(i1) :: fxi
+        logical :: hist, walled, touch
 
         sh = pool%shift
         mask = ishft(1, sh) - 1
@@ -146,10 +152,9 @@ contains
         hist = model%tangential .and. pool%nhist > 0
         it = model%it
         bt%n = 0
+        ne = 0
         bt%uniform = nmat == 1
         if (bt%uniform) call batch_put_pair(model, pairs(1, 1), bt, 0)
-        bcur = 0
-        hp => null()
         do li = 1, nown
             if (ident) then
                 gi = li
@@ -163,7 +168,6 @@ contains
             wi = omega(:, gi)
             ri = radius(gi)
             mi = mass(gi)
-            fxi = fixed(gi)
             fi = 0.0_dp
             ti = 0.0_dp
             walled = .false.
@@ -178,45 +182,31 @@ contains
                     dist2 = d(1)**2 + d(2)**2 + d(3)**2
                     rj = radius(lj)
                     rsum = ri + rj
-                    if (dist2 >= rsum * rsum) then
-                        call card_apart(c, pool, b, k)
-                        c => c%next
-                        cycle
+                    touch = dist2 < rsum * rsum
+                    if (touch .neqv. (iand(c%flags, flag_touch) /= 0)) then
+                        if (touch) then
+                            c%flags = ior(c%flags, flag_touch)
+                        else
+                            call card_apart(c, pool, b, k)
+                        end if
                     end if
-                    c%flags = ior(c%flags, flag_touch)
-                    e = bt%n + 1
-                    bt%n = e
+                    e = ne + 1
                     bt%own(e) = gi
                     bt%part(e) = lj
                     bt%slot(e) = slot
                     bt%dx(e) = d(1)
                     bt%dy(e) = d(2)
                     bt%dz(e) = d(3)
-                    bt%ri(e) = ri
                     bt%rj(e) = rj
-                    bt%meff(e) = pair_mass(fxi, fixed(lj), mi, mass(lj))
-                    bt%vx(e) = vi(1) - vel(1, lj)
-                    bt%vy(e) = vi(2) - vel(2, lj)
-                    bt%vz(e) = vi(3) - vel(3, lj)
-                    bt%wix(e) = wi(1)
-                    bt%wiy(e) = wi(2)
-                    bt%wiz(e) = wi(3)
-                    bt%wjx(e) = omega(1, lj)
-                    bt%wjy(e) = omega(2, lj)
-                    bt%wjz(e) = omega(3, lj)
-                    if (.not. bt%uniform) call batch_put_pair(model, pairs(mat(lj), mat(gi)), &
-                        bt, e)
-                    if (hist) then
-                        if (b /= bcur) then
-                            hp => pool%blocks(b)%hist
-                            bcur = b
-                        end if
-                        bt%hx(e) = hp(it, k)
-                        bt%hy(e) = hp(it + 1, k)
-                        bt%hz(e) = hp(it + 2, k)
+                    ne = ne + merge(1, 0, touch)
+                    if (ne == nbatch) then
+                        bt%n = ne
+                        call batch_gather(model, pairs, nmat, pool, bt, hist, it, vel, omega, &
+                            radius, mass, mat, fixed)
+                        call batch_add(model, bt, dt, incr, rotation, hist, it, &
+                            pool, heads, hs, force, torque, tally)
+                        ne = 0
                     end if
-                    if (e == nbatch) call batch_add(model, bt, dt, incr, rotation, hist, it, &
-                        pool, heads, hs, force, torque, tally)
                 else
                     call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, vi, wi, &
                         ri, mi, mat, rotation, dt, incr, tally, wforce, wtorque, fi, ti)
@@ -229,9 +219,68 @@ contains
                 if (rotation) torque(:, gi) = torque(:, gi) + ti
             end if
         end do
+        bt%n = ne
+        call batch_gather(model, pairs, nmat, pool, bt, hist, it, vel, omega, radius, mass, &
+            mat, fixed)
         call batch_add(model, bt, dt, incr, rotation, hist, it, pool, heads, hs, force, torque, &
             tally)
     end subroutine batched_forces
+
+    !> The rest of what the law needs for the contacts of batch bt (whose own, part, slot,
+    !! dx..dz and rj the walk put there): the owner's radius and spin, m*, the relative
+    !! velocity, the partner's spin, the pair's constants, the springs.
+    subroutine batch_gather(model, pairs, nmat, pool, bt, hist, it, vel, omega, radius, &
+            mass, mat, fixed)
+        type(contact_model_type), intent(in) :: model
+        integer, intent(in) :: nmat
+        type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
+        type(card_pool_type), intent(in) :: pool
+        type(contact_batch_type), intent(inout) :: bt
+        logical, intent(in) :: hist
+        integer, intent(in) :: it
+        real(dp), intent(in) :: vel(3, *), omega(3, *), radius(*), mass(*)
+        integer(i4), intent(in) :: mat(*)
+        integer(i1), intent(in) :: fixed(*)
+        real(dp), pointer, contiguous :: hp(:, :)
+        integer :: e, gi, lj, b, k, bcur, sh, mask
+        sh = pool%shift
+        mask = ishft(1, sh) - 1
+        do e = 1, bt%n
+            gi = bt%own(e)
+            lj = bt%part(e)
+            bt%ri(e) = radius(gi)
+            bt%meff(e) = pair_mass(fixed(gi), fixed(lj), mass(gi), mass(lj))
+            bt%vx(e) = vel(1, gi) - vel(1, lj)
+            bt%vy(e) = vel(2, gi) - vel(2, lj)
+            bt%vz(e) = vel(3, gi) - vel(3, lj)
+            bt%wix(e) = omega(1, gi)
+            bt%wiy(e) = omega(2, gi)
+            bt%wiz(e) = omega(3, gi)
+            bt%wjx(e) = omega(1, lj)
+            bt%wjy(e) = omega(2, lj)
+            bt%wjz(e) = omega(3, lj)
+        end do
+        if (.not. bt%uniform) then
+            do e = 1, bt%n
+                call batch_put_pair(model, pairs(mat(bt%part(e)), mat(bt%own(e))), bt, e)
+            end do
+        end if
+        if (hist) then
+            bcur = 0
+            hp => null()
+            do e = 1, bt%n
+                b = ishft(bt%slot(e), -sh) + 1
+                k = iand(bt%slot(e), mask) + 1
+                if (b /= bcur) then
+                    hp => pool%blocks(b)%hist
+                    bcur = b
+                end if
+                bt%hx(e) = hp(it, k)
+                bt%hy(e) = hp(it + 1, k)
+                bt%hz(e) = hp(it + 2, k)
+            end do
+        end if
+    end subroutine batch_gather
 
     !> The law for the contacts of batch bt, then its results added where they belong:
     !! forces and torques to both particles, the springs to the cards' history (hist: the
