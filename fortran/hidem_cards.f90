@@ -12,6 +12,10 @@
 !! The history of a card lives in its block, hist(:, k), with nhist values per card
 !! (0 for a frictionless scene, 3 for the tangential spring, 6 with the rolling spring),
 !! so a scene pays only for the history it uses.
+!! The owner of a card (the particle whose chain holds it) is written into the high bits
+!! of its flags by chain_owners, so that the force phase can read the pool block by block
+!! in memory order instead of chain by chain (hidem_forces); pool%owners says whether
+!! they are current, and everything that takes, returns or moves cards clears it.
 module hidem_cards
     use hidem_kinds, only: dp, i4, i8
     implicit none
@@ -19,16 +23,20 @@ module hidem_cards
 
     public :: card_type, card_ptr_type, card_block_type, card_pool_type
     public :: pool_init, pool_free, pool_get, pool_put, pool_bytes, card_bytes
-    public :: chain_merge, chain_release, chain_length
-    public :: flag_touch
+    public :: chain_merge, chain_release, chain_length, chain_owners, card_owner
+    public :: flag_touch, flag_flip, flag_bits
 
     integer(i4), parameter :: flag_touch = 1   !< card%flags bit: the pair overlaps
+    integer(i4), parameter :: flag_flip = 2    !< card%flags bit: scratch of hidem_sort
+    integer(i4), parameter :: flag_bits = 3    !< the flag bits; the owner is above them
+    integer, parameter :: owner_shift = 2
+    integer(i4), parameter :: owner_max = ishft(huge(1_i4), -owner_shift)
 
     type :: card_type
         integer(i4) :: j = 0        !< partner: particle index (> 0) or -wall index (< 0)
         integer(i4) :: jl = 0       !< partner's index in the owner region's working buffer
         integer(i4) :: slot = 0     !< history slot, fixed for the card's life in the pool
-        integer(i4) :: flags = 0    !< bit 0: touching
+        integer(i4) :: flags = 0    !< bit 0: touching; bits 2-31: the owner (chain_owners)
         type(card_type), pointer :: next => null()
     end type card_type
 
@@ -46,6 +54,7 @@ module hidem_cards
         integer :: nhist = 0                       !< history values per card
         integer :: nblocks = 0
         integer(i8) :: nused = 0                   !< cards out of the pool
+        logical :: owners = .false.                !< every card in use names its owner
         type(card_block_type), allocatable :: blocks(:)
         type(card_type), pointer :: free => null() !< head of the free list
     end type card_pool_type
@@ -76,6 +85,7 @@ contains
         end if
         pool%nblocks = 0
         pool%nused = 0
+        pool%owners = .false.
         pool%free => null()
     end subroutine pool_free
 
@@ -126,6 +136,7 @@ contains
         pool%free => c%next
         c%next => null()
         c%flags = 0
+        pool%owners = .false.
         if (pool%nhist > 0) then
             b = ishft(c%slot - 1, -pool%shift) + 1
             k = iand(c%slot - 1, ishft(1, pool%shift) - 1) + 1
@@ -142,6 +153,7 @@ contains
         c%next => pool%free
         pool%free => c
         pool%nused = pool%nused - 1
+        pool%owners = .false.
     end subroutine pool_put
 
     !> Bytes of one card: the card itself plus its history.
@@ -238,6 +250,32 @@ contains
         end do
         head%p => null()
     end subroutine chain_release
+
+    !> Write each card's owner into its flags: the cards of heads(i) are owned by i
+    !! (i = 1..n). Sets pool%owners, unless n is beyond what the flags can hold.
+    subroutine chain_owners(pool, heads, n)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(:)
+        integer, intent(in) :: n
+        type(card_type), pointer :: c
+        integer :: i
+        pool%owners = .false.
+        if (n > owner_max) return
+        do i = 1, n
+            c => heads(i)%p
+            do while (associated(c))
+                c%flags = ior(iand(c%flags, flag_bits), ishft(int(i, i4), owner_shift))
+                c => c%next
+            end do
+        end do
+        pool%owners = .true.
+    end subroutine chain_owners
+
+    !> The owner of card c (valid while pool%owners holds).
+    pure integer function card_owner(c)
+        type(card_type), intent(in) :: c
+        card_owner = ishft(c%flags, -owner_shift)
+    end function card_owner
 
     !> Number of cards in a chain.
     function chain_length(head) result(m)

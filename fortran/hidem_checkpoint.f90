@@ -14,7 +14,7 @@ module hidem_checkpoint
     use hidem_errors, only: error_type, raise, err_io, err_input
     use hidem_materials, only: law_linear, law_hertz
     use hidem_particles, only: particles_allocate
-    use hidem_cards, only: card_type, pool_init, pool_get
+    use hidem_cards, only: card_type, pool_init, pool_get, flag_bits
     use hidem_simulation, only: sim_type, sim_reset, n_energies, sim_settings_pack, &
         sim_settings_unpack, n_iset, n_rset
     use hidem_walls, only: wall_type
@@ -138,7 +138,7 @@ contains
             do while (associated(c))
                 k = k + 1
                 ncard(i) = ncard(i) + 1
-                cint(:, k) = [c%j, c%jl, c%flags]
+                cint(:, k) = [c%j, c%jl, iand(c%flags, flag_bits)]
                 if (nh > 0) then
                     b = ishft(c%slot - 1, -sim%pool%shift) + 1
                     kk = iand(c%slot - 1, mask) + 1
@@ -375,7 +375,7 @@ contains
                 call pool_get(sim%pool, c, stat)
                 c%j = cint(1, k)
                 c%jl = cint(2, k)
-                c%flags = cint(3, k)
+                c%flags = iand(cint(3, k), flag_bits)
                 if (nh > 0) then
                     b = ishft(c%slot - 1, -sim%pool%shift) + 1
                     sim%pool%blocks(b)%hist(1:nh, iand(c%slot - 1, mask) + 1) = hist(1:nh, k)

@@ -9,7 +9,8 @@
 module hidem_forces
     use hidem_kinds, only: dp, i4, i8, i1
     use hidem_materials, only: pair_type
-    use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch
+    use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_touch, &
+        chain_owners, card_owner
     use hidem_contact, only: contact_model_type, contact_force, contact_energy
     use hidem_walls, only: wall_type, wall_contact, wall_velocity_at
     use hidem_contact_batch, only: nbatch, contact_batch_type, batch_put_pair, batch_forces
@@ -107,18 +108,24 @@ contains
         end if
     end subroutine buffer_forces
 
-    !> buffer_forces with the particle pairs in batches: the chain walk puts each touching
-    !! pair into the batch (and does the walls at once, with the scalar law); a full batch
-    !! is completed by batch_gather and goes through batch_forces, then batch_add adds its
+    !> buffer_forces with the particle pairs in batches: the walk puts each touching pair
+    !! into the batch (and does the walls at once, with the scalar law); a full batch is
+    !! completed by batch_gather and goes through batch_forces, then batch_add adds its
     !! forces, torques, springs and tallies in the order the cards were met.
-    !! The walk has no branch on whether a pair touches: it writes every candidate's
-    !! partner, slot, separation and radius into the next free entry and counts the entry
-    !! only when the pair touches (a touching pair keeps it, the next candidate overwrites
-    !! the others); only a change of the touch flag branches, which is rare. The branch on
-    !! the distance test, two of three candidates touching in no order the processor can
-    !! learn, cost about 8 %: 6.61e6 against 6.09e6 CPU-time Cundall number,
-    !! dense_box(10^5), the two builds alternating. (Writing every field of the entry for
-    !! every candidate instead lost 7 %: the stores, not the branch, then dominate.)
+    !! Two walks over the same cards: undivided (ident), the pool is read block by block in
+    !! memory order, each card naming its owner (hidem_cards, chain_owners; after a spatial
+    !! sort this is the chains' order); in a region, chain by chain of its owned particles.
+    !! The end of each chain is a branch the processor cannot predict (the chains hold 3 to
+    !! 7 cards in no order it can learn): the walk in memory order measured 13 % faster
+    !! (7.14e6 against 6.30e6 CPU-time Cundall number, dense_box(10^5), the two builds
+    !! alternating).
+    !! Neither walk branches on whether a pair touches: each candidate's partner, slot,
+    !! separation and radius go into the next free entry, which is counted only when the
+    !! pair touches (the next candidate overwrites the others); only a change of the touch
+    !! flag branches, which is rare. The branch on the distance test, two of three
+    !! candidates touching in no order the processor can learn, cost about 8 %: 6.61e6
+    !! against 6.09e6 (same measure). (Writing every field of the entry for every
+    !! candidate instead lost 7 %: the stores, not the branch, then dominate.)
     subroutine batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
             fixed, wforce, wtorque, nreal, hshift)
@@ -141,12 +148,14 @@ contains
         integer(i1), intent(in) :: fixed(*)
         type(contact_batch_type) :: bt
         type(card_type), pointer :: c
-        integer :: li, lj, gi, b, k, mask, e, it, sh, slot, nr, hs, ne
-        real(dp) :: xi(3), vi(3), wi(3), ri, mi, d(3), dist2, rsum, rj, fi(3), ti(3)
-        logical :: hist, walled, touch
+        type(card_type), pointer, contiguous :: bc(:)
+        integer :: li, gi, b, k, mask, it, sh, slot, nr, hs, ne, bsz
+        real(dp) :: xi(3), ri, fi(3), ti(3)
+        logical :: hist, walled
 
         sh = pool%shift
         mask = ishft(1, sh) - 1
+        bsz = mask + 1
         nr = nreal
         hs = hshift
         hist = model%tangential .and. pool%nhist > 0
@@ -155,76 +164,117 @@ contains
         ne = 0
         bt%uniform = nmat == 1
         if (bt%uniform) call batch_put_pair(model, pairs(1, 1), bt, 0)
-        do li = 1, nown
-            if (ident) then
-                gi = li
-            else
-                gi = gidx(li)
-            end if
-            c => heads(gi)%p
-            if (.not. associated(c)) cycle
-            xi = pos(:, gi)
-            vi = vel(:, gi)
-            wi = omega(:, gi)
-            ri = radius(gi)
-            mi = mass(gi)
-            fi = 0.0_dp
-            ti = 0.0_dp
-            walled = .false.
-            do while (associated(c))
-                slot = c%slot - 1
-                b = ishft(slot, -sh) + 1
-                k = iand(slot, mask) + 1
-                if (c%j > 0) then
-                    lj = c%jl
-                    if (lj > nr) lj = lj + hs
-                    d = xi - pos(:, lj)
-                    dist2 = d(1)**2 + d(2)**2 + d(3)**2
-                    rj = radius(lj)
-                    rsum = ri + rj
-                    touch = dist2 < rsum * rsum
-                    if (touch .neqv. (iand(c%flags, flag_touch) /= 0)) then
-                        if (touch) then
-                            c%flags = ior(c%flags, flag_touch)
-                        else
-                            call card_apart(c, pool, b, k)
-                        end if
+        if (ident .and. .not. pool%owners) call chain_owners(pool, heads(1:nown), nown)
+        if (ident .and. pool%owners) then
+            ! the pool in memory order (a free card has j = 0)
+            do b = 1, pool%nblocks
+                bc => pool%blocks(b)%cards
+                do k = 1, bsz
+                    if (bc(k)%j == 0) cycle
+                    gi = card_owner(bc(k))
+                    slot = (b - 1) * bsz + k - 1
+                    if (bc(k)%j > 0) then
+                        call pair_card(bc(k), gi, slot, pos(:, gi), radius(gi), pos, radius, &
+                            nr, hs, pool, bt, ne)
+                        if (ne == nbatch) call flush()
+                    else
+                        fi = 0.0_dp
+                        ti = 0.0_dp
+                        call wall_card(model, pairs, nmat, pool, walls, bc(k), b, k, gi, &
+                            pos(:, gi), vel(:, gi), omega(:, gi), radius(gi), mass(gi), mat, &
+                            rotation, dt, incr, tally, wforce, wtorque, fi, ti)
+                        force(:, gi) = force(:, gi) + fi
+                        if (rotation) torque(:, gi) = torque(:, gi) + ti
                     end if
-                    e = ne + 1
-                    bt%own(e) = gi
-                    bt%part(e) = lj
-                    bt%slot(e) = slot
-                    bt%dx(e) = d(1)
-                    bt%dy(e) = d(2)
-                    bt%dz(e) = d(3)
-                    bt%rj(e) = rj
-                    ne = ne + merge(1, 0, touch)
-                    if (ne == nbatch) then
-                        bt%n = ne
-                        call batch_gather(model, pairs, nmat, pool, bt, hist, it, vel, omega, &
-                            radius, mass, mat, fixed)
-                        call batch_add(model, bt, dt, incr, rotation, hist, it, &
-                            pool, heads, hs, force, torque, tally)
-                        ne = 0
-                    end if
-                else
-                    call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, vi, wi, &
-                        ri, mi, mat, rotation, dt, incr, tally, wforce, wtorque, fi, ti)
-                    walled = .true.
-                end if
-                c => c%next
+                end do
             end do
-            if (walled) then
-                force(:, gi) = force(:, gi) + fi
-                if (rotation) torque(:, gi) = torque(:, gi) + ti
-            end if
-        end do
-        bt%n = ne
-        call batch_gather(model, pairs, nmat, pool, bt, hist, it, vel, omega, radius, mass, &
-            mat, fixed)
-        call batch_add(model, bt, dt, incr, rotation, hist, it, pool, heads, hs, force, torque, &
-            tally)
+        else
+            ! chain by chain
+            do li = 1, nown
+                if (ident) then
+                    gi = li
+                else
+                    gi = gidx(li)
+                end if
+                c => heads(gi)%p
+                if (.not. associated(c)) cycle
+                xi = pos(:, gi)
+                ri = radius(gi)
+                fi = 0.0_dp
+                ti = 0.0_dp
+                walled = .false.
+                do while (associated(c))
+                    slot = c%slot - 1
+                    if (c%j > 0) then
+                        call pair_card(c, gi, slot, xi, ri, pos, radius, nr, hs, pool, bt, ne)
+                        if (ne == nbatch) call flush()
+                    else
+                        b = ishft(slot, -sh) + 1
+                        k = iand(slot, mask) + 1
+                        call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, &
+                            vel(:, gi), omega(:, gi), ri, mass(gi), mat, rotation, dt, incr, &
+                            tally, wforce, wtorque, fi, ti)
+                        walled = .true.
+                    end if
+                    c => c%next
+                end do
+                if (walled) then
+                    force(:, gi) = force(:, gi) + fi
+                    if (rotation) torque(:, gi) = torque(:, gi) + ti
+                end if
+            end do
+        end if
+        call flush()
+    contains
+        !> The batch computed and added; the next one starts empty.
+        subroutine flush()
+            bt%n = ne
+            call batch_gather(model, pairs, nmat, pool, bt, hist, it, vel, omega, radius, &
+                mass, mat, fixed)
+            call batch_add(model, bt, dt, incr, rotation, hist, it, pool, heads, hs, force, &
+                torque, tally)
+            ne = 0
+        end subroutine flush
     end subroutine batched_forces
+
+    !> Particle card c of particle gi (at x [m], radius r [m]; pool slot - 1 in slot): its
+    !! entry ne + 1 of batch bt written, counted (ne + 1) only when the pair touches; the
+    !! touch flag and, at the end of a contact, the spring updated.
+    subroutine pair_card(c, gi, slot, x, r, pos, radius, nr, hs, pool, bt, ne)
+        type(card_type), intent(inout) :: c
+        integer, intent(in) :: gi, slot, nr, hs
+        real(dp), intent(in) :: x(3), r, pos(3, *), radius(*)
+        type(card_pool_type), intent(inout) :: pool
+        type(contact_batch_type), intent(inout) :: bt
+        integer, intent(inout) :: ne
+        integer :: lj, e
+        real(dp) :: d(3), dist2, rj, rsum
+        logical :: touch
+        lj = c%jl
+        if (lj > nr) lj = lj + hs
+        d = x - pos(:, lj)
+        dist2 = d(1)**2 + d(2)**2 + d(3)**2
+        rj = radius(lj)
+        rsum = r + rj
+        touch = dist2 < rsum * rsum
+        if (touch .neqv. (iand(c%flags, flag_touch) /= 0)) then
+            if (touch) then
+                c%flags = ior(c%flags, flag_touch)
+            else
+                call card_apart(c, pool, ishft(slot, -pool%shift) + 1, &
+                    iand(slot, ishft(1, pool%shift) - 1) + 1)
+            end if
+        end if
+        e = ne + 1
+        bt%own(e) = gi
+        bt%part(e) = lj
+        bt%slot(e) = slot
+        bt%dx(e) = d(1)
+        bt%dy(e) = d(2)
+        bt%dz(e) = d(3)
+        bt%rj(e) = rj
+        ne = ne + merge(1, 0, touch)
+    end subroutine pair_card
 
     !> The rest of what the law needs for the contacts of batch bt (whose own, part, slot,
     !! dx..dz and rj the walk put there): the owner's radius and spin, m*, the relative

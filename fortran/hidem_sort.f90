@@ -11,7 +11,7 @@
 module hidem_sort
     use hidem_kinds, only: dp, i4, i8, i1
     use hidem_particles, only: particles_type, particles_bounds
-    use hidem_cards, only: card_type, card_ptr_type, card_pool_type
+    use hidem_cards, only: card_type, card_ptr_type, card_pool_type, flag_flip
     implicit none
     private
 
@@ -317,7 +317,6 @@ contains
         integer, intent(in) :: n
         integer(i4), intent(in) :: inv(:)
         integer, intent(out) :: stat
-        integer(i4), parameter :: flag_flip = 2   !< scratch bit: history to negate
         integer(i4), allocatable :: start(:), slot(:)
         type(card_type), pointer :: c
         integer :: a, o, m, k, q, s, own, nh, mask, pos, cur, first
@@ -330,6 +329,7 @@ contains
         nh = pool%nhist
         allocate(start(n + 1), slot(max(m, 1)), stat=stat)
         if (stat /= 0) return
+        pool%owners = .false.
         ! count the cards of each new owner
         start = 0
         do o = 1, n
