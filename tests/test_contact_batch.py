@@ -163,6 +163,64 @@ def test_divided_batched_equals_undivided():
     np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-9)
 
 
+def gas(kernel, seed=11, n=400):
+    """A hot granular gas falling in a box: pairs meet and part all the time, so the
+    candidate cards are rebuilt every few steps and the particles re-sorted often."""
+    rng = np.random.default_rng(seed)
+    sim = hidem.Simulation(law="hertz", gravity=(0, 0, -9.81), sort_every=3)
+    sim.kernel = kernel
+    sim.set_guard(initial_overlap=0.3)   # spheres are added to the hot gas later on
+    sim.skin = 2e-5                      # a thin skin: a rebuild every few steps
+    sim.add_material(hidem.Material(young=1e7, restitution=0.7, friction=0.4))
+    hi = (0.03, 0.03, 0.03)
+    sim.add_walls(hidem.box((0, 0, 0), hi))
+    pos, r = hidem.packing.random_box(n, ("uniform", 0.001, 0.0015), (0, 0, 0), hi,
+                                      rng=seed)
+    sim.add_particles(pos, r, velocities=rng.normal(0, 0.5, (n, 3)),
+                      angular_velocities=rng.normal(0, 50.0, (n, 3)))
+    return sim
+
+
+def test_pool_order_walk_follows_every_card_change(tmp_path):
+    """The undivided batched walk reads the pool in memory order, each card naming its
+    owner (hidem_cards, chain_owners); the scalar kernel walks the chains. Whatever
+    changes the cards -- rebuilds that take and return cards, spatial sorts that move
+    them and renumber the particles, particles added, a restart from a checkpoint -- the
+    two must go on giving the same run to round-off (a stale owner would put a contact's
+    force on the wrong particle: millimetres within a few steps)."""
+    runs = {}
+    for k in ("scalar", "batched"):
+        s = gas(k)
+        s.run(steps=150, progress=False)
+        # six more spheres where there is room (a margin of 0.5 mm: the choice cannot
+        # depend on round-off)
+        rng = np.random.default_rng(4)
+        cand = rng.uniform(0.002, 0.028, (400, 3))
+        gap = np.linalg.norm(cand[:, None, :] - s.positions[None, :, :], axis=2) \
+            - s.radii[None, :]
+        cand = cand[gap.min(axis=1) > 0.0015]
+        keep = [cand[0]]
+        for c in cand[1:]:
+            if len(keep) < 6 and np.linalg.norm(np.array(keep) - c, axis=1).min() > 0.003:
+                keep.append(c)
+        assert len(keep) == 6
+        s.add_particles(np.array(keep), np.full(6, 0.001))
+        s.run(steps=100, progress=False)
+        path = tmp_path / f"{k}.h5"
+        s.checkpoint(path)
+        s = hidem.Simulation.restart(path)
+        s.kernel = k
+        s.run(steps=100, progress=False)
+        runs[k] = s
+    a, b = runs["scalar"], runs["batched"]
+    assert a.counts()["rebuilds"] > 100
+    assert a.counts()["pair_contacts"] > 0.05 * a.n
+    # the gas is chaotic: round-off grows by about 10x per 30 steps here, from 1e-18 m;
+    # 1e-9 m is still a millionth of a radius, a misplaced force moves spheres by far more
+    np.testing.assert_allclose(b.positions, a.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.velocities, a.velocities, rtol=0, atol=1e-5)
+
+
 def test_bad_kernel_is_refused():
     s = scene("batched", n=50)
     with pytest.raises(ValueError, match="kernel"):
