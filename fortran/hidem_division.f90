@@ -23,18 +23,21 @@
 !! Nothing but those two copies passes between regions, so a region can later live in
 !! another process (MPI): the gather becomes a receive, the message a send. At a rebuild,
 !! buffer_gather copies a region's particles and halo (positions, radii) into a scratch
-!! buffer for its transient cells.
+!! buffer for its transient cells. division_segments lists, for each region, the runs of
+!! the card pool whose cards its particles own, so that its force phase reads the pool in
+!! memory order as the undivided one does (hidem_forces).
 module hidem_division
     use hidem_kinds, only: dp, i4, i8
     use hidem_particles, only: particles_type
     use hidem_sort, only: sort_reals
+    use hidem_cards, only: card_pool_type, card_ptr_type, chain_owners, card_owner
     implicit none
     private
 
     public :: division_type, buffer_type, boundary_message_type
     public :: division_plan, division_free, buffer_gather, division_bytes
     public :: buffer_reserve, buffer_bytes, halo_gather, halo_pack, max_halo
-    public :: message_reserve, message_deliver, halo_clear
+    public :: message_reserve, message_deliver, halo_clear, division_segments
 
     type :: division_type
         integer :: nx = 1, ny = 1, nz = 1
@@ -48,6 +51,10 @@ module hidem_division
         integer(i4), allocatable :: hstart(:)    !< (nreg+1) offsets into halo_list
         integer(i4), allocatable :: halo_list(:) !< halo particles of each region
         integer :: maxbuf = 0                    !< largest owned + halo count
+        integer(i4), allocatable :: sstart(:)    !< (nreg+1): region r's runs of cards are
+                                                 !< seg(:, sstart(r)+1:sstart(r+1))
+        integer(i4), allocatable :: seg(:, :)    !< (2, nseg): first and last pool slot - 1
+        logical :: segs = .false.                !< seg is current (division_segments)
     end type division_type
 
     !> The rebuild scratch of one region: owned particles 1..nown, then the halo.
@@ -243,8 +250,70 @@ contains
         if (allocated(div%hstart)) deallocate(div%hstart)
         if (allocated(div%halo_list)) deallocate(div%halo_list)
         if (allocated(div%xcut)) deallocate(div%xcut, div%ycut, div%zcut)
+        if (allocated(div%sstart)) deallocate(div%sstart)
+        if (allocated(div%seg)) deallocate(div%seg)
+        div%segs = .false.
         div%maxbuf = 0
     end subroutine division_free
+
+    !> The runs of the card pool owned by each region: seg(:, sstart(r)+1:sstart(r+1))
+    !! are first and last slots - 1 of runs of consecutive pool slots, within one block,
+    !! whose cards in use all belong to particles of region r (free cards, j = 0, may lie
+    !! between them). Writes the owners into the cards first (chain_owners) when they are
+    !! not current. div%segs says whether it succeeded (stat /= 0: no memory for the
+    !! lists; the force phase then walks the chains). Transient: 4 bytes per particle.
+    subroutine division_segments(div, pool, heads, n, stat)
+        type(division_type), intent(inout) :: div
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(:)
+        integer, intent(in) :: n
+        integer, intent(out) :: stat
+        integer(i4), allocatable :: reg(:), cnt(:)
+        integer :: r, q, pass, b, k, bsz, cur, slot, nseg
+        div%segs = .false.
+        stat = 0
+        if (.not. allocated(div%start)) return
+        if (.not. pool%owners) call chain_owners(pool, heads, n)
+        if (.not. pool%owners) return
+        allocate(reg(n), cnt(div%nreg + 1), stat=stat)
+        if (stat /= 0) return
+        do r = 1, div%nreg
+            do q = div%start(r) + 1, div%start(r + 1)
+                reg(div%members(q)) = r
+            end do
+        end do
+        bsz = ishft(1, pool%shift)
+        ! pass 1 counts each region's runs, pass 2 writes them
+        do pass = 1, 2
+            cnt = 0
+            do b = 1, pool%nblocks
+                cur = 0
+                do k = 1, bsz
+                    if (pool%blocks(b)%cards(k)%j == 0) cycle
+                    r = reg(card_owner(pool%blocks(b)%cards(k)))
+                    slot = (b - 1) * bsz + k - 1
+                    if (r /= cur) then
+                        cnt(r) = cnt(r) + 1
+                        cur = r
+                        if (pass == 2) div%seg(1, div%sstart(r) + cnt(r)) = slot
+                    end if
+                    if (pass == 2) div%seg(2, div%sstart(r) + cnt(r)) = slot
+                end do
+            end do
+            if (pass == 1) then
+                nseg = sum(cnt(1:div%nreg))
+                if (allocated(div%sstart)) deallocate(div%sstart)
+                if (allocated(div%seg)) deallocate(div%seg)
+                allocate(div%sstart(div%nreg + 1), div%seg(2, max(nseg, 1)), stat=stat)
+                if (stat /= 0) return
+                div%sstart(1) = 0
+                do r = 1, div%nreg
+                    div%sstart(r + 1) = div%sstart(r) + cnt(r)
+                end do
+            end if
+        end do
+        div%segs = .true.
+    end subroutine division_segments
 
     !> Bytes held by the division between rebuilds.
     pure function division_bytes(div) result(b)
@@ -253,6 +322,7 @@ contains
         b = 0
         if (allocated(div%members)) b = 4_i8 * (size(div%members) + size(div%halo_list) &
             + 2 * size(div%start))
+        if (allocated(div%seg)) b = b + 4_i8 * (size(div%seg) + size(div%sstart))
     end function division_bytes
 
     !> Bytes of a rebuild scratch buffer for m particles.

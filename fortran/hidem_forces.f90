@@ -79,7 +79,7 @@ contains
     !! routine out of line. Both walks share wall_card and pair_mass.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
-            fixed, wforce, wtorque, nreal, hshift)
+            fixed, wforce, wtorque, nreal, hshift, segs)
         type(contact_model_type), intent(in) :: model
         integer, intent(in) :: nmat
         type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
@@ -97,10 +97,11 @@ contains
         real(dp), intent(in) :: dt
         type(force_tally_type), intent(inout) :: tally
         integer(i1), intent(in) :: fixed(*)
+        integer(i4), intent(in), optional :: segs(:, :)
         if (model%batch .and. .not. model%rolling) then
             call batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
                 pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
-                fixed, wforce, wtorque, nreal, hshift)
+                fixed, wforce, wtorque, nreal, hshift, segs)
         else
             call scalar_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
                 pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
@@ -112,9 +113,11 @@ contains
     !! into the batch (and does the walls at once, with the scalar law); a full batch is
     !! completed by batch_gather and goes through batch_forces, then batch_add adds its
     !! forces, torques, springs and tallies in the order the cards were met.
-    !! Two walks over the same cards: undivided (ident), the pool is read block by block in
-    !! memory order, each card naming its owner (hidem_cards, chain_owners; after a spatial
-    !! sort this is the chains' order); in a region, chain by chain of its owned particles.
+    !! Two walks over the same cards: the pool read in memory order, each card naming its
+    !! owner (hidem_cards, chain_owners; after a spatial sort this is the chains' order):
+    !! undivided (ident) all of it block by block, in a region the runs of it that its
+    !! particles own (segs, from hidem_division's division_segments); or, where those are
+    !! not at hand, chain by chain of the owned particles.
     !! The end of each chain is a branch the processor cannot predict (the chains hold 3 to
     !! 7 cards in no order it can learn): the walk in memory order measured 13 % faster
     !! (7.14e6 against 6.30e6 CPU-time Cundall number, dense_box(10^5), the two builds
@@ -128,7 +131,7 @@ contains
     !! candidate instead lost 7 %: the stores, not the branch, then dominate.)
     subroutine batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
-            fixed, wforce, wtorque, nreal, hshift)
+            fixed, wforce, wtorque, nreal, hshift, segs)
         type(contact_model_type), intent(in) :: model
         integer, intent(in) :: nmat
         type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
@@ -146,12 +149,13 @@ contains
         real(dp), intent(in) :: dt
         type(force_tally_type), intent(inout) :: tally
         integer(i1), intent(in) :: fixed(*)
+        integer(i4), intent(in), optional :: segs(:, :)
         type(contact_batch_type) :: bt
         type(card_type), pointer :: c
         type(card_type), pointer, contiguous :: bc(:)
-        integer :: li, gi, b, k, mask, it, sh, slot, nr, hs, ne, bsz
+        integer :: li, gi, b, k, mask, it, sh, slot, nr, hs, ne, bsz, s, nseg, lo, hi
         real(dp) :: xi(3), ri, fi(3), ti(3)
-        logical :: hist, walled
+        logical :: hist, walled, linear
 
         sh = pool%shift
         mask = ishft(1, sh) - 1
@@ -165,14 +169,29 @@ contains
         bt%uniform = nmat == 1
         if (bt%uniform) call batch_put_pair(model, pairs(1, 1), bt, 0)
         if (ident .and. .not. pool%owners) call chain_owners(pool, heads(1:nown), nown)
-        if (ident .and. pool%owners) then
-            ! the pool in memory order (a free card has j = 0)
-            do b = 1, pool%nblocks
+        linear = pool%owners .and. (ident .or. present(segs))
+        if (linear) then
+            ! the pool in memory order (a free card has j = 0): undivided all of it, block
+            ! by block; in a region its runs of cards (hidem_division, division_segments)
+            if (ident) then
+                nseg = pool%nblocks
+            else
+                nseg = size(segs, 2)
+            end if
+            do s = 1, nseg
+                if (ident) then
+                    lo = (s - 1) * bsz
+                    hi = lo + bsz - 1
+                else
+                    lo = segs(1, s)
+                    hi = segs(2, s)
+                end if
+                b = ishft(lo, -sh) + 1
                 bc => pool%blocks(b)%cards
-                do k = 1, bsz
+                do slot = lo, hi
+                    k = iand(slot, mask) + 1
                     if (bc(k)%j == 0) cycle
                     gi = card_owner(bc(k))
-                    slot = (b - 1) * bsz + k - 1
                     if (bc(k)%j > 0) then
                         call pair_card(bc(k), gi, slot, pos(:, gi), radius(gi), pos, radius, &
                             nr, hs, pool, bt, ne)

@@ -21,7 +21,7 @@ module hidem_simulation
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_plan, division_free, buffer_gather, buffer_reserve, division_bytes, &
         buffer_bytes, halo_gather, halo_pack, max_halo, message_reserve, message_deliver, &
-        halo_clear
+        halo_clear, division_segments
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     !$ use omp_lib, only: omp_get_num_procs, omp_get_thread_num
     implicit none
@@ -1012,6 +1012,10 @@ contains
                 end if
                 rwf = 0.0_dp
                 rwt = 0.0_dp
+                ! each region's runs of cards in the pool (after any change of the cards or
+                ! the regions); without them (no memory) the regions walk their chains
+                if (.not. (sim%pool%owners .and. sim%div%segs)) &
+                    call division_segments(sim%div, sim%pool, sim%heads, sim%p%n, stat)
                 !$omp parallel do schedule(dynamic, 1) num_threads(nth) private(r, nown, base)
                 do r = 1, nreg
                     call tally_reset(rt(r))
@@ -1024,11 +1028,22 @@ contains
                     base = 0
                     !$ base = omp_get_thread_num() * mh
                     call halo_gather(sim%div, r, sim%p, sim%rotation, base)
-                    call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
-                        sim%walls, nown, .false., sim%div%members(sim%div%start(r) + 1:), &
-                        sim%p%pos, sim%p%vel, sim%p%omega, sim%p%radius, sim%p%mass, &
-                        sim%p%mat, sim%p%force, sim%p%torque, sim%rotation, sim%dt, incr, &
-                        rt(r), sim%p%fixed, rwf(:, :, r), rwt(:, :, r), sim%p%n, base)
+                    if (sim%div%segs) then
+                        call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, &
+                            sim%heads, sim%walls, nown, .false., &
+                            sim%div%members(sim%div%start(r) + 1:), sim%p%pos, sim%p%vel, &
+                            sim%p%omega, sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, &
+                            sim%p%torque, sim%rotation, sim%dt, incr, rt(r), sim%p%fixed, &
+                            rwf(:, :, r), rwt(:, :, r), sim%p%n, base, &
+                            sim%div%seg(:, sim%div%sstart(r) + 1:sim%div%sstart(r + 1)))
+                    else
+                        call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, &
+                            sim%heads, sim%walls, nown, .false., &
+                            sim%div%members(sim%div%start(r) + 1:), sim%p%pos, sim%p%vel, &
+                            sim%p%omega, sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, &
+                            sim%p%torque, sim%rotation, sim%dt, incr, rt(r), sim%p%fixed, &
+                            rwf(:, :, r), rwt(:, :, r), sim%p%n, base)
+                    end if
                     call halo_pack(sim%div, r, sim%p, sim%rotation, base, sim%msg)
                 end do
                 !$omp end parallel do
