@@ -90,7 +90,8 @@ contains
     !! turned into the new plane, which the caller does not keep).
     !! Loops without branches (the compiler vectorises only such loops): geometry and
     !! relative motion, the normal law (Hertz or linear), then the tangential spring with
-    !! the sums (one loop: 6.08e6 against 6.03e6 for two, dense_box(10^5)), or the sums alone.
+    !! the sums (one loop: 6.08e6 against 6.03e6 for two, dense_box(10^5)), or without
+    !! friction the normal force alone.
     subroutine batch_forces(m, bt, dt, incr)
         type(contact_model_type), intent(in) :: m
         type(contact_batch_type), intent(inout) :: bt
@@ -244,25 +245,15 @@ contains
             end do
             return
         end if
+        ! no friction: the normal force alone, no torque
+        do e = 1, n
+            bt%fx(e) = bt%fn(e) * bt%dx(e)
+            bt%fy(e) = bt%fn(e) * bt%dy(e)
+            bt%fz(e) = bt%fn(e) * bt%dz(e)
+        end do
         bt%tx(1:n) = 0.0_dp
         bt%ty(1:n) = 0.0_dp
         bt%tz(1:n) = 0.0_dp
         bt%ef(1:n) = 0.0_dp
-        ! the force on i, and tt = -n x ft (the torque on i is ai tt, on j aj tt)
-        do e = 1, n
-            nx = bt%dx(e)
-            ny = bt%dy(e)
-            nz = bt%dz(e)
-            fn = bt%fn(e)
-            ftx = bt%tx(e)
-            fty = bt%ty(e)
-            ftz = bt%tz(e)
-            bt%fx(e) = fn * nx + ftx
-            bt%fy(e) = fn * ny + fty
-            bt%fz(e) = fn * nz + ftz
-            bt%tx(e) = -(ny * ftz - nz * fty)
-            bt%ty(e) = -(nz * ftx - nx * ftz)
-            bt%tz(e) = -(nx * fty - ny * ftx)
-        end do
     end subroutine batch_forces
 end module hidem_contact_batch

@@ -310,10 +310,7 @@ contains
         real(dp), intent(in) :: vel(3, *), omega(3, *), radius(*), mass(*)
         integer(i4), intent(in) :: mat(*)
         integer(i1), intent(in) :: fixed(*)
-        real(dp), pointer, contiguous :: hp(:, :)
-        integer :: e, gi, lj, b, k, bcur, sh, mask
-        sh = pool%shift
-        mask = ishft(1, sh) - 1
+        integer :: e, gi, lj
         do e = 1, bt%n
             gi = bt%own(e)
             lj = bt%part(e)
@@ -334,22 +331,40 @@ contains
                 call batch_put_pair(model, pairs(mat(bt%part(e)), mat(bt%own(e))), bt, e)
             end do
         end if
-        if (hist) then
-            bcur = 0
-            hp => null()
-            do e = 1, bt%n
-                b = ishft(bt%slot(e), -sh) + 1
-                k = iand(bt%slot(e), mask) + 1
-                if (b /= bcur) then
-                    hp => pool%blocks(b)%hist
-                    bcur = b
-                end if
+        if (hist) call batch_springs(pool, bt, it, .false.)
+    end subroutine batch_gather
+
+    !> The springs of the cards of batch bt, at offset it of their history: read into
+    !! hx, hy, hz (store false) or written back from them (store true).
+    subroutine batch_springs(pool, bt, it, store)
+        type(card_pool_type), intent(in) :: pool   ! (the histories are its blocks' targets)
+        type(contact_batch_type), intent(inout) :: bt
+        integer, intent(in) :: it
+        logical, intent(in) :: store
+        real(dp), pointer, contiguous :: hp(:, :)
+        integer :: e, b, k, bcur, sh, mask
+        sh = pool%shift
+        mask = ishft(1, sh) - 1
+        bcur = 0
+        hp => null()
+        do e = 1, bt%n
+            b = ishft(bt%slot(e), -sh) + 1
+            k = iand(bt%slot(e), mask) + 1
+            if (b /= bcur) then
+                hp => pool%blocks(b)%hist
+                bcur = b
+            end if
+            if (store) then
+                hp(it, k) = bt%hx(e)
+                hp(it + 1, k) = bt%hy(e)
+                hp(it + 2, k) = bt%hz(e)
+            else
                 bt%hx(e) = hp(it, k)
                 bt%hy(e) = hp(it + 1, k)
                 bt%hz(e) = hp(it + 2, k)
-            end do
-        end if
-    end subroutine batch_gather
+            end if
+        end do
+    end subroutine batch_springs
 
     !> The law for the contacts of batch bt, then its results added where they belong:
     !! forces and torques to both particles, the springs to the cards' history (hist: the
@@ -367,8 +382,7 @@ contains
         integer, intent(in) :: hshift
         real(dp), intent(inout) :: force(3, *), torque(3, *)
         type(force_tally_type), intent(inout) :: tally
-        real(dp), pointer, contiguous :: hp(:, :)
-        integer :: e, gi, lj, b, k, bcur, sh, mask
+        integer :: e, gi, lj
         real(dp) :: f(3), tt(3), ratio, rmin, edamp, efric
         if (bt%n == 0) return
         call batch_forces(model, bt, dt, incr)
@@ -389,23 +403,7 @@ contains
                 torque(:, lj) = torque(:, lj) + bt%aj(e) * tt
             end if
         end do
-        if (hist .and. incr) then
-            sh = pool%shift
-            mask = ishft(1, sh) - 1
-            bcur = 0
-            hp => null()
-            do e = 1, bt%n
-                b = ishft(bt%slot(e), -sh) + 1
-                k = iand(bt%slot(e), mask) + 1
-                if (b /= bcur) then
-                    hp => pool%blocks(b)%hist
-                    bcur = b
-                end if
-                hp(it, k) = bt%hx(e)
-                hp(it + 1, k) = bt%hy(e)
-                hp(it + 2, k) = bt%hz(e)
-            end do
-        end if
+        if (hist .and. incr) call batch_springs(pool, bt, it, .true.)
         edamp = tally%edamp
         efric = tally%efric
         do e = 1, bt%n
