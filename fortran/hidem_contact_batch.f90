@@ -104,7 +104,7 @@ contains
         real(dp) :: ux, uy, uz, vtx, vty, vtz, hn, old2, new2, s, kt, kt0, gt
         real(dp) :: x0x, x0y, x0z, xx, xy, xz, ftx, fty, ftz, flim, f2, gd, ef, rsum
         real(dp) :: ai, aj, dtt, fn, gincr, r
-        logical :: slide, on
+        logical :: slide, on, tang
         integer :: e, n
 
         n = bt%n
@@ -149,8 +149,10 @@ contains
             bt%aj(e) = aj
             bt%delta(e) = delta
         end do
-        ! the normal force, the damping it dissipates, and the tangential stiffness and
-        ! dashpot (kt0: the stiffness at the overlap of the step before)
+        ! the normal force, the damping it dissipates, and (with friction) the tangential
+        ! stiffness and dashpot (kt0: the stiffness at the overlap of the step before);
+        ! tang is the same for the whole loop, which the compiler splits in two
+        tang = m%tangential
         if (m%law == law_hertz) then
             do e = 1, n
                 a = sqrt(bt%reff(e) * bt%delta(e))
@@ -159,9 +161,12 @@ contains
                 vn = bt%vn(e)
                 bt%fn(e) = c43 * bt%p1(e) * a * bt%delta(e) - gamma * vn
                 bt%ed(e) = gamma * vn * vn * dtt
-                bt%kt(e) = 8.0_dp * bt%p2(e) * a
-                bt%kt0(e) = 8.0_dp * bt%p2(e) * sqrt(bt%reff(e) * max(bt%delta(e) + vn * dt, 0.0_dp))
-                bt%gt(e) = c26 * bt%p4(e) * b
+                if (tang) then
+                    bt%kt(e) = 8.0_dp * bt%p2(e) * a
+                    bt%kt0(e) = 8.0_dp * bt%p2(e) &
+                        * sqrt(bt%reff(e) * max(bt%delta(e) + vn * dt, 0.0_dp))
+                    bt%gt(e) = c26 * bt%p4(e) * b
+                end if
             end do
         else
             do e = 1, n
@@ -169,9 +174,11 @@ contains
                 vn = bt%vn(e)
                 bt%fn(e) = bt%p1(e) * bt%delta(e) - gamma * vn
                 bt%ed(e) = gamma * vn * vn * dtt
-                bt%kt(e) = bt%p2(e)
-                bt%kt0(e) = bt%p2(e)
-                bt%gt(e) = 2.0_dp * bt%p3(e) * sqrt(bt%meff(e) * bt%p2(e))
+                if (tang) then
+                    bt%kt(e) = bt%p2(e)
+                    bt%kt0(e) = bt%p2(e)
+                    bt%gt(e) = 2.0_dp * bt%p3(e) * sqrt(bt%meff(e) * bt%p2(e))
+                end if
             end do
         end if
         if (m%tangential) then
