@@ -855,7 +855,10 @@ def _plot(rows, thresholds, path) -> None:
         ax.set_xlabel("wall time [s]")
         ax.set_ylabel("relative error")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no error to plot", transform=ax.transAxes, ha="center")
     # error against dt / dtc, with failures
     ax = axes.flat[4]
     for k, (name, (_, plaws, prim)) in enumerate(PROBLEMS.items()):
