@@ -70,13 +70,13 @@ contains
     !! Walls are read only: the forces on them go into wforce/wtorque (3, nwall), so that
     !! regions can run on several threads at once. Halo partners (card%jl > nreal) are
     !! found hshift slots further on (the thread's own halo slots).
-    !! Particle pairs go through the batched law (hidem_contact_batch) unless the scene has
-    !! rolling resistance or model%batch is off; walls always through the scalar law.
-    !! The chain walk is written twice, in batched_forces and scalar_forces, on purpose:
-    !! one walk with a branch to either (the scalar law inlined beside the batch) measured
-    !! 4 % slower on the batched path (5.71e6 against 5.95e6 CPU-time Cundall number,
-    !! dense_box(20000), the two builds alternating), and gfortran 12 cannot keep a
-    !! routine out of line. Both walks share wall_card and pair_mass.
+    !! Particle pairs go through the batched law (hidem_contact_batch), which reads the
+    !! card pool in memory order (undivided: all of it, its cards naming their owners;
+    !! in a region: its runs segs, from hidem_division's division_segments), unless the
+    !! scene has rolling resistance or model%batch is off, or the owners or runs are not
+    !! at hand (more than 2^29 particles, no memory for the runs): then the scalar law,
+    !! chain by chain. Walls always go through the scalar law. Both walks share wall_card
+    !! and pair_mass.
     subroutine buffer_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
             pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
             fixed, wforce, wtorque, nreal, hshift, segs)
@@ -98,10 +98,14 @@ contains
         type(force_tally_type), intent(inout) :: tally
         integer(i1), intent(in) :: fixed(*)
         integer(i4), intent(in), optional :: segs(:, :)
-        if (model%batch .and. .not. model%rolling) then
-            call batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
-                pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
-                fixed, wforce, wtorque, nreal, hshift, segs)
+        logical :: batched
+        batched = model%batch .and. .not. model%rolling
+        if (batched .and. ident .and. .not. pool%owners) &
+            call chain_owners(pool, heads(1:nown), nown)
+        if (batched .and. pool%owners .and. (ident .or. present(segs))) then
+            call batched_forces(model, pairs, nmat, pool, heads, walls, ident, pos, vel, &
+                omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, fixed, &
+                wforce, wtorque, nreal, hshift, segs)
         else
             call scalar_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
                 pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
@@ -113,25 +117,23 @@ contains
     !! into the batch (and does the walls at once, with the scalar law); a full batch is
     !! completed by batch_gather and goes through batch_forces, then batch_add adds its
     !! forces, torques, springs and tallies in the order the cards were met.
-    !! Two walks over the same cards: the pool read in memory order, each card naming its
-    !! owner (hidem_cards, chain_owners; after a spatial sort this is the chains' order):
-    !! undivided (ident) all of it block by block, in a region the runs of it that its
-    !! particles own (segs, from hidem_division's division_segments); or, where those are
-    !! not at hand, chain by chain of the owned particles.
+    !! The walk reads the pool in memory order, each card naming its owner (hidem_cards,
+    !! chain_owners; after a spatial sort this is the chains' order): undivided (ident)
+    !! all of it block by block, in a region the runs of it that its particles own (segs).
     !! The end of each chain is a branch the processor cannot predict (the chains hold 3 to
     !! 7 cards in no order it can learn): the walk in memory order measured 13 % faster
-    !! (7.14e6 against 6.30e6 CPU-time Cundall number, dense_box(10^5), the two builds
-    !! alternating).
-    !! Neither walk branches on whether a pair touches: each candidate's partner, slot,
+    !! than chain by chain (7.14e6 against 6.30e6 CPU-time Cundall number, dense_box(10^5),
+    !! the two builds alternating).
+    !! The walk does not branch on whether a pair touches: each candidate's partner, slot,
     !! separation and radius go into the next free entry, which is counted only when the
     !! pair touches (the next candidate overwrites the others); only a change of the touch
     !! flag branches, which is rare. The branch on the distance test, two of three
     !! candidates touching in no order the processor can learn, cost about 8 %: 6.61e6
     !! against 6.09e6 (same measure). (Writing every field of the entry for every
     !! candidate instead lost 7 %: the stores, not the branch, then dominate.)
-    subroutine batched_forces(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
-            pos, vel, omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, &
-            fixed, wforce, wtorque, nreal, hshift, segs)
+    subroutine batched_forces(model, pairs, nmat, pool, heads, walls, ident, pos, vel, &
+            omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, fixed, &
+            wforce, wtorque, nreal, hshift, segs)
         type(contact_model_type), intent(in) :: model
         integer, intent(in) :: nmat
         type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
@@ -140,9 +142,7 @@ contains
         type(wall_type), intent(in) :: walls(:)
         real(dp), intent(inout) :: wforce(:, :), wtorque(:, :)
         integer, intent(in) :: nreal, hshift
-        integer, intent(in) :: nown
         logical, intent(in) :: ident, rotation, incr
-        integer(i4), intent(in) :: gidx(*)
         real(dp), intent(in) :: pos(3, *), vel(3, *), omega(3, *), radius(*), mass(*)
         integer(i4), intent(in) :: mat(*)
         real(dp), intent(inout) :: force(3, *), torque(3, *)
@@ -151,11 +151,10 @@ contains
         integer(i1), intent(in) :: fixed(*)
         integer(i4), intent(in), optional :: segs(:, :)
         type(contact_batch_type) :: bt
-        type(card_type), pointer :: c
         type(card_type), pointer, contiguous :: bc(:)
-        integer :: li, gi, b, k, mask, it, sh, slot, nr, hs, ne, bsz, s, nseg, lo, hi
-        real(dp) :: xi(3), ri, fi(3), ti(3)
-        logical :: hist, walled, linear
+        integer :: gi, b, k, mask, it, sh, slot, nr, hs, ne, bsz, s, nseg, lo, hi
+        real(dp) :: fi(3), ti(3)
+        logical :: hist
 
         sh = pool%shift
         mask = ishft(1, sh) - 1
@@ -168,81 +167,42 @@ contains
         ne = 0
         bt%uniform = nmat == 1
         if (bt%uniform) call batch_put_pair(model, pairs(1, 1), bt, 0)
-        if (ident .and. .not. pool%owners) call chain_owners(pool, heads(1:nown), nown)
-        linear = pool%owners .and. (ident .or. present(segs))
-        if (linear) then
-            ! the pool in memory order (a free card has j = 0): undivided all of it, block
-            ! by block; in a region its runs of cards (hidem_division, division_segments)
-            if (ident) then
-                nseg = pool%nblocks
-            else
-                nseg = size(segs, 2)
-            end if
-            do s = 1, nseg
-                if (ident) then
-                    lo = (s - 1) * bsz
-                    hi = lo + bsz - 1
-                else
-                    lo = segs(1, s)
-                    hi = segs(2, s)
-                end if
-                b = ishft(lo, -sh) + 1
-                bc => pool%blocks(b)%cards
-                do slot = lo, hi
-                    k = iand(slot, mask) + 1
-                    if (bc(k)%j == 0) cycle
-                    gi = card_owner(bc(k))
-                    if (bc(k)%j > 0) then
-                        call pair_card(bc(k), gi, slot, pos(:, gi), radius(gi), pos, radius, &
-                            nr, hs, pool, bt, ne)
-                        if (ne == nbatch) call flush()
-                    else
-                        fi = 0.0_dp
-                        ti = 0.0_dp
-                        call wall_card(model, pairs, nmat, pool, walls, bc(k), b, k, gi, &
-                            pos(:, gi), vel(:, gi), omega(:, gi), radius(gi), mass(gi), mat, &
-                            rotation, dt, incr, tally, wforce, wtorque, fi, ti)
-                        force(:, gi) = force(:, gi) + fi
-                        if (rotation) torque(:, gi) = torque(:, gi) + ti
-                    end if
-                end do
-            end do
+        ! the pool in memory order (a free card has j = 0): undivided all of it, block
+        ! by block; in a region its runs of cards (hidem_division, division_segments)
+        if (ident) then
+            nseg = pool%nblocks
         else
-            ! chain by chain
-            do li = 1, nown
-                if (ident) then
-                    gi = li
+            nseg = size(segs, 2)
+        end if
+        do s = 1, nseg
+            if (ident) then
+                lo = (s - 1) * bsz
+                hi = lo + bsz - 1
+            else
+                lo = segs(1, s)
+                hi = segs(2, s)
+            end if
+            b = ishft(lo, -sh) + 1
+            bc => pool%blocks(b)%cards
+            do slot = lo, hi
+                k = iand(slot, mask) + 1
+                if (bc(k)%j == 0) cycle
+                gi = card_owner(bc(k))
+                if (bc(k)%j > 0) then
+                    call pair_card(bc(k), gi, slot, pos(:, gi), radius(gi), pos, radius, &
+                        nr, hs, pool, bt, ne)
+                    if (ne == nbatch) call flush()
                 else
-                    gi = gidx(li)
-                end if
-                c => heads(gi)%p
-                if (.not. associated(c)) cycle
-                xi = pos(:, gi)
-                ri = radius(gi)
-                fi = 0.0_dp
-                ti = 0.0_dp
-                walled = .false.
-                do while (associated(c))
-                    slot = c%slot - 1
-                    if (c%j > 0) then
-                        call pair_card(c, gi, slot, xi, ri, pos, radius, nr, hs, pool, bt, ne)
-                        if (ne == nbatch) call flush()
-                    else
-                        b = ishft(slot, -sh) + 1
-                        k = iand(slot, mask) + 1
-                        call wall_card(model, pairs, nmat, pool, walls, c, b, k, gi, xi, &
-                            vel(:, gi), omega(:, gi), ri, mass(gi), mat, rotation, dt, incr, &
-                            tally, wforce, wtorque, fi, ti)
-                        walled = .true.
-                    end if
-                    c => c%next
-                end do
-                if (walled) then
+                    fi = 0.0_dp
+                    ti = 0.0_dp
+                    call wall_card(model, pairs, nmat, pool, walls, bc(k), b, k, gi, &
+                        pos(:, gi), vel(:, gi), omega(:, gi), radius(gi), mass(gi), mat, &
+                        rotation, dt, incr, tally, wforce, wtorque, fi, ti)
                     force(:, gi) = force(:, gi) + fi
                     if (rotation) torque(:, gi) = torque(:, gi) + ti
                 end if
             end do
-        end if
+        end do
         call flush()
     contains
         !> The batch computed and added; the next one starts empty.

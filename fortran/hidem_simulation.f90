@@ -1012,9 +1012,11 @@ contains
                 end if
                 rwf = 0.0_dp
                 rwt = 0.0_dp
-                ! each region's runs of cards in the pool (after any change of the cards or
-                ! the regions); without them (no memory) the regions walk their chains
-                if (.not. (sim%pool%owners .and. sim%div%segs)) &
+                ! each region's runs of cards in the pool, for the batched law (after any
+                ! change of the cards or the regions); without them (no memory) the
+                ! regions take the scalar law, chain by chain (hidem_forces)
+                if (sim%model%batch .and. .not. sim%model%rolling .and. &
+                        .not. (sim%pool%owners .and. sim%div%segs)) &
                     call division_segments(sim%div, sim%pool, sim%heads, sim%p%n, stat)
                 !$omp parallel do schedule(dynamic, 1) num_threads(nth) private(r, nown, base)
                 do r = 1, nreg
