@@ -75,10 +75,17 @@ omp = dependency('openmp', language: 'fortran', required: get_option('openmp'))
 # 4.77e6 (perf: sim_forces 80 %, no contact routine called).
 core_lto = get_option('prelink') ? ['-flto', '-ffat-lto-objects', '-finline-limit=2000',
   '--param=large-function-growth=400', '--param=inline-unit-growth=200'] : []
+# The integrator's loops (hidem_integrator_loops.f90), outside the LTO and without fused
+# multiply-adds: every operation rounded on its own, so that each loop gives the same bits
+# wherever it is compiled in, and a run's results do not depend on how it is chunked
+# (see the file). The core's modules use its module.
+hidem_loops = static_library('hidem_loops', 'fortran/hidem_integrator_loops.f90',
+  pic: true, fortran_args: ['-ffp-contract=off'], install: false)
 hidem_core = static_library('hidem_core', core_sources,
   pic: true,
   dependencies: omp,
   fortran_args: core_lto,
+  link_with: hidem_loops,
   install: false,
 )
 # the allocator policy (hidem_malloc.c, plain C: large freed arrays go back to the system)
@@ -132,7 +139,7 @@ py.extension_module('_core',
   include_directories: inc_np,
   c_args: f2py_c_args,
   objects: core_objects,   # first: the linker takes the core from it, not the archive
-  link_with: [hidem_core, hidem_malloc, fortranobject],
+  link_with: [hidem_core, hidem_loops, hidem_malloc, fortranobject],
   dependencies: [py_dep, omp],
   subdir: 'hidem',
   install: true,
@@ -141,7 +148,7 @@ py.extension_module('_core',
 # ---- the standalone program ----
 hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
   objects: core_objects,
-  link_with: [hidem_core, hidem_malloc],
+  link_with: [hidem_core, hidem_loops, hidem_malloc],
   dependencies: omp,
   install: true,
   install_dir: get_option('bindir'),   # the wheel's scripts: on PATH beside `hidem`

@@ -10,14 +10,20 @@
 !! increment vt dt) use the half-step velocity, which is the central difference of the
 !! positions. Second order in dt for conservative forces, time-reversible, symplectic.
 !! Particles with motion prescribed (fixed = 1) keep v and w and are only drifted.
+!! Within a run, kick_kick_drift does one step's second half kick and the next step's
+!! first half kick and drift in one pass over the particles, with the same operations in
+!! the same order as the two passes: the same numbers, bit for bit, however a run is cut
+!! into chunks (tests/test_motion.py). The loops are in hidem_integrator_loops.f90,
+!! compiled on their own (see there for why).
 module hidem_integrator
-    use hidem_kinds, only: dp, i1
+    use hidem_kinds, only: dp
+    use hidem_integrator_loops, only: kick_drift, kicks
     use hidem_particles, only: particles_type
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     implicit none
     private
 
-    public :: body_force_type, first_half_kick, second_half_kick, body_accel
+    public :: body_force_type, first_half_kick, second_half_kick, kick_kick_drift
     public :: potential_energy
 
     !> Body forces: uniform gravity g and central gravity mu (x - c) / |x - c|^3.
@@ -29,19 +35,6 @@ module hidem_integrator
     end type body_force_type
 
 contains
-
-    !> Body acceleration at x [m/s^2].
-    pure function body_accel(bf, x) result(a)
-        type(body_force_type), intent(in) :: bf
-        real(dp), intent(in) :: x(3)
-        real(dp) :: a(3), r(3), d2
-        a = bf%g
-        if (bf%central) then
-            r = x - bf%center
-            d2 = r(1)**2 + r(2)**2 + r(3)**2
-            if (d2 > 0.0_dp) a = a - bf%mu * r / (d2 * sqrt(d2))
-        end if
-    end function body_accel
 
     !> Potential energy of the body forces over the free particles [J].
     pure function potential_energy(bf, p) result(u)
@@ -58,7 +51,7 @@ contains
         end do
     end function potential_energy
 
-    !> Half kick and drift; returns the largest squared displacement since pos0.
+    !> Half kick and drift; returns the largest squared displacement since pos0 [m^2].
     !! Forces (and, with rotation, torques) are zeroed on the way, once read: the force
     !! phase that follows adds to zero without a pass of its own over the arrays
     !! (sim_forces' zeroed argument).
@@ -69,48 +62,8 @@ contains
         logical, intent(in) :: rotation
         real(dp), intent(out) :: dmax2
         call kick_drift(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
-            p%fixed, p%pos0, bf, dt, rotation, dmax2)
+            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, dmax2)
     end subroutine first_half_kick
-
-    subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, bf, &
-            dt, rotation, dmax2)
-        integer, intent(in) :: n
-        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
-        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *)
-        integer(i1), intent(in) :: fixed(*)
-        type(body_force_type), intent(in) :: bf
-        real(dp), intent(in) :: dt
-        logical, intent(in) :: rotation
-        real(dp), intent(out) :: dmax2
-        integer :: i
-        real(dp) :: h, a(3), d2, hm, hi
-        h = 0.5_dp * dt
-        dmax2 = 0.0_dp
-        a = bf%g
-        do i = 1, n
-            if (fixed(i) == 0_i1) then
-                if (bf%central) a = body_accel(bf, pos(:, i))
-                hm = h / mass(i)
-                vel(1, i) = vel(1, i) + hm * force(1, i) + h * a(1)
-                vel(2, i) = vel(2, i) + hm * force(2, i) + h * a(2)
-                vel(3, i) = vel(3, i) + hm * force(3, i) + h * a(3)
-                if (rotation) then
-                    hi = h / inertia(i)
-                    omega(1, i) = omega(1, i) + hi * torque(1, i)
-                    omega(2, i) = omega(2, i) + hi * torque(2, i)
-                    omega(3, i) = omega(3, i) + hi * torque(3, i)
-                end if
-            end if
-            force(:, i) = 0.0_dp
-            if (rotation) torque(:, i) = 0.0_dp
-            pos(1, i) = pos(1, i) + dt * vel(1, i)
-            pos(2, i) = pos(2, i) + dt * vel(2, i)
-            pos(3, i) = pos(3, i) + dt * vel(3, i)
-            d2 = (pos(1, i) - pos0(1, i))**2 + (pos(2, i) - pos0(2, i))**2 &
-                + (pos(3, i) - pos0(3, i))**2
-            dmax2 = max(dmax2, d2)
-        end do
-    end subroutine kick_drift
 
     !> Second half kick. Returns the kinetic and rotational energy of the free particles
     !! and their potential energy in the body forces [J] (summed on the way, for the
@@ -123,71 +76,47 @@ contains
         logical, intent(in) :: rotation
         integer, intent(out) :: bad
         real(dp), intent(out) :: wfixed, ke, re, pe
-        integer :: i
-        call kick(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, p%fixed, &
-            bf, dt, rotation, wfixed, ke, re, pe)
-        bad = 0
-        if (.not. ieee_is_finite(ke + re)) then
-            do i = 1, p%n
-                if (.not. (all(ieee_is_finite(p%vel(:, i))) &
-                    .and. all(ieee_is_finite(p%omega(:, i))))) then
-                    bad = i
-                    exit
-                end if
-            end do
-            if (bad == 0) bad = 1
-        end if
+        real(dp) :: dmax2
+        call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
+            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, .false., &
+            wfixed, ke, re, pe, dmax2)
+        bad = first_bad(p, ke + re)
     end subroutine second_half_kick
 
-    subroutine kick(n, pos, vel, omega, force, torque, mass, inertia, fixed, bf, dt, rotation, &
-            wfixed, ke, re, pe)
-        integer, intent(in) :: n
-        real(dp), intent(in) :: pos(3, *), force(3, *), torque(3, *), mass(*), inertia(*)
-        real(dp), intent(inout) :: vel(3, *), omega(3, *)
-        integer(i1), intent(in) :: fixed(*)
+    !> The second half kick of this step and the first half kick and drift of the next,
+    !! in one pass over the particles (within a run; the run's last step ends with
+    !! second_half_kick, so that velocities are reported at whole steps). Each particle
+    !! goes through the same operations as second_half_kick then first_half_kick would do
+    !! to it, bit for bit. bad, wfixed, ke, re, pe: as second_half_kick, at the whole step
+    !! (before the next kick); dmax2: as first_half_kick, after the drift [m^2].
+    subroutine kick_kick_drift(p, bf, dt, rotation, bad, wfixed, ke, re, pe, dmax2)
+        type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation
-        real(dp), intent(out) :: wfixed, ke, re, pe
-        integer :: i
-        real(dp) :: h, a(3), hm, hi, r(3), d
-        h = 0.5_dp * dt
-        wfixed = 0.0_dp
-        ke = 0.0_dp
-        re = 0.0_dp
-        pe = 0.0_dp
-        a = bf%g
-        do i = 1, n
-            if (fixed(i) == 0_i1) then
-                if (bf%central) then
-                    a = body_accel(bf, pos(:, i))
-                    r = pos(:, i) - bf%center
-                    d = sqrt(r(1)**2 + r(2)**2 + r(3)**2)
-                    if (d > 0.0_dp) pe = pe - bf%mu * mass(i) / d
-                end if
-                hm = h / mass(i)
-                vel(1, i) = vel(1, i) + hm * force(1, i) + h * a(1)
-                vel(2, i) = vel(2, i) + hm * force(2, i) + h * a(2)
-                vel(3, i) = vel(3, i) + hm * force(3, i) + h * a(3)
-                ke = ke + mass(i) * (vel(1, i)**2 + vel(2, i)**2 + vel(3, i)**2)
-                pe = pe - mass(i) * (bf%g(1) * pos(1, i) + bf%g(2) * pos(2, i) &
-                    + bf%g(3) * pos(3, i))
-                if (rotation) then
-                    hi = h / inertia(i)
-                    omega(1, i) = omega(1, i) + hi * torque(1, i)
-                    omega(2, i) = omega(2, i) + hi * torque(2, i)
-                    omega(3, i) = omega(3, i) + hi * torque(3, i)
-                    re = re + inertia(i) * (omega(1, i)**2 + omega(2, i)**2 + omega(3, i)**2)
-                end if
-            else
-                ! the particle's neighbours act on it with force(:, i); it works on them
-                wfixed = wfixed - dt * (force(1, i) * vel(1, i) + force(2, i) * vel(2, i) &
-                    + force(3, i) * vel(3, i))
-                if (rotation) wfixed = wfixed - dt * (torque(1, i) * omega(1, i) &
-                    + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
+        integer, intent(out) :: bad
+        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
+        call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
+            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, .true., &
+            wfixed, ke, re, pe, dmax2)
+        bad = first_bad(p, ke + re)
+    end subroutine kick_kick_drift
+
+    !> Index of the first particle with a non-finite velocity or spin, tested only when
+    !! the energy sum e is not finite (0 if it is).
+    function first_bad(p, e) result(bad)
+        type(particles_type), intent(in) :: p
+        real(dp), intent(in) :: e
+        integer :: bad, i
+        bad = 0
+        if (ieee_is_finite(e)) return
+        do i = 1, p%n
+            if (.not. (all(ieee_is_finite(p%vel(:, i))) &
+                .and. all(ieee_is_finite(p%omega(:, i))))) then
+                bad = i
+                exit
             end if
         end do
-        ke = 0.5_dp * ke
-        re = 0.5_dp * re
-    end subroutine kick
+        if (bad == 0) bad = 1
+    end function first_bad
 end module hidem_integrator

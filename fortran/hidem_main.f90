@@ -10,7 +10,7 @@ program hidem_main
     use hidem_errors, only: error_type
     use hidem_materials, only: law_linear, law_hertz
     use hidem_simulation, only: sim_type, hidem_malloc_policy, sim_set_materials, sim_set_law, &
-        sim_add_wall, sim_set_wall_motion, sim_prepare, sim_step, sim_set_regions, &
+        sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_set_regions, &
         sim_energies, n_energies, e_closure
     use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
@@ -21,7 +21,7 @@ program hidem_main
     type(error_type) :: err
     character(len=1024) :: input, msg
     integer :: u, ios, k, n, iw, nv_
-    integer(i8) :: s
+    integer(i8) :: s, chunk
     real(dp), allocatable :: props(:, :)
     real(dp) :: e(n_energies)
     character(len=16) :: kind_name
@@ -148,11 +148,19 @@ program hidem_main
 contains
 
     !> nsteps steps with snapshots and checkpoints at their intervals (counted in
-    !! absolute steps, so a restarted run writes them at the same steps), then the final state.
+    !! absolute steps, so a restarted run writes them at the same steps), then the final
+    !! state. The steps between two outputs are one sim_advance (one pass over the
+    !! particles per step, as in a Python run).
     subroutine time_loop()
-        do s = 1, nsteps
-            call sim_step(sim, err)
+        s = 0
+        do while (s < nsteps)
+            chunk = nsteps - s
+            if (output_every > 0) chunk = min(chunk, output_every - mod(sim%step, output_every))
+            if (checkpoint_every > 0) &
+                chunk = min(chunk, checkpoint_every - mod(sim%step, checkpoint_every))
+            call sim_advance(sim, chunk, err)
             call check()
+            s = s + chunk
             if (output_every > 0) then
                 if (mod(sim%step, output_every) == 0) call snapshot()
             end if

@@ -17,6 +17,7 @@ module hidem_simulation
     use hidem_walls, only: wall_contact, wall_velocity_at, cross
     use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
     use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
+        kick_kick_drift, &
         potential_energy
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_plan, division_free, buffer_gather, buffer_reserve, division_bytes, &
@@ -29,7 +30,7 @@ module hidem_simulation
 
     public :: sim_type, sim_reset, sim_set_materials, sim_set_law, sim_set_particles
     public :: hidem_malloc_policy, sim_begin_particles, sim_put_particles, sim_end_particles
-    public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_step
+    public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance
     public :: sim_energies, sim_critical_dt, sim_rebuild, sim_forces, sim_set_regions
     public :: sim_memory, sim_energy_now, n_energies, sim_card_count, sim_cards, sim_contacts
     public :: sim_check_overlaps, sim_memory_estimate, sim_settings_pack, sim_settings_unpack, n_iset, n_rset
@@ -1114,17 +1115,17 @@ contains
         end do
     end function axis_lever
 
-    !> One time step (velocity Verlet; see hidem_integrator).
-    subroutine sim_step(sim, err)
+    !> The middle of a step, after the first half kick and drift (dmax2: the largest
+    !! squared displacement since the last rebuild [m^2]): walls move, the candidates are
+    !! rebuilt if a particle or wall may have crossed the skin, forces at the new positions.
+    subroutine step_forces(sim, dmax2, err)
         type(sim_type), intent(inout) :: sim
+        real(dp), intent(in) :: dmax2
         type(error_type), intent(inout) :: err
-        real(dp) :: dmax2, dmax, wfixed, lever, lo(3), hi(3), ke, re, pe, budget, flow
-        integer :: w, bad, k
+        real(dp) :: dmax, lever, lo(3), hi(3)
+        integer :: w
         logical :: need
-        character(len=400) :: m
         character(len=40) :: when
-
-        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, dmax2)
         dmax = sqrt(dmax2)
         need = 2.0_dp * dmax > sim%skin
         if (sim%nwall > 0) then
@@ -1147,8 +1148,26 @@ contains
         end if
         write(when, '(a,i0)') 'at step ', sim%step + 1
         call sim_forces(sim, .true., sim%max_overlap, trim(when), err, zeroed=.true.)
-        if (err%code /= 0) return
-        call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, pe)
+    end subroutine step_forces
+
+    !> The end of a step: the second half kick (with fuse, together with the next step's
+    !! first half kick and drift, which then sets the next step's dmax2 [m^2]), the step
+    !! counted, the divergence and energy guards. When a guard stops a fused step, the
+    !! positions have been drifted half a step on; the run is lost either way.
+    subroutine step_close(sim, fuse, dmax2, err)
+        type(sim_type), intent(inout) :: sim
+        logical, intent(in) :: fuse
+        real(dp), intent(inout) :: dmax2
+        type(error_type), intent(inout) :: err
+        real(dp) :: wfixed, lever, ke, re, pe, budget, flow
+        integer :: bad, k
+        character(len=400) :: m
+        if (fuse) then
+            call kick_kick_drift(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, &
+                pe, dmax2)
+        else
+            call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, pe)
+        end if
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
         sim%step = sim%step + 1
         sim%time = sim%time + sim%dt
@@ -1192,22 +1211,31 @@ contains
                 call raise(err, err_unstable, m)
             end if
         end if
-    end subroutine sim_step
+    end subroutine step_close
 
-    !> Advance nsteps steps; stops at the first error (message says where and why).
+    !> Advance nsteps time steps (velocity Verlet; see hidem_integrator); stops at the
+    !! first error (message says where and why). A step: first half kick and drift,
+    !! step_forces, step_close. Each step's second half kick is done in the same pass over
+    !! the particles as the next step's first (the last step's alone, so the velocities
+    !! are at a whole step when it returns): the same numbers, bit for bit, as nsteps
+    !! calls with nsteps = 1.
     subroutine sim_advance(sim, nsteps, err)
         type(sim_type), intent(inout) :: sim
         integer(i8), intent(in) :: nsteps
         type(error_type), intent(inout) :: err
         integer(i8) :: s
+        real(dp) :: dmax2
         if (nsteps < 0) then
             call raise(err, err_input, 'the number of steps must be >= 0')
             return
         end if
         call sim_prepare(sim, err)
         if (err%code /= 0) return
+        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, dmax2)
         do s = 1, nsteps
-            call sim_step(sim, err)
+            call step_forces(sim, dmax2, err)
+            if (err%code /= 0) return
+            call step_close(sim, s < nsteps, dmax2, err)
             if (err%code /= 0) return
         end do
     end subroutine sim_advance

@@ -59,6 +59,72 @@ def test_free_fall_is_exact():
 
 
 # ---------------------------------------------------------------------------------------
+# fused kicks: a run of n steps is n runs of one step, bit for bit
+# ---------------------------------------------------------------------------------------
+
+def _fused_scene(rng, central):
+    """Frictional, damped spheres with rolling friction, a pusher with prescribed motion
+    (its work on the others is booked), and either a box with a moving lid and a turning
+    floor under gravity, or central gravity and no walls."""
+    mat = hidem.Material(young=5e7, poisson=0.25, density=2650.0, restitution=0.5,
+                         friction=0.5, rolling_friction=0.05)
+    sim = hidem.Simulation(law="hertz", dt=1.0,
+                           gravity=(0.0, 0.0, 0.0 if central else -G))
+    sim.add_material(mat)
+    side = 0.014
+    pos, r = hidem.packing.random_box(80, ("uniform", 0.8e-3, 1.5e-3), (0, 0, 0),
+                                      (side, side, side), rng=rng)
+    fixed = np.zeros(80, dtype=bool)
+    fixed[0] = True                                  # the pusher: moves at its velocity
+    sim.add_particles(pos, r, velocities=rng.normal(0.0, 1.0, (80, 3)),
+                      angular_velocities=rng.normal(0.0, 50.0, (80, 3)), fixed=fixed)
+    if central:
+        sim.set_central_gravity(center=(side / 2, side / 2, side / 2), mu=2e-4)
+    else:
+        sim.add_walls(hidem.box((0, 0, 0), (side, side, side)))
+        sim.set_wall_motion(5, velocity=(0.0, 0.0, -0.05))
+        sim.set_wall_motion(0, angular_velocity=(0.0, 0.0, 20.0),
+                            center=(side / 2, side / 2, 0))
+    sim.dt = 0.1 * sim.critical_dt
+    return sim
+
+
+@pytest.mark.parametrize("central", [False, True])
+def test_fused_kicks_give_the_same_numbers_however_a_run_is_chunked(central):
+    """Within a run each step's second half kick shares its pass over the particles with
+    the next step's first half kick (hidem_integrator's kick_kick_drift); the last step of
+    a run ends with the second half kick alone. Both do the same floating-point
+    operations in the same order (hidem_integrator_loops.f90, compiled without fused
+    multiply-adds), so 1500 steps in one run, in 1500 runs of one step (no fused pass at
+    all) and in uneven chunks must end in identical states and energy ledgers: asserted
+    exactly (==), with rotation, rolling friction, a prescribed particle, moving walls and
+    central gravity. Checked that it fails when the loops are compiled with fused
+    multiply-adds (the states then differ by some 1e-19 m, and with the central
+    acceleration computed in the LTO'd core even without the fused pass)."""
+    runs = {"one run": [1500], "single steps": [1] * 1500, "chunks": [1, 2, 497, 1000]}
+    out = {}
+    for name, chunks in runs.items():
+        sim = _fused_scene(np.random.default_rng(7), central)
+        for c in chunks:
+            sim.run(steps=c, progress=False)
+        assert sim.step == 1500
+        out[name] = (sim.positions, sim.velocities, sim.angular_velocities, sim.forces,
+                     sim.torques, sim.energies(), sim.counts())
+    ref = out["one run"]
+    print(f"\n[fused kicks, central={central}] pair contacts {ref[6]['pair_contacts']}, "
+          f"wall contacts {ref[6]['wall_contacts']}, boundary work "
+          f"{ref[5]['boundary_work']:.3e} J, rebuilds {ref[6]['rebuilds']}")
+    assert ref[6]["pair_contacts"] > 0
+    assert central or ref[5]["boundary_work"] != 0.0
+    for name in ("single steps", "chunks"):
+        got = out[name]
+        for a, b in zip(ref[:5], got[:5]):
+            assert np.array_equal(a, b), name
+        assert got[5] == ref[5], name
+        assert got[6] == ref[6], name
+
+
+# ---------------------------------------------------------------------------------------
 # energy conservation and the ledger
 # ---------------------------------------------------------------------------------------
 

@@ -4,9 +4,10 @@ program bridge of hidem.io.program (input writing, running, snapshots, errors).
 The program links the very same compiled core as the extension module, and
 ``write_program_input`` hands it the same numbers (floats in repr precision, walls as
 they were added). Both run the same sequence of floating-point operations in the same
-order: the Python ``run`` chunks only the outer loop (``hd_advance`` repeats
-``sim_step``, as the program's loop does) and the ``prepare`` at each chunk is a no-op
-once prepared. So the final states must agree to the last bit; the tests allow 1e-12
+order: both call ``sim_advance`` over chunks of steps (the Python ``run`` between its
+observers, the program between its outputs), whose fused kicks give the same numbers
+however the steps are chunked, and the ``prepare`` at each chunk is a no-op once
+prepared. So the final states must agree to the last bit; the tests allow 1e-12
 (m, m/s, rad/s) only so that a failure reports a size rather than "not identical", and
 print the measured differences (0.0 on every case so far).
 """

@@ -1,0 +1,165 @@
+!> The integrator's loops over the particles (hidem_integrator calls them), compiled on
+!! their own: outside the core's link-time optimisation and without contracting a multiply
+!! and an add into one fused operation (meson.build, -ffp-contract=off).
+!!
+!! A run's results must not depend on how it is cut into chunks: n steps in one run and
+!! n runs of one step must give the same numbers, bit for bit (tests/test_motion.py). Within
+!! a run each step's second half kick shares its pass with the next step's first half kick
+!! (kicks with next), while the first kick of a run and the last one are separate loops
+!! (kick_drift, kicks without next). With every operation rounded on its own, each loop
+!! computes the same bits whatever GCC makes of it (vectorised or not, inlined anywhere).
+!! With contraction, GCC fused different multiply-adds in different loops, and results
+!! differed by the last bit in about 1 of 500 velocity components. The integrator is
+!! bound by memory traffic, not by arithmetic: the fused pass is what saves time.
+!!
+!! Arrays of n particles: pos, vel, omega, force, torque, pos0 (3, n) [m, m/s, rad/s, N,
+!! N m, m]; mass, inertia (n) [kg, kg m^2]; fixed (n), nonzero: motion prescribed (kept
+!! velocity, only drifted). g0: uniform gravity [m/s^2]; with central, the attracting point
+!! center [m] with G M = mu [m^3/s^2] adds - mu (x - c) / |x - c|^3.
+module hidem_integrator_loops
+    use, intrinsic :: iso_fortran_env, only: dp => real64, i1 => int8
+    implicit none
+    private
+
+    public :: kick_drift, kicks
+
+contains
+
+    !> Body acceleration at x [m/s^2] and the distance d = |x - c| [m] (0: at the centre,
+    !! where central gravity is left out).
+    pure subroutine body_accel(x, g0, central, center, mu, a, d)
+        real(dp), intent(in) :: x(3), g0(3), center(3), mu
+        logical, intent(in) :: central
+        real(dp), intent(out) :: a(3), d
+        real(dp) :: r(3), d2
+        a = g0
+        d = 0.0_dp
+        if (.not. central) return
+        r = x - center
+        d2 = r(1)**2 + r(2)**2 + r(3)**2
+        if (d2 > 0.0_dp) then
+            d = sqrt(d2)
+            a = a - mu * r / (d2 * d)
+        end if
+    end subroutine body_accel
+
+    !> First half kick and drift: v += dt/2 (F/m + g(x)), w += dt/2 T/I, forces and
+    !! torques zeroed once read, x += dt v; dmax2: the largest squared displacement since
+    !! pos0 [m^2].
+    subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, &
+            g0, central, center, mu, dt, rotation, dmax2)
+        integer, intent(in) :: n
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
+        integer(i1), intent(in) :: fixed(*)
+        logical, intent(in) :: central, rotation
+        real(dp), intent(out) :: dmax2
+        integer :: i
+        real(dp) :: h, a(3), d, d2, hm, hi
+        h = 0.5_dp * dt
+        dmax2 = 0.0_dp
+        a = g0
+        do i = 1, n
+            if (fixed(i) == 0_i1) then
+                if (central) call body_accel(pos(:, i), g0, central, center, mu, a, d)
+                hm = h / mass(i)
+                vel(1, i) = vel(1, i) + hm * force(1, i) + h * a(1)
+                vel(2, i) = vel(2, i) + hm * force(2, i) + h * a(2)
+                vel(3, i) = vel(3, i) + hm * force(3, i) + h * a(3)
+                if (rotation) then
+                    hi = h / inertia(i)
+                    omega(1, i) = omega(1, i) + hi * torque(1, i)
+                    omega(2, i) = omega(2, i) + hi * torque(2, i)
+                    omega(3, i) = omega(3, i) + hi * torque(3, i)
+                end if
+            end if
+            force(:, i) = 0.0_dp
+            if (rotation) torque(:, i) = 0.0_dp
+            pos(1, i) = pos(1, i) + dt * vel(1, i)
+            pos(2, i) = pos(2, i) + dt * vel(2, i)
+            pos(3, i) = pos(3, i) + dt * vel(3, i)
+            d2 = (pos(1, i) - pos0(1, i))**2 + (pos(2, i) - pos0(2, i))**2 &
+                + (pos(3, i) - pos0(3, i))**2
+            dmax2 = max(dmax2, d2)
+        end do
+    end subroutine kick_drift
+
+    !> Second half kick, v += dt/2 (F/m + g(x)), w += dt/2 T/I, with the kinetic and
+    !! rotational energy of the free particles at the whole step and their potential energy
+    !! in the body forces [J] summed on the way, and wfixed, the work the prescribed
+    !! particles did this step [J]. With next, the next step's first half kick and drift
+    !! (the same operations as kick_drift) follow in the same pass, and dmax2 [m^2] is set.
+    subroutine kicks(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, g0, &
+            central, center, mu, dt, rotation, next, wfixed, ke, re, pe, dmax2)
+        integer, intent(in) :: n
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
+        integer(i1), intent(in) :: fixed(*)
+        logical, intent(in) :: central, rotation, next
+        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
+        integer :: i
+        real(dp) :: h, a(3), d, hm, hi, v1, v2, v3, d2
+        h = 0.5_dp * dt
+        wfixed = 0.0_dp
+        ke = 0.0_dp
+        re = 0.0_dp
+        pe = 0.0_dp
+        dmax2 = 0.0_dp
+        a = g0
+        do i = 1, n
+            if (fixed(i) == 0_i1) then
+                if (central) then
+                    call body_accel(pos(:, i), g0, central, center, mu, a, d)
+                    if (d > 0.0_dp) pe = pe - mu * mass(i) / d
+                end if
+                hm = h / mass(i)
+                v1 = vel(1, i) + hm * force(1, i) + h * a(1)
+                v2 = vel(2, i) + hm * force(2, i) + h * a(2)
+                v3 = vel(3, i) + hm * force(3, i) + h * a(3)
+                ke = ke + mass(i) * (v1**2 + v2**2 + v3**2)
+                pe = pe - mass(i) * (g0(1) * pos(1, i) + g0(2) * pos(2, i) + g0(3) * pos(3, i))
+                if (next) then
+                    v1 = v1 + hm * force(1, i) + h * a(1)
+                    v2 = v2 + hm * force(2, i) + h * a(2)
+                    v3 = v3 + hm * force(3, i) + h * a(3)
+                end if
+                vel(1, i) = v1
+                vel(2, i) = v2
+                vel(3, i) = v3
+                if (rotation) then
+                    hi = h / inertia(i)
+                    v1 = omega(1, i) + hi * torque(1, i)
+                    v2 = omega(2, i) + hi * torque(2, i)
+                    v3 = omega(3, i) + hi * torque(3, i)
+                    re = re + inertia(i) * (v1**2 + v2**2 + v3**2)
+                    if (next) then
+                        v1 = v1 + hi * torque(1, i)
+                        v2 = v2 + hi * torque(2, i)
+                        v3 = v3 + hi * torque(3, i)
+                    end if
+                    omega(1, i) = v1
+                    omega(2, i) = v2
+                    omega(3, i) = v3
+                end if
+            else
+                ! the particle's neighbours act on it with force(:, i); it works on them
+                wfixed = wfixed - dt * (force(1, i) * vel(1, i) + force(2, i) * vel(2, i) &
+                    + force(3, i) * vel(3, i))
+                if (rotation) wfixed = wfixed - dt * (torque(1, i) * omega(1, i) &
+                    + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
+            end if
+            if (next) then
+                force(:, i) = 0.0_dp
+                if (rotation) torque(:, i) = 0.0_dp
+                pos(1, i) = pos(1, i) + dt * vel(1, i)
+                pos(2, i) = pos(2, i) + dt * vel(2, i)
+                pos(3, i) = pos(3, i) + dt * vel(3, i)
+                d2 = (pos(1, i) - pos0(1, i))**2 + (pos(2, i) - pos0(2, i))**2 &
+                    + (pos(3, i) - pos0(3, i))**2
+                dmax2 = max(dmax2, d2)
+            end if
+        end do
+        ke = 0.5_dp * ke
+        re = 0.5_dp * re
+    end subroutine kicks
+end module hidem_integrator_loops
