@@ -1153,7 +1153,8 @@ contains
     !> The end of a step: the second half kick (with fuse, together with the next step's
     !! first half kick and drift, which then sets the next step's dmax2 [m^2]), the step
     !! counted, the divergence and energy guards. When a guard stops a fused step, the
-    !! positions have been drifted half a step on; the run is lost either way.
+    !! particles have already had the next step's first half kick and drift; the run is
+    !! lost either way.
     subroutine step_close(sim, fuse, dmax2, err)
         type(sim_type), intent(inout) :: sim
         logical, intent(in) :: fuse
