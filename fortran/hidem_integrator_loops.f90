@@ -43,6 +43,20 @@ contains
         end if
     end subroutine body_accel
 
+    !> One particle's force (and with rotation its torque) zeroed once read, its drift
+    !! x += dt v, and dmax2 raised to its squared displacement since x0 [m^2].
+    pure subroutine zero_and_drift(f, t, x, v, x0, dt, rotation, dmax2)
+        real(dp), intent(inout) :: f(3), t(3), x(3), dmax2
+        real(dp), intent(in) :: v(3), x0(3), dt
+        logical, intent(in) :: rotation
+        f = 0.0_dp
+        if (rotation) t = 0.0_dp
+        x(1) = x(1) + dt * v(1)
+        x(2) = x(2) + dt * v(2)
+        x(3) = x(3) + dt * v(3)
+        dmax2 = max(dmax2, (x(1) - x0(1))**2 + (x(2) - x0(2))**2 + (x(3) - x0(3))**2)
+    end subroutine zero_and_drift
+
     !> First half kick and drift: v += dt/2 (F/m + g(x)), w += dt/2 T/I, forces and
     !! torques zeroed once read, x += dt v; dmax2: the largest squared displacement since
     !! pos0 [m^2].
@@ -55,7 +69,7 @@ contains
         logical, intent(in) :: central, rotation
         real(dp), intent(out) :: dmax2
         integer :: i
-        real(dp) :: h, a(3), d, d2, hm, hi
+        real(dp) :: h, a(3), d, hm, hi
         h = 0.5_dp * dt
         dmax2 = 0.0_dp
         a = g0
@@ -73,14 +87,8 @@ contains
                     omega(3, i) = omega(3, i) + hi * torque(3, i)
                 end if
             end if
-            force(:, i) = 0.0_dp
-            if (rotation) torque(:, i) = 0.0_dp
-            pos(1, i) = pos(1, i) + dt * vel(1, i)
-            pos(2, i) = pos(2, i) + dt * vel(2, i)
-            pos(3, i) = pos(3, i) + dt * vel(3, i)
-            d2 = (pos(1, i) - pos0(1, i))**2 + (pos(2, i) - pos0(2, i))**2 &
-                + (pos(3, i) - pos0(3, i))**2
-            dmax2 = max(dmax2, d2)
+            call zero_and_drift(force(:, i), torque(:, i), pos(:, i), vel(:, i), pos0(:, i), &
+                dt, rotation, dmax2)
         end do
     end subroutine kick_drift
 
@@ -98,7 +106,7 @@ contains
         logical, intent(in) :: central, rotation, next
         real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
         integer :: i
-        real(dp) :: h, a(3), d, hm, hi, v1, v2, v3, d2
+        real(dp) :: h, a(3), d, hm, hi, v1, v2, v3
         h = 0.5_dp * dt
         wfixed = 0.0_dp
         ke = 0.0_dp
@@ -149,14 +157,8 @@ contains
                     + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
             end if
             if (next) then
-                force(:, i) = 0.0_dp
-                if (rotation) torque(:, i) = 0.0_dp
-                pos(1, i) = pos(1, i) + dt * vel(1, i)
-                pos(2, i) = pos(2, i) + dt * vel(2, i)
-                pos(3, i) = pos(3, i) + dt * vel(3, i)
-                d2 = (pos(1, i) - pos0(1, i))**2 + (pos(2, i) - pos0(2, i))**2 &
-                    + (pos(3, i) - pos0(3, i))**2
-                dmax2 = max(dmax2, d2)
+                call zero_and_drift(force(:, i), torque(:, i), pos(:, i), vel(:, i), &
+                    pos0(:, i), dt, rotation, dmax2)
             end if
         end do
         ke = 0.5_dp * ke
