@@ -80,7 +80,7 @@ core_lto = get_option('prelink') ? ['-flto', '-ffat-lto-objects', '-finline-limi
 # wherever it is compiled in, and a run's results do not depend on how it is chunked
 # (see the file). The core's modules use its module.
 hidem_loops = static_library('hidem_loops', 'fortran/hidem_integrator_loops.f90',
-  pic: true, fortran_args: ['-ffp-contract=off'], install: false)
+  pic: true, dependencies: omp, fortran_args: ['-ffp-contract=off'], install: false)
 hidem_core = static_library('hidem_core', core_sources,
   pic: true,
   dependencies: omp,

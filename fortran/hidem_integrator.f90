@@ -14,7 +14,9 @@
 !! first half kick and drift in one pass over the particles, with the same operations in
 !! the same order as the two passes: the same numbers, bit for bit, however a run is cut
 !! into chunks (tests/test_motion.py). The loops are in hidem_integrator_loops.f90,
-!! compiled on their own (see there for why).
+!! compiled on their own (see there for why); nthreads OpenMP threads share them, in
+!! blocks of particles whose energy sums are added in block order (the same bits for
+!! any number of threads).
 module hidem_integrator
     use hidem_kinds, only: dp
     use hidem_integrator_loops, only: kick_drift, kicks
@@ -55,31 +57,33 @@ contains
     !! Forces (and, with rotation, torques) are zeroed on the way, once read: the force
     !! phase that follows adds to zero without a pass of its own over the arrays
     !! (sim_forces' zeroed argument).
-    subroutine first_half_kick(p, bf, dt, rotation, dmax2)
+    subroutine first_half_kick(p, bf, dt, rotation, nthreads, dmax2)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation
+        integer, intent(in) :: nthreads
         real(dp), intent(out) :: dmax2
         call kick_drift(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
-            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, dmax2)
+            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, nthreads, dmax2)
     end subroutine first_half_kick
 
     !> Second half kick. Returns the kinetic and rotational energy of the free particles
     !! and their potential energy in the body forces [J] (summed on the way, for the
     !! divergence guard); bad: index of the first particle whose velocity is not finite
     !! (0 if none); wfixed: work done this step by the prescribed particles [J].
-    subroutine second_half_kick(p, bf, dt, rotation, bad, wfixed, ke, re, pe)
+    subroutine second_half_kick(p, bf, dt, rotation, nthreads, bad, wfixed, ke, re, pe)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation
+        integer, intent(in) :: nthreads
         integer, intent(out) :: bad
         real(dp), intent(out) :: wfixed, ke, re, pe
         real(dp) :: dmax2
         call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
             p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, .false., &
-            wfixed, ke, re, pe, dmax2)
+            nthreads, wfixed, ke, re, pe, dmax2)
         bad = first_bad(p, ke + re)
     end subroutine second_half_kick
 
@@ -89,16 +93,17 @@ contains
     !! goes through the same operations as second_half_kick then first_half_kick would do
     !! to it, bit for bit. bad, wfixed, ke, re, pe: as second_half_kick, at the whole step
     !! (before the next kick); dmax2: as first_half_kick, after the drift [m^2].
-    subroutine kick_kick_drift(p, bf, dt, rotation, bad, wfixed, ke, re, pe, dmax2)
+    subroutine kick_kick_drift(p, bf, dt, rotation, nthreads, bad, wfixed, ke, re, pe, dmax2)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation
+        integer, intent(in) :: nthreads
         integer, intent(out) :: bad
         real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
         call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
             p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, .true., &
-            wfixed, ke, re, pe, dmax2)
+            nthreads, wfixed, ke, re, pe, dmax2)
         bad = first_bad(p, ke + re)
     end subroutine kick_kick_drift
 

@@ -23,6 +23,9 @@ module hidem_integrator_loops
 
     public :: kick_drift, kicks
 
+    !> particles per block of the threaded loops (the energy sums are taken per block)
+    integer, parameter :: nblk = 8192
+
 contains
 
     !> Body acceleration at x [m/s^2] and the distance d = |x - c| [m] (0: at the centre,
@@ -57,12 +60,12 @@ contains
         dmax2 = max(dmax2, (x(1) - x0(1))**2 + (x(2) - x0(2))**2 + (x(3) - x0(3))**2)
     end subroutine zero_and_drift
 
-    !> First half kick and drift: v += dt/2 (F/m + g(x)), w += dt/2 T/I, forces and
-    !! torques zeroed once read, x += dt v; dmax2: the largest squared displacement since
-    !! pos0 [m^2].
-    subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, &
-            g0, central, center, mu, dt, rotation, dmax2)
-        integer, intent(in) :: n
+    !> First half kick and drift of particles ia..ib: v += dt/2 (F/m + g(x)),
+    !! w += dt/2 T/I, forces and torques zeroed once read, x += dt v; dmax2: the largest
+    !! squared displacement since pos0 [m^2].
+    subroutine kick_drift_range(ia, ib, pos, vel, omega, force, torque, mass, inertia, &
+            fixed, pos0, g0, central, center, mu, dt, rotation, dmax2)
+        integer, intent(in) :: ia, ib
         real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
         real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
         integer(i1), intent(in) :: fixed(*)
@@ -73,7 +76,7 @@ contains
         h = 0.5_dp * dt
         dmax2 = 0.0_dp
         a = g0
-        do i = 1, n
+        do i = ia, ib
             if (fixed(i) == 0_i1) then
                 if (central) call body_accel(pos(:, i), g0, central, center, mu, a, d)
                 hm = h / mass(i)
@@ -90,16 +93,16 @@ contains
             call zero_and_drift(force(:, i), torque(:, i), pos(:, i), vel(:, i), pos0(:, i), &
                 dt, rotation, dmax2)
         end do
-    end subroutine kick_drift
+    end subroutine kick_drift_range
 
-    !> Second half kick, v += dt/2 (F/m + g(x)), w += dt/2 T/I, with the kinetic and
-    !! rotational energy of the free particles at the whole step and their potential energy
+    !> Second half kick of particles ia..ib, v += dt/2 (F/m + g(x)), w += dt/2 T/I, with
+    !! the kinetic and rotational energy of the free particles at the whole step and their potential energy
     !! in the body forces [J] summed on the way, and wfixed, the work the prescribed
     !! particles did this step [J]. With next, the next step's first half kick and drift
     !! (the same operations as kick_drift) follow in the same pass, and dmax2 [m^2] is set.
-    subroutine kicks(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, g0, &
-            central, center, mu, dt, rotation, next, wfixed, ke, re, pe, dmax2)
-        integer, intent(in) :: n
+    subroutine kicks_range(ia, ib, pos, vel, omega, force, torque, mass, inertia, fixed, &
+            pos0, g0, central, center, mu, dt, rotation, next, wfixed, ke, re, pe, dmax2)
+        integer, intent(in) :: ia, ib
         real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
         real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
         integer(i1), intent(in) :: fixed(*)
@@ -114,7 +117,7 @@ contains
         pe = 0.0_dp
         dmax2 = 0.0_dp
         a = g0
-        do i = 1, n
+        do i = ia, ib
             if (fixed(i) == 0_i1) then
                 if (central) then
                     call body_accel(pos(:, i), g0, central, center, mu, a, d)
@@ -163,5 +166,67 @@ contains
         end do
         ke = 0.5_dp * ke
         re = 0.5_dp * re
+    end subroutine kicks_range
+
+    !> First half kick and drift of particles 1..n (kick_drift_range) on nthreads OpenMP
+    !! threads, in blocks of nblk particles.
+    subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, &
+            g0, central, center, mu, dt, rotation, nthreads, dmax2)
+        integer, intent(in) :: n, nthreads
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
+        integer(i1), intent(in) :: fixed(*)
+        logical, intent(in) :: central, rotation
+        real(dp), intent(out) :: dmax2
+        integer :: b, nb
+        real(dp) :: d2
+        nb = (n + nblk - 1) / nblk
+        dmax2 = 0.0_dp
+        !$omp parallel do schedule(static) num_threads(nthreads) if(nthreads > 1 .and. nb > 1) &
+        !$omp private(d2) reduction(max: dmax2)
+        do b = 1, nb
+            call kick_drift_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, &
+                force, torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, &
+                rotation, d2)
+            dmax2 = max(dmax2, d2)
+        end do
+        !$omp end parallel do
+    end subroutine kick_drift
+
+    !> Second half kick of particles 1..n, with next the next step's first half kick and
+    !! drift (kicks_range) on nthreads OpenMP threads, in blocks of nblk particles: the
+    !! energy sums of the blocks are added in block order, so they do not depend on the
+    !! number of threads.
+    subroutine kicks(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, g0, &
+            central, center, mu, dt, rotation, next, nthreads, wfixed, ke, re, pe, dmax2)
+        integer, intent(in) :: n, nthreads
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
+        integer(i1), intent(in) :: fixed(*)
+        logical, intent(in) :: central, rotation, next
+        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
+        integer :: b, nb
+        real(dp) :: sums(4, (n + nblk - 1) / nblk), d2
+        nb = (n + nblk - 1) / nblk
+        dmax2 = 0.0_dp
+        !$omp parallel do schedule(static) num_threads(nthreads) if(nthreads > 1 .and. nb > 1) &
+        !$omp private(d2) reduction(max: dmax2)
+        do b = 1, nb
+            call kicks_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, force, &
+                torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, rotation, &
+                next, sums(1, b), sums(2, b), sums(3, b), sums(4, b), d2)
+            dmax2 = max(dmax2, d2)
+        end do
+        !$omp end parallel do
+        wfixed = 0.0_dp
+        ke = 0.0_dp
+        re = 0.0_dp
+        pe = 0.0_dp
+        do b = 1, nb
+            wfixed = wfixed + sums(1, b)
+            ke = ke + sums(2, b)
+            re = re + sums(3, b)
+            pe = pe + sums(4, b)
+        end do
     end subroutine kicks
 end module hidem_integrator_loops

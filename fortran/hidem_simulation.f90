@@ -1164,10 +1164,11 @@ contains
         integer :: bad, k
         character(len=400) :: m
         if (fuse) then
-            call kick_kick_drift(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, &
-                pe, dmax2)
+            call kick_kick_drift(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, bad, &
+                wfixed, ke, re, pe, dmax2)
         else
-            call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, bad, wfixed, ke, re, pe)
+            call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, bad, &
+                wfixed, ke, re, pe)
         end if
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
         sim%step = sim%step + 1
@@ -1232,7 +1233,7 @@ contains
         end if
         call sim_prepare(sim, err)
         if (err%code /= 0) return
-        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, dmax2)
+        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, dmax2)
         do s = 1, nsteps
             call step_forces(sim, dmax2, err)
             if (err%code /= 0) return

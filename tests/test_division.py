@@ -178,6 +178,23 @@ def test_threads_give_the_same_result_bit_for_bit():
         b.threads = 0
 
 
+def test_integrator_threads_give_the_same_result_bit_for_bit():
+    """The integrator's loop runs on the threads too, in blocks of 8192 particles whose
+    energy sums are added in block order (hidem_integrator_loops.f90): 20000 particles
+    (three blocks), undivided, on two threads end in the same state and energy ledger, bit
+    for bit, as on one."""
+    from hidem.scenes import dense_box
+    a = dense_box(20000)
+    a.run(steps=100, progress=False)
+    b = dense_box(20000)
+    b.threads = 2
+    b.run(steps=100, progress=False)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.velocities, b.velocities)
+    np.testing.assert_array_equal(a.angular_velocities, b.angular_velocities)
+    assert a.energies() == b.energies()
+
+
 def test_extents_come_from_the_core_and_match_the_positions():
     # the region shape of an int count is chosen from the bounding box, which the core
     # computes (no (n, 3) copy); it must equal the extents of the positions exactly
