@@ -119,8 +119,10 @@ class Simulation:
         frictional scene (the spheres slide but never spin).
     threads : int
         Threads that compute the sub-regions of the internal division at once (OpenMP;
-        with regions=1 there is nothing to share). The result is the same for any count:
-        the regions' sums are taken in region order. Default 1.
+        with regions=1 the force phase has nothing to share), and that share the
+        integrator's pass over the particles (in blocks of 8192). The result is the same
+        for any count: the regions' and the blocks' sums are taken in their order.
+        Default 1.
     sort_every : int
         Steps between spatial sorts (0: never). At a candidate rebuild after so many
         steps the core puts the particles in row order of cells about a diameter wide
@@ -373,7 +375,8 @@ class Simulation:
 
     @property
     def threads(self) -> int:
-        """Threads over the sub-regions of the internal division (see the constructor)."""
+        """Threads over the sub-regions of the internal division and the integrator's
+        blocks of particles (see the constructor)."""
         return self._threads
 
     @threads.setter
