@@ -180,15 +180,25 @@ def test_threads_give_the_same_result_bit_for_bit():
 
 def test_integrator_threads_give_the_same_result_bit_for_bit():
     """The integrator's loop runs on the threads too, in blocks of 8192 particles whose
-    energy sums are added in block order (hidem_integrator_loops.f90): 20000 particles
-    (three blocks), undivided, on two threads end in the same state and energy ledger, bit
-    for bit, as on one."""
-    from hidem.scenes import dense_box
-    a = dense_box(20000)
-    a.run(steps=100, progress=False)
-    b = dense_box(20000)
+    energy sums are added in block order (hidem_integrator_loops.f90): 20000 falling
+    spheres with rotation (three blocks), undivided, on two threads end in the same
+    state and energy ledger, bit for bit, as on one."""
+    def gas():
+        sim = hidem.Simulation(law="hertz", gravity=(0, 0, -9.81))
+        sim.add_material(hidem.Material(young=1e7, restitution=0.5, friction=0.5))
+        sim.add_walls(hidem.box((0, 0, 0), (0.2, 0.2, 0.1)))
+        pos, r = hidem.packing.random_box(20000, ("uniform", 0.001, 0.0015), (0, 0, 0),
+                                          (0.2, 0.2, 0.1), rng=SEED)
+        rng = np.random.default_rng(SEED)
+        sim.add_particles(pos, r, velocities=rng.normal(0.0, 0.2, (20000, 3)),
+                          angular_velocities=rng.normal(0.0, 20.0, (20000, 3)))
+        return sim
+    a = gas()
+    a.run(steps=200, progress=False)
+    b = gas()
     b.threads = 2
-    b.run(steps=100, progress=False)
+    b.run(steps=200, progress=False)
+    assert a.counts()["pair_contacts"] + a.counts()["wall_contacts"] > 0
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.velocities, b.velocities)
     np.testing.assert_array_equal(a.angular_velocities, b.angular_velocities)
