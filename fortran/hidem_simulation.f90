@@ -1233,6 +1233,7 @@ contains
         end if
         call sim_prepare(sim, err)
         if (err%code /= 0) return
+        if (nsteps == 0) return   ! the first half kick belongs to a step
         call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, dmax2)
         do s = 1, nsteps
             call step_forces(sim, dmax2, err)

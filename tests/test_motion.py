@@ -124,6 +124,23 @@ def test_fused_kicks_give_the_same_numbers_however_a_run_is_chunked(central):
         assert got[6] == ref[6], name
 
 
+def test_advancing_zero_steps_changes_nothing():
+    """The core's advance by 0 steps (hd_advance, which run() never calls with 0) leaves
+    the state as it is: the first half kick of a run belongs to its first step. (Before
+    the fix it kicked and drifted the particles without counting a step.)"""
+    from hidem import _core
+    from hidem.simulation import call_core
+    sim = hidem.Simulation(law="hertz", gravity=(0.0, 0.0, -G))
+    sim.add_material(hidem.SAND)
+    sim.add_particles([(0.0, 0.0, 0.1)], 0.01, velocities=[(1.0, 0.0, 0.0)])
+    sim.run(steps=3, progress=False)
+    x, v = sim.positions, sim.velocities
+    call_core(_core.hd_advance, sim.handle, 0)
+    assert sim.step == 3
+    np.testing.assert_array_equal(sim.positions, x)
+    np.testing.assert_array_equal(sim.velocities, v)
+
+
 # ---------------------------------------------------------------------------------------
 # energy conservation and the ledger
 # ---------------------------------------------------------------------------------------
