@@ -10,8 +10,8 @@
 !! increment vt dt) use the half-step velocity, which is the central difference of the
 !! positions. Second order in dt for conservative forces, time-reversible, symplectic.
 !! Particles with motion prescribed (fixed = 1) keep v and w and are only drifted.
-!! Within a run, kick_kick_drift does one step's second half kick and the next step's
-!! first half kick and drift in one pass over the particles, with the same operations in
+!! Within a run, second_half_kick (with next) does one step's second half kick and the
+!! next step's first half kick and drift in one pass over the particles, with the same operations in
 !! the same order as the two passes: the same numbers, bit for bit, however a run is cut
 !! into chunks (tests/test_motion.py). The loops are in hidem_integrator_loops.f90,
 !! compiled on their own (see there for why); nthreads OpenMP threads share them, in
@@ -25,7 +25,7 @@ module hidem_integrator
     implicit none
     private
 
-    public :: body_force_type, first_half_kick, second_half_kick, kick_kick_drift
+    public :: body_force_type, first_half_kick, second_half_kick
     public :: potential_energy
 
     !> Body forces: uniform gravity g and central gravity mu (x - c) / |x - c|^3.
@@ -71,41 +71,28 @@ contains
     !> Second half kick. Returns the kinetic and rotational energy of the free particles
     !! and their potential energy in the body forces [J] (summed on the way, for the
     !! divergence guard); bad: index of the first particle whose velocity is not finite
-    !! (0 if none); wfixed: work done this step by the prescribed particles [J].
-    subroutine second_half_kick(p, bf, dt, rotation, nthreads, bad, wfixed, ke, re, pe)
+    !! (0 if none); wfixed: work done this step by the prescribed particles [J]. With next
+    !! (within a run; a run's last step goes without, so that velocities are reported at
+    !! whole steps) the next step's first half kick and drift follow in the same pass over
+    !! the particles, with the same operations as first_half_kick, bit for bit, and dmax2
+    !! is set as first_half_kick sets it [m^2]; the energies are those of the whole step.
+    subroutine second_half_kick(p, bf, dt, rotation, next, nthreads, bad, wfixed, ke, re, &
+            pe, dmax2)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
-        logical, intent(in) :: rotation
+        logical, intent(in) :: rotation, next
         integer, intent(in) :: nthreads
         integer, intent(out) :: bad
         real(dp), intent(out) :: wfixed, ke, re, pe
-        real(dp) :: dmax2
+        real(dp), intent(inout) :: dmax2
+        real(dp) :: d2
         call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
-            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, .false., &
-            nthreads, wfixed, ke, re, pe, dmax2)
+            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, next, &
+            nthreads, wfixed, ke, re, pe, d2)
+        if (next) dmax2 = d2
         bad = first_bad(p, ke + re)
     end subroutine second_half_kick
-
-    !> The second half kick of this step and the first half kick and drift of the next,
-    !! in one pass over the particles (within a run; the run's last step ends with
-    !! second_half_kick, so that velocities are reported at whole steps). Each particle
-    !! goes through the same operations as second_half_kick then first_half_kick would do
-    !! to it, bit for bit. bad, wfixed, ke, re, pe: as second_half_kick, at the whole step
-    !! (before the next kick); dmax2: as first_half_kick, after the drift [m^2].
-    subroutine kick_kick_drift(p, bf, dt, rotation, nthreads, bad, wfixed, ke, re, pe, dmax2)
-        type(particles_type), intent(inout) :: p
-        type(body_force_type), intent(in) :: bf
-        real(dp), intent(in) :: dt
-        logical, intent(in) :: rotation
-        integer, intent(in) :: nthreads
-        integer, intent(out) :: bad
-        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
-        call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
-            p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, .true., &
-            nthreads, wfixed, ke, re, pe, dmax2)
-        bad = first_bad(p, ke + re)
-    end subroutine kick_kick_drift
 
     !> Index of the first particle with a non-finite velocity or spin, tested only when
     !! the energy sum e is not finite (0 if it is).

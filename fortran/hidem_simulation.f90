@@ -17,7 +17,6 @@ module hidem_simulation
     use hidem_walls, only: wall_contact, wall_velocity_at, cross
     use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
     use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
-        kick_kick_drift, &
         potential_energy
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_plan, division_free, buffer_gather, buffer_reserve, division_bytes, &
@@ -1163,13 +1162,8 @@ contains
         real(dp) :: wfixed, lever, ke, re, pe, budget, flow
         integer :: bad, k
         character(len=400) :: m
-        if (fuse) then
-            call kick_kick_drift(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, bad, &
-                wfixed, ke, re, pe, dmax2)
-        else
-            call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, bad, &
-                wfixed, ke, re, pe)
-        end if
+        call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, fuse, sim%threads, bad, &
+            wfixed, ke, re, pe, dmax2)
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
         sim%step = sim%step + 1
         sim%time = sim%time + sim%dt

@@ -92,8 +92,8 @@ def _fused_scene(rng, central):
 @pytest.mark.parametrize("central", [False, True])
 def test_fused_kicks_give_the_same_numbers_however_a_run_is_chunked(central):
     """Within a run each step's second half kick shares its pass over the particles with
-    the next step's first half kick (hidem_integrator's kick_kick_drift); the last step of
-    a run ends with the second half kick alone. Both do the same floating-point
+    the next step's first half kick (hidem_integrator's second_half_kick with next); the
+    last step of a run ends with the second half kick alone. Both do the same floating-point
     operations in the same order (hidem_integrator_loops.f90, compiled without fused
     multiply-adds), so 1500 steps in one run, in 1500 runs of one step (no fused pass at
     all) and in uneven chunks must end in identical states and energy ledgers: asserted
