@@ -37,7 +37,10 @@ module hidem_contact_batch
         ! in: geometry and motion (d = x_i - x_j [m])
         real(dp) :: dx(nbatch), dy(nbatch), dz(nbatch)
         real(dp) :: ri(nbatch), rj(nbatch)               !< radii [m]
-        real(dp) :: meff(nbatch)                         !< m* [kg]
+        ! m* = meff / mden [kg] (the quotient is taken in batch_forces, in the vector unit;
+        ! on return meff holds m*): m_i m_j over m_i + m_j, or the free particle's mass
+        ! over 1 when the other's motion is prescribed
+        real(dp) :: meff(nbatch), mden(nbatch)
         real(dp) :: vx(nbatch), vy(nbatch), vz(nbatch)   !< v_i - v_j [m/s]
         real(dp) :: wix(nbatch), wiy(nbatch), wiz(nbatch)   !< w_i [rad/s]
         real(dp) :: wjx(nbatch), wjy(nbatch), wjz(nbatch)   !< w_j [rad/s]
@@ -138,6 +141,7 @@ contains
             vtz = bt%vz(e) - (ux * ny - uy * nx)
             vn = vtx * nx + vty * ny + vtz * nz
             bt%reff(e) = bt%ri(e) * bt%rj(e) / rsum
+            bt%meff(e) = bt%meff(e) / bt%mden(e)
             bt%dx(e) = nx
             bt%dy(e) = ny
             bt%dz(e) = nz

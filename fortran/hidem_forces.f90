@@ -275,7 +275,8 @@ contains
             gi = bt%own(e)
             lj = bt%part(e)
             bt%ri(e) = radius(gi)
-            bt%meff(e) = pair_mass(fixed(gi), fixed(lj), mass(gi), mass(lj))
+            call pair_mass_parts(fixed(gi), fixed(lj), mass(gi), mass(lj), bt%meff(e), &
+                bt%mden(e))
             bt%vx(e) = vel(1, gi) - vel(1, lj)
             bt%vy(e) = vel(2, gi) - vel(2, lj)
             bt%vz(e) = vel(3, gi) - vel(3, lj)
@@ -414,6 +415,21 @@ contains
             if (pool%nhist > 0) pool%blocks(b)%hist(:, k) = 0.0_dp
         end if
     end subroutine card_apart
+
+    !> m* of a pair as num / den, without a branch or a division, for the batch (which
+    !! divides in the vector unit): m_a m_b / (m_a + m_b), or the free one's mass over 1
+    !! when the other's motion is prescribed (fa, fb: the fixed flags of the two). The
+    !! quotient has the bits of pair_mass's. The scalar division here was 4 % of the
+    !! force phase's samples (perf, dense_box(10^5)): its latency, not the arithmetic.
+    pure subroutine pair_mass_parts(fa, fb, ma, mb, num, den)
+        integer(i1), intent(in) :: fa, fb
+        real(dp), intent(in) :: ma, mb
+        real(dp), intent(out) :: num, den
+        logical :: same
+        same = fa == fb
+        num = merge(ma * mb, merge(ma, mb, fa == 0), same)
+        den = merge(ma + mb, 1.0_dp, same)
+    end subroutine pair_mass_parts
 
     !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's motion
     !! is prescribed (fa, fb: the fixed flags of the two).
