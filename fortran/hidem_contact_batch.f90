@@ -58,8 +58,12 @@ module hidem_contact_batch
         real(dp) :: ai(nbatch), aj(nbatch), delta(nbatch), ed(nbatch), ef(nbatch)
         ! between the loops of batch_forces: R* [m], vn [m/s], fn [N], kt, kt0 [N/m],
         ! gt [N s/m] (dx..dz then hold the unit normal, vx..vz the tangential velocity,
-        ! tx..tz the tangential force before they hold tt)
+        ! tx..tz the trial tangential force before they hold tt)
         real(dp) :: reff(nbatch), vn(nbatch), fn(nbatch), kt(nbatch), kt0(nbatch), gt(nbatch)
+        ! between the tangential loops: the factor that keeps the turned spring's length,
+        ! the turned spring x0 [m], the factor that cuts the trial force to the Coulomb
+        ! limit
+        real(dp) :: srot(nbatch), x0x(nbatch), x0y(nbatch), x0z(nbatch), slim(nbatch)
     end type contact_batch_type
 
 contains
@@ -92,9 +96,17 @@ contains
     !! springs (false: a force-only evaluation; hx/hy/hz then come back as the spring
     !! turned into the new plane, which the caller does not keep).
     !! Loops without branches (the compiler vectorises only such loops): geometry and
-    !! relative motion, the normal law (Hertz or linear), then the tangential spring with
-    !! the sums (one loop: 6.08e6 against 6.03e6 for two, dense_box(10^5)), or without
-    !! friction the normal force alone.
+    !! relative motion, the normal law (Hertz or linear), then the tangential spring and
+    !! the sums, or without friction the normal force alone.
+    !! The tangential part is three loops: the factor that keeps the turned spring's
+    !! length (a division and a root); the trial force and the factor that cuts it to the
+    !! Coulomb limit (a root and a division); then the rest. In one loop these four
+    !! operations stood in one dependent chain (some 70 cycles by Zen 3's published
+    !! latencies), in a loop body too long for the processor to overlap one group of
+    !! contacts with the next; split, each chain is short enough that it does. Measured
+    !! on the AMD EPYC (Zen 3) of docs/performance.md, dense_box(10^5), 400 steps,
+    !! CPU-time Cundall number, six rounds of the builds in turn: medians 5.54e6 (one
+    !! loop), 5.83e6 (the length factor apart), 6.03e6 (three loops).
     subroutine batch_forces(m, bt, dt, incr)
         type(contact_model_type), intent(in) :: m
         type(contact_batch_type), intent(inout) :: bt
@@ -186,6 +198,58 @@ contains
             end do
         end if
         if (m%tangential) then
+            ! the spring's length kept as it turns into the new contact plane: its factor
+            ! in a loop of its own, whose root and division then overlap across contacts
+            ! instead of heading the long chain of the loop below
+            do e = 1, n
+                nx = bt%dx(e)
+                ny = bt%dy(e)
+                nz = bt%dz(e)
+                hn = bt%hx(e) * nx + bt%hy(e) * ny + bt%hz(e) * nz
+                old2 = bt%hx(e)**2 + bt%hy(e)**2 + bt%hz(e)**2
+                x0x = bt%hx(e) - hn * nx
+                x0y = bt%hy(e) - hn * ny
+                x0z = bt%hz(e) - hn * nz
+                new2 = x0x**2 + x0y**2 + x0z**2
+                ! (the tiny terms keep 0/0 out for a spring that is zero or along n; for
+                ! any other they change nothing)
+                bt%srot(e) = sqrt((old2 + tiny2) / (new2 + tiny2))
+            end do
+            ! the spring turned, the trial force, the factor that cuts it to mu fn
+            do e = 1, n
+                nx = bt%dx(e)
+                ny = bt%dy(e)
+                nz = bt%dz(e)
+                vtx = bt%vx(e)
+                vty = bt%vy(e)
+                vtz = bt%vz(e)
+                kt = bt%kt(e)
+                gt = bt%gt(e)
+                ! the spring turned into the new contact plane, keeping its length
+                hn = bt%hx(e) * nx + bt%hy(e) * ny + bt%hz(e) * nz
+                s = bt%srot(e)
+                x0x = (bt%hx(e) - hn * nx) * s
+                x0y = (bt%hy(e) - hn * ny) * s
+                x0z = (bt%hz(e) - hn * nz) * s
+                ftx = -kt * (x0x + vtx * dtt) - gt * vtx
+                fty = -kt * (x0y + vty * dtt) - gt * vty
+                ftz = -kt * (x0z + vtz * dtt) - gt * vtz
+                flim = bt%mu(e) * max(bt%fn(e), 0.0_dp)
+                f2 = ftx**2 + fty**2 + ftz**2
+                slide = f2 > flim * flim
+                ! sliding: the force cut to mu fn and carried by the spring alone (none
+                ! without a spring stiffness); every root and division is taken for every
+                ! contact and the results selected, which keeps the loops free of branches
+                bt%slim(e) = min(flim / sqrt(f2 + tiny2), 1.0_dp) &
+                    * merge(1.0_dp, 0.0_dp, kt > 0.0_dp .or. .not. slide)
+                bt%x0x(e) = x0x
+                bt%x0y(e) = x0y
+                bt%x0z(e) = x0z
+                bt%tx(e) = ftx
+                bt%ty(e) = fty
+                bt%tz(e) = ftz
+            end do
+            ! the force limited, the spring of a sliding contact, the energy dissipated
             do e = 1, n
                 nx = bt%dx(e)
                 ny = bt%dy(e)
@@ -196,33 +260,19 @@ contains
                 kt = bt%kt(e)
                 kt0 = bt%kt0(e)
                 gt = bt%gt(e)
-                ! the spring turned into the new contact plane, keeping its length
-                hn = bt%hx(e) * nx + bt%hy(e) * ny + bt%hz(e) * nz
-                old2 = bt%hx(e)**2 + bt%hy(e)**2 + bt%hz(e)**2
-                x0x = bt%hx(e) - hn * nx
-                x0y = bt%hy(e) - hn * ny
-                x0z = bt%hz(e) - hn * nz
-                new2 = x0x**2 + x0y**2 + x0z**2
-                ! (the tiny terms keep 0/0 out for a spring that is zero or along n; for
-                ! any other they change nothing)
-                s = sqrt((old2 + tiny2) / (new2 + tiny2))
-                x0x = x0x * s
-                x0y = x0y * s
-                x0z = x0z * s
+                x0x = bt%x0x(e)
+                x0y = bt%x0y(e)
+                x0z = bt%x0z(e)
                 xx = x0x + vtx * dtt
                 xy = x0y + vty * dtt
                 xz = x0z + vtz * dtt
-                ftx = -kt * xx - gt * vtx
-                fty = -kt * xy - gt * vty
-                ftz = -kt * xz - gt * vtz
+                ftx = bt%tx(e)
+                fty = bt%ty(e)
+                ftz = bt%tz(e)
                 flim = bt%mu(e) * max(bt%fn(e), 0.0_dp)
                 f2 = ftx**2 + fty**2 + ftz**2
                 slide = f2 > flim * flim
-                ! sliding: the force cut to mu fn and carried by the spring alone (none
-                ! without a spring stiffness); every root and division is taken for every
-                ! contact and the results selected, which keeps the loop free of branches
-                s = min(flim / sqrt(f2 + tiny2), 1.0_dp) &
-                    * merge(1.0_dp, 0.0_dp, kt > 0.0_dp .or. .not. slide)
+                s = bt%slim(e)
                 ftx = ftx * s
                 fty = fty * s
                 ftz = ftz * s
