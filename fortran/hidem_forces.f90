@@ -418,9 +418,9 @@ contains
 
     !> m* of a pair as num / den, without a branch or a division, for the batch (which
     !! divides in the vector unit): m_a m_b / (m_a + m_b), or the free one's mass over 1
-    !! when the other's motion is prescribed (fa, fb: the fixed flags of the two). The
-    !! quotient has the bits of pair_mass's. The scalar division here was 4 % of the
-    !! force phase's samples (perf, dense_box(10^5)): its latency, not the arithmetic.
+    !! when the other's motion is prescribed (fa, fb: the fixed flags of the two). In
+    !! batch_gather the scalar division of m* had been 4 % of the force phase's samples
+    !! (perf, dense_box(10^5)): its latency, not the arithmetic.
     pure subroutine pair_mass_parts(fa, fb, ma, mb, num, den)
         integer(i1), intent(in) :: fa, fb
         real(dp), intent(in) :: ma, mb
@@ -431,19 +431,15 @@ contains
         den = merge(ma + mb, 1.0_dp, same)
     end subroutine pair_mass_parts
 
-    !> m* of a pair: m_a m_b / (m_a + m_b), or the free one's mass when the other's motion
-    !! is prescribed (fa, fb: the fixed flags of the two).
+    !> m* of a pair [kg] for the scalar law: pair_mass_parts's quotient (m_a m_b /
+    !! (m_a + m_b), or the free one's mass when the other's motion is prescribed), so
+    !! that the batched and the scalar law share one rule and its bits.
     pure real(dp) function pair_mass(fa, fb, ma, mb)
         integer(i1), intent(in) :: fa, fb
         real(dp), intent(in) :: ma, mb
-        pair_mass = ma * mb / (ma + mb)
-        if (fb /= fa) then
-            if (fa == 0) then
-                pair_mass = ma
-            else
-                pair_mass = mb
-            end if
-        end if
+        real(dp) :: num, den
+        call pair_mass_parts(fa, fb, ma, mb, num, den)
+        pair_mass = num / den
     end function pair_mass
 
     !> One wall card of particle gi (at xi, velocity vi, spin wi, radius ri, mass mi): the
