@@ -25,6 +25,7 @@ module hidem_cards
     public :: pool_init, pool_free, pool_get, pool_put, pool_bytes, card_bytes
     public :: chain_merge, chain_release, chain_length, chain_owners, card_owner
     public :: flag_touch, flag_flip, flag_bits
+    public :: pool_free_slots, pool_restore, pool_card
 
     integer(i4), parameter :: flag_touch = 1   !< card%flags bit: the pair overlaps
     integer(i4), parameter :: flag_flip = 2    !< card%flags bit: scratch of hidem_sort
@@ -155,6 +156,70 @@ contains
         pool%nused = pool%nused - 1
         pool%owners = .false.
     end subroutine pool_put
+
+    !> The slots of the free cards, in the order pool_get will hand them out (free(1:nfree);
+    !! nfree = the pool's cards less those in use). With the slots of the cards in use,
+    !! this is the whole layout of the pool, which the batched force phase's sum order
+    !! follows: a checkpoint carries it so that a restart continues bit for bit.
+    subroutine pool_free_slots(pool, free, nfree)
+        type(card_pool_type), intent(in) :: pool
+        integer(i4), intent(out) :: free(:)
+        integer, intent(out) :: nfree
+        type(card_type), pointer :: c
+        nfree = 0
+        c => pool%free
+        do while (associated(c))
+            nfree = nfree + 1
+            if (nfree <= size(free)) free(nfree) = c%slot
+            c => c%next
+        end do
+    end subroutine pool_free_slots
+
+    !> A pool of nblocks blocks whose free list is free(:) in that order (pool_free_slots
+    !! of the pool it restores); every other card is in use, to be filled and chained by
+    !! the caller (pool_card). The slots must be distinct and in 1 .. nblocks * block size.
+    subroutine pool_restore(pool, nhist, nblocks, free, stat)
+        type(card_pool_type), intent(inout) :: pool
+        integer, intent(in) :: nhist, nblocks
+        integer(i4), intent(in) :: free(:)
+        integer, intent(out) :: stat
+        integer :: b, k
+        call pool_init(pool, nhist)
+        stat = 0
+        do b = 1, nblocks
+            call pool_grow(pool, stat)
+            if (stat /= 0) then
+                call pool_free(pool)
+                return
+            end if
+        end do
+        pool%free => null()
+        do k = size(free), 1, -1
+            pool%free => pool_card_at(free(k))
+            if (k < size(free)) then
+                pool%free%next => pool_card_at(free(k + 1))
+            else
+                pool%free%next => null()
+            end if
+        end do
+        pool%nused = int(nblocks, i8) * ishft(1_i8, pool%shift) - size(free)
+        pool%owners = .false.
+    contains
+        function pool_card_at(slot) result(c)
+            integer(i4), intent(in) :: slot
+            type(card_type), pointer :: c
+            c => pool_card(pool, slot)
+        end function pool_card_at
+    end subroutine pool_restore
+
+    !> The card at pool slot (1-based).
+    function pool_card(pool, slot) result(c)
+        type(card_pool_type), intent(in) :: pool
+        integer(i4), intent(in) :: slot
+        type(card_type), pointer :: c
+        c => pool%blocks(ishft(slot - 1, -pool%shift) + 1)%cards(iand(slot - 1, &
+            ishft(1, pool%shift) - 1) + 1)
+    end function pool_card
 
     !> Bytes of one card: the card itself plus its history.
     pure function card_bytes(pool) result(b)

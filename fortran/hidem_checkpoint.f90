@@ -3,18 +3,21 @@
 !!
 !! Particle state (with the forces of the last step and the positions at the last
 !! rebuild, which decide when the next rebuild comes), materials, walls with their motion,
-!! the contact cards in chain order with their history and touching flags, counters,
-!! time, energy accounts and the division of the domain. A restart continues bit for bit
+!! the contact cards in chain order with their history and touching flags, the layout of
+!! the card pool (the slot of each card and the order of the free list: the batched
+!! force phase sums in pool order), counters, time, energy accounts and the division of
+!! the domain. A restart continues bit for bit
 !! as if the run had never stopped. A checksum (two running sums modulo 2^31 - 1 over
 !! the 32-bit words, Fletcher style) and an end marker detect corrupt or truncated
 !! files, which are refused before anything is loaded.
 module hidem_checkpoint
     use, intrinsic :: iso_fortran_env, only: int32
     use hidem_kinds, only: dp, i4, i8, i1
-    use hidem_errors, only: error_type, raise, err_io, err_input
+    use hidem_errors, only: error_type, raise, err_io, err_input, err_memory
     use hidem_materials, only: law_linear, law_hertz
     use hidem_particles, only: particles_allocate
-    use hidem_cards, only: card_type, pool_init, pool_get, flag_bits
+    use hidem_cards, only: card_type, pool_init, pool_get, flag_bits, pool_free_slots, &
+        pool_restore, pool_card
     use hidem_simulation, only: sim_type, sim_reset, n_energies, sim_settings_pack, &
         sim_settings_unpack, n_iset, n_rset
     use hidem_walls, only: wall_type
@@ -23,7 +26,7 @@ module hidem_checkpoint
 
     public :: checkpoint_write, checkpoint_read, checkpoint_version
 
-    integer, parameter :: checkpoint_version = 1
+    integer, parameter :: checkpoint_version = 2
     character(len=8), parameter :: magic = 'HIDEMC01', endmark = 'HIDEMEND'
     integer(i8), parameter :: modp = 2147483647_i8
 
@@ -84,11 +87,12 @@ contains
         character(len=*), intent(in) :: path
         type(error_type), intent(inout) :: err
         type(sum_type) :: s
-        integer :: u, ios, i, k, w, n, m, nh, b, kk, mask
+        integer :: u, ios, i, k, w, n, m, nh, b, kk, mask, nfree
         integer(i8) :: iset(n_iset)
         real(dp) :: rset(n_rset)
         real(dp), allocatable :: props(:, :), hist(:, :)
-        integer(i4), allocatable :: ncard(:), cint(:, :)
+        integer(i4), allocatable :: ncard(:), cint(:, :), slot(:), free(:)
+        integer(i4) :: layout(2)
         type(card_type), pointer :: c
 
         n = sim%p%n
@@ -129,7 +133,14 @@ contains
             call wall_pack(sim%walls(w), u, s)
         end do
         ! the cards, chain by chain
-        allocate(ncard(max(n, 1)), cint(3, max(m, 1)), hist(max(nh, 1), max(m, 1)))
+        layout = [int(sim%pool%nblocks, i4), int(ishft(1, sim%pool%shift), i4)]
+        allocate(ncard(max(n, 1)), cint(3, max(m, 1)), hist(max(nh, 1), max(m, 1)), &
+            slot(max(m, 1)), free(max(int(layout(1)) * int(layout(2)) - m, 1)), stat=ios)
+        if (ios /= 0) then
+            close(u, status='delete', iostat=ios)
+            call raise(err, err_io, 'not enough memory to write the checkpoint ' // trim(path))
+            return
+        end if
         ncard = 0
         k = 0
         mask = ishft(1, sim%pool%shift) - 1
@@ -139,6 +150,7 @@ contains
                 k = k + 1
                 ncard(i) = ncard(i) + 1
                 cint(:, k) = [c%j, c%jl, iand(c%flags, flag_bits)]
+                slot(k) = c%slot
                 if (nh > 0) then
                     b = ishft(c%slot - 1, -sim%pool%shift) + 1
                     kk = iand(c%slot - 1, mask) + 1
@@ -154,6 +166,12 @@ contains
             write(u) hist(1:nh, 1:m)
             call mix(s, hist(1:nh, 1:m))
         end if
+        ! the pool's layout: the slot of each card above, the free list in its order
+        call pool_free_slots(sim%pool, free, nfree)
+        write(u) layout, slot(1:m), free(1:nfree)
+        call mix(s, layout)
+        call mix(s, slot(1:m))
+        call mix(s, free(1:nfree))
         if (iset(15) /= 0) then
             associate (d => sim%div)
                 write(u) d%halo, int(d%maxbuf, i4), int(size(d%halo_list), i4)
@@ -203,6 +221,11 @@ contains
         real(dp), allocatable :: ffor(:, :), ftor(:, :), fpos0(:, :), frad(:), fmass(:), fin(:)
         integer(i4), allocatable :: fmat(:), fid(:), ffix(:), fuidx(:), ncard(:), cint(:, :)
         integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
+        integer(i4), allocatable :: slot(:), free(:)
+        integer(i1), allocatable :: seen(:)
+        integer(i4) :: layout(2)
+        integer(i8) :: nslots
+        logical :: pool_bad
         real(dp) :: dgeo(1)
         type(wall_type), allocatable :: walls(:)
         type(card_type), pointer :: c, last
@@ -220,9 +243,10 @@ contains
             call fail(trim(path) // ' is not a hidem checkpoint')
             return
         end if
-        if (version /= checkpoint_version) then
+        if (version /= checkpoint_version .and. version /= 1) then
             write(msg, '(a,a,i0,a,i0,a)') trim(path), ': checkpoint version ', version, &
-                ' cannot be read by this hidem (it reads version ', checkpoint_version, ')'
+                ' cannot be read by this hidem (it reads versions 1 to ', &
+                checkpoint_version, ')'
             call fail(msg)
             return
         end if
@@ -317,6 +341,43 @@ contains
             call fail(trim(path) // ' is corrupt (card counts)')
             return
         end if
+        ! version 2: the pool's layout (version 1 files get the cards in chain order)
+        nslots = 0
+        pool_bad = .false.
+        if (version >= 2) then
+            read(u, iostat=ios) layout
+            nslots = int(layout(1), i8) * layout(2)
+            if (ios /= 0 .or. layout(1) < 0 .or. layout(2) /= 4096 .or. nslots < m &
+                .or. 4_i8 * nslots > fsize) then
+                call fail(trim(path) // ' is truncated or corrupt (card pool)')
+                return
+            end if
+            allocate(slot(max(m, 1)), free(nslots - m), seen(max(nslots, 1_i8)), stat=stat)
+            if (stat /= 0) then
+                call fail(trim(path) // ': not enough memory to read it')
+                return
+            end if
+            read(u, iostat=ios) slot(1:m), free
+            if (ios /= 0) then
+                call fail(trim(path) // ' is truncated (card pool)')
+                return
+            end if
+            call mix(s, layout)
+            call mix(s, slot(1:m))
+            call mix(s, free)
+            ! every slot of the pool exactly once, in use or free
+            seen = 0
+            do k = 1, m
+                if (slot(k) < 1 .or. slot(k) > nslots) exit
+                seen(slot(k)) = seen(slot(k)) + 1_i1
+            end do
+            do k = 1, int(nslots - m)
+                if (free(k) < 1 .or. free(k) > nslots) exit
+                seen(free(k)) = seen(free(k)) + 1_i1
+            end do
+            pool_bad = any(seen(1:nslots) /= 1)   ! said after the checksum
+            deallocate(seen)
+        end if
         if (iset(15) /= 0) then
             read(u, iostat=ios) dgeo, maxbuf, nhalo
             if (ios /= 0 .or. nhalo < 0 .or. 4_i8 * nhalo > fsize .or. maxbuf < 0 &
@@ -344,6 +405,10 @@ contains
             call raise(err, err_io, trim(path) // ' fails its checksum (corrupt): refused')
             return
         end if
+        if (pool_bad) then
+            call raise(err, err_io, trim(path) // ' is corrupt (card pool slots): refused')
+            return
+        end if
 
         ! ---- everything read and verified: load it ----
         call sim_reset(sim)
@@ -356,7 +421,12 @@ contains
             sim%mats(k)%kn = props(7, k); sim%mats(k)%kt_ratio = props(8, k)
         end do
         call particles_allocate(sim%p, n, stat)
-        allocate(sim%heads(max(n, 1)))
+        if (stat == 0) allocate(sim%heads(max(n, 1)), stat=stat)
+        if (stat /= 0) then
+            call sim_reset(sim)
+            call raise(err, err_memory, trim(path) // ': not enough memory to load it')
+            return
+        end if
         sim%p%pos = fpos; sim%p%vel = fvel; sim%p%omega = fom; sim%p%force = ffor
         sim%p%torque = ftor; sim%p%pos0 = fpos0; sim%p%radius = frad; sim%p%mass = fmass
         sim%p%inertia = fin; sim%p%mat = fmat; sim%p%id = fid; sim%p%fixed = int(ffix, i1)
@@ -364,7 +434,16 @@ contains
         call move_alloc(walls, sim%walls)
         sim%nwall = nwall
         call sim_settings_unpack(sim, iset, rset)
-        call pool_init(sim%pool, nh)
+        if (version >= 2) then
+            call pool_restore(sim%pool, nh, int(layout(1)), free, stat)
+        else
+            call pool_init(sim%pool, nh)
+        end if
+        if (stat /= 0) then
+            call sim_reset(sim)
+            call raise(err, err_memory, trim(path) // ': not enough memory for its cards')
+            return
+        end if
         sim%model%nhist = nh
         mask = ishft(1, sim%pool%shift) - 1
         k = 0
@@ -372,7 +451,18 @@ contains
             last => null()
             do kk = 1, ncard(i)
                 k = k + 1
-                call pool_get(sim%pool, c, stat)
+                if (version >= 2) then
+                    c => pool_card(sim%pool, slot(k))
+                    c%next => null()
+                else
+                    call pool_get(sim%pool, c, stat)
+                    if (stat /= 0) then
+                        call sim_reset(sim)
+                        call raise(err, err_memory, trim(path) &
+                            // ': not enough memory for its cards')
+                        return
+                    end if
+                end if
                 c%j = cint(1, k)
                 c%jl = cint(2, k)
                 c%flags = iand(cint(3, k), flag_bits)

@@ -1474,7 +1474,8 @@ contains
     !! iset: 1 law, 2 materials, 3 particles, 4 walls, 5 history per card, 6:8 regions,
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
-    !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1), 14 cards,
+    !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
+    !! pair kernel), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23 potential energy
@@ -1499,6 +1500,7 @@ contains
         if (sim%model%rolling) f = ibset(f, 7)
         if (sim%energy_guard) f = ibset(f, 8)
         f = ior(f, ishft(int(sim%rotation_mode + 1, i8), 9))
+        if (.not. sim%model%batch) f = ibset(f, 11)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
@@ -1542,6 +1544,7 @@ contains
         sim%model%rolling = btest(iset(13), 7)
         sim%energy_guard = btest(iset(13), 8)
         sim%rotation_mode = int(iand(ishft(iset(13), -9), 3_i8)) - 1
+        sim%model%batch = .not. btest(iset(13), 11)
         sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1

@@ -42,7 +42,9 @@ __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
            "write_restart_input", "reopen_output"]
 
 #: version of the binary layout (the core's ``checkpoint_version``)
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
+#: the versions ``read`` and the core accept (1: without the card pool's layout)
+READABLE_VERSIONS = (1, 2)
 #: version of the HDF5 layout written by ``to_hdf5`` (root attribute
 #: ``hidem_checkpoint_hdf5_version``)
 HDF5_VERSION = 1
@@ -236,6 +238,7 @@ def _sync_python(sim) -> None:
         mode = ((flags >> 9) & 3) - 1
         sim.rotation = None if mode < 0 else bool(mode)
     sim.sort_every = int(round(rset[30]))
+    sim._kernel = "scalar" if flags & 2048 else "batched"   # flags bit 11
     sim._dt_resolved = sim._dt_spec if sim._dt_spec != "auto" else None
     sim._prepared_once = bool(flags & 2)     # the ledger is set: the run has started
     sim._failed = None
@@ -300,7 +303,8 @@ def read(path: PathLike) -> dict:
     position_at_rebuild (n, 3); radius, mass, inertia (n,); material (1-based), id,
     fixed, user_index (1-based place in the user's arrays) (n,)} in the core's order, walls [{kind, material (0 = rigid, else 1-based), nv, inside, the 28
     reals by name, vertices (nv, 3)}], cards {count (n,), partner, partner_local, flags
-    (m,), history (m, nhist)}, division (None or {halo, maxbuf, start, members, hstart,
+    (m,), history (m, nhist)}, pool (None for version 1, or {blocks,
+    block_size, slot (m,), free}: the card pool's layout), division (None or {halo, maxbuf, start, members, hstart,
     halo_list}) and checksum (a, b).
 
     Raises HidemError naming the file and the defect.
@@ -315,9 +319,10 @@ def read(path: PathLike) -> dict:
                          f"refused")
     r.off = 8
     version = int(r.take("<i4", 1, "header", mix=False)[0])
-    if version != CHECKPOINT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise HidemError(f"{path}: checkpoint version {version} cannot be read by this "
-                         f"hidem (it reads version {CHECKPOINT_VERSION}): refused")
+                         f"hidem (it reads versions {READABLE_VERSIONS[0]} to "
+                         f"{READABLE_VERSIONS[-1]}): refused")
     iset = r.take("<i8", _NISET, "header")
     rset = r.take("<f8", _NRSET, "header")
     law, nmat, n, nwall, nh = (int(x) for x in iset[:5])
@@ -359,6 +364,18 @@ def read(path: PathLike) -> dict:
     out["cards"] = {"count": count, "partner": cint[:, 0].copy(),
                     "partner_local": cint[:, 1].copy(), "flags": cint[:, 2].copy(),
                     "history": hist}
+    out["pool"] = None
+    pool_bad = False
+    if version >= 2:
+        nblocks, bsize = (int(x) for x in r.take("<i4", 2, "card pool"))
+        nslots = nblocks * bsize
+        if nblocks < 0 or bsize != 4096 or nslots < m:
+            raise HidemError(f"{path} is corrupt (card pool): refused")
+        slot = r.take("<i4", m, "card pool")
+        free = r.take("<i4", nslots - m, "card pool")
+        every = np.sort(np.concatenate([slot, free]).astype(np.int64))
+        pool_bad = not np.array_equal(every, np.arange(1, nslots + 1))
+        out["pool"] = {"blocks": nblocks, "block_size": bsize, "slot": slot, "free": free}
     out["division"] = None
     if iset[14] != 0:
         halo = r.take("<f8", 1, "division")
@@ -384,6 +401,8 @@ def read(path: PathLike) -> dict:
                          f"marker (corrupt): refused")
     if (sa, sb) != _fletcher(r.mixed):
         raise HidemError(f"{path} fails its checksum (corrupt): refused")
+    if pool_bad:
+        raise HidemError(f"{path} is corrupt (card pool slots): refused")
     out["checksum"] = (sa, sb)
     return out
 
@@ -433,6 +452,13 @@ def _encode(d: dict) -> bytes:
                     .reshape(m, 3), "<i4", (m, 3), "cards"))
     if nh > 0:
         body.append(put(c["history"], "<f8", (m, nh), "cards/history"))
+    version = int(d.get("version", CHECKPOINT_VERSION))
+    if version >= 2:
+        pl = d["pool"]
+        nslots = int(pl["blocks"]) * int(pl["block_size"])
+        body.append(put([pl["blocks"], pl["block_size"]], "<i4", (2,), "pool/sizes"))
+        body.append(put(pl["slot"], "<i4", (m,), "pool/slot"))
+        body.append(put(pl["free"], "<i4", (nslots - m,), "pool/free"))
     dv = d.get("division")
     if (dv is not None) != (iset[14] != 0):
         raise ValueError("the division is present exactly when iset[14] (0-based) is 1")
@@ -445,7 +471,7 @@ def _encode(d: dict) -> bytes:
         body.append(put(dv["halo_list"], "<i4", (len(dv["halo_list"]),),
                         "division/halo_list"))
     a, b = _fletcher(mixed)
-    head = [MAGIC, np.array([d.get("version", CHECKPOINT_VERSION)], "<i4").tobytes()]
+    head = [MAGIC, np.array([version], "<i4").tobytes()]
     tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]
     return b"".join(head + body + tail)
 
@@ -551,6 +577,16 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                                 "count[i-1] cards; partner > 0 is a particle (1-based), "
                                 "< 0 the wall -partner; flags bit 0 = touching; history: "
                                 "tangential spring [m] (3), rolling spring [rad] (3)")
+            if d["pool"] is not None:
+                pg = f.create_group("pool")
+                pg.attrs["blocks"] = d["pool"]["blocks"]
+                pg.attrs["block_size"] = d["pool"]["block_size"]
+                pg.create_dataset("slot", data=d["pool"]["slot"])
+                pg.create_dataset("free", data=d["pool"]["free"])
+                pg.attrs["note"] = ("the card pool's layout: slot[k] is the 1-based pool "
+                                    "slot of the k-th card (chain order), free the free "
+                                    "slots in the order they are handed out; the batched "
+                                    "force phase sums in pool order")
             if d["division"] is not None:
                 dg = f.create_group("division")
                 dv = d["division"]
@@ -585,9 +621,10 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
             raise HidemError(f"{h5_path}: hidem_checkpoint_hdf5_version {hv} cannot be "
                              f"read by this hidem (it reads version {HDF5_VERSION})")
         cv = int(f.attrs.get("checkpoint_version", -1))
-        if cv != CHECKPOINT_VERSION:
+        if cv not in READABLE_VERSIONS:
             raise HidemError(f"{h5_path}: checkpoint_version {cv} cannot be written by "
-                             f"this hidem (it writes version {CHECKPOINT_VERSION})")
+                             f"this hidem (it writes versions {READABLE_VERSIONS[0]} to "
+                             f"{READABLE_VERSIONS[-1]})")
         d = {"version": cv, "iset": f["header/iset"][()], "rset": f["header/rset"][()],
              "materials": f["materials/properties"][()],
              "particles": {name: f["particles"][name][()] for name, *_ in _PARTICLES}}
@@ -605,6 +642,12 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
         d["walls"] = walls
         d["cards"] = {key: f["cards"][key][()] for key in
                       ("count", "partner", "partner_local", "flags", "history")}
+        d["pool"] = None
+        if "pool" in f:
+            pg = f["pool"]
+            d["pool"] = {"blocks": int(pg.attrs["blocks"]),
+                         "block_size": int(pg.attrs["block_size"]),
+                         "slot": pg["slot"][()], "free": pg["free"][()]}
         d["division"] = None
         if "division" in f:
             dg = f["division"]

@@ -510,24 +510,42 @@ def test_other_version_is_refused(small_ck, tmp_path):
     raw = bytearray(path.read_bytes())
     assert raw[:8] == hc.MAGIC
     assert int(np.frombuffer(bytes(raw[8:12]), "<i4")[0]) == hc.CHECKPOINT_VERSION
-    raw[8:12] = np.array([hc.CHECKPOINT_VERSION + 1], "<i4").tobytes()
-    v2 = tmp_path / "v2.ck"
-    v2.write_bytes(bytes(raw))
-    with pytest.raises(HidemError, match=r"checkpoint version 2 cannot be read.*version 1"):
-        hidem.Simulation.restart(v2)
-    with pytest.raises(HidemError, match=r"version 2 cannot be read"):
-        hc.read(v2)
+    nxt = hc.CHECKPOINT_VERSION + 1
+    raw[8:12] = np.array([nxt], "<i4").tobytes()
+    vn = tmp_path / "vnext.ck"
+    vn.write_bytes(bytes(raw))
+    with pytest.raises(HidemError, match=rf"checkpoint version {nxt} cannot be read.*"
+                                         rf"versions 1 to {hc.CHECKPOINT_VERSION}"):
+        hidem.Simulation.restart(vn)
+    with pytest.raises(HidemError, match=rf"version {nxt} cannot be read"):
+        hc.read(vn)
     # the program refuses it too
-    nml = hc.write_restart_input(v2, tmp_path / "p", 10)
-    with pytest.raises(HidemError, match="version 2"):
+    nml = hc.write_restart_input(vn, tmp_path / "p", 10)
+    with pytest.raises(HidemError, match=f"version {nxt}"):
         run_program(nml, timeout=60)
     # and an HDF5 checkpoint of another layout version
     h5 = hc.to_hdf5(path, tmp_path / "s.h5")
     with h5py.File(h5, "a") as f:
         f.attrs["hidem_checkpoint_hdf5_version"] = hc.HDF5_VERSION + 1
-    with pytest.raises(HidemError, match="hidem_checkpoint_hdf5_version 2"):
+    with pytest.raises(HidemError, match=f"hidem_checkpoint_hdf5_version {hc.HDF5_VERSION + 1}"):
         hc.from_hdf5(h5, tmp_path / "x.ck")
     assert not (tmp_path / "x.ck").exists()
+
+
+def test_version_1_checkpoint_is_still_read(small_ck, tmp_path):
+    """A version-1 file (no card pool layout: the cards are laid out in chain order)
+    restarts, in the core and in the Python reader, with every card and its history."""
+    path, _ = small_ck
+    d = hc.read(path)
+    d["version"] = 1
+    d["pool"] = None
+    v1 = hc.write_raw(d, tmp_path / "v1.ck")
+    assert hc.read(v1)["version"] == 1
+    with hidem.Simulation.restart(path) as a, hidem.Simulation.restart(v1) as b:
+        pa, ha = a.cards()
+        pb, hb = b.cards()
+        assert np.array_equal(pa, pb) and np.array_equal(ha, hb)
+        assert np.array_equal(a.positions, b.positions)
 
 
 def test_missing_file_and_bad_arguments(tmp_path):
