@@ -18,6 +18,7 @@ module hidem_forces
     private
 
     public :: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
+    public :: pair_kinematics, wall_kinematics
 
     !> What one force phase adds up.
     type :: force_tally_type
@@ -442,6 +443,46 @@ contains
         pair_mass = num / den
     end function pair_mass
 
+    !> The kinematics of a touching pair i, j (d = x_i - x_j [m], dist2 = |d|^2 [m^2] <
+    !! (ri + rj)^2; radii [m], masses [kg], fixed flags, velocities [m/s], spins [rad/s]):
+    !! overlap delta [m], unit normal nrm from j to i, R* reff [m], m* meff [kg] (the
+    !! free one's mass when the other is prescribed), lever arms ai, aj to the contact
+    !! point [m], the contact point's relative velocity vrel [m/s] and wrel = wi - wj.
+    !! One routine for the scalar force loop and the contact report (the batched law
+    !! computes the same expressions in its vectorised loops, with pair_mass_parts).
+    pure subroutine pair_kinematics(d, dist2, ri, rj, mi, mj, fxi, fxj, vi, vj, wi, wj, &
+            delta, nrm, reff, meff, ai, aj, vrel, wrel)
+        real(dp), intent(in) :: d(3), dist2, ri, rj, mi, mj, vi(3), vj(3), wi(3), wj(3)
+        integer(i1), intent(in) :: fxi, fxj
+        real(dp), intent(out) :: delta, nrm(3), reff, meff, ai, aj, vrel(3), wrel(3)
+        real(dp) :: dist, rsum
+        rsum = ri + rj
+        dist = sqrt(dist2)
+        delta = rsum - dist
+        nrm = d * (1.0_dp / dist)
+        reff = ri * rj / rsum
+        meff = pair_mass(fxi, fxj, mi, mj)
+        ai = ri - 0.5_dp * delta
+        aj = rj - 0.5_dp * delta
+        vrel = vi - vj - cross(ai * wi + aj * wj, nrm)
+        wrel = wi - wj
+    end subroutine pair_kinematics
+
+    !> The kinematics of a sphere (velocity vi [m/s], spin wi [rad/s], radius ri [m])
+    !! touching wall w at contact point cp [m] with overlap delta [m] and normal nrm: the
+    !! wall's velocity there uw [m/s], the lever arm ai [m], the contact point's relative
+    !! velocity vrel [m/s] and wrel = wi - the wall's spin. For the force loop and the
+    !! contact report.
+    pure subroutine wall_kinematics(w, cp, delta, nrm, ri, vi, wi, uw, ai, vrel, wrel)
+        type(wall_type), intent(in) :: w
+        real(dp), intent(in) :: cp(3), delta, nrm(3), ri, vi(3), wi(3)
+        real(dp), intent(out) :: uw(3), ai, vrel(3), wrel(3)
+        uw = wall_velocity_at(w, cp)
+        ai = ri - delta
+        vrel = vi - uw - ai * cross(wi, nrm)
+        wrel = wi - w%omega
+    end subroutine wall_kinematics
+
     !> One wall card of particle gi (at xi, velocity vi, spin wi, radius ri, mass mi): the
     !! scalar law, its force and torque added to fi, ti, the wall's reaction to
     !! wforce/wtorque, the card's touch flag and history kept up to date.
@@ -469,10 +510,7 @@ contains
             return
         end if
         c%flags = ior(c%flags, flag_touch)
-        uw = wall_velocity_at(walls(w), cp)
-        ai = ri - delta
-        vrel = vi - uw - ai * cross(wi, nrm)
-        wrel = wi - walls(w)%omega
+        call wall_kinematics(walls(w), cp, delta, nrm, ri, vi, wi, uw, ai, vrel, wrel)
         call contact_force(model, pairs(walls(w)%mat, mat(gi)), delta, nrm, vrel, &
             wrel, ri, mi, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
         f = fn * nrm + ft
@@ -557,15 +595,9 @@ contains
                         cycle
                     end if
                     c%flags = ior(c%flags, flag_touch)
-                    dist = sqrt(dist2)
-                    delta = rsum - dist
-                    nrm = d * (1.0_dp / dist)
-                    reff = ri * rj / rsum
-                    meff = pair_mass(fixed(gi), fixed(lj), mi, mass(lj))
-                    ai = ri - 0.5_dp * delta
-                    aj = rj - 0.5_dp * delta
-                    vrel = vi - vel(:, lj) - cross(ai * wi + aj * omega(:, lj), nrm)
-                    wrel = wi - omega(:, lj)
+                    call pair_kinematics(d, dist2, ri, rj, mi, mass(lj), fixed(gi), &
+                        fixed(lj), vi, vel(:, lj), wi, omega(:, lj), delta, nrm, reff, meff, &
+                        ai, aj, vrel, wrel)
                     call contact_force(model, pairs(mat(lj), mat(gi)), delta, nrm, vrel, wrel, &
                         reff, meff, dt, incr, pool%blocks(b)%hist(:, k), fn, ft, mr, ed, ef)
                     f = fn * nrm + ft

@@ -15,7 +15,8 @@ module hidem_simulation
     use hidem_contact, only: contact_model_type, contact_force
     use hidem_sort, only: spatial_sort
     use hidem_walls, only: wall_contact, wall_velocity_at, cross
-    use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset
+    use hidem_forces, only: force_tally_type, buffer_forces, buffer_elastic_energy, tally_reset, &
+        pair_kinematics, wall_kinematics
     use hidem_integrator, only: body_force_type, first_half_kick, second_half_kick, &
         potential_energy
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
@@ -1351,8 +1352,8 @@ contains
         integer, intent(out) :: mc
         type(card_type), pointer :: c
         integer :: i, j, b, kk, mask
-        real(dp) :: d(3), dist, delta, nrm(3), ai, aj, vrel(3), wrel(3), fn, ft(3), mr(3)
-        real(dp) :: ed, ef, h(6), x(3), uw(3)
+        real(dp) :: d(3), dist2, rsum, delta, nrm(3), ai, aj, vrel(3), wrel(3), fn, ft(3)
+        real(dp) :: ed, ef, h(6), x(3), uw(3), mr(3), reff, meff
         logical :: hit
         mc = 0
         ij = 0
@@ -1372,20 +1373,17 @@ contains
                 if (c%j > 0) then
                     j = c%j
                     d = sim%p%pos(:, i) - sim%p%pos(:, j)
-                    dist = norm2(d)
-                    delta = sim%p%radius(i) + sim%p%radius(j) - dist
-                    if (delta > 0.0_dp .and. dist > 0.0_dp) then
-                        nrm = d / dist
-                        ai = sim%p%radius(i) - 0.5_dp * delta
-                        aj = sim%p%radius(j) - 0.5_dp * delta
-                        vrel = sim%p%vel(:, i) - sim%p%vel(:, j) &
-                            - cross(ai * sim%p%omega(:, i) + aj * sim%p%omega(:, j), nrm)
-                        wrel = sim%p%omega(:, i) - sim%p%omega(:, j)
+                    dist2 = d(1)**2 + d(2)**2 + d(3)**2
+                    rsum = sim%p%radius(i) + sim%p%radius(j)
+                    if (dist2 < rsum * rsum .and. dist2 > 0.0_dp) then
+                        ! the force loop's kinematics and m* (prescribed partners included)
+                        call pair_kinematics(d, dist2, sim%p%radius(i), sim%p%radius(j), &
+                            sim%p%mass(i), sim%p%mass(j), sim%p%fixed(i), sim%p%fixed(j), &
+                            sim%p%vel(:, i), sim%p%vel(:, j), sim%p%omega(:, i), &
+                            sim%p%omega(:, j), delta, nrm, reff, meff, ai, aj, vrel, wrel)
                         call contact_force(sim%model, sim%pairs(sim%p%mat(j), sim%p%mat(i)), &
-                            delta, nrm, vrel, wrel, &
-                            sim%p%radius(i) * sim%p%radius(j) / (sim%p%radius(i) + sim%p%radius(j)), &
-                            sim%p%mass(i) * sim%p%mass(j) / (sim%p%mass(i) + sim%p%mass(j)), &
-                            sim%dt, .false., h, fn, ft, mr, ed, ef)
+                            delta, nrm, vrel, wrel, reff, meff, sim%dt, .false., h, fn, ft, &
+                            mr, ed, ef)
                         mc = mc + 1
                         if (mc <= m) then
                             ij(:, mc) = [sim%p%uidx(i), sim%p%uidx(j)]
@@ -1401,10 +1399,8 @@ contains
                     x = sim%p%pos(:, i)
                     call wall_contact(sim%walls(-c%j), x, sim%p%radius(i), hit, delta, nrm, d)
                     if (hit .and. delta > 0.0_dp) then
-                        uw = wall_velocity_at(sim%walls(-c%j), d)
-                        ai = sim%p%radius(i) - delta
-                        vrel = sim%p%vel(:, i) - uw - ai * cross(sim%p%omega(:, i), nrm)
-                        wrel = sim%p%omega(:, i) - sim%walls(-c%j)%omega
+                        call wall_kinematics(sim%walls(-c%j), d, delta, nrm, sim%p%radius(i), &
+                            sim%p%vel(:, i), sim%p%omega(:, i), uw, ai, vrel, wrel)
                         call contact_force(sim%model, sim%pairs(sim%walls(-c%j)%mat, sim%p%mat(i)), &
                             delta, nrm, vrel, wrel, sim%p%radius(i), sim%p%mass(i), sim%dt, &
                             .false., h, fn, ft, mr, ed, ef)

@@ -104,3 +104,42 @@ def test_checkpoint_carries_the_pool_layout(collapse_case):
     assert pool["slot"].size + pool["free"].size == pool["blocks"] * pool["block_size"]
     # the pool order has drifted from chain order since the sort (else nothing to carry)
     assert not np.all(np.diff(pool["slot"]) > 0)
+
+
+# ---- contacts() reports what the force phase computes ------------------------------------
+
+@pytest.mark.parametrize("kernel", ["batched", "scalar"])
+def test_contacts_with_a_fixed_partner_equal_the_applied_force(kernel):
+    """A sphere hitting a prescribed (fixed) sphere and a plane: m* is the free sphere's
+    mass in the force phase; the report must use the same m* and kinematics. The force
+    phase is re-evaluated at the reported state (a velocity assignment invalidates the
+    forces, prepare() recomputes them without advancing the history), so the report and
+    the applied force see the same positions and velocities: they agree to round-off
+    (1e-12 relative; the batched kernel orders its operations differently). Before, the
+    report's own m* gave 30 % less force on this impact."""
+    sim = hidem.Simulation(law="hertz", dt="auto", gravity=(0.0, 0.0, -9.81))
+    sim.kernel = kernel
+    sim.add_material(hidem.Material(young=5e6, poisson=0.3, density=2500.0,
+                                    restitution=0.3, friction=0.5))
+    sim.add_wall(hidem.Plane((0.0, 0.0, -0.01), (0.0, 0.0, 1.0)))
+    sim.add_particles([[0.0, 0.0, 0.0], [0.0005, 0.0, 0.00201], [0.02, 0.0, -0.00880]],
+                      1e-3, velocities=[[0, 0, 0], [0.0, 0.0, -0.3], [0.1, 0.0, -0.3]],
+                      fixed=[True, False, False])
+    seen = 0
+    for _ in range(400):
+        if seen >= 20:
+            break
+        sim.run(steps=2, progress=False)
+        if len(sim.contacts()["force"]) == 0:
+            continue
+        sim.velocities = sim.velocities      # forces invalid: recomputed at this state
+        sim.prepare()
+        c = sim.contacts()
+        f = sim.forces
+        for i, j, fc in zip(c["i"], c["j"], c["force"]):
+            # the pair (0, 1): force on 0 reported, on 1 applied; the wall: on particle 2
+            applied = -f[1] if j == 1 else f[i]
+            assert np.allclose(fc, applied, rtol=1e-12, atol=1e-12 * np.abs(applied).max()), \
+                (i, j, fc, applied)
+            seen += 1
+    assert seen >= 20
