@@ -143,13 +143,12 @@ subroutine hd_set_particles(h, n, pos, vel, omega, radius, mat, fixed, ids, ierr
 end subroutine hd_set_particles
 
 !> Overwrite a vector field of all particles: 1 position, 2 velocity, 3 angular velocity.
-!! The energy this changes is booked as external input in the ledger.
+!! The energy this changes is booked as external input in the ledger (sim_set_vectors).
 subroutine hd_set_vector(h, field, n, values, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
-    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type, sim_energy_now, e_external
-    use hidem_errors, only: error_type, raise, err_input
+    use hidem_simulation, only: sim_type, sim_set_vectors
+    use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, field, n
     real(c_double), intent(in) :: values(3, n)
@@ -157,34 +156,35 @@ subroutine hd_set_vector(h, field, n, values, ierr, errmsg)
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
-    real(c_double) :: e0
     call handle_get(h, sim, err)
-    if (err%code == 0) then
-        if (n /= sim%p%n) then
-            call raise(err, err_input, 'the array must have one row per particle')
-        else if (.not. all(ieee_is_finite(values))) then
-            call raise(err, err_input, 'values must be finite')
-        else if (field < 1 .or. field > 3) then
-            call raise(err, err_input, 'unknown field')
-        end if
-    end if
-    if (err%code == 0) then
-        e0 = sim_energy_now(sim)
-        select case (field)
-        case (1)
-            sim%p%pos(:, 1:n) = values(:, sim%p%uidx(1:n))
-            sim%cards_valid = .false.
-        case (2)
-            sim%p%vel(:, 1:n) = values(:, sim%p%uidx(1:n))
-        case (3)
-            sim%p%omega(:, 1:n) = values(:, sim%p%uidx(1:n))
-        end select
-        sim%forces_valid = .false.
-        if (sim%ledger_set) sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
-    end if
+    if (err%code == 0) call sim_set_vectors(sim, field, n, values, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_vector
+
+!> Append m particles (as hd_set_particles) to those there are, keeping every card, its
+!! history and the energy ledger; refused (nothing changed) when a new particle overlaps
+!! by more than limit (of the smaller radius), see sim_append_particles.
+subroutine hd_append_particles(h, m, pos, vel, omega, radius, mat, fixed, ids, limit, &
+        ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_append_particles
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    real(c_double), intent(in) :: pos(3, m), vel(3, m), omega(3, m), radius(m), limit
+    integer(c_int), intent(in) :: mat(m), fixed(m), ids(m)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_append_particles(sim, m, pos, vel, omega, radius, mat, &
+        fixed, ids, limit, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_append_particles
 
 !> Read a vector field: 1 position, 2 velocity, 3 angular velocity, 4 force, 5 torque.
 subroutine hd_get_vector(h, field, n, values, ierr, errmsg)
@@ -477,31 +477,49 @@ subroutine hd_counts(h, c, ierr, errmsg)
     errmsg = err%msg
 end subroutine hd_counts
 
-!> Time [s], time step [s] and the critical step estimate [s].
-subroutine hd_times(h, t, dt, dtc, ierr, errmsg)
+!> Time [s] and time step [s] (O(1)).
+subroutine hd_times(h, t, dt, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type, sim_critical_dt
+    use hidem_simulation, only: sim_type
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
-    real(c_double), intent(out) :: t, dt, dtc
+    real(c_double), intent(out) :: t, dt
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
     t = 0
     dt = 0
-    dtc = 0
     call handle_get(h, sim, err)
     if (err%code == 0) then
         t = sim%time
         dt = sim%dt
-        dtc = sim_critical_dt(sim)
     end if
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_times
+
+!> The critical step estimate [s] (sim_critical_dt: O(n) over particles and contacts).
+subroutine hd_critical_dt(h, dtc, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_critical_dt
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    real(c_double), intent(out) :: dtc
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    dtc = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) dtc = sim_critical_dt(sim)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_critical_dt
 
 !> Memory [bytes], see sim_memory for the seven entries.
 subroutine hd_memory(h, b, ierr, errmsg)
@@ -575,8 +593,9 @@ subroutine hd_get_contacts(h, m, ij, force, cp, mc, ierr, errmsg)
 end subroutine hd_get_contacts
 
 !> Largest overlap among spheres pos(3, n), radius(n) and with the walls, as a fraction
-!! of the smaller radius; (wi, wj) the pair (1-based; wall w as -w). State unchanged.
-subroutine hd_check_overlaps(h, n, pos, radius, worst, wi, wj, ierr, errmsg)
+!! of the smaller radius, counting only pairs with a sphere whose mask is /= 0; (wi, wj)
+!! the pair (1-based; wall w as -w). State unchanged.
+subroutine hd_check_overlaps(h, n, pos, radius, mask, worst, wi, wj, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
     use hidem_simulation, only: sim_type, sim_check_overlaps
@@ -584,6 +603,7 @@ subroutine hd_check_overlaps(h, n, pos, radius, worst, wi, wj, ierr, errmsg)
     implicit none
     integer(c_int), intent(in) :: h, n
     real(c_double), intent(in) :: pos(3, n), radius(n)
+    integer(c_int), intent(in) :: mask(n)
     real(c_double), intent(out) :: worst
     integer(c_int), intent(out) :: wi, wj, ierr
     character(len=1024), intent(out) :: errmsg
@@ -595,7 +615,7 @@ subroutine hd_check_overlaps(h, n, pos, radius, worst, wi, wj, ierr, errmsg)
     wj = 0
     call handle_get(h, sim, err)
     if (err%code == 0) then
-        call sim_check_overlaps(sim, n, pos, radius, worst, a, b, err)
+        call sim_check_overlaps(sim, n, pos, radius, mask, worst, a, b, err)
         wi = a
         wj = b
     end if

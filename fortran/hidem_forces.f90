@@ -557,11 +557,10 @@ contains
         type(force_tally_type), intent(inout) :: tally
         integer(i1), intent(in) :: fixed(*)
         type(card_type), pointer :: c
-        integer :: li, lj, gi, w, b, k, mask
-        real(dp) :: xi(3), vi(3), wi(3), ri, mi, fi(3), ti(3), d(3), dist2, rsum, dist
+        integer :: li, lj, gi, b, k, mask
+        real(dp) :: xi(3), vi(3), wi(3), ri, mi, fi(3), ti(3), d(3), dist2, rsum
         real(dp) :: delta, nrm(3), reff, meff, ai, aj, vrel(3), wrel(3), fn, ft(3), mr(3)
-        real(dp) :: ed, ef, f(3), tt(3), cp(3), uw(3), rj, ratio
-        logical :: hit
+        real(dp) :: ed, ef, f(3), tt(3), rj, ratio
 
         mask = ishft(1, pool%shift) - 1
         do li = 1, nown

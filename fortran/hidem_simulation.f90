@@ -33,6 +33,7 @@ module hidem_simulation
     public :: sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance
     public :: sim_energies, sim_critical_dt, sim_rebuild, sim_forces, sim_set_regions
     public :: sim_memory, sim_energy_now, n_energies, sim_card_count, sim_cards, sim_contacts
+    public :: sim_append_particles, sim_set_vectors
     public :: sim_check_overlaps, sim_memory_estimate, sim_settings_pack, sim_settings_unpack, n_iset, n_rset
     public :: e_kinetic, e_rotational, e_elastic, e_potential, e_damping, e_friction
     public :: e_boundary, e_external, e_reference, e_closure
@@ -128,8 +129,8 @@ contains
         integer, intent(in) :: nmat
         real(dp), intent(in) :: props(8, nmat)
         type(error_type), intent(inout) :: err
-        integer :: k
-        character(len=160) :: m
+        integer :: k, nh
+        character(len=400) :: m
         if (nmat < 1) then
             call raise(err, err_input, 'at least one material is needed')
             return
@@ -157,6 +158,18 @@ contains
                 call raise(err, err_input, 'particles use a material index beyond the new materials')
                 return
             end if
+        end if
+        ! the cards' history layout follows the materials (a pair has friction when both
+        ! partners have it); once the run has started it cannot change
+        nh = merge(3, 0, any(props(5, :) > 0.0_dp)) + merge(3, 0, any(props(6, :) > 0.0_dp))
+        if (sim%ledger_set .and. allocated(sim%pool%blocks) .and. nh /= sim%pool%nhist) then
+            write(m, '(a,i0,a,i0,a)') 'these materials need ', nh, &
+                ' history values per contact card, the running scene keeps ', &
+                sim%pool%nhist, ': friction or rolling friction cannot be switched on or ' &
+                // 'off for the whole scene once the run has started (give a material ' &
+                // 'with friction before the first run, or start a new simulation)'
+            call raise(err, err_state, m)
+            return
         end if
         if (allocated(sim%mats)) deallocate(sim%mats)
         allocate(sim%mats(nmat))
@@ -372,6 +385,154 @@ contains
         call pool_free(sim%pool)
         sim%cards_valid = .false.
     end subroutine release_cards
+
+    !> Append m particles (arrays as for sim_set_particles) to those there are: every
+    !! card keeps its history and the energy ledger goes on, the energy the new particles
+    !! bring (kinetic, potential, elastic) booked as external input. Refused with nothing
+    !! changed when a value is out of range, for memory, or when a new particle overlaps
+    !! another or a wall by more than limit (of the smaller radius; the message names the
+    !! particles by their indices in the user's arrays, the new ones after the old).
+    subroutine sim_append_particles(sim, m, pos, vel, omega, radius, mat, fixed, id, limit, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: m
+        real(dp), intent(in) :: pos(3, m), vel(3, m), omega(3, m), radius(m), limit
+        integer(i4), intent(in) :: mat(m), fixed(m), id(m)
+        type(error_type), intent(inout) :: err
+        type(card_ptr_type), allocatable :: heads(:)
+        integer(i4), allocatable :: mask(:)
+        integer :: n0, n1, i, stat, wi, wj
+        real(dp) :: e0, worst
+        character(len=300) :: msg
+        n0 = sim%p%n
+        if (n0 == 0) then
+            call sim_set_particles(sim, m, pos, vel, omega, radius, mat, fixed, id, err)
+            return
+        end if
+        if (m < 0 .or. int(n0, i8) + m > huge(1_i4) / 4) then
+            call raise(err, err_input, 'the particle count would exceed the limit of ' &
+                // 'the 32-bit particle indices (2^29)')
+            return
+        end if
+        call check_particles(sim, n0, m, pos, vel, omega, radius, mat, err)
+        if (err%code /= 0 .or. m == 0) return
+        n1 = n0 + m
+        ! room first: a failure here leaves the n0 particles and their cards as they were
+        allocate(heads(n1), mask(n1), stat=stat)
+        if (stat == 0) call particles_reserve(sim%p, max(sim%p%cap, n1), stat)
+        if (stat /= 0) then
+            call raise(err, err_memory, 'cannot allocate room for the new particles')
+            return
+        end if
+        sim%p%pos(:, n0 + 1:n1) = pos
+        sim%p%radius(n0 + 1:n1) = radius
+        mask(1:n0) = 0
+        mask(n0 + 1:n1) = 1
+        call sim_check_overlaps(sim, n1, sim%p%pos, sim%p%radius, mask, worst, wi, wj, err)
+        if (err%code == 0 .and. worst > limit) then
+            if (wj > 0) then
+                write(msg, '(a,i0,a,i0,a,es10.3,a,es10.3,a)') 'particles ', &
+                    user_index(wi) - 1, ' and ', user_index(wj) - 1, ' overlap by ', worst, &
+                    ' of the smaller radius; allowed is ', limit, &
+                    ' (move them apart, or raise initial_overlap with set_guard)'
+            else
+                write(msg, '(a,i0,a,i0,a,es10.3,a,es10.3,a)') 'particle ', &
+                    user_index(wi) - 1, ' overlaps wall ', -wj - 1, ' by ', worst, &
+                    ' of its radius; allowed is ', limit, &
+                    ' (move it, or raise initial_overlap with set_guard)'
+            end if
+            call raise(err, err_input, msg)
+        end if
+        if (err%code /= 0) return      ! the slots beyond n0 are scratch: nothing changed
+        e0 = 0.0_dp
+        if (sim%ledger_set) e0 = sim_energy_now(sim)
+        do i = 1, n0
+            heads(i)%p => sim%heads(i)%p
+        end do
+        call move_alloc(heads, sim%heads)
+        sim%p%vel(:, n0 + 1:n1) = vel
+        sim%p%omega(:, n0 + 1:n1) = omega
+        sim%p%force(:, n0 + 1:n1) = 0.0_dp
+        sim%p%torque(:, n0 + 1:n1) = 0.0_dp
+        sim%p%pos0(:, n0 + 1:n1) = pos
+        sim%p%mat(n0 + 1:n1) = mat
+        sim%p%fixed(n0 + 1:n1) = int(fixed, i1)
+        sim%p%id(n0 + 1:n1) = id
+        do i = n0 + 1, n1
+            sim%p%uidx(i) = i
+        end do
+        sim%p%n = n1
+        call update_masses(sim)
+        call invalidate_cards(sim)
+        call refresh_cards(sim, err)
+        if (err%code == 0 .and. sim%ledger_set) &
+            sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
+    contains
+        integer function user_index(k)
+            integer, intent(in) :: k
+            if (k <= n0) then
+                user_index = sim%p%uidx(k)
+            else
+                user_index = k
+            end if
+        end function user_index
+    end subroutine sim_append_particles
+
+    !> Overwrite field 1 positions [m], 2 velocities [m/s] or 3 angular velocities
+    !! [rad/s] of all particles from values(3, n) in the user's order. The change of
+    !! mechanical energy (elastic energy included: the candidates are rebuilt at once for
+    !! new positions, without a spatial sort, so that an unchanged state sums to the same
+    !! bits) is booked as external input; assigning the present values changes nothing.
+    subroutine sim_set_vectors(sim, field, n, values, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: field, n
+        real(dp), intent(in) :: values(3, n)
+        type(error_type), intent(inout) :: err
+        real(dp) :: e0
+        if (n /= sim%p%n) then
+            call raise(err, err_input, 'the array must have one row per particle')
+            return
+        else if (.not. all(ieee_is_finite(values))) then
+            call raise(err, err_input, 'values must be finite')
+            return
+        else if (field < 1 .or. field > 3) then
+            call raise(err, err_input, 'unknown field')
+            return
+        end if
+        e0 = 0.0_dp
+        if (sim%ledger_set) e0 = sim_energy_now(sim)
+        select case (field)
+        case (1)
+            sim%p%pos(:, 1:n) = values(:, sim%p%uidx(1:n))
+            call invalidate_cards(sim)
+            call refresh_cards(sim, err)
+        case (2)
+            sim%p%vel(:, 1:n) = values(:, sim%p%uidx(1:n))
+        case (3)
+            sim%p%omega(:, 1:n) = values(:, sim%p%uidx(1:n))
+        end select
+        sim%forces_valid = .false.
+        if (err%code == 0 .and. sim%ledger_set) &
+            sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
+    end subroutine sim_set_vectors
+
+    !> The candidates no longer match the particles (moved, added, or a wall added):
+    !! rebuild before the next force phase.
+    subroutine invalidate_cards(sim)
+        type(sim_type), intent(inout) :: sim
+        sim%cards_valid = .false.
+        sim%forces_valid = .false.
+        sim%pool%owners = .false.
+        sim%div%segs = .false.
+    end subroutine invalidate_cards
+
+    !> Once a run has started, candidates are rebuilt at once after a change (without a
+    !! spatial sort), so that the ledger sees the elastic energy of the new state.
+    subroutine refresh_cards(sim, err)
+        type(sim_type), intent(inout) :: sim
+        type(error_type), intent(inout) :: err
+        if (sim%prepared .and. sim%ledger_set .and. .not. sim%cards_valid) &
+            call sim_rebuild(sim, err, sort=.false.)
+    end subroutine refresh_cards
 
     !> Add a wall; iw returns its 1-based index.
     !! kind 1 plane (point, normal), 2 polygon (verts(3, nv), counter-clockwise seen from
@@ -847,10 +1008,13 @@ contains
     end subroutine set_energy_floor
 
     !> Candidate rebuild: (per region) gather, transient cells, merge the cards, free cells.
-    subroutine sim_rebuild(sim, err)
+    !! sort = .false.: no spatial sort now, even when one is due.
+    subroutine sim_rebuild(sim, err, sort)
         type(sim_type), intent(inout) :: sim
         type(error_type), intent(inout) :: err
+        logical, intent(in), optional :: sort
         type(cells_type) :: cells
+        logical :: may_sort
         integer :: i, r, li, w, ncand, nrem, nadd, stat, k, k0
         integer(i4) :: dummy(1)
         real(dp) :: rmax
@@ -864,7 +1028,9 @@ contains
         end if
         ! spatial sort: particles in row order of cells about a diameter wide, cards
         ! compacted in walk order (hidem_sort); skipped when it fails for memory
-        if (sim%sort_every > 0 .and. sim%step - sim%last_sort >= sim%sort_every) then
+        may_sort = .true.
+        if (present(sort)) may_sort = sort
+        if (may_sort .and. sim%sort_every > 0 .and. sim%step - sim%last_sort >= sim%sort_every) then
             call spatial_sort(sim%p, sim%heads, sim%pool, &
                 2.0_dp * sum(sim%p%radius(1:sim%p%n)) / sim%p%n, stat)
             sim%last_sort = sim%step
@@ -1419,11 +1585,13 @@ contains
 
     !> Largest overlap among the given spheres and between them and the walls, as a
     !! fraction of the smaller radius: worst, with the pair (wi, wj) (1-based; a wall as
-    !! -w; 0 0 when nothing touches). Uses transient cells; the simulation is unchanged.
-    subroutine sim_check_overlaps(sim, n, pos, radius, worst, wi, wj, err)
+    !! -w; 0 0 when nothing touches). Only pairs with a sphere i whose mask(i) /= 0
+    !! count (the new or moved ones). Uses transient cells; the simulation is unchanged.
+    subroutine sim_check_overlaps(sim, n, pos, radius, mask, worst, wi, wj, err)
         type(sim_type), intent(in) :: sim
         integer, intent(in) :: n
         real(dp), intent(in) :: pos(3, n), radius(n)
+        integer(i4), intent(in) :: mask(n)
         real(dp), intent(out) :: worst
         integer, intent(out) :: wi, wj
         type(error_type), intent(inout) :: err
@@ -1435,7 +1603,7 @@ contains
         worst = 0.0_dp
         wi = 0
         wj = 0
-        if (n == 0) return
+        if (n == 0 .or. all(mask == 0)) return
         call cells_build(cells, n, pos, radius, 0.0_dp, stat)
         if (stat /= 0) then
             call raise(err, err_memory, 'cannot allocate cells for the overlap check')
@@ -1446,6 +1614,7 @@ contains
             ncand = 0
             call cells_candidates(cells, i, pos, radius, 0.0_dp, dummy, .true., ncand, cand, candl)
             do k = 1, ncand
+                if (mask(i) == 0 .and. mask(cand(k)) == 0) cycle
                 ratio = (radius(i) + radius(cand(k)) - norm2(pos(:, i) - pos(:, cand(k)))) &
                     / min(radius(i), radius(cand(k)))
                 if (ratio > worst) then
@@ -1455,6 +1624,7 @@ contains
                 end if
             end do
             do w = 1, sim%nwall
+                if (mask(i) == 0) exit
                 gap = wall_gap(sim%walls(w), pos(:, i), radius(i))
                 if (gap < 0.0_dp .and. -gap / radius(i) > worst) then
                     worst = -gap / radius(i)

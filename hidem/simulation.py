@@ -511,8 +511,13 @@ class Simulation:
         ids : (m,) ints, persistent ids (default: running count)
 
         Refused with ValueError (state unchanged) for non-finite values, radii <= 0,
-        unknown materials or overlaps beyond ``initial_overlap`` with existing particles,
-        the new ones or the walls.
+        unknown materials or overlaps beyond ``initial_overlap`` (after the run has
+        started: beyond the run-time guard ``max_overlap``) with existing particles, the
+        new ones or the walls.
+
+        Particles added after a run are appended in the core: every contact card keeps
+        its history and the energy ledger goes on, the energy the new particles bring
+        (kinetic, potential, elastic) booked as external input.
         """
         if not self._materials:
             raise HidemError("add a material (add_material) before the particles")
@@ -560,40 +565,53 @@ class Simulation:
         if m == 0:
             return np.arange(n0, n0)
         if n0:
-            old = self._read_all()
-            pos_all = np.concatenate([old["position"], pos])
-            r_all = np.concatenate([old["radius"], r])
+            # the core appends and checks the new particles' overlaps itself: the cards,
+            # their history and the ledger stay (no re-send of the old particles)
+            try:
+                call_core(_core.hd_append_particles, self.handle, pos.T, vel.T, om.T, r,
+                          mat1, fx, idv, self._overlap_limit())
+            except HidemError as e:
+                if "overlap" in str(e):
+                    raise ValueError(str(e)) from None
+                raise
         else:
-            old = None
-            pos_all, r_all = pos, r
-        self._check_overlaps(pos_all, r_all, n0)
-        if old is not None:
-            vel_all = np.concatenate([old["velocity"], vel])
-            om_all = np.concatenate([old["angular_velocity"], om])
-            mat_all = np.concatenate([old["material"] + 1, mat1]).astype(np.int32, copy=False)
-            fx_all = np.concatenate([old["fixed"], fx]).astype(np.int32, copy=False)
-            id_all = np.concatenate([old["id"], idv]).astype(np.int32, copy=False)
-        else:
-            vel_all, om_all, mat_all, fx_all, id_all = vel, om, mat1, fx, idv
+            self._check_overlaps(pos, r)
+            call_core(_core.hd_set_particles, self.handle, pos.T, vel.T, om.T, r, mat1, fx,
+                      idv)
         self._particles_version += 1
-        call_core(_core.hd_set_particles, self.handle, pos_all.T, vel_all.T, om_all.T, r_all,
-                  mat_all, fx_all, id_all)
         self._failed = None
         self._prepared_once = False
         self._dt_resolved = None
         self._push_settings()
         return np.arange(n0, n0 + m)
 
-    def _check_overlaps(self, pos, r, n_old: int = 0) -> None:
-        worst, wi, wj = call_core(_core.hd_check_overlaps, self.handle, pos.T, r)
-        if worst > self._initial_overlap:
+    def _started(self) -> bool:
+        """Whether the run has started (the energy ledger is set in the core)."""
+        return bool(call_core(_core.hd_get_settings, self.handle)[0][12] & 2)
+
+    def _overlap_limit(self) -> float:
+        """The overlap a new or moved particle may have: ``initial_overlap`` before the
+        run starts, the run-time guard ``max_overlap`` after."""
+        return self._max_overlap if self._started() else self._initial_overlap
+
+    def _check_overlaps(self, pos, r, mask=None) -> None:
+        """Refuse (ValueError) overlaps beyond ``_overlap_limit()`` of the spheres
+        ``pos``, ``r`` (the user's order) in pairs with a sphere where ``mask`` is set
+        (default: all)."""
+        n = len(r)
+        mask = np.ones(n, np.int32) if mask is None else np.ascontiguousarray(mask, np.int32)
+        worst, wi, wj = call_core(_core.hd_check_overlaps, self.handle, pos.T, r, mask)
+        limit = self._overlap_limit()
+        if worst > limit:
             if wj > 0:
                 what = f"particles {wi - 1} and {wj - 1} overlap"
             else:
                 what = f"particle {wi - 1} overlaps wall {-wj - 1}"
+            name = "max_overlap (the run has started)" if self._started() else \
+                "initial_overlap"
             raise ValueError(f"{what} by {worst:.4g} of the smaller radius; allowed is "
-                             f"initial_overlap = {self._initial_overlap:g} (move them apart, "
-                             f"or raise it with set_guard)")
+                             f"{name} = {limit:g} (move them apart, or raise it with "
+                             f"set_guard)")
 
     def _read_all(self) -> dict:
         n = self.n
@@ -614,12 +632,19 @@ class Simulation:
     def _set_vector(self, field: int, name: str, values) -> None:
         arr = _as_vectors(name, values, self.n)
         if field == 1:
-            self._check_overlaps(arr, self.radii)
+            # only the particles that move are checked (an unchanged pile is accepted
+            # whatever its overlaps); after the start against the run-time guard
+            moved = np.any(arr != self._vector(1), axis=1)
+            if moved.any():
+                self._check_overlaps(arr, self.radii, moved)
         call_core(_core.hd_set_vector, self.handle, field, arr.T)
 
     @property
     def positions(self) -> np.ndarray:
-        """Positions (n, 3) [m], a copy. Assigning validates and moves the particles."""
+        """Positions (n, 3) [m], a copy. Assigning validates and moves the particles:
+        the moved ones must not overlap beyond ``initial_overlap`` (after the start:
+        ``max_overlap``); the change of energy, elastic included, is booked as external
+        work, so assigning the present positions changes neither ledger nor closure."""
         return self._vector(1)
 
     @positions.setter
@@ -757,7 +782,7 @@ class Simulation:
     @property
     def time(self) -> float:
         """Simulated time [s]."""
-        return float(call_core(_core.hd_times, self.handle)[0])
+        return float(call_core(_core.hd_times, self.handle)[0])     # O(1)
 
     @property
     def step(self) -> int:
@@ -769,7 +794,7 @@ class Simulation:
         """Critical time step estimate [s] from the stiffest contact (Rayleigh time for
         Hertz, sqrt(m/k) for the linear law, with the damping, the overlaps and the impact
         speeds present now; see docs/stability.md); inf without particles."""
-        dtc = float(call_core(_core.hd_times, self.handle)[2])
+        dtc = float(call_core(_core.hd_critical_dt, self.handle))
         return math.inf if dtc >= 1e300 else dtc
 
     # ---- running --------------------------------------------------------------------

@@ -143,3 +143,118 @@ def test_contacts_with_a_fixed_partner_equal_the_applied_force(kernel):
                 (i, j, fc, applied)
             seen += 1
     assert seen >= 20
+
+
+# ---- appending particles and changing materials after a run -----------------------------
+
+def pile(n=300, young=5e6, friction=0.5, steps=3000, seed=3) -> hidem.Simulation:
+    """n spheres of 1 mm poured into a 12 mm box and run for ``steps`` steps."""
+    sim = hidem.Simulation(law="hertz", dt="auto", gravity=(0.0, 0.0, -9.81))
+    k = sim.add_material(hidem.Material(young=young, poisson=0.3, density=2500.0,
+                                        restitution=0.5, friction=friction))
+    sim.add_walls(hidem.box((0.0, 0.0, 0.0), (0.012, 0.012, 0.06)))
+    pos, r = hidem.packing.random_box(n, 1e-3, (0.0, 0.0, 0.0), (0.012, 0.012, 0.03),
+                                      rng=seed)
+    sim.add_particles(pos, r, material=k)
+    sim.run(steps=steps, progress=False)
+    return sim
+
+
+def test_append_after_a_run_keeps_every_card_and_the_ledger():
+    sim = pile()
+    pairs0, hist0 = sim.cards()
+    e0 = sim.energies()
+    assert np.abs(hist0).max() > 0          # the pile holds tangential springs
+    new = np.array([[0.003 + 0.0025 * i, 0.006, 0.05] for i in range(3)])
+    idx = sim.add_particles(new, 1e-3, velocities=[[0.0, 0.0, -0.1]] * 3)
+    assert list(idx) == [300, 301, 302]
+    pairs1, hist1 = sim.cards()
+    old = {tuple(p): h for p, h in zip(pairs0, hist0)}
+    now = {tuple(p): h for p, h in zip(pairs1, hist1)}
+    kept = [p for p in old if p in now]
+    # a rebuild at the new state may drop far candidates (zero history); every card
+    # with a history stays, bit for bit
+    assert all(p in now for p in old if np.any(old[p] != 0))
+    assert all(np.array_equal(old[p], now[p]) for p in kept)
+    e1 = sim.energies()
+    for key in ("damping", "friction", "boundary_work", "reference"):
+        assert e1[key] == e0[key], key
+    # the newcomers' energy (kinetic + potential) came in as external work
+    m = sim.masses[300:]
+    brought = np.sum(0.5 * m * 0.01 + m * 9.81 * 0.05)
+    assert e1["external_work"] - e0["external_work"] == pytest.approx(brought, rel=1e-9)
+    assert e1["closure_error"] == pytest.approx(e0["closure_error"],
+                                                abs=1e-12 * abs(e0["reference"]) + 1e-15)
+    sim.run(steps=2000, progress=False)
+    e2 = sim.energies()
+    flow = abs(e2["reference"]) + abs(e2["external_work"]) + e2["damping"] + e2["friction"]
+    assert abs(e2["closure_error"]) < 1e-3 * flow
+
+
+def test_append_is_refused_with_nothing_changed_on_overlap():
+    sim = pile(steps=500)
+    before = state(sim)
+    p = sim.positions[0]
+    with pytest.raises(ValueError, match="overlap"):
+        sim.add_particles([p + [0.0, 0.0, 1e-4]], 1e-3)
+    assert_same(state(sim), before, "after a refused append")
+    assert sim.n == 300
+
+
+def test_a_material_that_changes_the_history_layout_is_refused_mid_run():
+    sim = pile(n=100, friction=0.0, steps=500)
+    before = state(sim)
+    with pytest.raises(hidem.HidemError, match="history values per contact card"):
+        sim.add_material(hidem.Material(young=5e6, poisson=0.3, density=2500.0,
+                                        restitution=0.5, friction=0.5))
+    assert len(sim.materials) == 1
+    assert_same(state(sim), before, "after a refused material")
+    # one that needs no more history is taken
+    sim.add_material(hidem.Material(young=1e7, poisson=0.3, density=2000.0,
+                                    restitution=0.5, friction=0.0))
+    assert len(sim.materials) == 2
+    sim.run(steps=10, progress=False)
+
+
+# ---- assigning positions mid-run ----------------------------------------------------------
+
+def test_a_no_op_position_assignment_changes_nothing():
+    """A soft settled pile overlaps by more than initial_overlap (0.01 of the radius):
+    assigning the present positions is accepted, and ledger and closure stay bit for bit."""
+    sim = pile(young=2e5, steps=20000)
+    pairs, _ = sim.cards()
+    worst = max(0.0, *(1.0 - np.linalg.norm(sim.positions[i] - sim.positions[j]) / 2e-3
+                       for i, j in pairs if j >= 0))
+    assert worst > 2 * 0.01      # the overlaps the old check refused
+    e0 = sim.energies()
+    before = state(sim)
+    sim.positions = sim.positions
+    assert sim.energies() == e0
+    after = state(sim)
+    # the candidates are rebuilt at once (far cards may come or go); every card with a
+    # history keeps it bit for bit
+    springs = {tuple(p): h for p, h in zip(after["pairs"], after["history"])}
+    assert all(np.array_equal(springs.get(tuple(p)), h)
+               for p, h in zip(before["pairs"], before["history"]) if np.any(h != 0))
+    for key in ("pairs", "history"):
+        del before[key], after[key]
+    assert_same(after, before, "after a no-op position assignment")
+
+
+def test_moving_a_particle_books_its_energy_as_external_work():
+    sim = pile(steps=3000)
+    e0 = sim.energies()
+    pos = sim.positions
+    top = int(np.argmax(pos[:, 2]))
+    pos[top, 2] += 0.005
+    sim.positions = pos
+    e1 = sim.energies()
+    # the lift's potential energy, and the elastic energy its contacts held, came in
+    assert e1["closure_error"] == pytest.approx(e0["closure_error"],
+                                                abs=1e-9 * abs(e0["reference"]))
+    assert e1["external_work"] - e0["external_work"] == pytest.approx(
+        sim.masses[top] * 9.81 * 0.005 + (e1["elastic"] - e0["elastic"]), rel=1e-6)
+    # a moved particle is checked against the run-time guard
+    pos[top] = pos[(top + 1) % sim.n] + [0.0, 0.0, 1e-5]
+    with pytest.raises(ValueError, match="max_overlap"):
+        sim.positions = pos
