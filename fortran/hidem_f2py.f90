@@ -164,9 +164,10 @@ end subroutine hd_set_vector
 
 !> Append m particles (as hd_set_particles) to those there are, keeping every card, its
 !! history and the energy ledger; refused (nothing changed) when a new particle overlaps
-!! by more than limit (of the smaller radius), see sim_append_particles.
+!! by more than limit (of the smaller radius): worst, wi, wj as hd_check_overlaps's, in
+!! the user's numbering (see sim_append_particles).
 subroutine hd_append_particles(h, m, pos, vel, omega, radius, mat, fixed, ids, limit, &
-        ierr, errmsg)
+        worst, wi, wj, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
     use hidem_simulation, only: sim_type, sim_append_particles
@@ -175,13 +176,21 @@ subroutine hd_append_particles(h, m, pos, vel, omega, radius, mat, fixed, ids, l
     integer(c_int), intent(in) :: h, m
     real(c_double), intent(in) :: pos(3, m), vel(3, m), omega(3, m), radius(m), limit
     integer(c_int), intent(in) :: mat(m), fixed(m), ids(m)
+    real(c_double), intent(out) :: worst
+    integer(c_int), intent(out) :: wi, wj
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
+    integer :: a, b
+    worst = 0
+    wi = 0
+    wj = 0
     call handle_get(h, sim, err)
     if (err%code == 0) call sim_append_particles(sim, m, pos, vel, omega, radius, mat, &
-        fixed, ids, limit, err)
+        fixed, ids, limit, worst, a, b, err)
+    wi = a
+    wj = b
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_append_particles

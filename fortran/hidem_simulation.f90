@@ -390,19 +390,26 @@ contains
     !! card keeps its history and the energy ledger goes on, the energy the new particles
     !! bring (kinetic, potential, elastic) booked as external input. Refused with nothing
     !! changed when a value is out of range, for memory, or when a new particle overlaps
-    !! another or a wall by more than limit (of the smaller radius; the message names the
-    !! particles by their indices in the user's arrays, the new ones after the old).
-    subroutine sim_append_particles(sim, m, pos, vel, omega, radius, mat, fixed, id, limit, err)
+    !! another or a wall by more than limit (of the smaller radius): worst returns that
+    !! overlap and (wi, wj) the pair (1-based indices in the user's arrays, the new ones
+    !! after the old; a wall as -w), for the caller's message.
+    subroutine sim_append_particles(sim, m, pos, vel, omega, radius, mat, fixed, id, limit, &
+            worst, wi, wj, err)
         type(sim_type), intent(inout) :: sim
         integer, intent(in) :: m
         real(dp), intent(in) :: pos(3, m), vel(3, m), omega(3, m), radius(m), limit
         integer(i4), intent(in) :: mat(m), fixed(m), id(m)
+        real(dp), intent(out) :: worst
+        integer, intent(out) :: wi, wj
         type(error_type), intent(inout) :: err
         type(card_ptr_type), allocatable :: heads(:)
         integer(i4), allocatable :: mask(:)
-        integer :: n0, n1, i, stat, wi, wj
-        real(dp) :: e0, worst
-        character(len=300) :: msg
+        integer :: n0, n1, i, stat
+        real(dp) :: e0
+        character(len=200) :: msg
+        worst = 0.0_dp
+        wi = 0
+        wj = 0
         n0 = sim%p%n
         if (n0 == 0) then
             call sim_set_particles(sim, m, pos, vel, omega, radius, mat, fixed, id, err)
@@ -429,17 +436,10 @@ contains
         mask(n0 + 1:n1) = 1
         call sim_check_overlaps(sim, n1, sim%p%pos, sim%p%radius, mask, worst, wi, wj, err)
         if (err%code == 0 .and. worst > limit) then
-            if (wj > 0) then
-                write(msg, '(a,i0,a,i0,a,es10.3,a,es10.3,a)') 'particles ', &
-                    user_index(wi) - 1, ' and ', user_index(wj) - 1, ' overlap by ', worst, &
-                    ' of the smaller radius; allowed is ', limit, &
-                    ' (move them apart, or raise initial_overlap with set_guard)'
-            else
-                write(msg, '(a,i0,a,i0,a,es10.3,a,es10.3,a)') 'particle ', &
-                    user_index(wi) - 1, ' overlaps wall ', -wj - 1, ' by ', worst, &
-                    ' of its radius; allowed is ', limit, &
-                    ' (move it, or raise initial_overlap with set_guard)'
-            end if
+            wi = user_index(wi)
+            if (wj > 0) wj = user_index(wj)
+            write(msg, '(a,es10.3,a,es10.3,a)') 'a new particle overlaps by ', worst, &
+                ' of the smaller radius (allowed ', limit, ')'
             call raise(err, err_input, msg)
         end if
         if (err%code /= 0) return      ! the slots beyond n0 are scratch: nothing changed

@@ -511,9 +511,8 @@ class Simulation:
         ids : (m,) ints, persistent ids (default: running count)
 
         Refused with ValueError (state unchanged) for non-finite values, radii <= 0,
-        unknown materials or overlaps beyond ``initial_overlap`` (after the run has
-        started: beyond the run-time guard ``max_overlap``) with existing particles, the
-        new ones or the walls.
+        unknown materials or overlaps beyond ``initial_overlap`` with existing particles,
+        the new ones or the walls.
 
         Particles added after a run are appended in the core: every contact card keeps
         its history and the energy ledger goes on, the energy the new particles bring
@@ -567,13 +566,11 @@ class Simulation:
         if n0:
             # the core appends and checks the new particles' overlaps itself: the cards,
             # their history and the ledger stay (no re-send of the old particles)
-            try:
-                call_core(_core.hd_append_particles, self.handle, pos.T, vel.T, om.T, r,
-                          mat1, fx, idv, self._overlap_limit())
-            except HidemError as e:
-                if "overlap" in str(e):
-                    raise ValueError(str(e)) from None
-                raise
+            worst, wi, wj, ierr, msg = _core.hd_append_particles(
+                self.handle, pos.T, vel.T, om.T, r, mat1, fx, idv, self._initial_overlap)
+            if ierr and worst > self._initial_overlap:
+                self._refuse_overlap(worst, wi, wj, self._initial_overlap, "initial_overlap")
+            call_core(lambda: (ierr, msg))
         else:
             self._check_overlaps(pos, r)
             call_core(_core.hd_set_particles, self.handle, pos.T, vel.T, om.T, r, mat1, fx,
@@ -603,15 +600,18 @@ class Simulation:
         worst, wi, wj = call_core(_core.hd_check_overlaps, self.handle, pos.T, r, mask)
         limit = self._overlap_limit()
         if worst > limit:
-            if wj > 0:
-                what = f"particles {wi - 1} and {wj - 1} overlap"
-            else:
-                what = f"particle {wi - 1} overlaps wall {-wj - 1}"
-            name = "max_overlap (the run has started)" if self._started() else \
-                "initial_overlap"
-            raise ValueError(f"{what} by {worst:.4g} of the smaller radius; allowed is "
-                             f"{name} = {limit:g} (move them apart, or raise it with "
-                             f"set_guard)")
+            self._refuse_overlap(worst, wi, wj, limit, "max_overlap (the run has started)"
+                                 if self._started() else "initial_overlap")
+
+    @staticmethod
+    def _refuse_overlap(worst, wi, wj, limit, name) -> None:
+        if wj > 0:
+            what = f"particles {wi - 1} and {wj - 1} overlap"
+        else:
+            what = f"particle {wi - 1} overlaps wall {-wj - 1}"
+        raise ValueError(f"{what} by {worst:.4g} of the smaller radius; allowed is "
+                         f"{name} = {limit:g} (move them apart, or raise it with "
+                         f"set_guard)")
 
     def _read_all(self) -> dict:
         n = self.n
