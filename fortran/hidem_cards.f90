@@ -25,13 +25,15 @@ module hidem_cards
     public :: pool_init, pool_free, pool_get, pool_put, pool_bytes, card_bytes
     public :: chain_merge, chain_release, chain_length, chain_owners, card_owner
     public :: flag_touch, flag_flip, flag_bits
-    public :: pool_free_slots, pool_restore, pool_card
+    public :: pool_free_slots, pool_restore, pool_card, pool_full
 
     integer(i4), parameter :: flag_touch = 1   !< card%flags bit: the pair overlaps
     integer(i4), parameter :: flag_flip = 2    !< card%flags bit: scratch of hidem_sort
     integer(i4), parameter :: flag_bits = 3    !< the flag bits; the owner is above them
     integer, parameter :: owner_shift = 2
     integer(i4), parameter :: owner_max = ishft(huge(1_i4), -owner_shift)
+    !> pool_get's stat when the pool holds the most cards its 32-bit slots can number
+    integer, parameter :: pool_full = -2
 
     type :: card_type
         integer(i4) :: j = 0        !< partner: particle index (> 0) or -wall index (< 0)
@@ -97,6 +99,10 @@ contains
         type(card_block_type), allocatable :: tmp(:)
         integer :: bs, k, b
         bs = ishft(1, pool%shift)
+        if (int(pool%nblocks + 1, i8) * bs > int(huge(1_i4), i8)) then
+            stat = pool_full
+            return
+        end if
         if (pool%nblocks == size(pool%blocks)) then
             allocate(tmp(2 * size(pool%blocks)), stat=stat)
             if (stat /= 0) return
@@ -120,6 +126,7 @@ contains
     end subroutine pool_grow
 
     !> Take a card from the free list (growing the pool when empty); history zeroed.
+    !! stat /= 0: no memory, or pool_full (2^31 - 1 cards, the limit of the slots).
     subroutine pool_get(pool, c, stat)
         type(card_pool_type), intent(inout) :: pool
         type(card_type), pointer, intent(out) :: c

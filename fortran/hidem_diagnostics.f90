@@ -13,7 +13,7 @@ module hidem_diagnostics
     use hidem_forces, only: buffer_elastic_energy, pair_kinematics, wall_kinematics
     use hidem_integrator, only: potential_energy
     use hidem_division, only: division_type, division_plan, division_free, division_bytes, &
-        buffer_bytes, max_halo
+        buffer_bytes, max_halo, message_bytes, message_entry_bytes
     use hidem_state, only: sim_type, n_energies, e_kinetic, e_rotational, e_elastic, &
         e_potential, e_damping, e_friction, e_boundary, e_external, e_reference, e_closure
     implicit none
@@ -66,8 +66,8 @@ contains
     end subroutine sim_energies
 
     !> Memory held [bytes]: 1 particle attributes, 2 card pool, 3 chain heads,
-    !! 4 division lists and working buffer, 5 largest transient cells so far,
-    !! 6 bytes per card, 7 cards in use.
+    !! 4 division lists, working buffer and boundary message, 5 largest transient cells
+    !! so far, 6 bytes per card, 7 cards in use.
     subroutine sim_memory(sim, b)
         type(sim_type), intent(in) :: sim
         integer(i8), intent(out) :: b(7)
@@ -77,6 +77,7 @@ contains
         if (allocated(sim%heads)) b(3) = 8_i8 * size(sim%heads)
         b(4) = division_bytes(sim%div)
         if (allocated(sim%buf%gidx)) b(4) = b(4) + buffer_bytes(size(sim%buf%gidx))
+        b(4) = b(4) + message_bytes(sim%msg)
         b(5) = sim%cells_peak
         b(6) = card_bytes(sim%pool)
         b(7) = sim%pool%nused
@@ -320,10 +321,11 @@ contains
                 call raise(err, err_memory, 'cannot plan the division for the estimate')
                 return
             end if
-            est(4) = division_bytes(div)
-            ! rebuild scratch and cells of the largest region, the halo slots, the message
+            ! the lists and the boundary message (every region's halo, held through a run)
+            est(4) = division_bytes(div) + message_entry_bytes * div%hstart(div%nreg + 1)
+            ! rebuild scratch and cells of the largest region, its halo slots
             est(5) = buffer_bytes(div%maxbuf) + cells_bytes(div%maxbuf) &
-                + int(max_halo(div), i8) * (18_i8 * 8 + 3 * 8 + 13 + 56)
+                + int(max_halo(div), i8) * (18_i8 * 8 + 3 * 8 + 13)
             call division_free(div)
         end if
         est(6) = sum(est(1:5))

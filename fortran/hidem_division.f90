@@ -38,6 +38,7 @@ module hidem_division
     public :: division_plan, division_free, buffer_gather, division_bytes
     public :: buffer_reserve, buffer_bytes, halo_gather, halo_pack, max_halo
     public :: message_reserve, message_deliver, halo_clear, division_segments
+    public :: message_bytes, message_entry_bytes
 
     type :: division_type
         integer :: nx = 1, ny = 1, nz = 1
@@ -70,6 +71,9 @@ module hidem_division
         integer(i4), allocatable :: gid(:)
         real(dp), allocatable :: f(:, :), t(:, :)
     end type boundary_message_type
+
+    !> Bytes of one entry of the boundary message: the owner's index, force and torque.
+    integer(i8), parameter :: message_entry_bytes = 4 + 2 * 3 * 8
 
 contains
 
@@ -324,6 +328,14 @@ contains
             + 2 * size(div%start))
         if (allocated(div%seg)) b = b + 4_i8 * (size(div%seg) + size(div%sstart))
     end function division_bytes
+
+    !> Bytes held by the boundary message.
+    pure function message_bytes(msg) result(b)
+        type(boundary_message_type), intent(in) :: msg
+        integer(i8) :: b
+        b = 0
+        if (allocated(msg%gid)) b = message_entry_bytes * size(msg%gid)
+    end function message_bytes
 
     !> Bytes of a rebuild scratch buffer for m particles.
     pure function buffer_bytes(m) result(b)

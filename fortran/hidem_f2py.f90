@@ -71,7 +71,7 @@ end subroutine hd_set_law
 subroutine hd_set_settings(h, dt, skin, max_overlap, initial_overlap, check_dt, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
+    use hidem_simulation, only: sim_type, sim_set_settings
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, check_dt
@@ -81,14 +81,8 @@ subroutine hd_set_settings(h, dt, skin, max_overlap, initial_overlap, check_dt, 
     type(sim_type), pointer :: sim
     type(error_type) :: err
     call handle_get(h, sim, err)
-    if (err%code == 0) then
-        sim%dt = dt
-        if (skin /= sim%skin) sim%cards_valid = .false.
-        sim%skin = skin
-        sim%max_overlap = max_overlap
-        sim%initial_overlap = initial_overlap
-        sim%check_dt = check_dt /= 0
-    end if
+    if (err%code == 0) call sim_set_settings(sim, dt, skin, max_overlap, initial_overlap, &
+        check_dt /= 0, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_settings
@@ -98,7 +92,7 @@ end subroutine hd_set_settings
 subroutine hd_set_body_forces(h, g, central, center, mu, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type, sim_energy_now, e_external
+    use hidem_simulation, only: sim_type, sim_set_body_forces
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, central
@@ -107,17 +101,8 @@ subroutine hd_set_body_forces(h, g, central, center, mu, ierr, errmsg)
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
-    real(c_double) :: e0
     call handle_get(h, sim, err)
-    if (err%code == 0) then
-        ! a change of the potential during a run is energy put in from outside
-        e0 = sim_energy_now(sim)
-        sim%bf%g = g
-        sim%bf%central = central /= 0
-        sim%bf%center = center
-        sim%bf%mu = mu
-        if (sim%ledger_set) sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
-    end if
+    if (err%code == 0) call sim_set_body_forces(sim, g, central /= 0, center, mu, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_body_forces
@@ -747,7 +732,7 @@ end subroutine hd_memory_estimate
 subroutine hd_set_energy_guard(h, on, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
+    use hidem_simulation, only: sim_type, sim_set_energy_guard
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, on
@@ -756,7 +741,7 @@ subroutine hd_set_energy_guard(h, on, ierr, errmsg)
     type(sim_type), pointer :: sim
     type(error_type) :: err
     call handle_get(h, sim, err)
-    if (err%code == 0) sim%energy_guard = on /= 0
+    if (err%code == 0) call sim_set_energy_guard(sim, on /= 0)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_energy_guard
@@ -766,7 +751,7 @@ end subroutine hd_set_energy_guard
 subroutine hd_set_kernel(h, batched, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
+    use hidem_simulation, only: sim_type, sim_set_kernel
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, batched
@@ -775,7 +760,7 @@ subroutine hd_set_kernel(h, batched, ierr, errmsg)
     type(sim_type), pointer :: sim
     type(error_type) :: err
     call handle_get(h, sim, err)
-    if (err%code == 0) sim%model%batch = batched /= 0
+    if (err%code == 0) call sim_set_kernel(sim, batched /= 0)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_kernel
@@ -784,8 +769,8 @@ end subroutine hd_set_kernel
 subroutine hd_set_sort(h, every, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
-    use hidem_errors, only: error_type, raise, err_input
+    use hidem_simulation, only: sim_type, sim_set_sort
+    use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
     integer(c_int64_t), intent(in) :: every
@@ -794,8 +779,7 @@ subroutine hd_set_sort(h, every, ierr, errmsg)
     type(sim_type), pointer :: sim
     type(error_type) :: err
     call handle_get(h, sim, err)
-    if (err%code == 0 .and. every < 0) call raise(err, err_input, 'sort_every must be >= 0')
-    if (err%code == 0) sim%sort_every = every
+    if (err%code == 0) call sim_set_sort(sim, every, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_sort
@@ -805,8 +789,8 @@ end subroutine hd_set_sort
 subroutine hd_set_rotation(h, mode, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
-    use hidem_errors, only: error_type, raise, err_input
+    use hidem_simulation, only: sim_type, sim_set_rotation
+    use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, mode
     integer(c_int), intent(out) :: ierr
@@ -814,12 +798,7 @@ subroutine hd_set_rotation(h, mode, ierr, errmsg)
     type(sim_type), pointer :: sim
     type(error_type) :: err
     call handle_get(h, sim, err)
-    if (err%code == 0 .and. (mode < -1 .or. mode > 1)) &
-        call raise(err, err_input, 'rotation mode must be -1 (auto), 0 (off) or 1 (on)')
-    if (err%code == 0) then
-        sim%rotation_mode = mode
-        sim%prepared = .false.
-    end if
+    if (err%code == 0) call sim_set_rotation(sim, mode, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_rotation
@@ -831,8 +810,8 @@ subroutine hd_set_threads(h, nthreads, nmax, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int
     !$ use omp_lib, only: omp_get_num_procs
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
-    use hidem_errors, only: error_type, raise, err_input
+    use hidem_simulation, only: sim_type, sim_set_threads
+    use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h, nthreads
     integer(c_int), intent(out) :: nmax, ierr
@@ -842,8 +821,7 @@ subroutine hd_set_threads(h, nthreads, nmax, ierr, errmsg)
     nmax = 1
     !$ nmax = omp_get_num_procs()
     call handle_get(h, sim, err)
-    if (err%code == 0 .and. nthreads < 1) call raise(err, err_input, 'threads must be >= 1')
-    if (err%code == 0) sim%threads = nthreads
+    if (err%code == 0) call sim_set_threads(sim, nthreads, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_threads

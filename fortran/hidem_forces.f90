@@ -1,5 +1,6 @@
-!> The force phase: walk the card chains of the owned particles of one region and add
-!! up pair forces and wall forces (each pair once, Newton's third law).
+!> The force phase: walk the cards of the owned particles of one region (the pool in
+!! memory order for the batched law, chain by chain for the scalar one) and add up pair
+!! forces and wall forces (each pair once, Newton's third law).
 !!
 !! The arrays passed in are the particle arrays, whose slots beyond the particle count
 !! hold the region's halo (copied in by hidem_division). The owned particles are gidx(1:nown)
@@ -49,11 +50,7 @@ contains
 
     !> The cross product a x b. Kept here, beside the loop that calls it five times per
     !! contact, and not taken from hidem_walls: a function of another module is inlined
-    !! only by link-time optimisation, and not reliably; as a call it cost 13% of the
-    !! dense-box step (measured without LTO: 3.26e6 against 3.77e6 CPU-Cundall,
-    !! dense_box(20000) A/B). With the pre-linked core (meson.build, prelink) the walls'
-    !! copy would be inlined too, but measured 1-2 % slower, and -Dprelink=false builds
-    !! would lose the 13 % again.
+    !! only by link-time optimisation, and not reliably (docs/performance.md, A/B history).
     pure function cross(a, b) result(c)
         real(dp), intent(in) :: a(3), b(3)
         real(dp) :: c(3)
@@ -122,16 +119,13 @@ contains
     !! chain_owners; after a spatial sort this is the chains' order): undivided (ident)
     !! all of it block by block, in a region the runs of it that its particles own (segs).
     !! The end of each chain is a branch the processor cannot predict (the chains hold 3 to
-    !! 7 cards in no order it can learn): the walk in memory order measured 13 % faster
-    !! than chain by chain (7.14e6 against 6.30e6 CPU-time Cundall number, dense_box(10^5),
-    !! the two builds alternating).
+    !! 7 cards in no order it can learn), which the walk in memory order does not have.
     !! The walk does not branch on whether a pair touches: each candidate's partner, slot,
     !! separation and radius go into the next free entry, which is counted only when the
     !! pair touches (the next candidate overwrites the others); only a change of the touch
-    !! flag branches, which is rare. The branch on the distance test, two of three
-    !! candidates touching in no order the processor can learn, cost about 8 %: 6.61e6
-    !! against 6.09e6 (same measure). (Writing every field of the entry for every
-    !! candidate instead lost 7 %: the stores, not the branch, then dominate.)
+    !! flag branches, which is rare: two of three candidates touch, in no order the
+    !! processor can learn. (Writing every field of the entry for every candidate costs
+    !! more than the branch: the stores then dominate.) Figures in docs/performance.md.
     subroutine batched_forces(model, pairs, nmat, pool, heads, walls, ident, pos, vel, &
             omega, radius, mass, mat, force, torque, rotation, dt, incr, tally, fixed, &
             wforce, wtorque, nreal, hshift, segs)
@@ -349,10 +343,8 @@ contains
         if (bt%n == 0) return
         call batch_forces(model, bt, dt, incr)
         ! each contact's force added to both particles at once: keeping particle i's sums in
-        ! registers until its next particle's contacts begin measured 1.2 % slower (a
-        ! branch on the owner changing, at every third contact, which the processor cannot
-        ! predict; 6.03e6 against 6.10e6 CPU-time Cundall number, dense_box(10^5), the two
-        ! builds alternating)
+        ! registers until its next particle's contacts begin needs a branch on the owner
+        ! changing, at every third contact, which the processor cannot predict
         do e = 1, bt%n
             gi = bt%own(e)
             lj = bt%part(e)
@@ -419,9 +411,8 @@ contains
 
     !> m* of a pair as num / den, without a branch or a division, for the batch (which
     !! divides in the vector unit): m_a m_b / (m_a + m_b), or the free one's mass over 1
-    !! when the other's motion is prescribed (fa, fb: the fixed flags of the two). In
-    !! batch_gather the scalar division of m* had been 4 % of the force phase's samples
-    !! (perf, dense_box(10^5)): its latency, not the arithmetic.
+    !! when the other's motion is prescribed (fa, fb: the fixed flags of the two): the
+    !! latency of a scalar division per contact in batch_gather is what this avoids.
     pure subroutine pair_mass_parts(fa, fb, ma, mb, num, den)
         integer(i1), intent(in) :: fa, fb
         real(dp), intent(in) :: ma, mb

@@ -6,7 +6,7 @@ module hidem_particles
     private
 
     public :: particles_type, particles_allocate, particles_bytes, particles_reserve
-    public :: particles_bounds
+    public :: particles_bounds, particles_move
 
     type :: particles_type
         integer :: n = 0                         !< number of particles
@@ -122,6 +122,24 @@ contains
             call move_alloc(t, a)
         end subroutine growb
     end subroutine particles_reserve
+
+    !> Hand every array of src to dst (no copy; dst's old arrays are freed, src is left
+    !! empty): a new set of particles is made beside the old and takes its place only
+    !! once all of it could be allocated.
+    subroutine particles_move(src, dst)
+        type(particles_type), intent(inout) :: src, dst
+        call move_alloc(src%pos, dst%pos); call move_alloc(src%vel, dst%vel)
+        call move_alloc(src%omega, dst%omega); call move_alloc(src%force, dst%force)
+        call move_alloc(src%torque, dst%torque); call move_alloc(src%pos0, dst%pos0)
+        call move_alloc(src%radius, dst%radius); call move_alloc(src%mass, dst%mass)
+        call move_alloc(src%inertia, dst%inertia); call move_alloc(src%mat, dst%mat)
+        call move_alloc(src%id, dst%id); call move_alloc(src%uidx, dst%uidx)
+        call move_alloc(src%fixed, dst%fixed)
+        dst%n = src%n
+        dst%cap = src%cap
+        src%n = 0
+        src%cap = 0
+    end subroutine particles_move
 
     !> Bytes held by the particle attributes (halo slots included).
     pure function particles_bytes(p) result(b)

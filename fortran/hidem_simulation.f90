@@ -6,7 +6,7 @@ module hidem_simulation
     use hidem_kinds, only: dp, i4, i8, i1
     use hidem_errors, only: error_type, raise, err_input, err_memory, err_state
     use hidem_materials, only: law_linear, law_hertz
-    use hidem_particles, only: particles_allocate, particles_reserve
+    use hidem_particles, only: particles_type, particles_allocate, particles_reserve, particles_move
     use hidem_cards, only: card_ptr_type
     use hidem_walls, only: wall_type, wall_plane, wall_polygon, wall_cylinder, wall_sphere, &
         wall_set_polygon, wall_polygon_ok
@@ -24,6 +24,8 @@ module hidem_simulation
     implicit none
     private
 
+    public :: sim_set_settings, sim_set_body_forces, sim_set_energy_guard, sim_set_kernel
+    public :: sim_set_sort, sim_set_rotation, sim_set_threads
     public :: sim_type, sim_reset, sim_set_materials, sim_set_law, sim_set_particles
     public :: hidem_malloc_policy, sim_begin_particles, sim_put_particles
     public :: sim_end_particles, sim_add_wall, sim_set_wall_motion, sim_prepare
@@ -161,22 +163,22 @@ contains
         type(sim_type), intent(inout) :: sim
         integer, intent(in) :: n, cap
         type(error_type), intent(inout) :: err
+        type(particles_type) :: fresh
+        type(card_ptr_type), allocatable :: heads(:)
         integer :: stat
         call check_particle_count(sim, n, err)
         if (err%code /= 0) return
-        call release_cards(sim)
-        call particles_allocate(sim%p, n, stat, cap)
-        if (stat == 0) then
-            if (allocated(sim%heads)) deallocate(sim%heads)
-            allocate(sim%heads(max(n, 1)), stat=stat)
-        end if
+        ! the new arrays beside the old: a refusal for memory leaves the simulation as it was
+        call particles_allocate(fresh, n, stat, cap)
+        if (stat == 0) allocate(heads(max(n, 1)), stat=stat)
         if (stat /= 0) then
             call raise(err, err_memory, 'cannot allocate the particle arrays')
-            sim%p%n = 0
             return
         end if
-        sim%cards_valid = .false.
-        sim%forces_valid = .false.
+        call release_cards(sim)
+        call particles_move(fresh, sim%p)
+        call move_alloc(heads, sim%heads)
+        call invalidate_cards(sim)
         sim%ledger_set = .false.
         sim%prepared = .false.
     end subroutine sim_begin_particles
@@ -558,4 +560,108 @@ contains
         sim%cards_valid = .false.
         if (sim%div%nreg == 1) call division_free(sim%div)
     end subroutine sim_set_regions
+
+    !> The step dt [s], skin [m], the overlap guard and tolerance (fractions of the
+    !! smaller radius) and whether dt is checked against the critical step. A new skin
+    !! invalidates the candidates.
+    subroutine sim_set_settings(sim, dt, skin, max_overlap, initial_overlap, check_dt, err)
+        type(sim_type), intent(inout) :: sim
+        real(dp), intent(in) :: dt, skin, max_overlap, initial_overlap
+        logical, intent(in) :: check_dt
+        type(error_type), intent(inout) :: err
+        character(len=200) :: m
+        if (.not. (ieee_is_finite(max_overlap) .and. max_overlap > 0.0_dp .and. &
+                ieee_is_finite(initial_overlap) .and. initial_overlap >= 0.0_dp)) then
+            write(m, '(a,es12.5,a,es12.5,a)') 'max_overlap = ', max_overlap, &
+                ' must be finite and > 0, initial_overlap = ', initial_overlap, &
+                ' finite and >= 0'
+            call raise(err, err_input, m)
+            return
+        end if
+        sim%dt = dt
+        if (skin /= sim%skin) call invalidate_cards(sim)
+        sim%skin = skin
+        sim%max_overlap = max_overlap
+        sim%initial_overlap = initial_overlap
+        sim%check_dt = check_dt
+    end subroutine sim_set_settings
+
+    !> Body forces: uniform gravity g [m/s^2]; central gravity towards center [m] with
+    !! mu = G M [m^3/s^2] when central. A change during a run changes the potential
+    !! energy: it is booked as external input.
+    subroutine sim_set_body_forces(sim, g, central, center, mu, err)
+        type(sim_type), intent(inout) :: sim
+        real(dp), intent(in) :: g(3), center(3), mu
+        logical, intent(in) :: central
+        type(error_type), intent(inout) :: err
+        real(dp) :: e0
+        if (.not. (all(ieee_is_finite(g)) .and. all(ieee_is_finite(center)) &
+                .and. ieee_is_finite(mu) .and. mu >= 0.0_dp)) then
+            call raise(err, err_input, 'body forces: gravity and centre must be finite, ' &
+                // 'mu finite and >= 0')
+            return
+        end if
+        e0 = 0.0_dp
+        if (sim%ledger_set) e0 = sim_energy_now(sim)
+        sim%bf%g = g
+        sim%bf%central = central
+        sim%bf%center = center
+        sim%bf%mu = mu
+        if (sim%ledger_set) sim%acc(e_external) = sim%acc(e_external) + sim_energy_now(sim) - e0
+    end subroutine sim_set_body_forces
+
+    !> The energy guard on (stop a run whose kinetic energy exceeds what came in) or off.
+    subroutine sim_set_energy_guard(sim, on)
+        type(sim_type), intent(inout) :: sim
+        logical, intent(in) :: on
+        sim%energy_guard = on
+    end subroutine sim_set_energy_guard
+
+    !> The pair kernel: batched (the vectorised law, default) or the scalar one. The
+    !! batched one needs the cards' owners in their flags, which hold particle indices
+    !! below 2^29: above that, and in scenes with rolling friction, pairs take the scalar
+    !! law (hidem_forces).
+    subroutine sim_set_kernel(sim, batched)
+        type(sim_type), intent(inout) :: sim
+        logical, intent(in) :: batched
+        sim%model%batch = batched
+    end subroutine sim_set_kernel
+
+    !> Steps between spatial sorts of the particles and compactions of the cards (0: never).
+    subroutine sim_set_sort(sim, every, err)
+        type(sim_type), intent(inout) :: sim
+        integer(i8), intent(in) :: every
+        type(error_type), intent(inout) :: err
+        if (every < 0) then
+            call raise(err, err_input, 'sort_every must be >= 0')
+            return
+        end if
+        sim%sort_every = every
+    end subroutine sim_set_sort
+
+    !> Rotation: -1 integrate it when friction or rolling friction needs it (default),
+    !! 0 never (a frictional scene without rotation), 1 always.
+    subroutine sim_set_rotation(sim, mode, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: mode
+        type(error_type), intent(inout) :: err
+        if (mode < -1 .or. mode > 1) then
+            call raise(err, err_input, 'rotation mode must be -1 (auto), 0 (off) or 1 (on)')
+            return
+        end if
+        sim%rotation_mode = mode
+        sim%prepared = .false.
+    end subroutine sim_set_rotation
+
+    !> Threads that compute the sub-regions at once (>= 1); results do not depend on it.
+    subroutine sim_set_threads(sim, nthreads, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: nthreads
+        type(error_type), intent(inout) :: err
+        if (nthreads < 1) then
+            call raise(err, err_input, 'threads must be >= 1')
+            return
+        end if
+        sim%threads = nthreads
+    end subroutine sim_set_threads
 end module hidem_simulation

@@ -24,8 +24,8 @@ contains
     !!
     !! Memory: the transient is 8 bytes per particle plus 4 per card at most (32-bit
     !! keys and the permutation sorted in place; the cards' own fields carry the new
-    !! partners while they are moved), and 12 bytes per particle while the attributes
-    !! are permuted. Sorting is a rare event, but at its moment this is the largest
+    !! partners while they are moved), and 4 bytes per particle (the permutation) while
+    !! the attributes are permuted in place. Sorting is a rare event, but at its moment this is the largest
     !! transient of a run, so it is kept below the size of one (3, n) array.
     subroutine spatial_sort(p, heads, pool, h, stat)
         type(particles_type), intent(inout) :: p
@@ -100,12 +100,8 @@ contains
     !! shortest fastest, so that every partner of a particle is at most about one layer
     !! of cells further on in memory; layers of more than 4096 cells are cut into strips
     !! 2**lw cells wide along ax(2), taken one after another.
-    !! Measured against the Z-curve (Morton) order it replaced (dense_box, Hertz-Mindlin,
-    !! CPU-time Cundall number, the two builds alternating): 5.55e6 against 5.13e6 at
-    !! 10^6 spheres (203 x 203 x 20 cells: a layer is some 4100 cells, 600 kB of particle
-    !! attributes, which stays in the L2 cache, while the Z-curve's jumps between its
-    !! large blocks leave it), 5.58e6 against 5.39e6 at 10^5. Strips of 32 cells cost
-    !! nothing measurable at 10^6.
+    !! It replaced a Z-curve (Morton) order: a layer of cells stays in the L2 cache,
+    !! while the Z-curve's jumps between its large blocks leave it (docs/performance.md).
     pure subroutine row_axes(ext, hh, ax, lw)
         real(dp), intent(in) :: ext(3), hh
         integer, intent(out) :: ax(3), lw
@@ -252,57 +248,97 @@ contains
         end do
     end subroutine sort_reals
 
-    !> Move every particle attribute to its new place: new(i) = old(perm(i)).
+    !> Move every particle attribute to its new place: new(i) = old(perm(i)), in place,
+    !! cycle by cycle (the visited entries of perm marked negative during each pass and
+    !! restored after it). No scratch is allocated: nothing can fail once the cards have
+    !! been renumbered for the new order.
     subroutine permute_particles(p, perm)
         type(particles_type), intent(inout) :: p
-        integer(i4), intent(in) :: perm(:)
-        integer :: n, i
-        real(dp), allocatable :: t(:)
-        integer(i4), allocatable :: ti(:)
-        integer(i1), allocatable :: tb(:)
+        integer(i4), intent(inout) :: perm(:)
+        integer :: n
         n = size(perm)
-        ! the integer attributes first through a 4n scratch, then the reals through one of
-        ! 8n: the transient is that scratch (plus perm), never a whole (3, n) copy
-        allocate(ti(n))
-        call i1d(p%mat); call i1d(p%id); call i1d(p%uidx)
-        deallocate(ti)
-        allocate(tb(n))
-        do i = 1, n
-            tb(i) = p%fixed(perm(i))
-        end do
-        p%fixed(1:n) = tb
-        deallocate(tb)
-        allocate(t(n))
         call v3(p%pos); call v3(p%vel); call v3(p%omega); call v3(p%force)
         call v3(p%torque); call v3(p%pos0)
         call s1(p%radius); call s1(p%mass); call s1(p%inertia)
+        call i1d(p%mat); call i1d(p%id); call i1d(p%uidx)
+        call b1d(p%fixed)
     contains
         subroutine v3(a)
             real(dp), intent(inout) :: a(:, :)
-            integer :: k, q
-            do k = 1, 3
-                do q = 1, n
-                    t(q) = a(k, perm(q))
+            real(dp) :: first(3)
+            integer :: i, j, k
+            do i = 1, n
+                if (perm(i) < 0) cycle
+                first = a(:, i)
+                j = i
+                do
+                    k = perm(j)
+                    perm(j) = -k
+                    if (k == i) exit
+                    a(:, j) = a(:, k)
+                    j = k
                 end do
-                a(k, 1:n) = t
+                a(:, j) = first
             end do
+            perm = -perm
         end subroutine v3
         subroutine s1(a)
             real(dp), intent(inout) :: a(:)
-            integer :: q
-            do q = 1, n
-                t(q) = a(perm(q))
+            real(dp) :: first
+            integer :: i, j, k
+            do i = 1, n
+                if (perm(i) < 0) cycle
+                first = a(i)
+                j = i
+                do
+                    k = perm(j)
+                    perm(j) = -k
+                    if (k == i) exit
+                    a(j) = a(k)
+                    j = k
+                end do
+                a(j) = first
             end do
-            a(1:n) = t
+            perm = -perm
         end subroutine s1
         subroutine i1d(a)
             integer(i4), intent(inout) :: a(:)
-            integer :: q
-            do q = 1, n
-                ti(q) = a(perm(q))
+            integer(i4) :: first
+            integer :: i, j, k
+            do i = 1, n
+                if (perm(i) < 0) cycle
+                first = a(i)
+                j = i
+                do
+                    k = perm(j)
+                    perm(j) = -k
+                    if (k == i) exit
+                    a(j) = a(k)
+                    j = k
+                end do
+                a(j) = first
             end do
-            a(1:n) = ti
+            perm = -perm
         end subroutine i1d
+        subroutine b1d(a)
+            integer(i1), intent(inout) :: a(:)
+            integer(i1) :: first
+            integer :: i, j, k
+            do i = 1, n
+                if (perm(i) < 0) cycle
+                first = a(i)
+                j = i
+                do
+                    k = perm(j)
+                    perm(j) = -k
+                    if (k == i) exit
+                    a(j) = a(k)
+                    j = k
+                end do
+                a(j) = first
+            end do
+            perm = -perm
+        end subroutine b1d
     end subroutine permute_particles
 
     !> Renumber the cards for the new particle order (inv(old) = new index) and store

@@ -6,7 +6,7 @@ module hidem_step
         err_state
     use hidem_materials, only: build_pair_table
     use hidem_particles, only: particles_bounds, particles_reserve
-    use hidem_cards, only: pool_init, chain_merge
+    use hidem_cards, only: pool_init, chain_merge, pool_full
     use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates, &
         cells_bytes
     use hidem_walls, only: wall_gap, wall_move
@@ -161,6 +161,9 @@ contains
         real(dp) :: rmax
 
         if (.not. allocated(sim%cand)) allocate(sim%cand(64), sim%candl(64))
+        ! invalid until the last chain is merged: a rebuild stopped for memory is redone
+        ! in full before the next force phase (chain_merge takes any chain to the new set)
+        sim%cards_valid = .false.
         nrem = 0
         nadd = 0
         if (sim%p%n == 0) then
@@ -230,7 +233,12 @@ contains
                 if (stat /= 0) exit
             end do
         end if
-        if (stat /= 0) then
+        if (stat == pool_full) then
+            call raise(err, err_memory, 'more contact candidates than the 2^31 - 1 cards ' &
+                // 'the card pool can number (32-bit slots): reduce the skin or the ' &
+                // 'particle count')
+            return
+        else if (stat /= 0) then
             call raise(err, err_memory, 'out of memory while building contact cards')
             return
         end if

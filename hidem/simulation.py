@@ -274,9 +274,10 @@ class Simulation:
                   energy_guard: Optional[bool] = None) -> None:
         """Set the divergence guard: ``max_overlap`` and ``initial_overlap`` are fractions
         of the smaller radius (> 0); ``check_dt`` refuses dt above the critical step;
-        ``energy_guard`` stops a run whose kinetic energy exceeds twice the energy put in
-        (reference + work of walls and of the script - potential energy), which only an
-        unstable integration can do. Non-finite values always stop a run."""
+        ``energy_guard`` stops a run whose kinetic energy exceeds the energy put in
+        (reference + work of walls and of the script - potential energy) by more than a
+        quarter of the energy that has flowed plus a small floor, which only an unstable
+        integration can do (docs/stability.md). Non-finite values always stop a run."""
         if energy_guard is not None:
             call_core(_core.hd_set_energy_guard, self.handle, int(bool(energy_guard)))
         for name, v in (("max_overlap", max_overlap), ("initial_overlap", initial_overlap)):
