@@ -258,3 +258,65 @@ def test_moving_a_particle_books_its_energy_as_external_work():
     pos[top] = pos[(top + 1) % sim.n] + [0.0, 0.0, 1e-5]
     with pytest.raises(ValueError, match="max_overlap"):
         sim.positions = pos
+
+
+# ---- failure paths leave the state as it was ------------------------------------------------
+
+OOM_SCRIPT = r"""
+import resource, sys
+import numpy as np
+import hidem
+from hidem import _core
+from hidem.errors import call_core
+sim = hidem.Simulation(law="hertz", dt="auto", gravity=(0.0, 0.0, -9.81))
+sim.add_material(hidem.Material(young=5e6, poisson=0.3, density=2500.0, restitution=0.5,
+                                friction=0.5))
+sim.add_walls(hidem.box((0.0, 0.0, 0.0), (0.01, 0.01, 0.01)))
+g = np.arange(3) * 0.003 + 0.002
+pos = np.array([[x, y, z] for x in g for y in g for z in g])
+sim.add_particles(pos, 1e-3)
+sim.run(steps=200, progress=False)
+before = (sim.positions, sim.velocities, sim.cards()[1], sim.energies())
+m = 3_000_000                      # ~ 600 MB of particle arrays in the core
+new = np.random.default_rng(1).uniform(0.02, 5.0, (m, 3))
+z = np.zeros((m, 3)); r = np.full(m, 1e-3); ones = np.ones(m, np.int32)
+soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+used = int(open("/proc/self/statm").read().split()[0]) * resource.getpagesize()
+resource.setrlimit(resource.RLIMIT_AS, (used + 300 * 2**20, hard))
+try:
+    sim.add_particles(new, 1e-3)
+    print("ACCEPTED")
+except hidem.HidemError as e:
+    print("REFUSED", e)
+# the contract's replace-all call, under the same cap (its arrays made before it)
+try:
+    call_core(_core.hd_set_particles, sim.handle, new.T, z.T, z.T, r, ones, 0 * ones, ones)
+    print("SET ACCEPTED")
+except hidem.HidemError as e:
+    print("SET REFUSED", e)
+resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+after = (sim.positions, sim.velocities, sim.cards()[1], sim.energies())
+same = all(np.array_equal(a, b) for a, b in zip(before[:3], after[:3])) and before[3] == after[3]
+print("N", sim.n, "SAME", same)
+sim.run(steps=10, progress=False)
+print("RAN", sim.step)
+"""
+
+
+def test_out_of_memory_in_add_particles_leaves_the_particles(tmp_path):
+    """An append, and the contract's replace-all call, that cannot get their memory (the
+    address space capped just above what the process holds) are refused for memory; the
+    27 particles, their cards and the ledger are as they were, and the run goes on.
+    Before, the replace-all call freed the old arrays first: n went to 0."""
+    import subprocess
+    import sys
+    script = tmp_path / "oom.py"
+    script.write_text(OOM_SCRIPT)
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    assert "REFUSED cannot allocate" in out, out
+    assert "SET REFUSED cannot allocate" in out, out
+    assert "N 27 SAME True" in out, out
+    assert "RAN 210" in out, out
