@@ -7,9 +7,9 @@ VENV   := .venv
 VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.hidem-installed
 SOURCES := $(shell find fortran hidem -type f \( -name '*.f90' -o -name '*.py' -o -name 'meson.build' \) 2>/dev/null) meson.build meson.options pyproject.toml
-PIP_DEPS := numpy h5py matplotlib tqdm pytest hypothesis psutil meson-python meson ninja
+PIP_DEPS := numpy h5py matplotlib tqdm pytest hypothesis psutil meshio meson-python meson ninja
 
-.PHONY: demo test test-all bench gfortran install clean help
+.PHONY: demo test test-all bench gfortran venv-module paraview install clean help
 
 help:
 	@echo "make demo      run the lottery drum, outputs under out/lottery/"
@@ -29,7 +29,33 @@ gfortran:
 	  fi; \
 	fi
 
-$(VPY):
+# Debian's python3 has no venv module without python3-venv: installed like gfortran
+venv-module:
+	@if ! $(PYTHON) -c "import ensurepip, venv" >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "== installing python3-venv with apt-get"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv; \
+	  else \
+	    echo "error: $(PYTHON) cannot create a virtual environment (no venv/ensurepip)."; \
+	    echo "       Debian/Ubuntu: sudo apt-get install python3-venv; then run make again."; \
+	    exit 1; \
+	  fi; \
+	fi
+
+# ParaView (pvpython) and Xvfb for the slow test that opens the output with ParaView's
+# readers; when they cannot be installed that test skips and says why
+paraview:
+	@if ! command -v pvpython >/dev/null 2>&1 || ! command -v xvfb-run >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "== installing paraview and xvfb with apt-get (for make test-all)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb \
+	      || echo "warning: paraview/xvfb not installed: the ParaView test will skip"; \
+	  else \
+	    echo "note: pvpython/xvfb-run missing (Debian: sudo apt-get install paraview xvfb): the ParaView test will skip"; \
+	  fi; \
+	fi
+
+$(VPY): | venv-module
 	$(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 
@@ -46,7 +72,7 @@ demo: install
 test: install
 	cd tests && ../$(VPY) -m pytest -q -ra
 
-test-all: install
+test-all: install paraview
 	cd tests && ../$(VPY) -m pytest -q -ra -m "slow or not slow"
 
 bench: install

@@ -913,16 +913,22 @@ class Simulation:
     def _next_due(self, obs: Observer, cur: int) -> int:
         if obs.every is not None:
             return (cur // obs.every + 1) * obs.every
-        dt = self.dt
-        t = cur * dt
-        k = math.floor(t / obs.interval + 1e-9) + 1
-        return max(cur + 1, int(round(k * obs.interval / dt)))
+        # the step nearest the first multiple k * interval whose nearest step is after
+        # cur: one call per interval, none on two neighbouring steps
+        ratio = obs.interval / self.dt
+        k = max(1, math.floor((cur + 0.5) / ratio) - 1)
+        while round(k * ratio) <= cur:
+            k += 1
+        return int(round(k * ratio))
 
     def output(self, path, every: Optional[int] = None, interval: Optional[float] = None,
                fields: Sequence[str] = ("position", "velocity", "angular_velocity"),
-               contact_forces: bool = False, xdmf: bool = True):
-        """Write the trajectory to an HDF5 file (H5MD-like layout) every ``every`` steps or
-        every ``interval`` seconds, with an XDMF file beside it for ParaView.
+               contact_forces: bool = False, xdmf: bool = True,
+               author: Optional[str] = None):
+        """Write the trajectory to an HDF5 file (H5MD 1.1 layout) every ``every`` steps or
+        every ``interval`` seconds (on the step nearest each multiple), with an XDMF file
+        beside it for ParaView and meshio. ``author``: the person responsible for the
+        run, stored as H5MD's author (default: the login name).
 
         Only the fields asked for are written (from position, velocity, angular_velocity,
         force, torque; radius, id and material are written once). The file is flushed at
@@ -931,7 +937,7 @@ class Simulation:
         """
         from .io.hdf5 import TrajectoryWriter
         writer = TrajectoryWriter(path, self, fields=fields, contact_forces=contact_forces,
-                                  xdmf=xdmf)
+                                  xdmf=xdmf, author=author)
         writer.write(self)
         obs = self.attach(writer.write, every=every, interval=interval)
         writer.observer = obs

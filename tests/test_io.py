@@ -95,17 +95,18 @@ def test_round_trip_values_and_layout(tmp_path):
     # only the fields asked for exist; the layout is H5MD-like with units
     with h5py.File(h5, "r") as f:
         part = f["particles/all"]
-        assert set(part) == {"box", "position", "velocity", "radius", "id", "material"}
+        assert set(part) == {"box", "position", "velocity", "radius", "mass", "id",
+                             "species"}
         assert "angular_velocity" not in part and "force" not in part and "contacts" not in f
         assert part["position/value"].attrs["unit"] == "m"
-        assert part["velocity/value"].attrs["unit"] == "m/s"
+        assert part["velocity/value"].attrs["unit"] == "m s-1"
         assert part["position/time"].attrs["unit"] == "s"
         assert part["radius"].attrs["unit"] == "m"
         assert part["position/value"].maxshape == (None, sim.n, 3)
         assert part["position/value"].chunks[1:] == (sim.n, 3)
-        assert f.attrs["hidem_format_version"] == 1
+        assert f.attrs["hidem_format_version"] == 2
         assert list(f["h5md"].attrs["version"]) == [1, 1]
-        assert f["h5md/creator"].attrs["name"] == "hidem"
+        assert f["h5md/creator"].attrs["name"] == b"hidem"
         # one clock for every element (hard links)
         assert part["velocity/step"] == part["position/step"]
         assert f["observables/energies/kinetic/step"] == part["position/step"]
@@ -300,8 +301,10 @@ def test_xdmf_structure(tmp_path):
     xmf = tmp_path / "x.xmf"
     checked = validate_xdmf(xmf)
     n, F = sim.n, 4
-    assert ("/particles/all/position/value", (F, n, 3)) in checked
+    for k in range(F):
+        assert (f"/xdmf/position/{k}", (n, 3)) in checked
     assert ("/particles/all/radius", (n,)) in checked
+    assert ("/xdmf/connectivity", (n, 1)) in checked
     root = ET.parse(xmf).getroot()
     assert root.tag == "Xdmf" and root.get("Version") == "3.0"
     coll = root.find("Domain/Grid")
@@ -309,56 +312,199 @@ def test_xdmf_structure(tmp_path):
     grids = coll.findall("Grid")
     assert len(grids) == F
     tr = read_trajectory(h5)
-    for k, g in enumerate(grids):
-        assert float(g.find("Time").get("Value")) == tr["time"][k]
-        topo = g.find("Topology")
-        assert topo.get("TopologyType") == "Polyvertex"
-        assert int(topo.get("NumberOfElements")) == n
-        slab = g.find("Geometry/DataItem")
-        assert slab.get("ItemType") == "HyperSlab"
-        sel = [int(x) for x in slab.find("DataItem").text.split()]
-        assert sel == [k, 0, 0, 1, 1, 1, 1, n, 3]
-        assert slab.findall("DataItem")[1].text.strip() == "x.h5:/particles/all/position/value"
-        names = {a.get("Name"): a.get("AttributeType") for a in g.findall("Attribute")}
-        assert names == {"radius": "Scalar", "id": "Scalar", "material": "Scalar",
-                         "velocity": "Vector", "force": "Vector"}
-    # the walls: 8 polygons of 4 and 6 vertices as a Mixed topology
+    with h5py.File(h5, "r") as f:
+        for k, g in enumerate(grids):
+            assert float(g.find("Time").get("Value")) == tr["time"][k]
+            topo = g.find("Topology")
+            assert topo.get("TopologyType") == "Polyvertex"
+            assert int(topo.get("NumberOfElements")) == n
+            item = g.find("Geometry/DataItem")
+            assert item.get("ItemType") is None and item.get("Format") == "HDF"
+            assert item.text.strip() == f"x.h5:/xdmf/position/{k}"
+            # the view holds frame k's positions, and is no copy of them
+            view = f[f"xdmf/position/{k}"]
+            assert view.is_virtual
+            assert np.array_equal(view[()], tr["position"][k])
+            names = {a.get("Name"): a.get("AttributeType") for a in g.findall("Attribute")}
+            assert names == {"radius": "Scalar", "mass": "Scalar", "id": "Scalar",
+                             "species": "Scalar", "position": "Vector",
+                             "velocity": "Vector", "force": "Vector"}
+    # the walls: 6 quadrilaterals and 2 hexagons cut into 6 * 2 + 2 * 4 triangles
     wx = tmp_path / "x_walls.xmf"
     checked = validate_xdmf(wx)
-    assert ("/walls/vertices/value", (F, 6 * 4 + 2 * 6, 3)) in checked
+    assert ("/xdmf/walls/vertices/3", (6 * 4 + 2 * 6, 3)) in checked
     wg = ET.parse(wx).getroot().find("Domain/Grid").findall("Grid")
-    assert len(wg) == F and wg[0].find("Topology").get("NumberOfElements") == "8"
+    assert len(wg) == F and wg[0].find("Topology").get("NumberOfElements") == "20"
 
 
-def test_xdmf_validation_catches_errors(tmp_path):
+def _meshio_series(xmf):
+    """Every step of an XDMF file as meshio's TimeSeriesReader reads it."""
+    meshio = pytest.importorskip("meshio")
+    with meshio.xdmf.TimeSeriesReader(xmf) as r:
+        points, cells = r.read_points_cells()
+        steps = [r.read_data(k) for k in range(r.num_steps)]
+    return points, cells, steps
+
+
+def test_xdmf_read_by_meshio_at_every_step(tmp_path):
+    """meshio's TimeSeriesReader reads the particles and the walls of every frame, the
+    same numbers as the HDF5 trajectory (bit for bit: the views are the same bytes)."""
+    sim = scene()
+    h5 = tmp_path / "m.h5"
+    w = sim.output(h5, every=15, fields=("position", "velocity", "angular_velocity"))
+    sim.run(steps=90, progress=False)
+    w.close()
+    tr = read_trajectory(h5)
+    F, n = tr["frames"], sim.n
+    points, cells, steps = _meshio_series(tmp_path / "m.xmf")
+    assert len(steps) == F == 7
+    assert np.array_equal(points, tr["position"][0])
+    assert cells[0].type == "vertex" and np.array_equal(cells[0].data.ravel(), np.arange(n))
+    for k, (t, pdata, _) in enumerate(steps):
+        assert t == tr["time"][k]
+        for fld in ("position", "velocity", "angular_velocity"):
+            assert np.array_equal(pdata[fld], tr[fld][k]), (k, fld)
+        assert np.array_equal(pdata["radius"], tr["radius"])
+        assert np.array_equal(pdata["species"], tr["material"])
+    # the drum turns: its vertices differ from frame to frame, and meshio sees each
+    points, cells, steps = _meshio_series(tmp_path / "m_walls.xmf")
+    assert cells[0].type == "triangle" and cells[0].data.shape == (20, 3)
+    verts = tr["walls"]["vertices"]
+    assert not np.array_equal(verts[0], verts[-1])
+    for k, (t, pdata, _) in enumerate(steps):
+        assert np.array_equal(pdata["position"], verts[k])
+    # every triangle lies in the plane of its polygon's vertices (a fan of a convex one)
+    p = verts[0]
+    area = 0.5 * np.linalg.norm(np.cross(p[cells[0].data[:, 1]] - p[cells[0].data[:, 0]],
+                                         p[cells[0].data[:, 2]] - p[cells[0].data[:, 0]]),
+                                axis=1)
+    assert np.all(area > 0)
+
+
+def test_xdmf_check_refuses_what_the_readers_refuse(tmp_path):
+    """``validate_xdmf`` (``hidem xdmf --check``) refuses the layouts meshio and the Xdmf3
+    readers cannot read: a HyperSlab item (the layout of earlier versions), a Polyvertex
+    without connectivity, a DataItem without Format, a part of a dataset."""
     sim = scene(drum=False)
     w = TrajectoryWriter(tmp_path / "v.h5", sim)
     w.write(sim)
     w.close()
     xmf = tmp_path / "v.xmf"
+    validate_xdmf(xmf)
     text = xmf.read_text()
     n = sim.n
     bad = tmp_path / "bad.xmf"
-    hdf = f'Dimensions="1 {n} 3" NumberType="Float"'
-    slab = f'Type="HyperSlab" Dimensions="1 {n} 3"'
-    assert hdf in text and slab in text
-    for wrong, msg in ((text.replace(hdf, hdf.replace('"1 ', '"2 '), 1), "shape"),
-                       (text.replace(slab, slab.replace(f"{n} 3", f"{n - 1} 3"), 1),
-                        "declares"),
-                       (text.replace("/particles/all/radius", "/particles/all/radii", 1),
-                        "does not exist"),
-                       (text.replace("1 0 0 1 1 1 1", "1 0 0 1 1 1 1", 1).replace(
-                           ">0 0 0 1 1 1 1", ">1 0 0 1 1 1 1", 1), "leaves the dataset"),
-                       (text.replace('Version="3.0"', 'Version="2.0"'), "Xdmf")):
+    geo = (f'<DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">'
+           f'v.h5:/xdmf/position/0</DataItem>')
+    conn = (f'<DataItem Dimensions="{n} 1" NumberType="Int" Precision="4" Format="HDF">'
+            f'v.h5:/xdmf/connectivity</DataItem>')
+    assert geo in text and conn in text
+    slab = (f'<DataItem ItemType="HyperSlab" Type="HyperSlab" Dimensions="1 {n} 3">'
+            f'<DataItem Dimensions="3 3" NumberType="Int" Format="XML">0 0 0 1 1 1 1 {n} 3'
+            f'</DataItem><DataItem Dimensions="1 {n} 3" NumberType="Float" Precision="8" '
+            f'Format="HDF">v.h5:/particles/all/position/value</DataItem></DataItem>')
+    cases = ((text.replace(geo, slab, 1), "HyperSlab", KeyError),
+             (text.replace(geo, geo.replace(' Format="HDF"', ""), 1), "no Format", KeyError),
+             (text.replace(conn, "", 1), "connectivity", None),
+             (text.replace(geo, geo.replace("/xdmf/position/0",
+                                            "/particles/all/position/value").replace(
+                                                f'"{n} 3"', f'"1 {n} 3"'), 1),
+              "geometry is", None),
+             (text.replace("/particles/all/radius", "/particles/all/radii", 1),
+              "does not exist", KeyError),
+             (text.replace('Version="3.0"', 'Version="2.0"'), "Xdmf", Exception))
+    meshio = pytest.importorskip("meshio")
+    for wrong, msg, meshio_error in cases:
         bad.write_text(wrong)
         with pytest.raises(ValueError, match=msg):
             validate_xdmf(bad)
+        if meshio_error is not None:             # and meshio does refuse it
+            with pytest.raises(meshio_error):
+                with meshio.xdmf.TimeSeriesReader(bad) as r:
+                    r.read_points_cells()
+                    r.read_data(0)
+    # a view whose source rows are gone reads as zeros in every reader: refused
+    with h5py.File(tmp_path / "v.h5", "a") as f:
+        f["particles/all/position/value"].resize(0, axis=0)
+    with pytest.raises(ValueError, match="views rows"):
+        validate_xdmf(xmf)
     # a second XDMF elsewhere references the HDF5 file relative to itself
+    sim = scene(drum=False)
+    w = TrajectoryWriter(tmp_path / "u.h5", sim)
+    w.write(sim)
+    w.close()
     sub = tmp_path / "sub"
     sub.mkdir()
-    out = write_xdmf(tmp_path / "v.h5", sub / "v.xmf")
-    assert "../v.h5:" in out.read_text()
+    out = write_xdmf(tmp_path / "u.h5", sub / "u.xmf")
+    assert "../u.h5:" in out.read_text()
     validate_xdmf(out)
+
+
+#: pvpython script: for each reader, the point count and arrays of every time step
+_PV_SCRIPT = """
+import json, sys
+from paraview import servermanager as sm
+from paraview.simple import Delete, XDMFReader, Xdmf3ReaderS, Xdmf3ReaderT
+out = {}
+for name in ("Xdmf3ReaderS", "Xdmf3ReaderT", "XDMFReader"):
+    for fn in sys.argv[1:]:
+        if name == "XDMFReader":
+            r = XDMFReader(FileNames=[fn])
+        else:
+            r = globals()[name](FileName=[fn])
+        rows = []
+        for t in r.TimestepValues:
+            r.UpdatePipeline(t)
+            d = sm.Fetch(r)
+            while d.IsA("vtkMultiBlockDataSet"):
+                d = d.GetBlock(0)
+            pd = d.GetPointData()
+            arrays = sorted(pd.GetArrayName(i) for i in range(pd.GetNumberOfArrays()))
+            pts = d.GetPoints()
+            s = sum(pts.GetPoint(i)[0] for i in range(pts.GetNumberOfPoints()))
+            rows.append([t, d.GetNumberOfPoints(), arrays, s])
+        out[name + ":" + fn] = rows
+        Delete(r)
+print("PVJSON" + json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_xdmf_read_by_paraview_at_every_step(tmp_path):
+    """ParaView's default reader (Xdmf3ReaderS), Xdmf3ReaderT and the legacy XDMF reader
+    find every particle, every array and every wall vertex at every time step, with the
+    positions of the HDF5 file (sum of x, to rounding of the summation order)."""
+    import json
+    import shutil
+    if shutil.which("pvpython") is None or shutil.which("xvfb-run") is None:
+        pytest.skip("pvpython or xvfb-run is absent (Debian: apt-get install paraview xvfb;"
+                    " `make test-all` installs them when root)")
+    sim = scene()
+    h5 = tmp_path / "p.h5"
+    w = sim.output(h5, every=30, fields=("position", "velocity", "force"))
+    sim.run(steps=90, progress=False)
+    w.close()
+    tr = read_trajectory(h5)
+    script = tmp_path / "pv.py"
+    script.write_text(_PV_SCRIPT)
+    xmf, wxmf = str(tmp_path / "p.xmf"), str(tmp_path / "p_walls.xmf")
+    r = subprocess.run(["xvfb-run", "-a", "pvpython", str(script), xmf, wxmf],
+                       capture_output=True, text=True, timeout=600)
+    line = [x for x in r.stdout.splitlines() if x.startswith("PVJSON")]
+    assert r.returncode == 0 and line, r.stdout[-2000:] + r.stderr[-2000:]
+    res = json.loads(line[0][len("PVJSON"):])
+    arrays = ["force", "id", "mass", "position", "radius", "species", "velocity"]
+    nv = tr["walls"]["vertices"].shape[1]
+    for reader in ("Xdmf3ReaderS", "Xdmf3ReaderT", "XDMFReader"):
+        rows = res[f"{reader}:{xmf}"]
+        assert [row[0] for row in rows] == list(tr["time"]), reader
+        for k, (t, npts, names, sx) in enumerate(rows):
+            assert npts == sim.n and names == arrays, (reader, k)
+            assert sx == pytest.approx(tr["position"][k][:, 0].sum(), rel=1e-12)
+        rows = res[f"{reader}:{wxmf}"]
+        assert len(rows) == tr["frames"] and all(row[1] == nv for row in rows)
+        for k, row in enumerate(rows):
+            assert row[3] == pytest.approx(tr["walls"]["vertices"][k][:, 0].sum(), rel=1e-12)
 
 
 # ---------------------------------------------------------------------------------------
@@ -497,6 +643,31 @@ def test_cli_render_info_xdmf(tmp_path, capsys):
         SUBCOMMANDS.pop("hello")
     with pytest.raises(ValueError, match="lower-case word"):
         register("Bad Name", lambda p: None, lambda a: 0)
+
+
+def test_interval_output_one_frame_per_interval(tmp_path):
+    """A long run whose dt does not divide the interval: one frame per interval, on the
+    step nearest each multiple k * interval (the old rule wrote a second frame on the
+    step after about half of them)."""
+    sim = hidem.Simulation(law="hertz", dt=1.3e-5, gravity=(0.0, 0.0, -9.81))
+    m = sim.add_material(SOFT)
+    sim.add_particles([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]], [1e-3, 1e-3], material=m)
+    interval = 1e-3                          # 76.92... steps
+    seen = []
+    sim.attach(lambda s: seen.append(s.step), interval=interval)
+    w = sim.output(tmp_path / "iv.h5", interval=interval, fields=("position",))
+    steps = 20000
+    sim.run(steps=steps, progress=False, chunk=997)
+    w.close()
+    ratio = interval / 1.3e-5
+    kmax = int(steps / ratio + 0.5)          # the last multiple whose nearest step is run
+    expected = [int(round(k * ratio)) for k in range(1, kmax + 1)]
+    expected = [e for e in expected if e <= steps]
+    assert seen == expected
+    assert len(seen) == 260                  # 20000 * 1.3e-5 s / 1e-3 s
+    tr = read_trajectory(tmp_path / "iv.h5")
+    assert list(tr["step"]) == [0] + expected
+    assert np.all(np.diff(tr["step"]) >= 76)
 
 
 def test_output_by_interval_and_close_with_simulation(tmp_path):

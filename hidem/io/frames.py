@@ -12,6 +12,7 @@ velocity           (n, 3)      [m/s]                    (optional)
 angular_velocity   (n, 3)      [rad/s]                  (optional)
 force, torque      (n, 3)      contact force [N] and torque [N m] (optional)
 radius             (n,)        [m]
+mass               (n,)        [kg]                     (optional)
 id                 (n,)        persistent particle ids (int32)
 material           (n,)        material index, 0-based (int32; optional)
 energies           dict        the ledger of ``Simulation.energies`` [J] (optional)
@@ -39,8 +40,9 @@ import numpy as np
 __all__ = ["FIELDS", "FIELD_UNITS", "ENERGY_KEYS", "WALL_KINDS", "simulation_frame",
            "check_fields", "is_simulation"]
 
-#: per-particle vector fields a trajectory may hold, and their units
-FIELD_UNITS = {"position": "m", "velocity": "m/s", "angular_velocity": "rad/s",
+#: per-particle vector fields a trajectory may hold, and their units (in the grammar of
+#: H5MD's units module)
+FIELD_UNITS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-1",
                "force": "N", "torque": "N m"}
 FIELDS = tuple(FIELD_UNITS)
 #: the energy ledger, in the core's order (hidem_simulation.f90, e_kinetic ... e_closure)
@@ -91,6 +93,7 @@ def simulation_frame(sim, fields: Sequence[str] = FIELDS, contacts: bool = False
     fr["radius"] = np.asarray(sim.radii, dtype=np.float64)
     fr["id"] = np.asarray(sim.ids, dtype=np.int32)
     fr["material"] = np.asarray(sim.material_indices, dtype=np.int32)
+    fr["mass"] = np.asarray(sim.masses, dtype=np.float64)
     if energies:
         fr["energies"] = dict(sim.energies())
     if walls:

@@ -3,12 +3,13 @@
 ::
 
     /                               attrs hidem_format_version, creator
-    /h5md                           attrs version = [1, 1]; groups creator, author
+    /h5md                           attrs version = [1, 1]; groups creator, author,
+                                    modules/units (system "SI")
     /particles/all/box              attrs dimension = 3, boundary = none none none
     /particles/all/<field>/value    [frame, n, 3]  field: position, velocity,
     /particles/all/<field>/step     [frame]        angular_velocity, force, torque
     /particles/all/<field>/time     [frame]        (only those asked for)
-    /particles/all/radius, id, material   [n]      static, written once
+    /particles/all/radius, mass, id, species   [n]   static, written once
     /observables/energies/<name>/{value, step, time}       the ledger [J]
     /walls/kind, material, radius, half_length, inside, vertex_offset  [nwall(+1)]
                                     (kind: plane, polygon, cylinder, sphere)
@@ -22,12 +23,17 @@
 
 Every ``step`` / ``time`` dataset of one file is the same dataset (hard links): one frame
 is one step. Datasets that grow are chunked and resizable along the frame axis; every
-value carries a ``unit`` attribute (SI).
+dimensioned value carries a ``unit`` attribute in the grammar of H5MD's units module
+("m s-1", "kg m-3"). The file conforms to H5MD 1.1: fixed-length scalar strings in
+``/h5md``, the units module declared, ``species`` for the material index, ``mass``; it
+is written with superblock version 2 and objects of HDF5 1.10 at most. ``/xdmf`` holds the per-frame
+views the XDMF files reference (hidem.io.xdmf).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import getpass
 import math
 import os
 import weakref
@@ -44,11 +50,18 @@ from .frames import (ENERGY_KEYS, FIELD_UNITS, FIELDS, check_fields, is_simulati
 __all__ = ["TrajectoryWriter", "read_trajectory", "read_frame", "trajectory_frame",
            "trajectory_info", "FORMAT_VERSION"]
 
-#: version of the layout written here (attribute ``hidem_format_version`` of the root)
-FORMAT_VERSION = 1
+#: version of the layout written here (attribute ``hidem_format_version`` of the root);
+#: 2: H5MD 1.1 (``species`` for ``material``, ``mass``, the units module)
+FORMAT_VERSION = 2
+#: versions read here
+_READABLE = (1, 2)
+#: HDF5 file format bounds: superblock version 2 (the version H5MD recommends; 3 would mark
+#: the file open for writing, so that no other process could read it as it grows and a
+#: killed run would leave it unreadable), objects up to 1.10 (virtual datasets)
+LIBVER = ("v108", "v110")
 
-_WALL_VECTORS = {"translation": "m", "force": "N", "torque": "N m", "velocity": "m/s",
-                 "angular_velocity": "rad/s", "center": "m", "point": "m", "normal": "1"}
+_WALL_VECTORS = {"translation": "m", "force": "N", "torque": "N m", "velocity": "m s-1",
+                 "angular_velocity": "rad s-1", "center": "m", "point": "m", "normal": None}
 _WALL_ORDER = ("angle",) + tuple(_WALL_VECTORS)
 #: XDMF "Mixed" topology code of a polygon
 _XDMF_POLYGON = 3
@@ -60,6 +73,29 @@ def _version() -> str:
         return str(__version__)
     except Exception:  # pragma: no cover
         return "unknown"
+
+
+def _fixed_string(text: str) -> np.ndarray:
+    """A fixed-length, scalar UTF-8 string (H5MD's ``String[]`` for /h5md attributes)."""
+    b = str(text).encode("utf-8")
+    return np.array(b, dtype=h5py.string_dtype("utf-8", max(len(b), 1)))
+
+
+def default_author() -> str:
+    """The login name of the user running the program (H5MD wants the person
+    responsible for the simulation); "unknown" where none can be found."""
+    try:
+        return getpass.getuser() or "unknown"
+    except Exception:  # no login name in a bare container
+        return "unknown"
+
+
+def _species_key(part) -> Optional[str]:
+    """The name of the particles' material index: species (H5MD), or material (v1)."""
+    for k in ("species", "material"):
+        if k in part:
+            return k
+    return None
 
 
 def _frame_chunks(bytes_per_frame: int) -> int:
@@ -85,6 +121,8 @@ class TrajectoryWriter:
     parameters : dict of run settings for /parameters (default: ``sim.settings()`` and
         the materials, when ``sim`` is a Simulation)
     compression : h5py compression of the growing datasets (None, "gzip", "lzf")
+    author : the person responsible for the run, ``/h5md/author/name`` (default: the
+        login name); ``email`` optional, ``/h5md/author/email``
 
     A frame written from a Simulation before its first step calls ``sim.prepare()``
     first (as ``run`` would), so that frame 0 holds the initial forces, contacts and
@@ -97,8 +135,16 @@ class TrajectoryWriter:
     def __init__(self, path, sim, fields: Sequence[str] = ("position", "velocity",
                                                             "angular_velocity"),
                  contact_forces: bool = False, xdmf: bool = True, append: bool = False,
-                 parameters: Optional[dict] = None, compression: Optional[str] = None):
+                 parameters: Optional[dict] = None, compression: Optional[str] = None,
+                 author: Optional[str] = None, email: Optional[str] = None):
         self.path = Path(path)
+        for key, v in (("author", author), ("email", email)):
+            if v is not None and (not isinstance(v, str) or not v.strip()):
+                raise ValueError(f"{key} = {v!r} must be a non-empty string")
+        if email is not None and "@" not in email:
+            raise ValueError(f"email = {email!r} must have the form name@domain")
+        self.author = author if author is not None else default_author()
+        self.email = email
         self.fields = check_fields(fields)
         self.contact_forces = bool(contact_forces)
         self.xdmf = bool(xdmf)
@@ -133,7 +179,7 @@ class TrajectoryWriter:
                 raise
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = h5py.File(self.path, "w", locking=False)
+            self._f = h5py.File(self.path, "w", locking=False, libver=LIBVER)
             self._closed = False
             try:
                 self._create(fr0, parameters)
@@ -151,7 +197,7 @@ class TrajectoryWriter:
         d = group.create_dataset(name, shape=shape, maxshape=(None,) + tuple(tail),
                                  dtype=dtype, chunks=chunks, compression=self.compression)
         if unit is not None:
-            d.attrs["unit"] = unit
+            _unit(d, unit)
         return d
 
     def _element(self, group, name, tail, dtype, unit):
@@ -172,14 +218,20 @@ class TrajectoryWriter:
         h = f.create_group("h5md")
         h.attrs["version"] = np.array([1, 1], dtype=np.int32)
         c = h.create_group("creator")
-        c.attrs["name"] = "hidem"
-        c.attrs["version"] = _version()
-        h.create_group("author").attrs["name"] = "hidem"
+        c.attrs["name"] = _fixed_string("hidem")
+        c.attrs["version"] = _fixed_string(_version())
+        a = h.create_group("author")
+        a.attrs["name"] = _fixed_string(self.author)
+        if self.email is not None:
+            a.attrs["email"] = _fixed_string(self.email)
+        u = h.create_group("modules/units")
+        u.attrs["version"] = np.array([1, 0], dtype=np.int32)
+        u.attrs["system"] = "SI"
         part = f.create_group("particles/all")
         part.attrs["n"] = n
         box = part.create_group("box")
         box.attrs["dimension"] = 3
-        box.attrs["boundary"] = np.array([b"none"] * 3)
+        box.attrs["boundary"] = np.array([b"none"] * 3, dtype="S4")
         # the one clock of the file
         first = self.fields[0]
         g = part.create_group(first)
@@ -188,11 +240,15 @@ class TrajectoryWriter:
         self._values = {}
         for fld in self.fields:
             self._values[fld] = self._element(part, fld, (n, 3), np.float64, FIELD_UNITS[fld])
-        part.create_dataset("radius", data=np.asarray(fr0["radius"], dtype=np.float64)) \
-            .attrs["unit"] = "m"
+        radius = np.asarray(fr0["radius"], dtype=np.float64)
+        _unit(part.create_dataset("radius", data=radius), "m")
+        mass = _masses(fr0, radius, parameters)
+        if mass is not None:
+            _unit(part.create_dataset("mass", data=mass), "kg")
         part.create_dataset("id", data=np.asarray(fr0["id"], dtype=np.int32))
         if fr0.get("material") is not None:
-            part.create_dataset("material", data=np.asarray(fr0["material"], dtype=np.int32))
+            part.create_dataset("species", data=np.asarray(fr0["material"], dtype=np.int32))\
+                .attrs["meaning"] = "material index, 0-based (Simulation.materials)"
         # energies
         self._energies = {}
         obs = f.create_group("observables").create_group("energies", track_order=True)
@@ -235,8 +291,8 @@ class TrajectoryWriter:
             [-1 if w.get("material") is None else int(w["material"]) for w in walls],
             dtype=np.int32)).attrs["rigid"] = -1
         for key, unit in (("radius", "m"), ("half_length", "m")):
-            wg.create_dataset(key, data=np.array([float(w.get(key, 0.0)) for w in walls]))\
-                .attrs["unit"] = unit
+            _unit(wg.create_dataset(key, data=np.array([float(w.get(key, 0.0))
+                                                        for w in walls])), unit)
         wg.create_dataset("inside", data=np.array([bool(w.get("inside", True))
                                                    for w in walls], dtype=np.int8))
         counts = [len(w["vertices"]) if w.get("vertices") is not None else 0 for w in walls]
@@ -457,8 +513,30 @@ def _grow_rows(group, name, tail, dtype, unit, compression):
                              dtype=dtype, chunks=(16384,) + tuple(tail),
                              compression=compression)
     if unit:
-        d.attrs["unit"] = unit
+        _unit(d, unit)
     return d
+
+
+def _unit(d, unit: Optional[str]) -> None:
+    """The H5MD units module's ``unit``: a scalar, variable-length ASCII string."""
+    if unit is not None:
+        d.attrs.create("unit", unit, dtype=h5py.string_dtype("ascii"))
+
+
+def _masses(fr0: dict, radius: np.ndarray, parameters) -> Optional[np.ndarray]:
+    """Particle masses [kg]: the frame's ``mass``, else rho 4/3 pi r^3 from the
+    materials' densities in ``parameters`` and the frame's material index; None when
+    neither is known."""
+    if fr0.get("mass") is not None:
+        return np.asarray(fr0["mass"], dtype=np.float64)
+    mats = (parameters or {}).get("materials")
+    if fr0.get("material") is None or not mats:
+        return None
+    rho = np.array([float(m["density"]) for m in mats])
+    idx = np.asarray(fr0["material"], dtype=np.int64)
+    if idx.min(initial=0) < 0 or idx.max(initial=0) >= len(rho):
+        return None
+    return rho[idx] * (4.0 / 3.0 * math.pi) * radius ** 3
 
 
 def _simulation_parameters(sim) -> dict:
@@ -476,8 +554,8 @@ def _simulation_parameters(sim) -> dict:
 
 
 def _write_parameters(g, params: dict) -> None:
-    units = {"dt": "s", "skin": "m", "gravity": "m/s^2", "central_center": "m",
-             "central_mu": "m^3/s^2", "young": "Pa", "density": "kg/m^3", "kn": "N/m"}
+    units = {"dt": "s", "skin": "m", "gravity": "m s-2", "central_center": "m",
+             "central_mu": "m+3 s-2", "young": "Pa", "density": "kg m-3", "kn": "N m-1"}
     for k, v in params.items():
         if k == "materials":
             mg = g.create_group("materials")
@@ -487,7 +565,7 @@ def _write_parameters(g, params: dict) -> None:
                 for key in mats[0]:
                     d = mg.create_dataset(key, data=np.array([float(m[key]) for m in mats]))
                     if key in units:
-                        d.attrs["unit"] = units[key]
+                        _unit(d, units[key])
             continue
         if isinstance(v, (bool, np.bool_)):
             g.attrs[k] = np.int8(v)
@@ -535,7 +613,8 @@ def read_trajectory(path) -> dict:
     """Read a whole trajectory into a dict of NumPy arrays.
 
     Keys: step [F], time [F] [s], each stored field [F, n, 3] (position [m], velocity
-    [m/s], ...), radius [n] [m], id [n], material [n] (when stored), energies (dict
+    [m/s], ...), radius [n] [m], mass [n] [kg], id [n], material [n] (H5MD's species;
+    mass and material when stored), energies (dict
     name -> [F] [J]), walls (dict: kind, material (-1 rigid), radius, half_length,
     inside, vertex_offset, and per frame angle [F, nw], translation, force, ... [F, nw, 3],
     vertices [F, K, 3]), contacts (dict: i, j, force, point, offset [F + 1]), parameters
@@ -552,9 +631,7 @@ def read_trajectory(path) -> dict:
         for k in FIELDS:
             if k in part:
                 out[k] = part[k]["value"][:F]
-        for k in ("radius", "id", "material"):
-            if k in part:
-                out[k] = part[k][()]
+        out.update(_statics(part))
         out["energies"] = {k: g["value"][:F] for k, g in f["observables/energies"].items()} \
             if "observables/energies" in f else {}
         if "walls" in f:
@@ -574,6 +651,16 @@ def read_trajectory(path) -> dict:
         return out
     finally:
         f.close()
+
+
+def _statics(part) -> dict:
+    """The static per-particle arrays: radius, mass, id, and material (stored as H5MD's
+    ``species``; ``material`` in version 1 files)."""
+    out = {k: part[k][()] for k in ("radius", "mass", "id") if k in part}
+    key = _species_key(part)
+    if key is not None:
+        out["material"] = part[key][()]
+    return out
 
 
 def _read_parameters(g) -> dict:
@@ -634,9 +721,7 @@ def read_frame(path, frame: int = -1) -> dict:
         for q in FIELDS:
             if q in part:
                 fr[q] = part[q]["value"][k]
-        for q in ("radius", "id", "material"):
-            if q in part:
-                fr[q] = part[q][()]
+        fr.update(_statics(part))
         if "observables/energies" in f:
             fr["energies"] = {q: float(g["value"][k])
                               for q, g in f["observables/energies"].items()}
@@ -662,7 +747,7 @@ def trajectory_frame(traj: dict, frame: int = -1) -> dict:
     for q in FIELDS:
         if q in traj:
             fr[q] = traj[q][k]
-    for q in ("radius", "id", "material"):
+    for q in ("radius", "mass", "id", "material"):
         if q in traj:
             fr[q] = traj[q]
     fr["energies"] = {q: float(v[k]) for q, v in traj.get("energies", {}).items()}
@@ -692,7 +777,7 @@ def trajectory_info(path) -> dict:
         info = {"path": str(path), "format_version": int(f.attrs.get("hidem_format_version", -1)),
                 "creator": str(f.attrs.get("creator", "")), "frames": F,
                 "particles": int(part["radius"].shape[0]), "fields": fields,
-                "static": [k for k in ("radius", "id", "material") if k in part],
+                "static": list(_statics(part)),
                 "first": (int(st[0]), float(tm[0])) if F else None,
                 "last": (int(st[F - 1]), float(tm[F - 1])) if F else None,
                 "walls": [k.decode() for k in f["walls"]["kind"][()]] if "walls" in f else [],

@@ -1,13 +1,21 @@
-"""XDMF 3 files beside an HDF5 trajectory, so that ParaView (reader "Xdmf3ReaderS" /
-"Xdmf3ReaderT") opens a run: a temporal collection of Polyvertex grids, one per frame,
-whose points are HyperSlabs of /particles/all/position/value [frame, n, 3] and whose
-point attributes are radius, id, material and every other stored field.
+"""XDMF 3 files beside an HDF5 trajectory, so that ParaView (its default reader
+"Xdmf3ReaderS", "Xdmf3ReaderT" and the legacy "XDMF Reader") and meshio's
+``TimeSeriesReader`` open a run: a temporal collection of Polyvertex grids, one per frame.
+
+Every DataItem names a whole HDF5 dataset (``Format="HDF"``), because neither the Xdmf3
+readers nor meshio read HyperSlab items, and meshio reads the whole dataset a DataItem
+names. Frame k of a ``[frame, ...]`` dataset is therefore exposed as a virtual dataset
+(HDF5 VDS, no data copied) ``/xdmf/<field>/<k>`` that maps onto row k of the H5MD
+``value``; the Polyvertex topology has its connectivity ``/xdmf/connectivity`` [n, 1].
+Positions are also a point attribute, since meshio reads the points of the first grid
+only. These views are written into the trajectory when the XDMF file is written.
 
 When the trajectory holds polygon walls with their vertices, a second file
-``<stem>_walls.xmf`` holds them as a temporal collection of polygon grids (cylinders
-and infinite planes have no polygon to draw and are left out of it).
+``<stem>_walls.xmf`` holds them as a temporal collection of triangle grids (each convex
+polygon cut into a fan; meshio reads no polygon cells); cylinders and infinite planes
+have no polygon to draw and are left out of it.
 
-``validate_xdmf`` parses such a file and checks every dataset it references.
+``validate_xdmf`` parses such a file and checks what these readers need.
 """
 
 from __future__ import annotations
@@ -25,8 +33,9 @@ from .frames import FIELDS
 
 __all__ = ["write_xdmf", "validate_xdmf", "walls_xmf_path"]
 
-_VECTOR_NAMES = {"position": "position", "velocity": "velocity",
-                 "angular_velocity": "angular_velocity", "force": "force", "torque": "torque"}
+#: the group of the trajectory that holds what the XDMF files reference besides the
+#: H5MD datasets: per-frame views and the topologies
+VIEWS = "xdmf"
 
 
 def walls_xmf_path(xmf_path) -> Path:
@@ -46,28 +55,22 @@ def _number(dtype) -> tuple:
     raise HidemError(f"XDMF cannot describe the dtype {dt}")
 
 
-def _hdf_item(parent, ref: str, dset) -> ET.Element:
-    nt, prec = _number(dset.dtype)
-    e = ET.SubElement(parent, "DataItem", Dimensions=" ".join(str(s) for s in dset.shape),
+class _Item:
+    """What a DataItem says of a dataset: its path, shape and dtype (read once)."""
+
+    def __init__(self, name: str, shape: tuple, dtype):
+        self.name, self.shape, self.dtype = name, tuple(shape), np.dtype(dtype)
+
+    @classmethod
+    def of(cls, dset) -> "_Item":
+        return cls(dset.name, dset.shape, dset.dtype)
+
+
+def _hdf_item(parent, ref: str, item: _Item) -> ET.Element:
+    nt, prec = _number(item.dtype)
+    e = ET.SubElement(parent, "DataItem", Dimensions=" ".join(str(s) for s in item.shape),
                       NumberType=nt, Precision=str(prec), Format="HDF")
-    e.text = f"{ref}:{dset.name}"
-    return e
-
-
-def _slab(parent, ref: str, dset, k: int) -> ET.Element:
-    """A HyperSlab DataItem of frame k of a [frame, ...] dataset."""
-    tail = dset.shape[1:]
-    rank = len(dset.shape)
-    start = [k] + [0] * (rank - 1)
-    stride = [1] * rank
-    count = [1] + list(tail)
-    # the slab's dimensions are its count (1, n, 3), as the XDMF examples write them
-    e = ET.SubElement(parent, "DataItem", ItemType="HyperSlab", Type="HyperSlab",
-                      Dimensions=" ".join(str(c) for c in count))
-    sel = ET.SubElement(e, "DataItem", Dimensions=f"3 {rank}", NumberType="Int",
-                        Format="XML")
-    sel.text = " ".join(str(x) for x in start + stride + count)
-    _hdf_item(e, ref, dset)
+    e.text = f"{ref}:{item.name}"
     return e
 
 
@@ -87,16 +90,60 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _frame_views(f, key: str, src, F: int) -> list:
+    """Virtual datasets ``/xdmf/<key>/<k>``, k < F, each row k of ``src`` [frame, ...]
+    (the source named "." is this same file); made where missing. Returns their items."""
+    g = f.require_group(f"{VIEWS}/{key}")
+    shape, dtype, tail = src.shape, src.dtype, src.shape[1:]
+    have = set(g)
+    for k in range(F):
+        if str(k) not in have:
+            layout = h5py.VirtualLayout(shape=tail, dtype=dtype)
+            layout[...] = h5py.VirtualSource(".", src.name, shape=shape)[k]
+            g.create_virtual_dataset(str(k), layout)
+    return [_Item(f"/{VIEWS}/{key}/{k}", tail, dtype) for k in range(F)]
+
+
+def _static(f, key: str, data) -> _Item:
+    """A static dataset ``/xdmf/<key>`` holding ``data`` (rewritten when it differs)."""
+    path = f"{VIEWS}/{key}"
+    if path in f:
+        d = f[path]
+        if d.shape == data.shape and d.dtype == data.dtype and np.array_equal(d[()], data):
+            return _Item.of(d)
+        del f[path]
+    return _Item.of(f.create_dataset(path, data=data))
+
+
+def _fan_triangles(mixed) -> np.ndarray:
+    """Triangles [m, 3] of the convex polygons of an XDMF Mixed list (3, k, k ids)."""
+    tri = []
+    i = 0
+    while i < len(mixed):
+        k = int(mixed[i + 1])
+        ids = mixed[i + 2:i + 2 + k]
+        tri += [(ids[0], ids[j], ids[j + 1]) for j in range(1, k - 1)]
+        i += 2 + k
+    return np.array(tri, dtype=np.int32).reshape(-1, 3)
+
+
+def _needs_views(f, F: int) -> bool:
+    pos = f"{VIEWS}/position"
+    return pos not in f or any(str(k) not in f[pos] for k in range(F))
+
+
 def write_xdmf(h5path, xmf_path=None, h5file: Optional[h5py.File] = None) -> Path:
     """Write the XDMF 3 file of an HDF5 trajectory (and ``<stem>_walls.xmf`` when it
-    holds polygon walls).
+    holds polygon walls), adding to the trajectory the per-frame views they reference
+    (module docstring).
 
     Parameters
     ----------
     h5path : the trajectory (layout of hidem.io.hdf5)
     xmf_path : the XDMF file (default: the HDF5 path with suffix .xmf); the HDF5 file is
         referenced relative to it
-    h5file : an open h5py.File of ``h5path`` to read instead (the writer's own handle)
+    h5file : an open, writable h5py.File of ``h5path`` to use instead (the writer's own
+        handle)
 
     Returns the path of the XDMF file.
     """
@@ -109,64 +156,78 @@ def write_xdmf(h5path, xmf_path=None, h5file: Optional[h5py.File] = None) -> Pat
         if "particles/all" not in f:
             raise HidemError(f"{h5path} is not a hidem trajectory (no /particles/all)")
         part = f["particles/all"]
-        fields = [k for k in FIELDS if k in part and "value" in part[k]]
-        if "position" not in fields:
-            raise HidemError(f"{h5path} holds no positions: nothing to show")
-        steps = part["position"]["step"][()]
-        times = part["position"]["time"][()]
-        F = len(steps)
-        n = int(part["radius"].shape[0])
-        pos = part["position"]["value"]
-        root = ET.Element("Xdmf", Version="3.0")
-        root.set("xmlns:xi", "http://www.w3.org/2001/XInclude")
-        dom = ET.SubElement(root, "Domain")
-        coll = ET.SubElement(dom, "Grid", Name="particles", GridType="Collection",
-                             CollectionType="Temporal")
-        for k in range(F):
-            g = ET.SubElement(coll, "Grid", Name=f"step_{int(steps[k])}", GridType="Uniform")
-            ET.SubElement(g, "Time", Value=repr(float(times[k])))
-            ET.SubElement(g, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n),
-                          NodesPerElement="1")
-            geo = ET.SubElement(g, "Geometry", GeometryType="XYZ")
-            _slab(geo, ref, pos, k)
-            for stat in ("radius", "id", "material"):
-                if stat in part:
-                    a = _attribute(g, stat, "Scalar")
-                    _hdf_item(a, ref, part[stat])
-            for fld in fields:
-                if fld == "position":
-                    continue
-                a = _attribute(g, _VECTOR_NAMES[fld], "Vector")
-                _slab(a, ref, part[fld]["value"], k)
-        _write_atomic(xmf_path, _tostring(root))
-
-        wpath = walls_xmf_path(xmf_path)
-        if "walls" in f and "topology" in f["walls"] and "vertices" in f["walls"]:
-            wg = f["walls"]
-            verts = wg["vertices"]["value"]
-            topo = wg["topology"]
-            npoly = int(wg.attrs["n_polygons"])
-            root = ET.Element("Xdmf", Version="3.0")
-            dom = ET.SubElement(root, "Domain")
-            coll = ET.SubElement(dom, "Grid", Name="walls", GridType="Collection",
-                                 CollectionType="Temporal")
-            for k in range(F):
-                g = ET.SubElement(coll, "Grid", Name=f"walls_{int(steps[k])}",
-                                  GridType="Uniform")
-                ET.SubElement(g, "Time", Value=repr(float(times[k])))
-                t = ET.SubElement(g, "Topology", TopologyType="Mixed",
-                                  NumberOfElements=str(npoly))
-                _hdf_item(t, ref, topo)
-                geo = ET.SubElement(g, "Geometry", GeometryType="XYZ")
-                _slab(geo, ref, verts, k)
-            _write_atomic(wpath, _tostring(root))
+        if own and _needs_views(f, int(part["position"]["step"].shape[0])
+                                if "position" in part else 0):
+            f.close()
+            f = h5py.File(h5path, "a", locking=False)
+            part = f["particles/all"]
+        _write_files(f, part, ref, h5path, xmf_path)
     finally:
         if own:
             f.close()
     return xmf_path
 
 
+def _write_files(f, part, ref, h5path, xmf_path) -> None:
+    fields = [k for k in FIELDS if k in part and "value" in part[k]]
+    if "position" not in fields:
+        raise HidemError(f"{h5path} holds no positions: nothing to show")
+    steps = part["position"]["step"][()]
+    times = part["position"]["time"][()]
+    F = len(steps)
+    n = int(part["radius"].shape[0])
+    views = {fld: _frame_views(f, fld, part[fld]["value"], F) for fld in fields}
+    conn = _static(f, "connectivity", np.arange(n, dtype=np.int32).reshape(n, 1))
+    statics = [(k, _Item.of(part[k])) for k in ("radius", "mass", "id", "species",
+                                                  "material")
+               if k in part and isinstance(part[k], h5py.Dataset)]
+    root = ET.Element("Xdmf", Version="3.0")
+    dom = ET.SubElement(root, "Domain")
+    coll = ET.SubElement(dom, "Grid", Name="particles", GridType="Collection",
+                         CollectionType="Temporal")
+    for k in range(F):
+        g = ET.SubElement(coll, "Grid", Name=f"step_{int(steps[k])}", GridType="Uniform")
+        ET.SubElement(g, "Time", Value=repr(float(times[k])))
+        t = ET.SubElement(g, "Topology", TopologyType="Polyvertex", NumberOfElements=str(n),
+                          NodesPerElement="1")
+        _hdf_item(t, ref, conn)
+        geo = ET.SubElement(g, "Geometry", GeometryType="XYZ")
+        _hdf_item(geo, ref, views["position"][k])
+        for name, d in statics:
+            _hdf_item(_attribute(g, name, "Scalar"), ref, d)
+        for fld in fields:
+            _hdf_item(_attribute(g, fld, "Vector"), ref, views[fld][k])
+    _write_atomic(xmf_path, _tostring(root))
+
+    if "walls" in f and "topology" in f["walls"] and "vertices" in f["walls"]:
+        wg = f["walls"]
+        verts = _frame_views(f, "walls/vertices", wg["vertices"]["value"], F)
+        tri = _static(f, "walls/triangles", _fan_triangles(wg["topology"][()]))
+        root = ET.Element("Xdmf", Version="3.0")
+        dom = ET.SubElement(root, "Domain")
+        coll = ET.SubElement(dom, "Grid", Name="walls", GridType="Collection",
+                             CollectionType="Temporal")
+        for k in range(F):
+            g = ET.SubElement(coll, "Grid", Name=f"walls_{int(steps[k])}",
+                              GridType="Uniform")
+            ET.SubElement(g, "Time", Value=repr(float(times[k])))
+            t = ET.SubElement(g, "Topology", TopologyType="Triangle",
+                              NumberOfElements=str(tri.shape[0]), NodesPerElement="3")
+            _hdf_item(t, ref, tri)
+            geo = ET.SubElement(g, "Geometry", GeometryType="XYZ")
+            _hdf_item(geo, ref, verts[k])
+            # meshio reads the points of the first grid only: the moving vertices again
+            _hdf_item(_attribute(g, "position", "Vector"), ref, verts[k])
+        _write_atomic(walls_xmf_path(xmf_path), _tostring(root))
+    f.flush()
+
+
 # ---- validation ------------------------------------------------------------------------
+# What the readers need, as found with Xdmf3ReaderS, the legacy XDMF reader and meshio:
+# DataItems with a Format that name whole datasets (no HyperSlab, no Function), one
+# Domain, a temporal collection of Uniform grids with a Time each, a topology with its
+# connectivity, an XYZ geometry, Node attributes of one value (Scalar) or three (Vector)
+# per point; virtual datasets whose sources exist.
 
 def _dims(e) -> tuple:
     d = e.get("Dimensions")
@@ -175,12 +236,14 @@ def _dims(e) -> tuple:
     return tuple(int(x) for x in d.split())
 
 
-def _check_hdf(e, base: Path, files: dict, checked: list) -> tuple:
-    """Check an HDF DataItem against its dataset; returns (dataset shape, values)."""
+def _open_ref(e, base: Path, files: dict):
     text = (e.text or "").strip()
-    if ":" not in text:
-        raise ValueError(f"HDF DataItem {text!r} is not 'file:/dataset'")
-    fname, dname = text.rsplit(":", 1)
+    if text.count(":") != 1:
+        raise ValueError(f"HDF DataItem {text!r} is not 'file:/dataset' (meshio splits "
+                         f"at the one ':')")
+    fname, dname = text.split(":")
+    if not dname.startswith("/"):
+        raise ValueError(f"HDF DataItem {text!r}: the dataset path must start with '/'")
     fpath = (base / fname).resolve()
     if fpath not in files:
         if not fpath.is_file():
@@ -189,68 +252,89 @@ def _check_hdf(e, base: Path, files: dict, checked: list) -> tuple:
     f = files[fpath]
     if dname not in f or not isinstance(f[dname], h5py.Dataset):
         raise ValueError(f"{fname}:{dname} does not exist")
-    d = f[dname]
-    dims = _dims(e)
-    if dims != d.shape:
-        raise ValueError(f"{fname}:{dname} has shape {d.shape}, the XDMF says {dims}")
-    nt, prec = _number(d.dtype)
-    if e.get("NumberType", "Float") != nt or int(e.get("Precision", "4")) != prec:
-        raise ValueError(f"{fname}:{dname} is {d.dtype}, the XDMF says "
-                         f"{e.get('NumberType')}/{e.get('Precision')}")
-    checked.append((dname, d.shape))
-    return d.shape
+    return fname, dname, f[dname], fpath
 
 
-def _check_item(e, base, files, checked) -> int:
-    """Check a DataItem (HDF, XML or HyperSlab); returns the number of values."""
+def _check_virtual(d, fname, dname, fpath: Path, files: dict) -> None:
+    """A virtual dataset reads as fill values where a source is missing: check each."""
+    for m in d.virtual_sources():
+        src_path = fpath if m.file_name == "." else (fpath.parent / m.file_name).resolve()
+        if not src_path.is_file():
+            raise ValueError(f"{fname}:{dname} is a view of {m.file_name}, which does "
+                             f"not exist")
+        if src_path not in files:
+            files[src_path] = h5py.File(src_path, "r", locking=False)
+        sf = files[src_path]
+        if m.dset_name not in sf:
+            raise ValueError(f"{fname}:{dname} is a view of {m.dset_name}, which does "
+                             f"not exist")
+        shape = sf[m.dset_name].shape
+        lo, hi = m.src_space.get_select_bounds()
+        if len(hi) != len(shape) or any(h >= s for h, s in zip(hi, shape)):
+            raise ValueError(f"{fname}:{dname} views rows {lo}..{hi} of {m.dset_name}, "
+                             f"which has shape {shape}")
+
+
+def _check_item(e, base: Path, files: dict, checked: list) -> np.ndarray:
+    """Check a DataItem as the readers take it; returns its values' shape."""
     it = e.get("ItemType", "Uniform")
-    if it == "HyperSlab":
-        kids = e.findall("DataItem")
-        if len(kids) != 2:
-            raise ValueError("a HyperSlab needs two DataItems (selection, data)")
-        sel, data = kids
-        shape = _check_hdf(data, base, files, checked)
-        rank = len(shape)
-        if _dims(sel) != (3, rank):
-            raise ValueError(f"HyperSlab selection is {_dims(sel)}, needs (3, {rank})")
-        v = [int(x) for x in sel.text.split()]
-        if len(v) != 3 * rank:
-            raise ValueError("HyperSlab selection has the wrong number of values")
-        start, stride, count = v[:rank], v[rank:2 * rank], v[2 * rank:]
-        for a in range(rank):
-            last = start[a] + stride[a] * (count[a] - 1)
-            if start[a] < 0 or count[a] < 1 or stride[a] < 1 or last >= shape[a]:
-                raise ValueError(f"HyperSlab {start}/{stride}/{count} leaves the dataset "
-                                 f"of shape {shape}")
-        total = int(np.prod(count))
-        if total != int(np.prod(_dims(e))):
-            raise ValueError(f"HyperSlab selects {total} values, declares {_dims(e)}")
-        return total
-    fmt = e.get("Format", "XML")
-    if fmt == "HDF":
-        return int(np.prod(_check_hdf(e, base, files, checked)))
+    if it != "Uniform":
+        raise ValueError(f"DataItem ItemType={it!r}: ParaView's Xdmf3 readers and meshio "
+                         f"read only plain (Uniform) items naming a whole dataset")
+    if e.get("DataType") and e.get("NumberType"):
+        raise ValueError("a DataItem has both DataType and NumberType (meshio refuses it)")
+    fmt = e.get("Format")
+    if fmt is None:
+        raise ValueError("a DataItem has no Format (meshio needs it)")
+    dims = _dims(e)
     if fmt == "XML":
         vals = (e.text or "").split()
-        if len(vals) != int(np.prod(_dims(e))):
-            raise ValueError(f"XML DataItem holds {len(vals)} values, declares {_dims(e)}")
-        return len(vals)
-    raise ValueError(f"DataItem Format {fmt!r} is not checked here")
+        if len(vals) != int(np.prod(dims)):
+            raise ValueError(f"XML DataItem holds {len(vals)} values, declares {dims}")
+        return dims
+    if fmt != "HDF":
+        raise ValueError(f"DataItem Format {fmt!r} is not checked here")
+    fname, dname, d, fpath = _open_ref(e, base, files)
+    if dims != d.shape:
+        raise ValueError(f"{fname}:{dname} has shape {d.shape}, the XDMF says {dims} "
+                         f"(readers take the whole dataset)")
+    nt, prec = _number(d.dtype)
+    if (e.get("NumberType") or e.get("DataType") or "Float") != nt or \
+            int(e.get("Precision", "4")) != prec:
+        raise ValueError(f"{fname}:{dname} is {d.dtype}, the XDMF says "
+                         f"{e.get('NumberType')}/{e.get('Precision')}")
+    if d.is_virtual:
+        _check_virtual(d, fname, dname, fpath, files)
+    checked.append((dname, d.shape))
+    return dims
+
+
+def _read_item(e, base: Path, files: dict) -> np.ndarray:
+    if e.get("Format") == "XML":
+        return np.array(e.text.split(), dtype=np.int64)
+    return _open_ref(e, base, files)[2][()]
+
+
+#: nodes per cell of the topologies written here
+_NODES = {"Polyvertex": 1, "Triangle": 3}
 
 
 def validate_xdmf(xmf_path) -> list:
-    """Parse an XDMF file written by ``write_xdmf`` and check it: version 3, a Domain
-    with a temporal collection of Uniform grids each with a Time, a Topology, an XYZ
-    Geometry, and attributes whose sizes match the grid; every referenced HDF5 dataset
-    exists with the declared dimensions and number type; every HyperSlab lies inside
-    its dataset. Returns the checked (dataset, shape) pairs; raises ValueError naming
-    the first problem."""
+    """Parse an XDMF file written by ``write_xdmf`` and check what ParaView's readers
+    and meshio's TimeSeriesReader need: version 3, one Domain holding a temporal
+    collection of Uniform grids each with a Time, a Polyvertex or Triangle topology
+    whose connectivity has NumberOfElements rows of point indices, an XYZ geometry,
+    Node attributes of 1 (Scalar) or 3 (Vector) values per point; every DataItem has a
+    Format and names a whole dataset (no HyperSlab) of the declared shape and number
+    type; every virtual dataset's source exists and holds the rows it views. Returns
+    the checked (dataset, shape) pairs; raises ValueError naming the first problem."""
     xmf_path = Path(xmf_path)
     root = ET.parse(xmf_path).getroot()
-    if root.tag != "Xdmf" or root.get("Version") != "3.0":
-        raise ValueError(f"{xmf_path}: the root is not <Xdmf Version=\"3.0\">")
-    dom = root.find("Domain")
-    if dom is None:
-        raise ValueError(f"{xmf_path}: no <Domain>")
+    if root.tag != "Xdmf" or (root.get("Version") or "").split(".")[0] != "3":
+        raise ValueError(f"{xmf_path}: the root is not <Xdmf Version=\"3.x\">")
+    if len(list(root)) != 1 or root[0].tag != "Domain":
+        raise ValueError(f"{xmf_path}: the Xdmf element must hold one <Domain> only")
+    dom = root[0]
     base = xmf_path.resolve().parent
     files: dict = {}
     checked: list = []
@@ -262,7 +346,10 @@ def validate_xdmf(xmf_path) -> list:
             if coll.get("GridType") != "Collection" or coll.get("CollectionType") != "Temporal":
                 raise ValueError("the top grid is not a temporal collection")
             times = []
-            for g in coll.findall("Grid"):
+            grids = coll.findall("Grid")
+            if not grids:
+                raise ValueError("the temporal collection holds no grid")
+            for g in grids:
                 name = g.get("Name")
                 if g.get("GridType") != "Uniform":
                     raise ValueError(f"grid {name} is not Uniform")
@@ -277,58 +364,45 @@ def validate_xdmf(xmf_path) -> list:
                 geo_items = geo.findall("DataItem")
                 if len(geo_items) != 1:
                     raise ValueError(f"grid {name}: the Geometry needs one DataItem")
-                npts3 = _check_item(geo_items[0], base, files, checked)
-                if npts3 % 3:
-                    raise ValueError(f"grid {name}: {npts3} coordinates are not XYZ triples")
-                npts = npts3 // 3
+                gd = _check_item(geo_items[0], base, files, checked)
+                if len(gd) != 2 or gd[1] != 3:
+                    raise ValueError(f"grid {name}: the geometry is {gd}, not (points, 3)")
+                npts = gd[0]
                 tt = topo.get("TopologyType")
-                if tt == "Polyvertex":
-                    if int(topo.get("NumberOfElements")) != npts:
-                        raise ValueError(f"grid {name}: {topo.get('NumberOfElements')} "
-                                         f"vertices but {npts} points")
-                elif tt == "Mixed":
-                    items = topo.findall("DataItem")
-                    if len(items) != 1:
-                        raise ValueError(f"grid {name}: the Mixed topology needs a DataItem")
-                    _check_item(items[0], base, files, checked)
-                    _check_mixed(items[0], base, files, int(topo.get("NumberOfElements")),
-                                 npts, name)
-                else:
+                if tt not in _NODES:
                     raise ValueError(f"grid {name}: topology {tt!r} is not checked here")
+                items = topo.findall("DataItem")
+                if len(items) != 1:
+                    raise ValueError(f"grid {name}: the {tt} topology needs its "
+                                     f"connectivity (one DataItem; Xdmf3 reads no "
+                                     f"topology without)")
+                nelem = int(topo.get("NumberOfElements", "-1"))
+                npe = _NODES[tt]
+                if int(topo.get("NodesPerElement", npe)) != npe:
+                    raise ValueError(f"grid {name}: a {tt} has {npe} nodes per element")
+                cd = _check_item(items[0], base, files, checked)
+                if cd != (nelem, npe):
+                    raise ValueError(f"grid {name}: the connectivity is {cd}, the topology "
+                                     f"says {nelem} elements of {npe} nodes")
+                ids = _read_item(items[0], base, files)
+                if ids.size and (ids.min() < 0 or ids.max() >= npts):
+                    raise ValueError(f"grid {name}: the connectivity refers to points "
+                                     f"outside 0..{npts - 1}")
                 for a in g.findall("Attribute"):
                     items = a.findall("DataItem")
                     if len(items) != 1:
                         raise ValueError(f"attribute {a.get('Name')} needs one DataItem")
-                    cnt = _check_item(items[0], base, files, checked)
+                    ad = _check_item(items[0], base, files, checked)
                     comp = {"Scalar": 1, "Vector": 3}.get(a.get("AttributeType"))
                     if comp is None or a.get("Center") != "Node":
                         raise ValueError(f"attribute {a.get('Name')}: only Node Scalar / "
                                          f"Vector attributes are written")
-                    if cnt != comp * npts:
-                        raise ValueError(f"grid {name}: attribute {a.get('Name')} has {cnt} "
-                                         f"values for {npts} points")
+                    if int(np.prod(ad)) != comp * npts or ad[0] != npts:
+                        raise ValueError(f"grid {name}: attribute {a.get('Name')} has shape "
+                                         f"{ad} for {npts} points")
             if any(b < a for a, b in zip(times, times[1:])):
                 raise ValueError("the times of the collection are not in order")
     finally:
         for f in files.values():
             f.close()
     return checked
-
-
-def _check_mixed(e, base, files, nelem, npts, name):
-    text = e.text.strip()
-    fname, dname = text.rsplit(":", 1)
-    topo = files[(base / fname).resolve()][dname][()]
-    k = 0
-    cnt = 0
-    while k < len(topo):
-        if topo[k] != 3:
-            raise ValueError(f"grid {name}: mixed topology code {topo[k]} is not a polygon")
-        m = int(topo[k + 1])
-        ids = topo[k + 2:k + 2 + m]
-        if len(ids) != m or ids.min() < 0 or ids.max() >= npts:
-            raise ValueError(f"grid {name}: polygon {cnt} refers to points outside 0..{npts - 1}")
-        k += 2 + m
-        cnt += 1
-    if cnt != nelem:
-        raise ValueError(f"grid {name}: {cnt} polygons, NumberOfElements says {nelem}")
