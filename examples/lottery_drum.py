@@ -145,8 +145,11 @@ def main(argv=None) -> int:
         print(f"    {k:14s} {e[k]:12.5g}")
     print(f"    closure error  {e['closure_error']:12.5g}  "
           f"({e['closure_error'] / scale:.2%} of boundary work + |reference|)")
-    print(f"  wrote {writer.path}, {Path(writer.path).with_suffix('.xmf')} "
+    xmf = Path(writer.path).with_suffix(".xmf")
+    walls_xmf = xmf.with_name(xmf.stem + "_walls.xmf")
+    print(f"  wrote {writer.path} ({writer.frames} frames), {xmf}, {walls_xmf} "
           f"and {len(pngs)} PNG frames in {out}/")
+    print(f"  open {xmf} and {walls_xmf} in ParaView (File > Open, the default reader)")
     sim.close()
     return 0
 

@@ -345,6 +345,26 @@ def test_lottery_example_quick(tmp_path):
     assert "Cundall number" in text
     assert "closure error" in text
     assert "drum stopped" in text
+    assert str(out / "lottery_walls.xmf") in text
+    # one frame per output interval of 0.05 s (none on neighbouring steps), and meshio
+    # reads every ball and every wall vertex of every frame as the HDF5 file holds them
+    from hidem.io import read_trajectory
+    meshio = pytest.importorskip("meshio")
+    tr = read_trajectory(out / "lottery.h5")
+    n_frames = round(tr["time"][-1] / 0.05) + 1    # the nearest step may come just before
+    assert tr["frames"] == n_frames and np.all(np.diff(tr["step"]) > 1)
+    with meshio.xdmf.TimeSeriesReader(out / "lottery.xmf") as r:
+        points, cells = r.read_points_cells()
+        assert r.num_steps == tr["frames"] and len(points) == tr["radius"].size == 150
+        for k in range(r.num_steps):
+            t, pdata, _ = r.read_data(k)
+            assert t == tr["time"][k]
+            assert np.array_equal(pdata["position"], tr["position"][k])
+            assert np.array_equal(pdata["velocity"], tr["velocity"][k])
+    with meshio.xdmf.TimeSeriesReader(out / "lottery_walls.xmf") as r:
+        r.read_points_cells()
+        for k in range(r.num_steps):
+            assert np.array_equal(r.read_data(k)[1]["position"], tr["walls"]["vertices"][k])
 
 
 # ---------------------------------------------------------------------------------------
