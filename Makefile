@@ -76,6 +76,8 @@ test-all: install paraview
 	cd tests && ../$(VPY) -m pytest -q -ra -m "slow or not slow"
 
 bench: install
+	@echo "== bench/cundall.py --n 10000: its first run settles a dense packing into the cache"
+	@echo "   bench/results/ (several minutes, progress below); later runs reuse it"
 	$(VPY) bench/cundall.py --n 10000
 
 clean:

@@ -159,3 +159,7 @@ install_subdir('hidem',
   install_dir: py.get_install_dir(),
   exclude_directories: ['__pycache__'],
 )
+# the documents `hidem docs` prints (the command-line help names them)
+install_data('docs/formats.md', 'docs/checkpoint.md',
+  install_dir: py.get_install_dir() / 'hidem' / 'docs',
+)

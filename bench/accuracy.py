@@ -7,8 +7,9 @@ a settling packing), the measured stability limits, and the cost of the energy g
     .venv/bin/python bench/accuracy.py --guard-cost 10000   # the full sweep (docs/)
 
 The same as ``hidem accuracy``; the problems, measures and references are described in
-hidem/accuracy.py. Writes docs/work_precision.csv, .md and .png (``--out`` to change the
-folder). One thread (bench/_common.py).
+hidem/accuracy.py. Writes the repository's docs/work_precision.csv, .md and .png
+(``--out`` to change the folder; ``hidem accuracy`` writes into ./work_precision). One
+thread (bench/_common.py).
 """
 
 import sys
@@ -20,4 +21,5 @@ import _common  # noqa: E402,F401  (first: one thread before numpy/hidem load)
 from hidem.accuracy import main  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(main())
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    sys.exit(main(["--out", str(docs)] + sys.argv[1:]))   # a later --out wins

@@ -149,18 +149,43 @@ contains
 
     !> nsteps steps with snapshots and checkpoints at their intervals (counted in
     !! absolute steps, so a restarted run writes them at the same steps), then the final
-    !! state. The steps between two outputs are one sim_advance (one pass over the
-    !! particles per step, as in a Python run).
+    !! state. The steps between two outputs are sim_advance calls of about a quarter of
+    !! the progress interval each (one pass over the particles per step, as in a Python
+    !! run; the results do not depend on how a run is cut into calls). A progress line
+    !! goes to stderr every HIDEM_PROGRESS seconds (environment; default 10, 0 = none).
     subroutine time_loop()
+        integer(i8) :: clock0, clock, rate, pchunk
+        real(dp) :: every, elapsed, last
+        every = progress_interval()
+        call system_clock(clock0, rate)
+        last = 0.0_dp
+        pchunk = 16
         s = 0
         do while (s < nsteps)
             chunk = nsteps - s
             if (output_every > 0) chunk = min(chunk, output_every - mod(sim%step, output_every))
             if (checkpoint_every > 0) &
                 chunk = min(chunk, checkpoint_every - mod(sim%step, checkpoint_every))
+            if (every > 0.0_dp) chunk = min(chunk, pchunk)
             call sim_advance(sim, chunk, err)
             call check()
             s = s + chunk
+            if (every > 0.0_dp) then
+                call system_clock(clock)
+                elapsed = real(clock - clock0, dp) / real(rate, dp)
+                ! the next calls: about every / 4 seconds of steps at the speed so far
+                if (elapsed > 0.0_dp) pchunk = max(1_i8, int(0.25_dp * every * &
+                    real(s, dp) / elapsed, i8))
+                if (elapsed - last >= every .and. s < nsteps) then
+                    last = elapsed
+                    write(error_unit, '(a,i0,a,i0,a,f5.1,a,es11.4,a,es9.2,a,i0,a)') &
+                        'hidem-run: step ', sim%step, ' (', s, ' of this run, ', &
+                        100.0_dp * real(s, dp) / real(nsteps, dp), ' %), t = ', sim%time, &
+                        ' s, Cundall number ', real(sim%p%n, dp) * real(s, dp) / elapsed, &
+                        ', ETA ', nint(elapsed * real(nsteps - s, dp) / real(s, dp), i8), ' s'
+                    flush(error_unit)
+                end if
+            end if
             if (output_every > 0) then
                 if (mod(sim%step, output_every) == 0) call snapshot()
             end if
@@ -177,6 +202,18 @@ contains
         write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', sim%step, &
             ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
     end subroutine time_loop
+
+    !> Seconds between progress lines: HIDEM_PROGRESS from the environment, default 10.
+    real(dp) function progress_interval() result(every)
+        character(len=64) :: text
+        integer :: length, status, ios_
+        every = 10.0_dp
+        call get_environment_variable('HIDEM_PROGRESS', text, length, status)
+        if (status /= 0 .or. length == 0) return
+        read(text, *, iostat=ios_) every
+        if (ios_ /= 0 .or. .not. (every >= 0.0_dp)) &
+            call die('HIDEM_PROGRESS = "' // trim(text) // '" must be a number of seconds >= 0')
+    end function progress_interval
 
     subroutine snapshot()
         character(len=40) :: tag

@@ -13,6 +13,18 @@ computed serially; driven from this thin Python layer. SI units throughout.
     sim.run(duration=0.2)
 """
 
+import importlib.util as _ilu
+import os as _os
+
+if _ilu.find_spec(__name__ + "._core") is None:
+    # run from the repository root, the source folder shadows the installed package
+    raise ImportError(
+        f"hidem's compiled core (hidem._core) is not in {_os.path.dirname(__file__)}: "
+        f"this is hidem's source folder, which shadows the installed hidem when Python "
+        f"starts in the repository root. Run from another folder (e.g. `cd tests`), or "
+        f"build it in place with `pip install --no-build-isolation -e .` (or `make "
+        f"install`, then run outside the root).")
+
 from . import walls
 from .errors import HidemError, HidemInstabilityError
 from .materials import (ALUMINA, ALUMINIUM_ALLOY, GLASS, SAND, STEEL, Material)

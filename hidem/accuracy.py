@@ -45,8 +45,9 @@ persistent-contact scenes (dense packings, a sphere at rest) to find where the i
 becomes unstable, for docs/stability.md. ``guard_cost`` times the energy guard on and off on
 the dense box of bench/cundall.py.
 
-``hidem accuracy [--quick] [--out docs]`` (registered with the ``hidem`` command) and
-``bench/accuracy.py`` run it and write work_precision.csv, .md and .png.
+``hidem accuracy [--quick] [--out DIR]`` (registered with the ``hidem`` command; DIR
+defaults to ./work_precision) and ``bench/accuracy.py`` (the repository's docs/) run it
+and write work_precision.csv, .md and .png.
 """
 
 from __future__ import annotations
@@ -924,7 +925,9 @@ def _plot(rows, thresholds, path) -> None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true",
                    help="reduced sweep (4 steps, 300 settling spheres, short bisections)")
-    p.add_argument("--out", default="docs", help="folder for work_precision.* (default docs)")
+    p.add_argument("--out", default="work_precision",
+                   help="folder for work_precision.* (default ./work_precision; "
+                        "bench/accuracy.py writes the repository's docs/)")
     p.add_argument("--problems", nargs="+", choices=list(PROBLEMS), default=list(PROBLEMS))
     p.add_argument("--laws", nargs="+", choices=["hertz", "linear"],
                    default=["hertz", "linear"])
@@ -954,7 +957,7 @@ def run_cli(args) -> int:
 def register_cli(register) -> None:
     """Register ``hidem accuracy`` (hidem/cli.py loads this lazily)."""
     register("accuracy", add_arguments, run_cli,
-             "work-precision sweep and stability limits -> docs/work_precision.*")
+             "work-precision sweep and stability limits -> ./work_precision/")
 
 
 def main(argv=None) -> int:

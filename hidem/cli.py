@@ -7,6 +7,7 @@
     hidem render traj.h5 --frame -1 -o f.png
     hidem info traj.h5               what a trajectory (or snapshot, or input) holds
     hidem xdmf traj.h5               (re)write the XDMF file of a trajectory
+    hidem docs formats               print a document shipped with hidem (formats, checkpoint)
 
 Other modules add subcommands: ``register(name, add_arguments, run, help)`` here, or,
 for the modules named in ``PLUGIN_MODULES`` (imported lazily when the parser is built,
@@ -68,7 +69,7 @@ def _load_plugins() -> None:
 # ---- the built-in subcommands ---------------------------------------------------------
 
 def _run_args(p):
-    p.add_argument("input", help="the namelist input (docs/formats.md)")
+    p.add_argument("input", help="the namelist input (its keys: `hidem docs formats`)")
     p.add_argument("--cwd", default=None,
                    help="folder to run in (default: the input's folder; relative file "
                         "names of the input are relative to it)")
@@ -129,7 +130,9 @@ def _render_args(p):
     p.add_argument("source", help="an HDF5 trajectory or a program snapshot (.bin)")
     p.add_argument("-o", "--output", required=True, help="the PNG to write")
     p.add_argument("--frame", type=int, default=-1, help="frame of a trajectory (-1: last)")
-    p.add_argument("--view", type=_view, default="front", help="front, side, top or ELEV,AZIM")
+    p.add_argument("--view", type=_view, default="auto",
+                   help="auto (along a cylinder's or drum's axis, else front), front, side, "
+                        "top or ELEV,AZIM")
     p.add_argument("--color-by", default="material", choices=["material", "speed", "id"])
     p.add_argument("--size", type=_size, default=(800, 800), help="WIDTHxHEIGHT pixels")
     p.add_argument("--no-walls", action="store_true", help="leave the walls out")
@@ -232,11 +235,40 @@ def _xdmf(args):
     return 0
 
 
+#: the documents the package ships (meson.build installs them into hidem/docs)
+SHIPPED_DOCS = ("formats", "checkpoint")
+
+
+def _docs_args(p):
+    p.add_argument("name", nargs="?", default=None, choices=SHIPPED_DOCS,
+                   help="the document (default: list them)")
+    p.add_argument("--path", action="store_true", help="print its path only")
+
+
+def _docs(args):
+    from pathlib import Path  # noqa: PLC0415
+    here = Path(__file__).resolve().parent
+    # installed: hidem/docs/; run from a source tree: the repository's docs/
+    folder = next((d for d in (here / "docs", here.parent / "docs")
+                   if (d / "formats.md").is_file()), None)
+    if folder is None:
+        raise ValueError(f"the documents are not installed beside {here} (reinstall hidem)")
+    if args.name is None:
+        for name in SHIPPED_DOCS:
+            print(f"{name:12s} {folder / (name + '.md')}")
+        return 0
+    path = folder / f"{args.name}.md"
+    print(path if args.path else path.read_text(), end="\n" if args.path else "")
+    return 0
+
+
 register("run", _run_args, _run, "run the standalone program on a namelist input")
 register("convert", _convert_args, _convert, "program snapshots -> HDF5 trajectory (+ XDMF)")
 register("render", _render_args, _render, "a PNG of one frame")
 register("info", _info_args, _info, "what a trajectory, snapshot or input holds")
 register("xdmf", _xdmf_args, _xdmf, "(re)write the XDMF file of a trajectory")
+register("docs", _docs_args, _docs, "print a document shipped with hidem: formats "
+         "(namelist, binary files, HDF5, XDMF), checkpoint")
 
 
 def build_parser(plugins: bool = True) -> argparse.ArgumentParser:

@@ -2,7 +2,20 @@
 
 from __future__ import annotations
 
-__all__ = ["HidemError", "HidemInstabilityError", "call_core"]
+__all__ = ["HidemError", "HidemInstabilityError", "call_core", "shown"]
+
+
+def shown(value) -> str:
+    """``repr`` of a value for a message, with NumPy scalars and arrays as the plain
+    numbers and lists they hold (``-0.001``, not ``np.float64(-0.001)``)."""
+    tolist = getattr(value, "tolist", None)
+    if callable(tolist) and type(value).__module__ == "numpy":
+        return repr(tolist())
+    if isinstance(value, (list, tuple)):
+        parts = ", ".join(shown(v) for v in value)
+        return f"[{parts}]" if isinstance(value, list) else \
+            f"({parts}{',' if len(value) == 1 else ''})"
+    return repr(value)
 
 #: status codes of the Fortran core (fortran/hidem_errors.f90)
 ERR_INPUT, ERR_UNSTABLE, ERR_MEMORY, ERR_IO, ERR_STATE = 1, 2, 3, 4, 5

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, astuple
 
+from .errors import shown
+
 __all__ = ["Material", "GLASS", "STEEL", "ALUMINIUM_ALLOY", "ALUMINA", "SAND"]
 
 
@@ -12,7 +14,7 @@ def _check(name: str, value, rule: str, test) -> None:
     """Raise ValueError unless value is a finite real number passing test."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) \
             or not math.isfinite(value) or not test(value):
-        raise ValueError(f"Material.{name} = {value!r} {rule}")
+        raise ValueError(f"Material.{name} = {shown(value)} {rule}")
 
 
 @dataclass(frozen=True)

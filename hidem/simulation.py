@@ -529,7 +529,7 @@ class Simulation:
         bad = ~(np.isfinite(r) & (r > 0))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"radii[{i}] = {r[i]!r} must be finite and > 0 [m]")
+            raise ValueError(f"radii[{i}] = {float(r[i])!r} must be finite and > 0 [m]")
         vel = np.zeros((m, 3)) if velocities is None else _as_vectors("velocities", velocities, m)
         om = (np.zeros((m, 3)) if angular_velocities is None
               else _as_vectors("angular_velocities", angular_velocities, m))
@@ -867,9 +867,8 @@ class Simulation:
             chunk = max(1, min(10000, int(2e6 // max(n, 1))))
         bar = None
         if progress is not False and nsteps > 0:
-            from tqdm.auto import tqdm
-            bar = tqdm(total=nsteps, unit="step", delay=0.0 if progress else 2.0,
-                       leave=bool(progress), dynamic_ncols=True)
+            from ._progress import progress_bar
+            bar = progress_bar(nsteps, progress)
         self._stop = False
         t0 = _time.perf_counter()
         cur = start_step

@@ -15,15 +15,17 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from .errors import shown
+
 __all__ = ["Plane", "Polygon", "Cylinder", "Sphere", "box", "hexagonal_drum", "Wall"]
 
 
 def _vec(name: str, v, nonzero: bool = False) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
+        raise ValueError(f"{name} must be 3 finite numbers, got {shown(v)}")
     if nonzero and not np.linalg.norm(a) > 0:
-        raise ValueError(f"{name} must be non-zero, got {v!r}")
+        raise ValueError(f"{name} must be non-zero, got {shown(v)}")
     return a
 
 
@@ -135,9 +137,9 @@ class Cylinder(Wall):
         a = _vec("Cylinder axis", axis, nonzero=True)
         self.axis = a / np.linalg.norm(a)
         if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"Cylinder radius = {radius!r} must be finite and > 0 [m]")
+            raise ValueError(f"Cylinder radius = {shown(radius)} must be finite and > 0 [m]")
         if not (math.isfinite(half_length) and half_length >= 0):
-            raise ValueError(f"Cylinder half_length = {half_length!r} must be >= 0 [m] "
+            raise ValueError(f"Cylinder half_length = {shown(half_length)} must be >= 0 [m] "
                              f"(0 = infinite)")
         self.radius = float(radius)
         self.half_length = float(half_length)
@@ -170,7 +172,7 @@ class Sphere(Wall):
         super().__init__(**kw)
         self.center = _vec("Sphere center", center)
         if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"Sphere radius = {radius!r} must be finite and > 0 [m]")
+            raise ValueError(f"Sphere radius = {shown(radius)} must be finite and > 0 [m]")
         self.radius = float(radius)
         self.inside = bool(inside)
 
@@ -244,9 +246,9 @@ def hexagonal_drum(center, axis, radius: float, length: float,
     a = _vec("drum axis", axis, nonzero=True)
     a = a / np.linalg.norm(a)
     if not (math.isfinite(radius) and radius > 0):
-        raise ValueError(f"drum radius = {radius!r} must be finite and > 0 [m]")
+        raise ValueError(f"drum radius = {shown(radius)} must be finite and > 0 [m]")
     if not (math.isfinite(length) and length > 0):
-        raise ValueError(f"drum length = {length!r} must be finite and > 0 [m]")
+        raise ValueError(f"drum length = {shown(length)} must be finite and > 0 [m]")
     # an orthonormal frame (u, v, a)
     t = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(a, t)

@@ -592,6 +592,43 @@ def test_render_refuses_bad_arguments(tmp_path):
                      tmp_path / "x.png", color_by="speed")
 
 
+def test_render_auto_view_and_axis_labels(tmp_path, monkeypatch):
+    """The default view looks along a drum's (or a finite cylinder's) axis; both axes
+    are labelled; a plane seen face on is not drawn (its outline would be the scene
+    box: a second frame around the walls)."""
+    from hidem.io import render
+    sim = scene()                                # the hexagonal drum's axis is +y
+    walls = [sim.wall_state(i) for i in range(sim.n_walls)]
+    assert render.auto_view(walls[:8]) == (0.0, 90.0)
+    right, up, toward = render.view_basis(render.auto_view(walls[:8]))
+    assert np.allclose(toward, (0.0, 1.0, 0.0))
+    cyl = [w for w in walls if w["kind"] == "cylinder"]
+    assert render.auto_view(cyl) == (0.0, 90.0)  # the post's axis, also +y
+    assert render.auto_view([]) == "front"
+    box = hidem.Simulation()
+    box.add_walls(hidem.box((0, 0, 0), (1, 1, 1)))   # planes: no axis
+    assert render.auto_view([box.wall_state(i) for i in range(6)]) == "front"
+    seen = []
+    monkeypatch.setattr(render, "view_basis",
+                        lambda v, _vb=render.view_basis: seen.append(v) or _vb(v))
+    labels = {}
+    from matplotlib.axes import Axes
+    for name in ("set_xlabel", "set_ylabel"):
+        monkeypatch.setattr(Axes, name, lambda self, text, *a, _n=name, **k:
+                            labels.__setitem__(_n, text))
+    render_frame(sim, tmp_path / "auto.png")
+    assert seen[-1] == (0.0, 90.0)
+    assert labels == {"set_xlabel": "-x [m]", "set_ylabel": "z [m]"}
+    # a box of planes seen from the front: the planes y = 0 and y = 1 are face on
+    lo, hi = np.zeros(3), np.ones(3)
+    right, up, toward = render.view_basis("front")
+    pl = [box.wall_state(i) for i in range(6)]
+    drawn = [render._wall_lines(w, lo - 0.02, hi + 0.02, right, up, toward) for w in pl]
+    face_on = [abs(abs(float(np.dot(w["normal"], toward))) - 1) < 1e-9 for w in pl]
+    assert sum(face_on) == 2
+    assert all((len(d) == 0) == f for d, f in zip(drawn, face_on))
+
+
 def test_render_1e5_particles_is_fast(tmp_path):
     rng = np.random.default_rng(0)
     n = 100_000
@@ -668,6 +705,47 @@ def test_interval_output_one_frame_per_interval(tmp_path):
     tr = read_trajectory(tmp_path / "iv.h5")
     assert list(tr["step"]) == [0] + expected
     assert np.all(np.diff(tr["step"]) >= 76)
+
+
+def test_progress_is_plain_lines_off_a_terminal(tmp_path, capfd, monkeypatch):
+    """Off a terminal ``run`` reports its progress as whole lines (no carriage returns):
+    one per interval, with the steps, simulated time and Cundall number."""
+    from hidem import _progress
+    monkeypatch.setattr(_progress, "PLAIN_INTERVAL", 0.0)
+    sim = scene(n=27, drum=False)
+    sim.run(steps=400, progress=True, chunk=50)
+    err = capfd.readouterr().err
+    assert "\r" not in err
+    lines = [x for x in err.splitlines() if x.startswith("hidem run: step")]
+    assert len(lines) == 7, err                  # after each chunk but the last
+    assert lines[0].startswith("hidem run: step 50/400 (12.5 %), t=")
+    assert "Cundall=" in lines[0] and lines[0].endswith(" s")
+
+
+def test_docs_command_prints_the_shipped_formats(capsys):
+    """The command-line help names documents that the installation holds."""
+    from hidem.cli import main
+    assert main(["docs"]) == 0
+    listing = capsys.readouterr().out
+    assert "formats" in listing and "checkpoint" in listing
+    assert main(["docs", "formats"]) == 0
+    text = capsys.readouterr().out
+    assert "## HDF5 trajectory" in text and "## XDMF" in text
+    assert main(["docs", "checkpoint", "--path"]) == 0
+    assert Path(capsys.readouterr().out.strip()).is_file()
+
+
+def test_import_in_the_source_root_says_what_to_do():
+    """``python -c "import hidem"`` in the repository root imports the source folder,
+    which has no compiled core: a message says why and what to do (no circular-import
+    traceback)."""
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-c", "import hidem"], cwd=root,
+                       capture_output=True, text=True, timeout=60)
+    if r.returncode == 0:                        # an editable install: it just works
+        return
+    assert "this is hidem's source folder" in r.stderr and "circular" not in r.stderr, \
+        r.stderr
 
 
 def test_output_by_interval_and_close_with_simulation(tmp_path):

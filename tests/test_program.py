@@ -513,3 +513,40 @@ def test_particle_file_of_many_pieces(tmp_path):
                       velocities=rng.normal(0.0, 0.05, (n, 3)), ids=np.arange(n) + 7)
     cross_validate(sim, tmp_path, 20)          # also compares the ids, particle by particle
     np.testing.assert_array_equal(sim.ids, np.arange(n) + 7)
+
+
+def test_progress_lines_on_stderr_and_the_same_bits(tmp_path, monkeypatch):
+    """hidem-run prints progress lines (step, share done, time, Cundall number, ETA) to
+    stderr every HIDEM_PROGRESS seconds, in sim_advance calls cut to that interval: the
+    final state is bit for bit that of a run in one call (HIDEM_PROGRESS=0, no lines)."""
+    sim = box_scene("hertz", n=64)
+    runs = {}
+    for every in ("0", "1e-6"):
+        d = tmp_path / f"p{every}"
+        nml = write_program_input(sim, d, steps=3000)
+        monkeypatch.setenv("HIDEM_PROGRESS", every)
+        runs[every] = run_program(nml, timeout=120)
+    assert "hidem-run: step" not in runs["0"].stderr
+    lines = [x for x in runs["1e-6"].stderr.splitlines() if x.startswith("hidem-run: step")]
+    assert len(lines) >= 10, runs["1e-6"].stderr[-2000:]
+    pat = (r"hidem-run: step (\d+) \((\d+) of this run, +([\d.]+) %\), t = +([\d.E+-]+) s, "
+           r"Cundall number +([\d.E+-]+), ETA (\d+) s")
+    import re
+    steps = []
+    for x in lines:
+        m = re.fullmatch(pat, x)
+        assert m, x
+        step, done, pct, t = int(m[1]), int(m[2]), float(m[3]), float(m[4])
+        assert step == done and 0 < done < 3000
+        assert pct == pytest.approx(100.0 * done / 3000, abs=0.06)
+        assert t == pytest.approx(done * sim.dt, rel=1e-4)
+        assert float(m[5]) > 0
+        steps.append(step)
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)
+    a, b = read_snapshot(runs["0"].final), read_snapshot(runs["1e-6"].final)
+    for k in ("position", "velocity", "angular_velocity"):
+        assert np.array_equal(a[k], b[k]), k
+    # a bad value is refused before the run
+    monkeypatch.setenv("HIDEM_PROGRESS", "soon")
+    with pytest.raises(HidemError, match='HIDEM_PROGRESS = "soon" must be a number'):
+        run_program(write_program_input(sim, tmp_path / "bad", steps=10), timeout=60)

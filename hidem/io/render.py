@@ -47,6 +47,49 @@ def view_basis(view) -> tuple:
     return right, up / np.linalg.norm(up), d
 
 
+def _polygon_normal(v) -> Optional[np.ndarray]:
+    v = np.asarray(v, dtype=float).reshape(-1, 3)
+    if len(v) < 3:
+        return None
+    nrm = np.cross(v[1] - v[0], v[2] - v[0])
+    for k in range(3, len(v)):
+        if np.linalg.norm(nrm) > 0:
+            break
+        nrm = np.cross(v[1] - v[0], v[k] - v[0])
+    norm = np.linalg.norm(nrm)
+    return nrm / norm if norm > 0 else None
+
+
+def auto_view(walls) -> Union[str, tuple]:
+    """The view ``view="auto"`` picks from a frame's walls: along the axis of the first
+    finite cylinder, else along the normal of the two parallel polygons with the most
+    vertices (at least 5: a drum's end caps), else "front". Returns a view name or
+    (elevation, azimuth) [degrees]."""
+    axis = None
+    for w in walls or []:
+        if w.get("kind") == "cylinder" and float(w.get("half_length", 0.0)) > 0 and \
+                w.get("normal") is not None:
+            axis = np.asarray(w["normal"], dtype=float)
+            break
+    if axis is None:
+        caps = [(len(w["vertices"]), _polygon_normal(w["vertices"])) for w in walls or []
+                if w.get("kind") == "polygon" and w.get("vertices") is not None
+                and len(w["vertices"]) >= 5]
+        caps = [(k, nrm) for k, nrm in caps if nrm is not None]
+        for i, (k, nrm) in sorted(enumerate(caps), key=lambda c: -c[1][0]):
+            if any(abs(abs(float(nrm @ m)) - 1.0) < 1e-9 for j, (_, m) in enumerate(caps)
+                   if j != i):
+                axis = nrm
+                break
+    if axis is None or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) == 0:
+        return "front"
+    a = axis / np.linalg.norm(axis)
+    if a[np.argmax(np.abs(a))] < 0:            # one of the two ends, the same every time
+        a = -a
+    return (math.degrees(math.asin(max(-1.0, min(1.0, float(a[2]))))),
+            math.degrees(math.atan2(float(a[1]), float(a[0]))))
+
+
 def _source_frame(source, frame: int) -> dict:
     if is_simulation(source):
         return simulation_frame(source, fields=("position", "velocity"), energies=False)
@@ -180,6 +223,8 @@ def _wall_lines(w: dict, lo, hi, right, up, toward) -> list:
     a = np.asarray(w["normal"], dtype=float)
     a = a / np.linalg.norm(a)
     if kind == "plane":
+        if abs(abs(float(a @ toward)) - 1.0) < 1e-9:
+            return []          # seen face on, its outline is the scene box: a second frame
         poly = _plane_box_polygon(p, a, lo, hi)
         if len(poly) < 2:
             return []
@@ -217,7 +262,17 @@ def _wall_lines(w: dict, lo, hi, right, up, toward) -> list:
     return []
 
 
-def render_frame(source, path, view: Union[str, Sequence[float]] = "front",
+def _axis_label(direction) -> str:
+    """ "x [m]" for a direction along an axis (sign shown), else the direction's
+    components, e.g. "(0.71, 0.71, 0) [m]"."""
+    d = np.asarray(direction, dtype=float)
+    k = int(np.argmax(np.abs(d)))
+    if abs(abs(d[k]) - 1.0) < 1e-9:
+        return ("-" if d[k] < 0 else "") + "xyz"[k] + " [m]"
+    return "(" + ", ".join(f"{c:.2g}" for c in d + 0.0) + ") [m]"
+
+
+def render_frame(source, path, view: Union[str, Sequence[float]] = "auto",
                  color_by: Union[str, np.ndarray] = "material", walls: bool = True,
                  size: Sequence[int] = (800, 800), title: Optional[str] = None,
                  frame: int = -1, dpi: int = 100) -> Path:
@@ -230,8 +285,9 @@ def render_frame(source, path, view: Union[str, Sequence[float]] = "front",
         ``read_trajectory`` (frame ``frame`` of it), or a file: an HDF5 trajectory
         (frame ``frame``) or a program snapshot (.bin)
     path : the PNG file to write
-    view : "front" (along +y), "side" (along -x), "top" (down -z), or (elevation,
-        azimuth) [degrees]
+    view : "auto" (along a cylinder's or a drum's axis when the frame has one, else
+        "front"; ``auto_view``), "front" (along +y), "side" (along -x), "top" (down -z),
+        or (elevation, azimuth) [degrees]
     color_by : "material", "speed" (|v| [m/s], with a colour bar), "id", or an array of
         n values
     walls : draw the walls' outlines (when the source has their geometry)
@@ -248,8 +304,12 @@ def render_frame(source, path, view: Union[str, Sequence[float]] = "front",
         raise ValueError(f"size = {size!r} must be (width, height) in pixels") from None
     if not (16 <= w_px <= 20000 and 16 <= h_px <= 20000):
         raise ValueError(f"size = {size!r}: width and height must be in 16..20000 pixels")
-    right, up, toward = view_basis(view)
+    if not (isinstance(view, str) and view == "auto"):
+        view_basis(view)                       # refused before anything is read
     fr = _source_frame(source, frame)
+    if isinstance(view, str) and view == "auto":
+        view = auto_view(fr.get("walls"))
+    right, up, toward = view_basis(view)
     pos = np.asarray(fr["position"], dtype=float).reshape(-1, 3)
     rad = np.asarray(fr["radius"], dtype=float).reshape(-1)
     n = len(pos)
@@ -307,7 +367,8 @@ def render_frame(source, path, view: Union[str, Sequence[float]] = "front",
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("m")
+    ax.set_xlabel(_axis_label(right))
+    ax.set_ylabel(_axis_label(up))
     if title is None:
         title = f"step {fr.get('step', '?')}, t = {float(fr.get('time', float('nan'))):.6g} s"
     if title:
