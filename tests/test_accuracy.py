@@ -203,3 +203,5 @@ def test_cli_registers_accuracy():
                               "linear", "--no-thresholds", "--out", "x"])
     assert args.quick and args.problems == ["impact"] and args.laws == ["linear"]
     assert args._run is A.run_cli
+    # by default it writes into ./work_precision, not into a docs/ folder of the cwd
+    assert parser.parse_args(["accuracy"]).out == "work_precision"

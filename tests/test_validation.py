@@ -75,6 +75,21 @@ def test_bad_radius(sim, radius, shown):
     assert sim.n == 2
 
 
+def test_messages_show_numpy_values_as_numbers(sim):
+    """A value that came as a NumPy number reads as the number in the message
+    ("-0.001"), not as its repr ("np.float64(-0.001)")."""
+    neg = np.float64(-1e-3)
+    for fn, text in ((lambda: sim.add_particles([[0.1, 0.1, 0.1]], np.array([neg])),
+                      "radii[0] = -0.001 "),
+                     (lambda: hidem.Sphere((0, 0, 0), neg), "radius = -0.001 "),
+                     (lambda: hidem.Cylinder((0, 0, 0), (0, 0, 1), neg), "radius = -0.001 "),
+                     (lambda: hidem.Material(young=neg), "young = -0.001 "),
+                     (lambda: hidem.Plane((0, 0, 0), np.zeros(3)), "got [0.0, 0.0, 0.0]")):
+        with pytest.raises(ValueError) as e:
+            fn()
+        assert text in str(e.value) and "np." not in str(e.value), str(e.value)
+
+
 @pytest.mark.parametrize("field", ["positions", "velocities", "angular_velocities"])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
 def test_non_finite_vectors(sim, field, bad):
