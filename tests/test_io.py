@@ -473,7 +473,8 @@ print("PVJSON" + json.dumps(out))
 def test_xdmf_read_by_paraview_at_every_step(tmp_path):
     """ParaView's default reader (Xdmf3ReaderS), Xdmf3ReaderT and the legacy XDMF reader
     find every particle, every array and every wall vertex at every time step, with the
-    positions of the HDF5 file (sum of x, to rounding of the summation order)."""
+    positions of the HDF5 file (sum of x, to rounding of the summation order), in a
+    test scene and in the demo's output (``lottery_drum.py --quick``)."""
     import json
     import shutil
     if shutil.which("pvpython") is None or shutil.which("xvfb-run") is None:
@@ -485,10 +486,19 @@ def test_xdmf_read_by_paraview_at_every_step(tmp_path):
     sim.run(steps=90, progress=False)
     w.close()
     tr = read_trajectory(h5)
+    # and the demo's own files (the quick lottery drum: 150 balls, 11 frames)
+    demo = tmp_path / "lottery"
+    root = Path(__file__).resolve().parents[1]
+    d = subprocess.run([sys.executable, str(root / "examples" / "lottery_drum.py"), "--quick",
+                        "--no-png", "--out", str(demo)], capture_output=True, text=True,
+                       timeout=600)
+    assert d.returncode == 0, d.stdout + d.stderr
+    dtr = read_trajectory(demo / "lottery.h5")
     script = tmp_path / "pv.py"
     script.write_text(_PV_SCRIPT)
     xmf, wxmf = str(tmp_path / "p.xmf"), str(tmp_path / "p_walls.xmf")
-    r = subprocess.run(["xvfb-run", "-a", "pvpython", str(script), xmf, wxmf],
+    dxmf, dwxmf = str(demo / "lottery.xmf"), str(demo / "lottery_walls.xmf")
+    r = subprocess.run(["xvfb-run", "-a", "pvpython", str(script), xmf, wxmf, dxmf, dwxmf],
                        capture_output=True, text=True, timeout=600)
     line = [x for x in r.stdout.splitlines() if x.startswith("PVJSON")]
     assert r.returncode == 0 and line, r.stdout[-2000:] + r.stderr[-2000:]
@@ -505,6 +515,16 @@ def test_xdmf_read_by_paraview_at_every_step(tmp_path):
         assert len(rows) == tr["frames"] and all(row[1] == nv for row in rows)
         for k, row in enumerate(rows):
             assert row[3] == pytest.approx(tr["walls"]["vertices"][k][:, 0].sum(), rel=1e-12)
+        # every ball of the demo at every one of its time steps
+        rows = res[f"{reader}:{dxmf}"]
+        assert [row[0] for row in rows] == list(dtr["time"]), reader
+        assert all(row[1] == dtr["radius"].size == 150 for row in rows), reader
+        for k, row in enumerate(rows):
+            assert row[3] == pytest.approx(dtr["position"][k][:, 0].sum(), rel=1e-12,
+                                           abs=1e-12)
+        rows = res[f"{reader}:{dwxmf}"]
+        assert len(rows) == dtr["frames"]
+        assert all(row[1] == dtr["walls"]["vertices"].shape[1] for row in rows)
 
 
 # ---------------------------------------------------------------------------------------
