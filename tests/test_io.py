@@ -337,6 +337,30 @@ def test_xdmf_structure(tmp_path):
     assert len(wg) == F and wg[0].find("Topology").get("NumberOfElements") == "20"
 
 
+def test_xdmf_for_a_file_without_views(tmp_path):
+    """``hidem xdmf`` on a trajectory written without XDMF (or by an older hidem) adds
+    the views it needs; on one that has them it only reads the file."""
+    from hidem.cli import main
+    sim = scene()
+    h5 = tmp_path / "n.h5"
+    w = sim.output(h5, every=20, xdmf=False)
+    sim.run(steps=40, progress=False)
+    w.close()
+    with h5py.File(h5, "r") as f:
+        assert "xdmf" not in f
+    assert not (tmp_path / "n.xmf").exists()
+    assert main(["xdmf", str(h5), "--check"]) == 0
+    with h5py.File(h5, "r") as f:
+        assert sorted(f["xdmf/position"], key=int) == ["0", "1", "2"]
+        assert "xdmf/walls/triangles" in f and len(f["xdmf/walls/vertices"]) == 3
+    before = h5.stat().st_mtime_ns
+    (tmp_path / "n.xmf").unlink()
+    write_xdmf(h5)
+    assert h5.stat().st_mtime_ns == before
+    validate_xdmf(tmp_path / "n.xmf")
+    validate_xdmf(tmp_path / "n_walls.xmf")
+
+
 def _meshio_series(xmf):
     """Every step of an XDMF file as meshio's TimeSeriesReader reads it."""
     meshio = pytest.importorskip("meshio")

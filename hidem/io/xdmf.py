@@ -127,9 +127,20 @@ def _fan_triangles(mixed) -> np.ndarray:
     return np.array(tri, dtype=np.int32).reshape(-1, 3)
 
 
-def _needs_views(f, F: int) -> bool:
-    pos = f"{VIEWS}/position"
-    return pos not in f or any(str(k) not in f[pos] for k in range(F))
+def _needs_views(f, part) -> bool:
+    """True when the file lacks a view or topology that the XDMF files reference."""
+    if "position" not in part:
+        return False                           # refused by _write_files
+    F = int(part["position"]["step"].shape[0])
+    keys = [k for k in FIELDS if k in part and "value" in part[k]]
+    need = [f"{VIEWS}/{k}" for k in keys]
+    static = [f"{VIEWS}/connectivity"]
+    if "walls" in f and "topology" in f["walls"] and "vertices" in f["walls"]:
+        need.append(f"{VIEWS}/walls/vertices")
+        static.append(f"{VIEWS}/walls/triangles")
+    if any(p not in f for p in need + static):
+        return True
+    return any(len(f[p]) < F or any(str(k) not in f[p] for k in range(F)) for p in need)
 
 
 def write_xdmf(h5path, xmf_path=None, h5file: Optional[h5py.File] = None) -> Path:
@@ -156,8 +167,7 @@ def write_xdmf(h5path, xmf_path=None, h5file: Optional[h5py.File] = None) -> Pat
         if "particles/all" not in f:
             raise HidemError(f"{h5path} is not a hidem trajectory (no /particles/all)")
         part = f["particles/all"]
-        if own and _needs_views(f, int(part["position"]["step"].shape[0])
-                                if "position" in part else 0):
+        if own and _needs_views(f, part):
             f.close()
             f = h5py.File(h5path, "a", locking=False)
             part = f["particles/all"]
