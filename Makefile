@@ -14,7 +14,7 @@ PIP_DEPS := numpy h5py matplotlib tqdm pytest hypothesis psutil meshio meson-pyt
 help:
 	@echo "make demo      run the lottery drum, outputs under out/lottery/"
 	@echo "make test      run the test suite (fast cases)"
-	@echo "make test-all  run every test, slow ones included"
+	@echo "make test-all  run every test, slow ones included (installs paraview + xvfb when root)"
 	@echo "make bench     print Cundall numbers (bench/cundall.py)"
 
 gfortran:

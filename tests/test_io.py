@@ -573,7 +573,7 @@ def test_render_png(tmp_path):
     sim.run(steps=50, progress=False)
     p = render_frame(sim, tmp_path / "a.png", size=(640, 480))
     assert _png_size(p) == (640, 480)
-    assert _ink(p) > 0.05
+    assert _ink(p) > 0.04              # the axes take 0.78 x 0.81 of the image
     for view in ("side", "top", (30.0, 45.0)):
         for color in ("speed", "id", np.linspace(0, 1, sim.n)):
             q = render_frame(sim, tmp_path / "b.png", view=view, color_by=color,
@@ -607,8 +607,8 @@ def test_render_sources(tmp_path):
 
 def test_render_true_radius_in_data_units(tmp_path):
     """One sphere of radius 0.25 m seen front on, in a scene box of 1 m (+ 2 % padding
-    each side) that fills the axes' height (0.85 of 400 px): its disc covers
-    pi (0.25 m)^2 at 340 / 1.04 pixels per metre."""
+    each side) that fills the axes' narrower side (0.78 of 400 px, the width): its disc
+    covers pi (0.25 m)^2 at 312 / 1.04 pixels per metre."""
     fr = {"position": np.array([[0.5, 0.0, 0.5]]), "radius": np.array([0.25]),
           "id": np.array([0]), "step": 0, "time": 0.0,
           "walls": [{"kind": "polygon", "vertices": np.array([[0, 0, 0], [1, 0, 0],
@@ -617,7 +617,8 @@ def test_render_true_radius_in_data_units(tmp_path):
     import matplotlib.image as mpimg
     img = mpimg.imread(p)[..., :3]
     disc = int(np.sum((img[..., 2] > 0.5) & (img[..., 0] < 0.4)))   # tab10 blue face
-    expected = np.pi * 0.25 ** 2 * (0.85 * 400 / 1.04) ** 2
+    from hidem.io.render import AXES_BOX
+    expected = np.pi * 0.25 ** 2 * (min(AXES_BOX[2], AXES_BOX[3]) * 400 / 1.04) ** 2
     assert abs(disc / expected - 1.0) < 0.03, (disc, expected)
 
 

@@ -23,6 +23,12 @@ __all__ = ["render_frame", "view_basis", "VIEWS"]
 VIEWS = {"front": (0.0, -90.0), "side": (0.0, 0.0), "top": (90.0, -90.0)}
 
 
+#: the plot's axes in the image (left, bottom, width, height, as fractions): room on the
+#: left and below for the tick labels and the axis labels; a colour bar takes 0.14 of
+#: the width
+AXES_BOX = (0.18, 0.11, 0.78, 0.81)
+
+
 def view_basis(view) -> tuple:
     """(right, up, toward_viewer) unit vectors of a view: "front" (looking along +y,
     x to the right, z up), "side" (looking along -x, y right, z up), "top" (looking
@@ -326,7 +332,9 @@ def render_frame(source, path, view: Union[str, Sequence[float]] = "auto",
     fig = Figure(figsize=(w_px / dpi, h_px / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
     has_bar = label is not None or (norm is not None and not isinstance(color_by, str))
-    ax_box = [0.09, 0.07, 0.73 if has_bar else 0.87, 0.85]
+    ax_box = list(AXES_BOX)
+    if has_bar:
+        ax_box[2] -= 0.14
     ax = fig.add_axes(ax_box)
     ax.set_facecolor("white")
     xy = pos @ np.stack([right, up]).T
@@ -375,7 +383,7 @@ def render_frame(source, path, view: Union[str, Sequence[float]] = "auto",
         ax.set_title(title, fontsize=10)
     if has_bar:
         from matplotlib.cm import ScalarMappable  # noqa: PLC0415
-        cax = fig.add_axes([0.85, 0.07, 0.03, 0.85])
+        cax = fig.add_axes([0.85, 0.11, 0.03, 0.81])
         sm = ScalarMappable(norm=norm, cmap=cmap)
         cb = fig.colorbar(sm, cax=cax)
         if label:
