@@ -930,9 +930,10 @@ class Simulation:
         run, stored as H5MD's author (default: the login name).
 
         Only the fields asked for are written (from position, velocity, angular_velocity,
-        force, torque; radius, id and material are written once). The file is flushed at
-        each frame. Returns the writer (call ``close()`` when done, or let ``close`` of
-        the simulation do it). The present state is written at once as frame 0.
+        force, torque; radius, mass, id and the material index (H5MD's species) are written
+        once). The file is flushed at each frame. Returns the writer (call ``close()``
+        when done, or let ``close`` of the simulation do it). The present state is
+        written at once as frame 0.
         """
         from .io.hdf5 import TrajectoryWriter
         writer = TrajectoryWriter(path, self, fields=fields, contact_forces=contact_forces,
