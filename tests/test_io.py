@@ -810,3 +810,33 @@ def test_output_by_interval_and_close_with_simulation(tmp_path):
     w.close()
     sim.run(steps=20, progress=False)
     assert read_trajectory(tmp_path / "d.h5")["frames"] == 3
+
+
+def test_version_1_trajectory_is_read_and_gets_its_views(tmp_path):
+    """A trajectory of format version 1 (``material``, no ``mass``, HyperSlab XDMF) is
+    still read, and ``hidem xdmf`` gives it the views every reader needs."""
+    from hidem.cli import main
+    p = tmp_path / "v1.h5"
+    n, F = 5, 3
+    rng = np.random.default_rng(0)
+    pos = rng.random((F, n, 3))
+    with h5py.File(p, "w") as f:
+        f.attrs["hidem_format_version"] = 1
+        part = f.create_group("particles/all")
+        g = part.create_group("position")
+        g["value"] = pos
+        g["step"] = np.array([0, 10, 20])
+        g["time"] = np.array([0.0, 1e-3, 2e-3])
+        part["radius"] = np.full(n, 1e-3)
+        part["id"] = np.arange(n, dtype=np.int32)
+        part["material"] = np.array([0, 1, 0, 1, 0], dtype=np.int32)
+    tr = read_trajectory(p)
+    assert np.array_equal(tr["material"], [0, 1, 0, 1, 0]) and "mass" not in tr
+    assert np.array_equal(read_frame(p, 1)["material"], [0, 1, 0, 1, 0])
+    assert main(["xdmf", str(p), "--check"]) == 0
+    _, _, steps = _meshio_series(tmp_path / "v1.xmf")
+    for k, (t, pdata, _) in enumerate(steps):
+        assert np.array_equal(pdata["position"], pos[k])
+        assert np.array_equal(pdata["material"], [0, 1, 0, 1, 0])
+    with pytest.raises(HidemError, match="appends to version 2 only"):
+        TrajectoryWriter(p, read_frame(p, 0), append=True)

@@ -26,8 +26,9 @@ is one step. Datasets that grow are chunked and resizable along the frame axis; 
 dimensioned value carries a ``unit`` attribute in the grammar of H5MD's units module
 ("m s-1", "kg m-3"). The file conforms to H5MD 1.1: fixed-length scalar strings in
 ``/h5md``, the units module declared, ``species`` for the material index, ``mass``; it
-is written with superblock version 2 and objects of HDF5 1.10 at most. ``/xdmf`` holds the per-frame
-views the XDMF files reference (hidem.io.xdmf).
+is written with superblock version 2 and objects of HDF5 1.10 at most. ``/xdmf`` holds
+the per-frame views the XDMF files reference (hidem.io.xdmf). Files of format version 1
+(``material``, no ``mass``) are read as well.
 """
 
 from __future__ import annotations
@@ -53,8 +54,6 @@ __all__ = ["TrajectoryWriter", "read_trajectory", "read_frame", "trajectory_fram
 #: version of the layout written here (attribute ``hidem_format_version`` of the root);
 #: 2: H5MD 1.1 (``species`` for ``material``, ``mass``, the units module)
 FORMAT_VERSION = 2
-#: versions read here
-_READABLE = (1, 2)
 #: HDF5 file format bounds: superblock version 2 (the version H5MD recommends; 3 would mark
 #: the file open for writing, so that no other process could read it as it grows and a
 #: killed run would leave it unreadable), objects up to 1.10 (virtual datasets)
