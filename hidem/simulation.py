@@ -534,7 +534,7 @@ class Simulation:
         bad = ~(np.isfinite(r) & (r > 0))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"radii[{i}] = {r[i]!r} must be finite and > 0 [m]")
+            raise ValueError(f"radii[{i}] = {float(r[i])!r} must be finite and > 0 [m]")
         vel = np.zeros((m, 3)) if velocities is None else _as_vectors("velocities", velocities, m)
         om = (np.zeros((m, 3)) if angular_velocities is None
               else _as_vectors("angular_velocities", angular_velocities, m))
@@ -893,9 +893,8 @@ class Simulation:
             chunk = max(1, min(10000, int(2e6 // max(n, 1))))
         bar = None
         if progress is not False and nsteps > 0:
-            from tqdm.auto import tqdm
-            bar = tqdm(total=nsteps, unit="step", delay=0.0 if progress else 2.0,
-                       leave=bool(progress), dynamic_ncols=True)
+            from ._progress import progress_bar
+            bar = progress_bar(nsteps, progress)
         self._stop = False
         t0 = _time.perf_counter()
         cur = start_step
@@ -939,25 +938,32 @@ class Simulation:
     def _next_due(self, obs: Observer, cur: int) -> int:
         if obs.every is not None:
             return (cur // obs.every + 1) * obs.every
-        dt = self.dt
-        t = cur * dt
-        k = math.floor(t / obs.interval + 1e-9) + 1
-        return max(cur + 1, int(round(k * obs.interval / dt)))
+        # the step nearest the first multiple k * interval whose nearest step is after
+        # cur: one call per interval, none on two neighbouring steps
+        ratio = obs.interval / self.dt
+        k = max(1, math.floor((cur + 0.5) / ratio) - 1)
+        while round(k * ratio) <= cur:
+            k += 1
+        return int(round(k * ratio))
 
     def output(self, path, every: Optional[int] = None, interval: Optional[float] = None,
                fields: Sequence[str] = ("position", "velocity", "angular_velocity"),
-               contact_forces: bool = False, xdmf: bool = True):
-        """Write the trajectory to an HDF5 file (H5MD-like layout) every ``every`` steps or
-        every ``interval`` seconds, with an XDMF file beside it for ParaView.
+               contact_forces: bool = False, xdmf: bool = True,
+               author: Optional[str] = None):
+        """Write the trajectory to an HDF5 file (H5MD 1.1 layout) every ``every`` steps or
+        every ``interval`` seconds (on the step nearest each multiple), with an XDMF file
+        beside it for ParaView and meshio. ``author``: the person responsible for the
+        run, stored as H5MD's author (default: the login name).
 
         Only the fields asked for are written (from position, velocity, angular_velocity,
-        force, torque; radius, id and material are written once). The file is flushed at
-        each frame. Returns the writer (call ``close()`` when done, or let ``close`` of
-        the simulation do it). The present state is written at once as frame 0.
+        force, torque; radius, mass, id and the material index (H5MD's species) are written
+        once). The file is flushed at each frame. Returns the writer (call ``close()``
+        when done, or let ``close`` of the simulation do it). The present state is
+        written at once as frame 0.
         """
         from .io.hdf5 import TrajectoryWriter
         writer = TrajectoryWriter(path, self, fields=fields, contact_forces=contact_forces,
-                                  xdmf=xdmf)
+                                  xdmf=xdmf, author=author)
         writer.write(self)
         obs = self.attach(writer.write, every=every, interval=interval)
         writer.observer = obs

@@ -95,17 +95,18 @@ def test_round_trip_values_and_layout(tmp_path):
     # only the fields asked for exist; the layout is H5MD-like with units
     with h5py.File(h5, "r") as f:
         part = f["particles/all"]
-        assert set(part) == {"box", "position", "velocity", "radius", "id", "material"}
+        assert set(part) == {"box", "position", "velocity", "radius", "mass", "id",
+                             "species"}
         assert "angular_velocity" not in part and "force" not in part and "contacts" not in f
         assert part["position/value"].attrs["unit"] == "m"
-        assert part["velocity/value"].attrs["unit"] == "m/s"
+        assert part["velocity/value"].attrs["unit"] == "m s-1"
         assert part["position/time"].attrs["unit"] == "s"
         assert part["radius"].attrs["unit"] == "m"
         assert part["position/value"].maxshape == (None, sim.n, 3)
         assert part["position/value"].chunks[1:] == (sim.n, 3)
-        assert f.attrs["hidem_format_version"] == 1
+        assert f.attrs["hidem_format_version"] == 2
         assert list(f["h5md"].attrs["version"]) == [1, 1]
-        assert f["h5md/creator"].attrs["name"] == "hidem"
+        assert f["h5md/creator"].attrs["name"] == b"hidem"
         # one clock for every element (hard links)
         assert part["velocity/step"] == part["position/step"]
         assert f["observables/energies/kinetic/step"] == part["position/step"]
@@ -300,8 +301,10 @@ def test_xdmf_structure(tmp_path):
     xmf = tmp_path / "x.xmf"
     checked = validate_xdmf(xmf)
     n, F = sim.n, 4
-    assert ("/particles/all/position/value", (F, n, 3)) in checked
+    for k in range(F):
+        assert (f"/xdmf/position/{k}", (n, 3)) in checked
     assert ("/particles/all/radius", (n,)) in checked
+    assert ("/xdmf/connectivity", (n, 1)) in checked
     root = ET.parse(xmf).getroot()
     assert root.tag == "Xdmf" and root.get("Version") == "3.0"
     coll = root.find("Domain/Grid")
@@ -309,56 +312,243 @@ def test_xdmf_structure(tmp_path):
     grids = coll.findall("Grid")
     assert len(grids) == F
     tr = read_trajectory(h5)
-    for k, g in enumerate(grids):
-        assert float(g.find("Time").get("Value")) == tr["time"][k]
-        topo = g.find("Topology")
-        assert topo.get("TopologyType") == "Polyvertex"
-        assert int(topo.get("NumberOfElements")) == n
-        slab = g.find("Geometry/DataItem")
-        assert slab.get("ItemType") == "HyperSlab"
-        sel = [int(x) for x in slab.find("DataItem").text.split()]
-        assert sel == [k, 0, 0, 1, 1, 1, 1, n, 3]
-        assert slab.findall("DataItem")[1].text.strip() == "x.h5:/particles/all/position/value"
-        names = {a.get("Name"): a.get("AttributeType") for a in g.findall("Attribute")}
-        assert names == {"radius": "Scalar", "id": "Scalar", "material": "Scalar",
-                         "velocity": "Vector", "force": "Vector"}
-    # the walls: 8 polygons of 4 and 6 vertices as a Mixed topology
+    with h5py.File(h5, "r") as f:
+        for k, g in enumerate(grids):
+            assert float(g.find("Time").get("Value")) == tr["time"][k]
+            topo = g.find("Topology")
+            assert topo.get("TopologyType") == "Polyvertex"
+            assert int(topo.get("NumberOfElements")) == n
+            item = g.find("Geometry/DataItem")
+            assert item.get("ItemType") is None and item.get("Format") == "HDF"
+            assert item.text.strip() == f"x.h5:/xdmf/position/{k}"
+            # the view holds frame k's positions, and is no copy of them
+            view = f[f"xdmf/position/{k}"]
+            assert view.is_virtual
+            assert np.array_equal(view[()], tr["position"][k])
+            names = {a.get("Name"): a.get("AttributeType") for a in g.findall("Attribute")}
+            assert names == {"radius": "Scalar", "mass": "Scalar", "id": "Scalar",
+                             "species": "Scalar", "position": "Vector",
+                             "velocity": "Vector", "force": "Vector"}
+    # the walls: 6 quadrilaterals and 2 hexagons cut into 6 * 2 + 2 * 4 triangles
     wx = tmp_path / "x_walls.xmf"
     checked = validate_xdmf(wx)
-    assert ("/walls/vertices/value", (F, 6 * 4 + 2 * 6, 3)) in checked
+    assert ("/xdmf/walls/vertices/3", (6 * 4 + 2 * 6, 3)) in checked
     wg = ET.parse(wx).getroot().find("Domain/Grid").findall("Grid")
-    assert len(wg) == F and wg[0].find("Topology").get("NumberOfElements") == "8"
+    assert len(wg) == F and wg[0].find("Topology").get("NumberOfElements") == "20"
 
 
-def test_xdmf_validation_catches_errors(tmp_path):
+def test_xdmf_for_a_file_without_views(tmp_path):
+    """``hidem xdmf`` on a trajectory written without XDMF (or by an older hidem) adds
+    the views it needs; on one that has them it only reads the file."""
+    from hidem.cli import main
+    sim = scene()
+    h5 = tmp_path / "n.h5"
+    w = sim.output(h5, every=20, xdmf=False)
+    sim.run(steps=40, progress=False)
+    w.close()
+    with h5py.File(h5, "r") as f:
+        assert "xdmf" not in f
+    assert not (tmp_path / "n.xmf").exists()
+    assert main(["xdmf", str(h5), "--check"]) == 0
+    with h5py.File(h5, "r") as f:
+        assert sorted(f["xdmf/position"], key=int) == ["0", "1", "2"]
+        assert "xdmf/walls/triangles" in f and len(f["xdmf/walls/vertices"]) == 3
+    before = h5.stat().st_mtime_ns
+    (tmp_path / "n.xmf").unlink()
+    write_xdmf(h5)
+    assert h5.stat().st_mtime_ns == before
+    validate_xdmf(tmp_path / "n.xmf")
+    validate_xdmf(tmp_path / "n_walls.xmf")
+
+
+def _meshio_series(xmf):
+    """Every step of an XDMF file as meshio's TimeSeriesReader reads it."""
+    meshio = pytest.importorskip("meshio")
+    with meshio.xdmf.TimeSeriesReader(xmf) as r:
+        points, cells = r.read_points_cells()
+        steps = [r.read_data(k) for k in range(r.num_steps)]
+    return points, cells, steps
+
+
+def test_xdmf_read_by_meshio_at_every_step(tmp_path):
+    """meshio's TimeSeriesReader reads the particles and the walls of every frame, the
+    same numbers as the HDF5 trajectory (bit for bit: the views are the same bytes)."""
+    sim = scene()
+    h5 = tmp_path / "m.h5"
+    w = sim.output(h5, every=15, fields=("position", "velocity", "angular_velocity"))
+    sim.run(steps=90, progress=False)
+    w.close()
+    tr = read_trajectory(h5)
+    F, n = tr["frames"], sim.n
+    points, cells, steps = _meshio_series(tmp_path / "m.xmf")
+    assert len(steps) == F == 7
+    assert np.array_equal(points, tr["position"][0])
+    assert cells[0].type == "vertex" and np.array_equal(cells[0].data.ravel(), np.arange(n))
+    for k, (t, pdata, _) in enumerate(steps):
+        assert t == tr["time"][k]
+        for fld in ("position", "velocity", "angular_velocity"):
+            assert np.array_equal(pdata[fld], tr[fld][k]), (k, fld)
+        assert np.array_equal(pdata["radius"], tr["radius"])
+        assert np.array_equal(pdata["species"], tr["material"])
+    # the drum turns: its vertices differ from frame to frame, and meshio sees each
+    points, cells, steps = _meshio_series(tmp_path / "m_walls.xmf")
+    assert cells[0].type == "triangle" and cells[0].data.shape == (20, 3)
+    verts = tr["walls"]["vertices"]
+    assert not np.array_equal(verts[0], verts[-1])
+    for k, (t, pdata, _) in enumerate(steps):
+        assert np.array_equal(pdata["position"], verts[k])
+    # every triangle lies in the plane of its polygon's vertices (a fan of a convex one)
+    p = verts[0]
+    area = 0.5 * np.linalg.norm(np.cross(p[cells[0].data[:, 1]] - p[cells[0].data[:, 0]],
+                                         p[cells[0].data[:, 2]] - p[cells[0].data[:, 0]]),
+                                axis=1)
+    assert np.all(area > 0)
+
+
+def test_xdmf_check_refuses_what_the_readers_refuse(tmp_path):
+    """``validate_xdmf`` (``hidem xdmf --check``) refuses the layouts meshio and the Xdmf3
+    readers cannot read: a HyperSlab item (the layout of earlier versions), a Polyvertex
+    without connectivity, a DataItem without Format, a part of a dataset."""
     sim = scene(drum=False)
     w = TrajectoryWriter(tmp_path / "v.h5", sim)
     w.write(sim)
     w.close()
     xmf = tmp_path / "v.xmf"
+    validate_xdmf(xmf)
     text = xmf.read_text()
     n = sim.n
     bad = tmp_path / "bad.xmf"
-    hdf = f'Dimensions="1 {n} 3" NumberType="Float"'
-    slab = f'Type="HyperSlab" Dimensions="1 {n} 3"'
-    assert hdf in text and slab in text
-    for wrong, msg in ((text.replace(hdf, hdf.replace('"1 ', '"2 '), 1), "shape"),
-                       (text.replace(slab, slab.replace(f"{n} 3", f"{n - 1} 3"), 1),
-                        "declares"),
-                       (text.replace("/particles/all/radius", "/particles/all/radii", 1),
-                        "does not exist"),
-                       (text.replace("1 0 0 1 1 1 1", "1 0 0 1 1 1 1", 1).replace(
-                           ">0 0 0 1 1 1 1", ">1 0 0 1 1 1 1", 1), "leaves the dataset"),
-                       (text.replace('Version="3.0"', 'Version="2.0"'), "Xdmf")):
+    geo = (f'<DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">'
+           f'v.h5:/xdmf/position/0</DataItem>')
+    conn = (f'<DataItem Dimensions="{n} 1" NumberType="Int" Precision="4" Format="HDF">'
+            f'v.h5:/xdmf/connectivity</DataItem>')
+    assert geo in text and conn in text
+    slab = (f'<DataItem ItemType="HyperSlab" Type="HyperSlab" Dimensions="1 {n} 3">'
+            f'<DataItem Dimensions="3 3" NumberType="Int" Format="XML">0 0 0 1 1 1 1 {n} 3'
+            f'</DataItem><DataItem Dimensions="1 {n} 3" NumberType="Float" Precision="8" '
+            f'Format="HDF">v.h5:/particles/all/position/value</DataItem></DataItem>')
+    cases = ((text.replace(geo, slab, 1), "HyperSlab", KeyError),
+             (text.replace(geo, geo.replace(' Format="HDF"', ""), 1), "no Format", KeyError),
+             (text.replace(conn, "", 1), "connectivity", None),
+             (text.replace(geo, geo.replace("/xdmf/position/0",
+                                            "/particles/all/position/value").replace(
+                                                f'"{n} 3"', f'"1 {n} 3"'), 1),
+              "geometry is", None),
+             (text.replace("/particles/all/radius", "/particles/all/radii", 1),
+              "does not exist", KeyError),
+             (text.replace('Version="3.0"', 'Version="2.0"'), "Xdmf", Exception))
+    meshio = pytest.importorskip("meshio")
+    for wrong, msg, meshio_error in cases:
         bad.write_text(wrong)
         with pytest.raises(ValueError, match=msg):
             validate_xdmf(bad)
+        if meshio_error is not None:             # and meshio does refuse it
+            with pytest.raises(meshio_error):
+                with meshio.xdmf.TimeSeriesReader(bad) as r:
+                    r.read_points_cells()
+                    r.read_data(0)
+    # a view whose source rows are gone reads as zeros in every reader: refused
+    with h5py.File(tmp_path / "v.h5", "a") as f:
+        f["particles/all/position/value"].resize(0, axis=0)
+    with pytest.raises(ValueError, match="views rows"):
+        validate_xdmf(xmf)
     # a second XDMF elsewhere references the HDF5 file relative to itself
+    sim = scene(drum=False)
+    w = TrajectoryWriter(tmp_path / "u.h5", sim)
+    w.write(sim)
+    w.close()
     sub = tmp_path / "sub"
     sub.mkdir()
-    out = write_xdmf(tmp_path / "v.h5", sub / "v.xmf")
-    assert "../v.h5:" in out.read_text()
+    out = write_xdmf(tmp_path / "u.h5", sub / "u.xmf")
+    assert "../u.h5:" in out.read_text()
     validate_xdmf(out)
+
+
+#: pvpython script: for each reader, the point count and arrays of every time step
+_PV_SCRIPT = """
+import json, sys
+from paraview import servermanager as sm
+from paraview.simple import Delete, XDMFReader, Xdmf3ReaderS, Xdmf3ReaderT
+out = {}
+for name in ("Xdmf3ReaderS", "Xdmf3ReaderT", "XDMFReader"):
+    for fn in sys.argv[1:]:
+        if name == "XDMFReader":
+            r = XDMFReader(FileNames=[fn])
+        else:
+            r = globals()[name](FileName=[fn])
+        rows = []
+        for t in r.TimestepValues:
+            r.UpdatePipeline(t)
+            d = sm.Fetch(r)
+            while d.IsA("vtkMultiBlockDataSet"):
+                d = d.GetBlock(0)
+            pd = d.GetPointData()
+            arrays = sorted(pd.GetArrayName(i) for i in range(pd.GetNumberOfArrays()))
+            pts = d.GetPoints()
+            s = sum(pts.GetPoint(i)[0] for i in range(pts.GetNumberOfPoints()))
+            rows.append([t, d.GetNumberOfPoints(), arrays, s])
+        out[name + ":" + fn] = rows
+        Delete(r)
+print("PVJSON" + json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_xdmf_read_by_paraview_at_every_step(tmp_path):
+    """ParaView's default reader (Xdmf3ReaderS), Xdmf3ReaderT and the legacy XDMF reader
+    find every particle, every array and every wall vertex at every time step, with the
+    positions of the HDF5 file (sum of x, to rounding of the summation order), in a
+    test scene and in the demo's output (``lottery_drum.py --quick``)."""
+    import json
+    import shutil
+    if shutil.which("pvpython") is None or shutil.which("xvfb-run") is None:
+        pytest.skip("pvpython or xvfb-run is absent (Debian: apt-get install paraview xvfb;"
+                    " `make test-all` installs them when root)")
+    sim = scene()
+    h5 = tmp_path / "p.h5"
+    w = sim.output(h5, every=30, fields=("position", "velocity", "force"))
+    sim.run(steps=90, progress=False)
+    w.close()
+    tr = read_trajectory(h5)
+    # and the demo's own files (the quick lottery drum: 150 balls, 11 frames)
+    demo = tmp_path / "lottery"
+    root = Path(__file__).resolve().parents[1]
+    d = subprocess.run([sys.executable, str(root / "examples" / "lottery_drum.py"), "--quick",
+                        "--no-png", "--out", str(demo)], capture_output=True, text=True,
+                       timeout=600)
+    assert d.returncode == 0, d.stdout + d.stderr
+    dtr = read_trajectory(demo / "lottery.h5")
+    script = tmp_path / "pv.py"
+    script.write_text(_PV_SCRIPT)
+    xmf, wxmf = str(tmp_path / "p.xmf"), str(tmp_path / "p_walls.xmf")
+    dxmf, dwxmf = str(demo / "lottery.xmf"), str(demo / "lottery_walls.xmf")
+    r = subprocess.run(["xvfb-run", "-a", "pvpython", str(script), xmf, wxmf, dxmf, dwxmf],
+                       capture_output=True, text=True, timeout=600)
+    line = [x for x in r.stdout.splitlines() if x.startswith("PVJSON")]
+    assert r.returncode == 0 and line, r.stdout[-2000:] + r.stderr[-2000:]
+    res = json.loads(line[0][len("PVJSON"):])
+    arrays = ["force", "id", "mass", "position", "radius", "species", "velocity"]
+    nv = tr["walls"]["vertices"].shape[1]
+    for reader in ("Xdmf3ReaderS", "Xdmf3ReaderT", "XDMFReader"):
+        rows = res[f"{reader}:{xmf}"]
+        assert [row[0] for row in rows] == list(tr["time"]), reader
+        for k, (t, npts, names, sx) in enumerate(rows):
+            assert npts == sim.n and names == arrays, (reader, k)
+            assert sx == pytest.approx(tr["position"][k][:, 0].sum(), rel=1e-12)
+        rows = res[f"{reader}:{wxmf}"]
+        assert len(rows) == tr["frames"] and all(row[1] == nv for row in rows)
+        for k, row in enumerate(rows):
+            assert row[3] == pytest.approx(tr["walls"]["vertices"][k][:, 0].sum(), rel=1e-12)
+        # every ball of the demo at every one of its time steps
+        rows = res[f"{reader}:{dxmf}"]
+        assert [row[0] for row in rows] == list(dtr["time"]), reader
+        assert all(row[1] == dtr["radius"].size == 150 for row in rows), reader
+        for k, row in enumerate(rows):
+            assert row[3] == pytest.approx(dtr["position"][k][:, 0].sum(), rel=1e-12,
+                                           abs=1e-12)
+        rows = res[f"{reader}:{dwxmf}"]
+        assert len(rows) == dtr["frames"]
+        assert all(row[1] == dtr["walls"]["vertices"].shape[1] for row in rows)
 
 
 # ---------------------------------------------------------------------------------------
@@ -383,7 +573,7 @@ def test_render_png(tmp_path):
     sim.run(steps=50, progress=False)
     p = render_frame(sim, tmp_path / "a.png", size=(640, 480))
     assert _png_size(p) == (640, 480)
-    assert _ink(p) > 0.05
+    assert _ink(p) > 0.04              # the axes take 0.78 x 0.81 of the image
     for view in ("side", "top", (30.0, 45.0)):
         for color in ("speed", "id", np.linspace(0, 1, sim.n)):
             q = render_frame(sim, tmp_path / "b.png", view=view, color_by=color,
@@ -417,8 +607,8 @@ def test_render_sources(tmp_path):
 
 def test_render_true_radius_in_data_units(tmp_path):
     """One sphere of radius 0.25 m seen front on, in a scene box of 1 m (+ 2 % padding
-    each side) that fills the axes' height (0.85 of 400 px): its disc covers
-    pi (0.25 m)^2 at 340 / 1.04 pixels per metre."""
+    each side) that fills the axes' narrower side (0.78 of 400 px, the width): its disc
+    covers pi (0.25 m)^2 at 312 / 1.04 pixels per metre."""
     fr = {"position": np.array([[0.5, 0.0, 0.5]]), "radius": np.array([0.25]),
           "id": np.array([0]), "step": 0, "time": 0.0,
           "walls": [{"kind": "polygon", "vertices": np.array([[0, 0, 0], [1, 0, 0],
@@ -427,7 +617,8 @@ def test_render_true_radius_in_data_units(tmp_path):
     import matplotlib.image as mpimg
     img = mpimg.imread(p)[..., :3]
     disc = int(np.sum((img[..., 2] > 0.5) & (img[..., 0] < 0.4)))   # tab10 blue face
-    expected = np.pi * 0.25 ** 2 * (0.85 * 400 / 1.04) ** 2
+    from hidem.io.render import AXES_BOX
+    expected = np.pi * 0.25 ** 2 * (min(AXES_BOX[2], AXES_BOX[3]) * 400 / 1.04) ** 2
     assert abs(disc / expected - 1.0) < 0.03, (disc, expected)
 
 
@@ -444,6 +635,43 @@ def test_render_refuses_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="needs velocities"):
         render_frame({"position": np.zeros((1, 3)), "radius": np.ones(1), "id": [0]},
                      tmp_path / "x.png", color_by="speed")
+
+
+def test_render_auto_view_and_axis_labels(tmp_path, monkeypatch):
+    """The default view looks along a drum's (or a finite cylinder's) axis; both axes
+    are labelled; a plane seen face on is not drawn (its outline would be the scene
+    box: a second frame around the walls)."""
+    from hidem.io import render
+    sim = scene()                                # the hexagonal drum's axis is +y
+    walls = [sim.wall_state(i) for i in range(sim.n_walls)]
+    assert render.auto_view(walls[:8]) == (0.0, 90.0)
+    right, up, toward = render.view_basis(render.auto_view(walls[:8]))
+    assert np.allclose(toward, (0.0, 1.0, 0.0))
+    cyl = [w for w in walls if w["kind"] == "cylinder"]
+    assert render.auto_view(cyl) == (0.0, 90.0)  # the post's axis, also +y
+    assert render.auto_view([]) == "front"
+    box = hidem.Simulation()
+    box.add_walls(hidem.box((0, 0, 0), (1, 1, 1)))   # planes: no axis
+    assert render.auto_view([box.wall_state(i) for i in range(6)]) == "front"
+    seen = []
+    monkeypatch.setattr(render, "view_basis",
+                        lambda v, _vb=render.view_basis: seen.append(v) or _vb(v))
+    labels = {}
+    from matplotlib.axes import Axes
+    for name in ("set_xlabel", "set_ylabel"):
+        monkeypatch.setattr(Axes, name, lambda self, text, *a, _n=name, **k:
+                            labels.__setitem__(_n, text))
+    render_frame(sim, tmp_path / "auto.png")
+    assert seen[-1] == (0.0, 90.0)
+    assert labels == {"set_xlabel": "-x [m]", "set_ylabel": "z [m]"}
+    # a box of planes seen from the front: the planes y = 0 and y = 1 are face on
+    lo, hi = np.zeros(3), np.ones(3)
+    right, up, toward = render.view_basis("front")
+    pl = [box.wall_state(i) for i in range(6)]
+    drawn = [render._wall_lines(w, lo - 0.02, hi + 0.02, right, up, toward) for w in pl]
+    face_on = [abs(abs(float(np.dot(w["normal"], toward))) - 1) < 1e-9 for w in pl]
+    assert sum(face_on) == 2
+    assert all((len(d) == 0) == f for d, f in zip(drawn, face_on))
 
 
 def test_render_1e5_particles_is_fast(tmp_path):
@@ -499,6 +727,72 @@ def test_cli_render_info_xdmf(tmp_path, capsys):
         register("Bad Name", lambda p: None, lambda a: 0)
 
 
+def test_interval_output_one_frame_per_interval(tmp_path):
+    """A long run whose dt does not divide the interval: one frame per interval, on the
+    step nearest each multiple k * interval (the old rule wrote a second frame on the
+    step after about half of them)."""
+    sim = hidem.Simulation(law="hertz", dt=1.3e-5, gravity=(0.0, 0.0, -9.81))
+    m = sim.add_material(SOFT)
+    sim.add_particles([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]], [1e-3, 1e-3], material=m)
+    interval = 1e-3                          # 76.92... steps
+    seen = []
+    sim.attach(lambda s: seen.append(s.step), interval=interval)
+    w = sim.output(tmp_path / "iv.h5", interval=interval, fields=("position",))
+    steps = 20000
+    sim.run(steps=steps, progress=False, chunk=997)
+    w.close()
+    ratio = interval / 1.3e-5
+    kmax = int(steps / ratio + 0.5)          # the last multiple whose nearest step is run
+    expected = [int(round(k * ratio)) for k in range(1, kmax + 1)]
+    expected = [e for e in expected if e <= steps]
+    assert seen == expected
+    assert len(seen) == 260                  # 20000 * 1.3e-5 s / 1e-3 s
+    tr = read_trajectory(tmp_path / "iv.h5")
+    assert list(tr["step"]) == [0] + expected
+    assert np.all(np.diff(tr["step"]) >= 76)
+
+
+def test_progress_is_plain_lines_off_a_terminal(tmp_path, capfd, monkeypatch):
+    """Off a terminal ``run`` reports its progress as whole lines (no carriage returns):
+    one per interval, with the steps, simulated time and Cundall number."""
+    from hidem import _progress
+    monkeypatch.setattr(_progress, "PLAIN_INTERVAL", 0.0)
+    sim = scene(n=27, drum=False)
+    sim.run(steps=400, progress=True, chunk=50)
+    err = capfd.readouterr().err
+    assert "\r" not in err
+    lines = [x for x in err.splitlines() if x.startswith("hidem run: step")]
+    assert len(lines) == 7, err                  # after each chunk but the last
+    assert lines[0].startswith("hidem run: step 50/400 (12.5 %), t=")
+    assert "Cundall=" in lines[0] and lines[0].endswith(" s")
+
+
+def test_docs_command_prints_the_shipped_formats(capsys):
+    """The command-line help names documents that the installation holds."""
+    from hidem.cli import main
+    assert main(["docs"]) == 0
+    listing = capsys.readouterr().out
+    assert "formats" in listing and "checkpoint" in listing
+    assert main(["docs", "formats"]) == 0
+    text = capsys.readouterr().out
+    assert "## HDF5 trajectory" in text and "## XDMF" in text
+    assert main(["docs", "checkpoint", "--path"]) == 0
+    assert Path(capsys.readouterr().out.strip()).is_file()
+
+
+def test_import_in_the_source_root_says_what_to_do():
+    """``python -c "import hidem"`` in the repository root imports the source folder,
+    which has no compiled core: a message says why and what to do (no circular-import
+    traceback)."""
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-c", "import hidem"], cwd=root,
+                       capture_output=True, text=True, timeout=60)
+    if r.returncode == 0:                        # an editable install: it just works
+        return
+    assert "this is hidem's source folder" in r.stderr and "circular" not in r.stderr, \
+        r.stderr
+
+
 def test_output_by_interval_and_close_with_simulation(tmp_path):
     sim = scene(drum=False)
     dt = sim.dt
@@ -516,3 +810,33 @@ def test_output_by_interval_and_close_with_simulation(tmp_path):
     w.close()
     sim.run(steps=20, progress=False)
     assert read_trajectory(tmp_path / "d.h5")["frames"] == 3
+
+
+def test_version_1_trajectory_is_read_and_gets_its_views(tmp_path):
+    """A trajectory of format version 1 (``material``, no ``mass``, HyperSlab XDMF) is
+    still read, and ``hidem xdmf`` gives it the views every reader needs."""
+    from hidem.cli import main
+    p = tmp_path / "v1.h5"
+    n, F = 5, 3
+    rng = np.random.default_rng(0)
+    pos = rng.random((F, n, 3))
+    with h5py.File(p, "w") as f:
+        f.attrs["hidem_format_version"] = 1
+        part = f.create_group("particles/all")
+        g = part.create_group("position")
+        g["value"] = pos
+        g["step"] = np.array([0, 10, 20])
+        g["time"] = np.array([0.0, 1e-3, 2e-3])
+        part["radius"] = np.full(n, 1e-3)
+        part["id"] = np.arange(n, dtype=np.int32)
+        part["material"] = np.array([0, 1, 0, 1, 0], dtype=np.int32)
+    tr = read_trajectory(p)
+    assert np.array_equal(tr["material"], [0, 1, 0, 1, 0]) and "mass" not in tr
+    assert np.array_equal(read_frame(p, 1)["material"], [0, 1, 0, 1, 0])
+    assert main(["xdmf", str(p), "--check"]) == 0
+    _, _, steps = _meshio_series(tmp_path / "v1.xmf")
+    for k, (t, pdata, _) in enumerate(steps):
+        assert np.array_equal(pdata["position"], pos[k])
+        assert np.array_equal(pdata["material"], [0, 1, 0, 1, 0])
+    with pytest.raises(HidemError, match="appends to version 2 only"):
+        TrajectoryWriter(p, read_frame(p, 0), append=True)
