@@ -394,7 +394,10 @@ class Simulation:
         over batches of 64 contacts in the vector unit, hidem_contact_batch.f90) or
         "scalar" (one contact at a time, hidem_contact.f90: the reference the batched
         kernel is tested against). Both give the same result to round-off; a scene with
-        rolling friction always runs the scalar one, and walls always do."""
+        rolling friction always runs the scalar one, and walls always do. The batched
+        kernel reads each card's owner from 30 bits of its flags: with more than 2^29
+        particles (5.4e8) the pairs take the scalar kernel, with the same results. The
+        choice is kept in checkpoints."""
         return self._kernel
 
     @kernel.setter
