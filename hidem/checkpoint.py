@@ -35,6 +35,7 @@ from typing import Optional, Union
 import numpy as np
 
 from . import _core
+from ._checks import writable_folder
 from .errors import HidemError, call_core
 
 __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
@@ -109,9 +110,12 @@ def _fsync_dir(folder: Path) -> None:
 def _atomic(path: Path, produce) -> Path:
     """Run ``produce(tmp)`` to write ``path + ".tmp"`` (same folder), fsync it and
     rename it over ``path``; a failure leaves ``path`` as it was."""
-    folder = path.parent if str(path.parent) else Path(".")
+    folder = writable_folder("path", path)
     if not folder.is_dir():
         raise ValueError(f"the folder {folder} of {path} does not exist")
+    if path.is_dir():
+        raise ValueError(f"path = {str(path)!r} is a folder; give a file name for the "
+                         f"checkpoint")
     tmp = path.with_name(path.name + ".tmp")
     try:
         produce(tmp)
@@ -162,6 +166,9 @@ def restart(path: PathLike, cls=None, law: Optional[str] = None):
     path = _path(path)
     if law is not None and law not in LAWS:
         raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
+    if path.is_dir():
+        raise HidemError(f"cannot restart: {path} is a folder, not a checkpoint file (give "
+                         f"the file's name, e.g. {path / 'checkpoint.bin'})")
     if not path.is_file():
         raise HidemError(f"cannot restart: the checkpoint {path} does not exist")
     sim = cls()
@@ -250,7 +257,7 @@ def attach(sim, path: PathLike, every: int):
             and every >= 1):
         raise ValueError(f"every = {every!r} must be an int >= 1 [steps]")
     path = _path(path)
-    folder = path.parent if str(path.parent) else Path(".")
+    folder = writable_folder("path", path)
     if not folder.is_dir():
         raise ValueError(f"the folder {folder} of {path} does not exist")
     return sim.attach(lambda s: write(s, path), every=int(every))

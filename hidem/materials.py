@@ -3,16 +3,25 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, astuple
+
+import numpy as np
 
 __all__ = ["Material", "GLASS", "STEEL", "ALUMINIUM_ALLOY", "ALUMINA", "SAND"]
 
 
-def _check(name: str, value, rule: str, test) -> None:
-    """Raise ValueError unless value is a finite real number passing test."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or not test(value):
+def _check(mat, name: str, rule: str, test) -> None:
+    """Refuse (ValueError) a property that is not a finite real number (Python or NumPy,
+    not a bool) passing ``test``; store a valid one as a float."""
+    value = getattr(mat, name)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"Material.{name} = {value!r} must be a real number, {rule} (not "
+                         f"{type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v) or not test(v):
         raise ValueError(f"Material.{name} = {value!r} {rule}")
+    object.__setattr__(mat, name, v)
 
 
 @dataclass(frozen=True)
@@ -54,15 +63,15 @@ class Material:
     kt_ratio: float = 2.0 / 7.0
 
     def __post_init__(self):
-        _check("young", self.young, "must be finite and > 0 [Pa]", lambda v: v > 0)
-        _check("poisson", self.poisson, "must be in (-1, 0.5)", lambda v: -1 < v < 0.5)
-        _check("density", self.density, "must be finite and > 0 [kg/m^3]", lambda v: v > 0)
-        _check("restitution", self.restitution, "must be in (0, 1]", lambda v: 0 < v <= 1)
-        _check("friction", self.friction, "must be finite and >= 0", lambda v: v >= 0)
-        _check("rolling_friction", self.rolling_friction, "must be finite and >= 0",
+        _check(self, "young", "must be finite and > 0 [Pa]", lambda v: v > 0)
+        _check(self, "poisson", "must be in (-1, 0.5)", lambda v: -1 < v < 0.5)
+        _check(self, "density", "must be finite and > 0 [kg/m^3]", lambda v: v > 0)
+        _check(self, "restitution", "must be in (0, 1]", lambda v: 0 < v <= 1)
+        _check(self, "friction", "must be finite and >= 0", lambda v: v >= 0)
+        _check(self, "rolling_friction", "must be finite and >= 0",
                lambda v: v >= 0)
-        _check("kn", self.kn, "must be finite and > 0 [N/m]", lambda v: v > 0)
-        _check("kt_ratio", self.kt_ratio, "must be finite and >= 0", lambda v: v >= 0)
+        _check(self, "kn", "must be finite and > 0 [N/m]", lambda v: v > 0)
+        _check(self, "kt_ratio", "must be finite and >= 0", lambda v: v >= 0)
 
     def as_row(self) -> tuple:
         """The eight properties in the core's order."""

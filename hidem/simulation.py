@@ -16,6 +16,7 @@ from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 
+from . import _checks as chk
 from . import _core
 from .errors import HidemError, HidemInstabilityError, call_core
 from .materials import Material
@@ -27,6 +28,9 @@ __all__ = ["Simulation", "Observer", "LAWS", "AUTO_DT_FRACTION"]
 LAWS = {"linear": 1, "hertz": 2}
 #: dt="auto" takes this fraction of the critical step estimate
 AUTO_DT_FRACTION = 0.2
+#: most sub-regions of the internal division in all (the core counts them in int32, and
+#: laying out more than this is minutes of work for no gain at any particle count)
+MAX_REGIONS = 10**6
 
 _ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
                 "boundary_work", "external_work", "reference", "closure_error")
@@ -47,7 +51,7 @@ class Observer:
 
 
 def _as_vectors(name: str, a, n: int) -> np.ndarray:
-    arr = np.ascontiguousarray(a, dtype=np.float64)
+    arr = np.ascontiguousarray(chk.real_array(name, a))
     if arr.shape == (3,) and n != 1:
         arr = np.ascontiguousarray(np.broadcast_to(arr, (n, 3)))
     if arr.shape != (n, 3):
@@ -59,14 +63,32 @@ def _as_vectors(name: str, a, n: int) -> np.ndarray:
     return arr
 
 
+def _check_dt(value):
+    """dt as given: "auto", or a step [s] checked to be a finite real number > 0."""
+    if isinstance(value, str):
+        if value != "auto":
+            raise ValueError(f"dt = {value!r}: give seconds (> 0) or 'auto'")
+        return value
+    return chk.real("dt", value, lo=0, lo_open=True, unit="s")
+
+
+def _check_guard(max_overlap, initial_overlap) -> None:
+    """The divergence guard's fractions: both finite and > 0, the tolerated initial
+    overlap no larger than the one that stops a run."""
+    mo = chk.real("max_overlap", max_overlap, lo=0, lo_open=True)
+    io = chk.real("initial_overlap", initial_overlap, lo=0, lo_open=True)
+    if io > mo:
+        raise ValueError(f"initial_overlap = {initial_overlap!r} is above max_overlap = "
+                         f"{max_overlap!r}: the first step would stop the run; keep "
+                         f"initial_overlap <= max_overlap")
+
+
 def _regions_shape(regions, extents=None) -> tuple:
     """(nx, ny, nz) for a region count: the split nx ny nz = k whose cut planes have the
     least area over a box of the given extents (a cube when None), i.e. regions as close
     to cubes as the occupied volume allows; the halos (copies) scale with that area."""
     if isinstance(regions, (int, np.integer)) and not isinstance(regions, bool):
-        k = int(regions)
-        if k < 1:
-            raise ValueError(f"regions = {regions!r} must be >= 1")
+        k = chk.integer("regions", regions, lo=1, hi=MAX_REGIONS)
         lx, ly, lz = (1.0, 1.0, 1.0) if extents is None else \
             (max(float(e), 1e-300) for e in extents)
         best, cost = (k, 1, 1), math.inf
@@ -81,10 +103,86 @@ def _regions_shape(regions, extents=None) -> tuple:
                 if c < cost * (1 - 1e-12):
                     best, cost = (nx, ny, nz), c
         return best
-    shape = tuple(int(x) for x in regions)
-    if len(shape) != 3 or min(shape) < 1:
-        raise ValueError(f"regions = {regions!r}: give an int or (nx, ny, nz), each >= 1")
+    rule = f"give an int or (nx, ny, nz) of ints, each >= 1, {MAX_REGIONS} in all at most"
+    try:
+        parts = list(regions)
+    except TypeError:
+        raise ValueError(f"regions = {regions!r}: {rule}") from None
+    if len(parts) != 3 or any(isinstance(x, (bool, np.bool_)) or
+                              not isinstance(x, (int, np.integer)) or x < 1 for x in parts):
+        raise ValueError(f"regions = {regions!r}: {rule}")
+    shape = tuple(int(x) for x in parts)
+    if shape[0] * shape[1] * shape[2] > MAX_REGIONS:
+        raise ValueError(f"regions = {regions!r} makes {shape[0] * shape[1] * shape[2]} "
+                         f"regions: {rule}")
     return shape
+
+
+def _check_unique_ids(new: np.ndarray, old) -> None:
+    """Particle ids are persistent names: refuse one given twice in a call, or one that a
+    particle already has."""
+    u, c = np.unique(new, return_counts=True)
+    if u.size != new.size:
+        dup = int(u[np.argmax(c > 1)])
+        raise ValueError(f"ids: {dup} is given {int(c.max())} times; ids must be unique")
+    if old is not None and old.size:
+        clash = np.intersect1d(new, old)
+        if clash.size:
+            raise ValueError(f"ids: {int(clash[0])} is already the id of a particle "
+                             f"({clash.size} clash); ids must be unique (give ids= that "
+                             f"no particle has)")
+
+
+def _check_interval(every, interval, what: str):
+    """(every, interval) of an observer: exactly one given, every an int >= 1 [steps],
+    interval a finite real > 0 [s]."""
+    if (every is None) == (interval is None):
+        raise ValueError(f"{what} needs exactly one of every= (steps) or interval= (s)")
+    if every is not None:
+        return chk.integer("every", every, lo=1, unit="steps"), None
+    return None, chk.real("interval", interval, lo=0, lo_open=True, unit="s")
+
+
+class _DeferredInterrupt:
+    """While active (main thread, Python's own SIGINT handler in place), a first Ctrl-C
+    is only noted, so that the chunk under way and its observers finish; ``pending``
+    says it came. A second one raises KeyboardInterrupt at once."""
+
+    def __init__(self):
+        self.pending = False
+        self._old = None
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._old = signal.signal(signal.SIGINT, self._note)
+        return self
+
+    def _note(self, signum, frame):
+        if self.pending:
+            raise KeyboardInterrupt
+        self.pending = True
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            import signal
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def _check_distinct_centres(pos: np.ndarray) -> None:
+    """Refuse two particles at exactly the same centre."""
+    if pos.shape[0] < 2:
+        return
+    order = np.lexsort(pos.T[::-1])
+    same = np.all(pos[order[1:]] == pos[order[:-1]], axis=1)
+    if same.any():
+        k = int(np.flatnonzero(same)[0])
+        i, j = sorted((int(order[k]), int(order[k + 1])))
+        raise ValueError(f"particles {i} and {j} have the same centre {pos[i].tolist()} [m]: "
+                         f"their contact has no direction; move one of them")
 
 
 class Simulation:
@@ -143,8 +241,21 @@ class Simulation:
                  check_dt: bool = True, memory_limit: Optional[int] = None,
                  rotation: Optional[bool] = None, sort_every: int = 1000,
                  threads: int = 1):
-        if law not in LAWS:
+        if not isinstance(law, str) or law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
+        # every argument is checked before the core is touched
+        _check_dt(dt)
+        if skin is not None:
+            chk.real("skin", skin, lo=0, lo_open=True, unit="m")
+        _check_guard(max_overlap, initial_overlap)
+        chk.flag("check_dt", check_dt)
+        chk.flag("rotation", rotation, none_ok=True)
+        if not isinstance(regions, str):
+            _regions_shape(regions)
+        if memory_limit is not None:
+            chk.integer("memory_limit", memory_limit, lo=1, hi=None, unit="bytes")
+        chk.integer("sort_every", sort_every, lo=0, unit="steps")
+        chk.integer("threads", threads, lo=1)
         self._h = call_core(_core.hd_create)
         self._closed = False
         self._law = law
@@ -176,14 +287,8 @@ class Simulation:
         self._regions = (1, 1, 1)
         self._regions_auto = False
         self.regions = regions
-        if memory_limit is not None and not (isinstance(memory_limit, (int, np.integer))
-                                             and memory_limit > 0):
-            raise ValueError(f"memory_limit = {memory_limit!r} must be a positive number of "
-                             f"bytes, or None")
-        self.memory_limit = memory_limit
+        self.memory_limit = None if memory_limit is None else int(memory_limit)
         self.rotation = rotation
-        if not (isinstance(sort_every, (int, np.integer)) and sort_every >= 0):
-            raise ValueError(f"sort_every = {sort_every!r} must be an int >= 0 [steps]")
         call_core(_core.hd_set_sort, self.handle, int(sort_every))
         self.sort_every = int(sort_every)
         self.threads = threads
@@ -232,14 +337,7 @@ class Simulation:
 
     @dt.setter
     def dt(self, value) -> None:
-        if isinstance(value, str):
-            if value != "auto":
-                raise ValueError(f"dt = {value!r}: give seconds (> 0) or 'auto'")
-        elif not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)
-                  and value > 0):
-            raise ValueError(f"dt = {value!r} must be finite and > 0 [s], or 'auto'")
-        else:
-            value = float(value)
+        value = _check_dt(value)
         self._dt_spec = value
         self._dt_resolved = None
         self._prepared_once = False
@@ -262,9 +360,8 @@ class Simulation:
 
     @skin.setter
     def skin(self, value) -> None:
-        if value is not None and not (isinstance(value, (int, float, np.floating))
-                                      and math.isfinite(value) and value > 0):
-            raise ValueError(f"skin = {value!r} must be finite and > 0 [m], or None")
+        if value is not None:
+            value = chk.real("skin", value, lo=0, lo_open=True, unit="m")
         self._skin_spec = None if value is None else float(value)
         self._push_settings()
 
@@ -276,12 +373,16 @@ class Simulation:
         of the smaller radius (> 0); ``check_dt`` refuses dt above the critical step;
         ``energy_guard`` stops a run whose kinetic energy exceeds twice the energy put in
         (reference + work of walls and of the script - potential energy), which only an
-        unstable integration can do. Non-finite values always stop a run."""
+        unstable integration can do. Non-finite values always stop a run. The initial
+        overlap tolerated must not exceed max_overlap (the first step would stop the
+        run). Everything is checked before anything is set."""
+        _check_guard(self._max_overlap if max_overlap is None else max_overlap,
+                     self._initial_overlap if initial_overlap is None else initial_overlap)
+        if check_dt is not None:
+            chk.flag("check_dt", check_dt)
         if energy_guard is not None:
+            chk.flag("energy_guard", energy_guard)
             call_core(_core.hd_set_energy_guard, self.handle, int(bool(energy_guard)))
-        for name, v in (("max_overlap", max_overlap), ("initial_overlap", initial_overlap)):
-            if v is not None and not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r} must be finite and > 0")
         if max_overlap is not None:
             self._max_overlap = float(max_overlap)
         if initial_overlap is not None:
@@ -309,7 +410,7 @@ class Simulation:
 
     @gravity.setter
     def gravity(self, g) -> None:
-        g = np.asarray(g, dtype=float)
+        g = chk.real_array("gravity", g)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f"gravity must be 3 finite numbers [m/s^2], got {g!r}")
         self._gravity = g.copy()
@@ -319,12 +420,12 @@ class Simulation:
                             enabled: bool = True) -> None:
         """Central gravity towards ``center`` [m]: a = -mu (x - c) / |x - c|^3, with
         mu = G M [m^3/s^2] >= 0. ``enabled=False`` turns it off."""
-        c = np.asarray(center, dtype=float)
+        c = chk.real_array("center", center)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"center must be 3 finite numbers [m], got {center!r}")
-        if not (math.isfinite(mu) and mu >= 0):
-            raise ValueError(f"mu = {mu!r} must be finite and >= 0 [m^3/s^2]")
-        self._central = (bool(enabled), c, float(mu))
+        mu = chk.real("mu", mu, lo=0, unit="m^3/s^2")
+        enabled = chk.flag("enabled", enabled)
+        self._central = (enabled, c.astype(float), mu)
         self._push_body_forces()
 
     def _push_body_forces(self) -> None:
@@ -340,19 +441,18 @@ class Simulation:
 
     @regions.setter
     def regions(self, value) -> None:
-        self._regions_count = None
         if isinstance(value, str):
             if value != "auto":
                 raise ValueError(f"regions = {value!r}: give an int, (nx, ny, nz) or 'auto'")
-            self._regions_auto = True
-            shape = (1, 1, 1)
+            auto, shape, count = True, (1, 1, 1), None
         else:
-            self._regions_auto = False
+            auto = False
             shape = _regions_shape(value, self._extents())
-            if isinstance(value, (int, np.integer)):
-                # an int is split by the shape of the occupied volume when a run starts
-                self._regions_count = int(value)
+            # an int is split by the shape of the occupied volume when a run starts
+            count = int(value) if isinstance(value, (int, np.integer)) else None
         call_core(_core.hd_set_regions, self.handle, *shape)
+        self._regions_auto = auto
+        self._regions_count = count
         self._regions = shape
 
     def _extents(self):
@@ -381,9 +481,7 @@ class Simulation:
 
     @threads.setter
     def threads(self, value: int) -> None:
-        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-                and value >= 1):
-            raise ValueError(f"threads = {value!r} must be an int >= 1")
+        value = chk.integer("threads", value, lo=1)
         self.max_threads = int(call_core(_core.hd_set_threads, self.handle, int(value)))
         self._threads = int(value)
 
@@ -398,7 +496,7 @@ class Simulation:
 
     @kernel.setter
     def kernel(self, value: str) -> None:
-        if value not in ("batched", "scalar"):
+        if not isinstance(value, str) or value not in ("batched", "scalar"):
             raise ValueError(f"kernel = {value!r}: give 'batched' or 'scalar'")
         call_core(_core.hd_set_kernel, self.handle, int(value == "batched"))
         self._kernel = value
@@ -411,8 +509,7 @@ class Simulation:
 
     @rotation.setter
     def rotation(self, value: Optional[bool]) -> None:
-        if value is not None and not isinstance(value, (bool, np.bool_)):
-            raise ValueError(f"rotation = {value!r}: give True, False or None (automatic)")
+        value = chk.flag("rotation", value, none_ok=True)
         call_core(_core.hd_set_rotation, self.handle, -1 if value is None else int(value))
         self._rotation = None if value is None else bool(value)
 
@@ -516,12 +613,12 @@ class Simulation:
         """
         if not self._materials:
             raise HidemError("add a material (add_material) before the particles")
-        pos = np.ascontiguousarray(positions, dtype=np.float64)
+        pos = np.ascontiguousarray(chk.real_array("positions", positions))
         if pos.ndim != 2 or pos.shape[1] != 3:
             raise ValueError(f"positions must have shape (m, 3), got {np.shape(positions)}")
         m = pos.shape[0]
         pos = _as_vectors("positions", pos, m)
-        r = np.asarray(radii, dtype=np.float64)
+        r = chk.real_array("radii", radii)
         if r.ndim > 1 or (r.ndim == 1 and r.shape[0] != m):
             raise ValueError(f"radii must be one number or an array of shape ({m},) to match "
                              f"the {m} positions, got shape {r.shape}")
@@ -535,7 +632,7 @@ class Simulation:
               else _as_vectors("angular_velocities", angular_velocities, m))
         # the integer columns are made once, as the int32 the core takes (at 10^6
         # particles every extra copy is 4 MB more at the peak of the set-up)
-        mat = np.asarray(material)
+        mat = chk._asarray("material", material, "integer indices")
         if mat.shape == (1,):
             mat = mat.reshape(())              # one index, broadcast as before
         if not np.issubdtype(mat.dtype, np.integer):
@@ -548,15 +645,22 @@ class Simulation:
                              f"does not exist: materials are 0..{len(self._materials) - 1}")
         mat1 = np.full(m, int(mat) + 1, dtype=np.int32) if mat.ndim == 0 else \
             (mat + 1).astype(np.int32)       # 1-based for the core
-        fx = np.zeros(m, dtype=np.int32) if fixed is None else \
-            np.broadcast_to(np.asarray(fixed, dtype=bool), (m,)).astype(np.int32)
+        if fixed is None:
+            fx = np.zeros(m, dtype=np.int32)
+        else:
+            fxb = chk.flag_array("fixed", fixed)
+            if fxb.ndim > 1 or (fxb.ndim == 1 and fxb.shape[0] != m):
+                raise ValueError(f"fixed must be one True/False or an array of shape ({m},) "
+                                 f"to match the {m} positions, got shape {fxb.shape}")
+            fx = np.broadcast_to(fxb, (m,)).astype(np.int32)
         n0 = self.n
         if ids is None:
             idv = np.arange(n0, n0 + m, dtype=np.int32)
         else:
-            idv = np.ascontiguousarray(ids, dtype=np.int32)
-            if idv.shape != (m,):
+            id64 = chk.int_array("ids", ids, lo=-2**31, hi=chk.INT32_MAX)
+            if id64.shape != (m,):
                 raise ValueError(f"ids must have shape ({m},), got {np.shape(ids)}")
+            idv = id64.astype(np.int32)
         if m == 0:
             return np.arange(n0, n0)
         if n0:
@@ -566,6 +670,7 @@ class Simulation:
         else:
             old = None
             pos_all, r_all = pos, r
+        _check_unique_ids(idv, None if old is None else old["id"])
         self._check_overlaps(pos_all, r_all, n0)
         if old is not None:
             vel_all = np.concatenate([old["velocity"], vel])
@@ -585,6 +690,10 @@ class Simulation:
         return np.arange(n0, n0 + m)
 
     def _check_overlaps(self, pos, r, n_old: int = 0) -> None:
+        if self._initial_overlap >= 2.0:
+            # a pair at one centre overlaps by >= 2 of the smaller radius, so only a guard
+            # this loose lets it through; its contact would have no direction (0/0)
+            _check_distinct_centres(pos)
         worst, wi, wj = call_core(_core.hd_check_overlaps, self.handle, pos.T, r)
         if worst > self._initial_overlap:
             if wj > 0:
@@ -724,10 +833,11 @@ class Simulation:
         velocity [m/s], angular_velocity [rad/s] about the axis through center [m];
         arguments left as None keep their present values."""
         st = self.wall_state(index)
-        v = st["velocity"] if velocity is None else np.asarray(velocity, dtype=float)
+        index = int(index)
+        v = st["velocity"] if velocity is None else chk.real_array("velocity", velocity)
         w = st["angular_velocity"] if angular_velocity is None else \
-            np.asarray(angular_velocity, dtype=float)
-        c = st["center"] if center is None else np.asarray(center, dtype=float)
+            chk.real_array("angular_velocity", angular_velocity)
+        c = st["center"] if center is None else chk.real_array("center", center)
         for name, a in (("velocity", v), ("angular_velocity", w), ("center", c)):
             if a.shape != (3,) or not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} must be 3 finite numbers, got {a!r}")
@@ -738,8 +848,7 @@ class Simulation:
         radius, half_length, inside, velocity, angular_velocity, center, force [N] and
         torque [N m] of the particles on it, angle [rad] and translation [m] so far, and
         vertices (k, 3) for a polygon."""
-        if not (0 <= index < len(self._walls)):
-            raise ValueError(f"wall {index} does not exist (there are {len(self._walls)})")
+        index = chk.index("index", index, len(self._walls), "wall")
         info, verts = call_core(_core.hd_get_wall, self.handle, index + 1, 64)
         nv = int(info[30])
         return {
@@ -779,13 +888,11 @@ class Simulation:
         seconds of simulated time (one of the two). Returns the Observer (pass it to
         ``detach``). Inside, the script may read the state, change wall motion, gravity,
         velocities, or call ``sim.stop()``."""
-        if (every is None) == (interval is None):
-            raise ValueError("attach needs exactly one of every= (steps) or interval= (s)")
-        if every is not None and not (isinstance(every, (int, np.integer)) and every >= 1):
-            raise ValueError(f"every = {every!r} must be an int >= 1 [steps]")
-        if interval is not None and not (math.isfinite(interval) and interval > 0):
-            raise ValueError(f"interval = {interval!r} must be finite and > 0 [s]")
-        obs = Observer(fn, None if every is None else int(every), interval)
+        if not callable(fn):
+            raise ValueError(f"attach: fn = {fn!r} is not callable; give a function "
+                             f"fn(sim)")
+        every, interval = _check_interval(every, interval, "attach")
+        obs = Observer(fn, every, interval)
         self._observers.append(obs)
         return obs
 
@@ -832,17 +939,26 @@ class Simulation:
         call_core(_core.hd_set_settings, self.handle, float(dt), float(skin),
                   self._max_overlap, self._initial_overlap, int(self._check_dt))
 
-    def _steps_for(self, duration, steps) -> int:
+    @staticmethod
+    def _check_run_args(duration, steps, progress, chunk) -> None:
         if (duration is None) == (steps is None):
             raise ValueError("run needs exactly one of duration= [s] or steps=")
         if steps is not None:
-            if not (isinstance(steps, (int, np.integer)) and steps >= 0):
-                raise ValueError(f"steps = {steps!r} must be an int >= 0")
+            chk.integer("steps", steps, lo=0, hi=None)
+        else:
+            chk.real("duration", duration, lo=0, unit="s")
+        chk.flag("progress", progress, none_ok=True)
+        if chunk is not None:
+            chk.integer("chunk", chunk, lo=1, unit="steps")
+
+    def _steps_for(self, duration, steps) -> int:
+        if steps is not None:
             return int(steps)
-        if not (isinstance(duration, (int, float, np.floating)) and math.isfinite(duration)
-                and duration >= 0):
-            raise ValueError(f"duration = {duration!r} must be finite and >= 0 [s]")
-        return int(round(duration / self.dt))
+        n = round(float(duration) / self.dt)
+        if n > 2**62:
+            raise ValueError(f"duration = {duration!r} s is {n:.3g} steps of dt = "
+                             f"{self.dt:.3g} s: too many for one run")
+        return int(n)
 
     def run(self, duration: Optional[float] = None, steps: Optional[int] = None,
             progress: Optional[bool] = None, chunk: Optional[int] = None) -> dict:
@@ -855,7 +971,14 @@ class Simulation:
         Returns a dict: steps, seconds (wall), cundall_number (particles x steps / s),
         energy_closure [J], energies (the ledger, see ``energies``). Raises
         HidemInstabilityError when the run diverges (where, when and why in the message).
+
+        ``chunk`` (steps, >= 1) caps the steps of one core call (default: about 2e6
+        particle steps). Ctrl-C (KeyboardInterrupt) is taken at the end of the chunk
+        under way, after its observers ran: every step an observer is due at is
+        observed exactly once, in this run or, after the interrupt, in none (a second
+        Ctrl-C interrupts at once).
         """
+        self._check_run_args(duration, steps, progress, chunk)
         self.prepare()
         nsteps = self._steps_for(duration, steps)
         start_step = self.step
@@ -873,31 +996,36 @@ class Simulation:
         self._stop = False
         t0 = _time.perf_counter()
         cur = start_step
+        interrupt = _DeferredInterrupt()
         try:
-            while cur < end_step and not self._stop:
-                nxt = min(end_step, cur + chunk)
-                for obs in self._observers:
-                    if cur < obs.next_step < nxt:
-                        nxt = obs.next_step
-                try:
-                    call_core(_core.hd_advance, self.handle, nxt - cur)
-                except HidemInstabilityError as e:
-                    self._failed = str(e)
-                    raise
-                cur = nxt
-                if bar is not None:
-                    el = _time.perf_counter() - t0
-                    bar.update(cur - start_step - bar.n)
-                    cundall = n * (cur - start_step) / max(el, 1e-9)
-                    bar.set_postfix_str(f"t={self.time:.4g} s, Cundall={cundall:.3g}",
-                                        refresh=False)
-                for obs in list(self._observers):
-                    if obs.next_step == cur:
-                        obs.fn(self)
-                        obs.next_step = self._next_due(obs, cur)
+            with interrupt:
+                while cur < end_step and not self._stop and not interrupt.pending:
+                    nxt = min(end_step, cur + chunk)
+                    for obs in self._observers:
+                        if cur < obs.next_step < nxt:
+                            nxt = obs.next_step
+                    try:
+                        call_core(_core.hd_advance, self.handle, nxt - cur)
+                    except HidemInstabilityError as e:
+                        self._failed = str(e)
+                        raise
+                    cur = nxt
+                    if bar is not None:
+                        el = _time.perf_counter() - t0
+                        bar.update(cur - start_step - bar.n)
+                        cundall = n * (cur - start_step) / max(el, 1e-9)
+                        bar.set_postfix_str(f"t={self.time:.4g} s, Cundall={cundall:.3g}",
+                                            refresh=False)
+                    for obs in list(self._observers):
+                        if obs.next_step == cur:
+                            obs.fn(self)
+                            obs.next_step = self._next_due(obs, cur)
         finally:
             if bar is not None:
                 bar.close()
+        if interrupt.pending:
+            raise KeyboardInterrupt(f"run interrupted at step {cur} (t = {self.time:.6g} s), "
+                                    f"after that step's observers")
         seconds = _time.perf_counter() - t0
         done = cur - start_step
         e = self.energies()
@@ -930,6 +1058,10 @@ class Simulation:
         the simulation do it). The present state is written at once as frame 0.
         """
         from .io.hdf5 import TrajectoryWriter
+        # refused before a file is made: no frame-0 file is left behind
+        every, interval = _check_interval(every, interval, "output")
+        path = chk.path_arg("path", path)
+        chk.writable_folder("path", path)
         writer = TrajectoryWriter(path, self, fields=fields, contact_forces=contact_forces,
                                   xdmf=xdmf)
         writer.write(self)

@@ -15,11 +15,13 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from . import _checks as chk
+
 __all__ = ["Plane", "Polygon", "Cylinder", "Sphere", "box", "hexagonal_drum", "Wall"]
 
 
 def _vec(name: str, v, nonzero: bool = False) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
+    a = chk.real_array(name, v)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
     if nonzero and not np.linalg.norm(a) > 0:
@@ -41,11 +43,12 @@ class Wall:
 
     def __init__(self, material: Optional[int] = None, velocity=(0, 0, 0),
                  angular_velocity=(0, 0, 0), center=None):
-        if material is not None and (not isinstance(material, (int, np.integer))
+        if material is not None and (isinstance(material, (bool, np.bool_)) or
+                                     not isinstance(material, (int, np.integer))
                                      or material < 0):
             raise ValueError(f"wall material must be None (rigid) or an index >= 0, "
                              f"got {material!r}")
-        self.material = material
+        self.material = None if material is None else int(material)
         self.motion = _Motion(_vec("velocity", velocity),
                               _vec("angular_velocity", angular_velocity),
                               None if center is None else _vec("center", center))
@@ -96,7 +99,7 @@ class Polygon(Wall):
 
     def __init__(self, vertices, **kw):
         super().__init__(**kw)
-        v = np.asarray(vertices, dtype=float)
+        v = chk.real_array("Polygon vertices", vertices)
         if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3:
             raise ValueError(f"Polygon vertices must have shape (k, 3) with k >= 3, "
                              f"got {v.shape}")
@@ -104,7 +107,8 @@ class Polygon(Wall):
             raise ValueError(f"a Polygon has at most 64 vertices, got {v.shape[0]}")
         if not np.all(np.isfinite(v)):
             raise ValueError("Polygon vertices must be finite")
-        self.vertices = np.ascontiguousarray(v)
+        _check_polygon(v)
+        self.vertices = np.ascontiguousarray(v, dtype=np.float64)
 
     def _core_args(self):
         return (self.kind, np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0, 0.0, 0,
@@ -112,6 +116,51 @@ class Polygon(Wall):
 
     def _default_center(self):
         return self.vertices.mean(axis=0)
+
+
+def _check_polygon(v: np.ndarray) -> None:
+    """Name what is wrong with a flat, collinear or self-intersecting vertex loop (the
+    core refuses these too, but can only call them degenerate). Non-planar and
+    non-convex loops are left to the core's own checks."""
+    c = v.mean(axis=0)
+    d = v - c
+    scale = float(np.max(np.linalg.norm(d, axis=1)))
+    if not scale > 0:
+        raise ValueError("Polygon vertices are all one point")
+    k = v.shape[0]
+    # twice the vector area (Newell): zero for a line, and for a loop whose halves
+    # wind in opposite senses (a bow tie)
+    area2 = np.cross(d, np.roll(d, -1, axis=0)).sum(axis=0)
+    edges = np.roll(v, -1, axis=0) - v
+    spans = np.cross(edges, np.roll(edges, -1, axis=0))
+    if np.linalg.norm(spans, axis=1).max() <= 1e-12 * scale**2:
+        raise ValueError(f"Polygon vertices are collinear ({k} points on one line): a "
+                         f"polygon needs an area")
+    if np.linalg.norm(area2) <= 1e-12 * scale**2 or _edges_cross(v):
+        raise ValueError("Polygon vertices: the outline crosses itself (give the vertices "
+                         "in order around the polygon)")
+
+
+def _edges_cross(v: np.ndarray) -> bool:
+    """True when two non-adjacent edges of the (planar) loop intersect."""
+    k = v.shape[0]
+    c = v.mean(axis=0)
+    d = v - c
+    nrm = np.cross(d, np.roll(d, -1, axis=0)).sum(axis=0)
+    ax = int(np.argmax(np.abs(nrm)))
+    p = np.delete(v, ax, axis=1)     # project onto the plane most nearly the polygon's
+
+    def orient(a, b, q):
+        return (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0])
+    for i in range(k):
+        a, b = p[i], p[(i + 1) % k]
+        for j in range(i + 2, k):
+            if i == 0 and j == k - 1:
+                continue
+            q, r = p[j], p[(j + 1) % k]
+            if orient(a, b, q) * orient(a, b, r) < 0 and orient(q, r, a) * orient(q, r, b) < 0:
+                return True
+    return False
 
 
 class Cylinder(Wall):
@@ -134,14 +183,10 @@ class Cylinder(Wall):
         self.point = _vec("Cylinder point", point)
         a = _vec("Cylinder axis", axis, nonzero=True)
         self.axis = a / np.linalg.norm(a)
-        if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"Cylinder radius = {radius!r} must be finite and > 0 [m]")
-        if not (math.isfinite(half_length) and half_length >= 0):
-            raise ValueError(f"Cylinder half_length = {half_length!r} must be >= 0 [m] "
-                             f"(0 = infinite)")
-        self.radius = float(radius)
-        self.half_length = float(half_length)
-        self.inside = bool(inside)
+        self.radius = chk.real("Cylinder radius", radius, lo=0, lo_open=True, unit="m")
+        self.half_length = chk.real("Cylinder half_length", half_length,
+                                    lo=0, unit="m; 0 = infinite")
+        self.inside = chk.flag("Cylinder inside", inside)
 
     def _core_args(self):
         return (self.kind, self.point, self.axis, self.radius, self.half_length,
@@ -169,10 +214,8 @@ class Sphere(Wall):
     def __init__(self, center, radius, inside=False, **kw):
         super().__init__(**kw)
         self.center = _vec("Sphere center", center)
-        if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"Sphere radius = {radius!r} must be finite and > 0 [m]")
-        self.radius = float(radius)
-        self.inside = bool(inside)
+        self.radius = chk.real("Sphere radius", radius, lo=0, lo_open=True, unit="m")
+        self.inside = chk.flag("Sphere inside", inside)
 
     def _core_args(self):
         return (self.kind, self.center, np.array([0.0, 0.0, 1.0]), self.radius, 0.0,

@@ -275,7 +275,8 @@ def test_degenerate_polygons_refused_by_the_core(sim, verts, pattern):
     [[math.cos(0.8 * math.pi * k), math.sin(0.8 * math.pi * k), 0] for k in range(5)],
 ])
 def test_self_intersecting_or_flat_polygons_refused(sim, verts):
-    refused(sim, lambda: sim.add_wall(hidem.Polygon(verts)), r"polygon wall")
+    # named by the Python layer before the core sees them (it would say "zero area")
+    refused(sim, lambda: sim.add_wall(hidem.Polygon(verts)), r"collinear|crosses itself")
 
 
 def test_degenerate_walls_refused_by_the_core(sim):

@@ -30,6 +30,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import os
+import re
 import weakref
 from pathlib import Path
 from typing import Optional, Sequence
@@ -123,7 +124,7 @@ class TrajectoryWriter:
                                  f"and id")
         self.n = int(np.shape(fr0["position"])[0])
         if append and self.path.exists():
-            self._f = h5py.File(self.path, "a", locking=False)
+            self._f = _h5open(self.path, "a")
             self._closed = False
             try:
                 self._reopen(fr0)
@@ -132,8 +133,12 @@ class TrajectoryWriter:
                 self._closed = True
                 raise
         else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = h5py.File(self.path, "w", locking=False)
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise HidemError(f"cannot make the folder of the trajectory {self.path}: "
+                                 f"{e.strerror or e}") from None
+            self._f = _h5open(self.path, "w")
             self._closed = False
             try:
                 self._create(fr0, parameters)
@@ -141,7 +146,10 @@ class TrajectoryWriter:
                 self._f.close()
                 self._closed = True
                 raise
-        self._f.flush()
+        self._flush()
+        # what the path names now (absolute: a later chdir of the script changes nothing)
+        self._abspath = self.path.absolute()
+        self._identity = _file_identity(self._abspath)
 
     # ---- layout ---------------------------------------------------------------------
     def _growing(self, group, name, tail, dtype, unit=None):
@@ -149,7 +157,8 @@ class TrajectoryWriter:
         per = int(np.prod(tail, dtype=np.int64)) * np.dtype(dtype).itemsize
         chunks = (_frame_chunks(per),) + tuple(max(t, 1) for t in tail)
         d = group.create_dataset(name, shape=shape, maxshape=(None,) + tuple(tail),
-                                 dtype=dtype, chunks=chunks, compression=self.compression)
+                                 dtype=dtype, chunks=chunks, compression=self.compression,
+                                 fletcher32=True)
         if unit is not None:
             d.attrs["unit"] = unit
         return d
@@ -188,11 +197,13 @@ class TrajectoryWriter:
         self._values = {}
         for fld in self.fields:
             self._values[fld] = self._element(part, fld, (n, 3), np.float64, FIELD_UNITS[fld])
-        part.create_dataset("radius", data=np.asarray(fr0["radius"], dtype=np.float64)) \
-            .attrs["unit"] = "m"
-        part.create_dataset("id", data=np.asarray(fr0["id"], dtype=np.int32))
+        part.create_dataset("radius", data=np.asarray(fr0["radius"], dtype=np.float64),
+                            fletcher32=n > 0).attrs["unit"] = "m"
+        part.create_dataset("id", data=np.asarray(fr0["id"], dtype=np.int32),
+                            fletcher32=n > 0)
         if fr0.get("material") is not None:
-            part.create_dataset("material", data=np.asarray(fr0["material"], dtype=np.int32))
+            part.create_dataset("material", data=np.asarray(fr0["material"], dtype=np.int32),
+                                fletcher32=n > 0)
         # energies
         self._energies = {}
         obs = f.create_group("observables").create_group("energies", track_order=True)
@@ -328,6 +339,13 @@ class TrajectoryWriter:
         """
         if self._closed:
             raise HidemError(f"the trajectory writer of {self.path} is closed")
+        self._check_identity()
+        try:
+            return self._write(sim)
+        except OSError as e:
+            self._fail(e)
+
+    def _write(self, sim) -> bool:
         if is_simulation(sim):
             step = int(sim.step)
             if self._last_step is not None and step <= self._last_step:
@@ -392,17 +410,66 @@ class TrajectoryWriter:
         self._time[m] = float(fr["time"])
         # two flushes: the frame's data first, then the step that marks it complete, so
         # that a kill during a flush never leaves the step ahead of the other datasets
-        self._f.flush()
+        self._flush(step)
         self._step.resize(m + 1, axis=0)   # the step last: it marks the frame complete
         self._step[m] = step
         self._last_step = step
-        self._f.flush()
+        self._flush(step)
         frames = m + 1
         if self.xdmf and frames & (frames - 1) == 0:
             self._write_xdmf()
         return True
 
     __call__ = write
+
+    def _flush(self, step=None) -> None:
+        """Flush to disk; a failure (a full disk) becomes HidemError naming the file and
+        the reason, and the writer is closed (the frames flushed before stay readable)."""
+        try:
+            self._f.flush()
+        except OSError as e:
+            self._fail(e, step)
+
+    def _fail(self, e: OSError, step=None) -> None:
+        """Close the writer after a failed write and raise HidemError with the reason."""
+        at = "" if step is None else f" at step {step}"
+        try:
+            frames = int(self._step.shape[0])
+        except Exception:
+            frames = 0
+        try:
+            self._f.close()
+        except Exception:
+            pass
+        self._closed = True
+        self._nframes_closed = frames
+        raise HidemError(f"cannot write the trajectory {self.path}{at}: {_os_reason(e)}; "
+                         f"the writer is closed, the frames flushed before are kept") from None
+
+    def _check_identity(self) -> None:
+        """Refuse to go on writing into a file that its path no longer names (deleted or
+        replaced while the run writes it): every further frame would be lost."""
+        ident = getattr(self, "_identity", None)
+        if ident is None:
+            return
+        now = _file_identity(self._abspath)
+        if now != ident:
+            frames = self.frames
+            what = "was deleted" if now is None else "was replaced by another file"
+            self.close_quietly()
+            raise HidemError(f"the trajectory {self.path} {what} while the run wrote it: "
+                             f"its {frames} frames are lost with it, and the writer is "
+                             f"closed so that no more go the same way; start a new one "
+                             f"(sim.output) to go on writing")
+
+    def close_quietly(self) -> None:
+        """Close the file without writing the XDMF (a file that is gone)."""
+        if not self._closed:
+            self._nframes_closed = int(self._step.shape[0])
+            try:
+                self._f.close()
+            finally:
+                self._closed = True
 
     def _write_xdmf(self) -> None:
         from .xdmf import write_xdmf  # noqa: PLC0415
@@ -422,7 +489,7 @@ class TrajectoryWriter:
                 pass
         try:
             self._nframes_closed = int(self._step.shape[0])
-            self._f.flush()
+            self._flush()
             if self.xdmf:
                 self._write_xdmf()
         finally:
@@ -442,6 +509,36 @@ class TrajectoryWriter:
             pass
 
 
+def _h5open(path: Path, mode: str) -> h5py.File:
+    """h5py.File(path, mode), an OSError becoming HidemError naming the file."""
+    try:
+        return h5py.File(path, mode, locking=False)
+    except OSError as e:
+        what = "append to" if mode == "a" else "create"
+        hint = " (it is not an HDF5 file, or a damaged one)" if mode == "a" and \
+            Path(path).is_file() else ""
+        raise HidemError(f"cannot {what} the trajectory {path}{hint}: {_os_reason(e)}") \
+            from None
+
+
+def _os_reason(e: OSError) -> str:
+    """The operating system's reason in an OSError from h5py or the OS."""
+    if e.errno:
+        return os.strerror(e.errno)
+    text = str(e)
+    m = re.search(r"error message = '([^']+)'", text)
+    return m.group(1) if m else text
+
+
+def _file_identity(path: Path):
+    """(device, inode) of the file at path, or None when there is none."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino)
+
+
 def _prepare(sim) -> None:
     """Before the first step the core has not computed forces, contacts or the energy
     reference yet; ``prepare`` does (as ``run`` would), so that frame 0 holds them. A
@@ -455,7 +552,7 @@ def _prepare(sim) -> None:
 def _grow_rows(group, name, tail, dtype, unit, compression):
     d = group.create_dataset(name, shape=(0,) + tuple(tail), maxshape=(None,) + tuple(tail),
                              dtype=dtype, chunks=(16384,) + tuple(tail),
-                             compression=compression)
+                             compression=compression, fletcher32=True)
     if unit:
         d.attrs["unit"] = unit
     return d
