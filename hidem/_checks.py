@@ -117,10 +117,10 @@ def int_array(name: str, a, *, lo=None, hi=INT32_MAX) -> np.ndarray:
     if arr.dtype.kind == "f":
         if not np.all(np.isfinite(arr)) or np.any(arr != np.floor(arr)):
             bad = arr[~(np.isfinite(arr) & (arr == np.floor(arr)))].ravel()[0]
-            raise ValueError(f"{name} must be integers, got {bad!r}")
+            raise ValueError(f"{name} must be integers, got {float(bad)!r}")
         if arr.size and (arr.max() > 2.0**62 or arr.min() < -2.0**62):
             bad = arr.ravel()[np.argmax(np.abs(arr.ravel()))]
-            raise ValueError(f"{name}: {bad!r} is beyond the range {lo}..{hi}")
+            raise ValueError(f"{name}: {float(bad)!r} is beyond the range {lo}..{hi}")
         arr = arr.astype(np.int64)
     elif arr.dtype.kind == "u":
         if arr.size and arr.max() > np.iinfo(np.int64).max:
