@@ -43,6 +43,7 @@ add_project_arguments(fc.get_supported_arguments(fortran_flags), language: 'fort
 core_sources = files(
   'fortran/hidem_kinds.f90',
   'fortran/hidem_errors.f90',
+  'fortran/hidem_files.f90',
   'fortran/hidem_materials.f90',
   'fortran/hidem_particles.f90',
   'fortran/hidem_cards.f90',

@@ -12,6 +12,7 @@ module hidem_checkpoint
     use, intrinsic :: iso_fortran_env, only: int32
     use hidem_kinds, only: dp, i4, i8, i1
     use hidem_errors, only: error_type, raise, err_io, err_input
+    use hidem_files, only: files_clear_errno, files_check_size
     use hidem_materials, only: law_linear, law_hertz
     use hidem_particles, only: particles_allocate
     use hidem_cards, only: card_type, pool_init, pool_get, flag_bits
@@ -85,7 +86,9 @@ contains
         type(error_type), intent(inout) :: err
         type(sum_type) :: s
         integer :: u, ios, i, k, w, n, m, nh, b, kk, mask
-        integer(i8) :: iset(n_iset)
+        character(len=512) :: msg
+        logical :: isopen
+        integer(i8) :: iset(n_iset), nbytes
         real(dp) :: rset(n_rset)
         real(dp), allocatable :: props(:, :), hist(:, :)
         integer(i4), allocatable :: ncard(:), cint(:, :)
@@ -96,14 +99,17 @@ contains
         m = int(sim%pool%nused)
         call sim_settings_pack(sim, iset, rset)
         iset(14) = m
+        msg = ''
+        call files_clear_errno()
         open(newunit=u, file=path, access='stream', form='unformatted', status='replace', &
-            action='write', iostat=ios)
+            action='write', iostat=ios, iomsg=msg)
         if (ios /= 0) then
-            call raise(err, err_io, 'cannot write the checkpoint ' // trim(path))
+            call raise(err, err_io, 'cannot write the checkpoint ' // trim(path) // ': ' &
+                // trim(msg))
             return
         end if
-        write(u) magic, int(checkpoint_version, i4)
-        write(u) iset, rset
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) magic, int(checkpoint_version, i4)
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) iset, rset
         call mix(s, iset)
         call mix(s, rset)
         allocate(props(8, sim%nmat))
@@ -112,12 +118,13 @@ contains
                 sim%mats(k)%restitution, sim%mats(k)%friction, sim%mats(k)%rolling_friction, &
                 sim%mats(k)%kn, sim%mats(k)%kt_ratio]
         end do
-        write(u) props
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) props
         call mix(s, props)
         associate (p => sim%p)
-            write(u) p%pos(:, 1:n), p%vel(:, 1:n), p%omega(:, 1:n), p%force(:, 1:n), &
-                p%torque(:, 1:n), p%pos0(:, 1:n), p%radius(1:n), p%mass(1:n), p%inertia(1:n), &
-                p%mat(1:n), p%id(1:n), int(p%fixed(1:n), i4), p%uidx(1:n)
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) p%pos(:, 1:n), p%vel(:, 1:n), &
+                p%omega(:, 1:n), p%force(:, 1:n), p%torque(:, 1:n), p%pos0(:, 1:n), &
+                p%radius(1:n), p%mass(1:n), p%inertia(1:n), p%mat(1:n), p%id(1:n), &
+                int(p%fixed(1:n), i4), p%uidx(1:n)
             call mix(s, p%pos(:, 1:n)); call mix(s, p%vel(:, 1:n)); call mix(s, p%omega(:, 1:n))
             call mix(s, p%force(:, 1:n)); call mix(s, p%torque(:, 1:n))
             call mix(s, p%pos0(:, 1:n)); call mix(s, p%radius(1:n)); call mix(s, p%mass(1:n))
@@ -126,7 +133,7 @@ contains
             call mix(s, p%uidx(1:n))
         end associate
         do w = 1, sim%nwall
-            call wall_pack(sim%walls(w), u, s)
+            call wall_pack(sim%walls(w), u, s, ios, msg)
         end do
         ! the cards, chain by chain
         allocate(ncard(max(n, 1)), cint(3, max(m, 1)), hist(max(nh, 1), max(m, 1)))
@@ -147,42 +154,63 @@ contains
                 c => c%next
             end do
         end do
-        write(u) ncard(1:n), cint(:, 1:m)
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) ncard(1:n), cint(:, 1:m)
         call mix(s, ncard(1:n))
         call mix(s, cint(:, 1:m))
         if (nh > 0) then
-            write(u) hist(1:nh, 1:m)
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) hist(1:nh, 1:m)
             call mix(s, hist(1:nh, 1:m))
         end if
         if (iset(15) /= 0) then
             associate (d => sim%div)
-                write(u) d%halo, int(d%maxbuf, i4), int(size(d%halo_list), i4)
-                write(u) d%start, d%members, d%hstart, d%halo_list
+                if (ios == 0) write(u, iostat=ios, iomsg=msg) d%halo, int(d%maxbuf, i4), &
+                    int(size(d%halo_list), i4)
+                if (ios == 0) write(u, iostat=ios, iomsg=msg) d%start, d%members, d%hstart, &
+                    d%halo_list
                 call mix(s, [d%halo])
                 call mix(s, [int(d%maxbuf, i4), int(size(d%halo_list), i4)])
                 call mix(s, d%start); call mix(s, d%members); call mix(s, d%hstart)
                 call mix(s, d%halo_list)
             end associate
         end if
-        write(u) s%a, s%b, endmark
-        close(u, iostat=ios)
-        if (ios /= 0) call raise(err, err_io, 'cannot close the checkpoint ' // trim(path))
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) s%a, s%b, endmark
+        ! a full disk shows at a write, at the flush of the last buffer or at the close,
+        ! or only in the file's size (gfortran may drop the error of a buffered write)
+        if (ios == 0) inquire(unit=u, pos=nbytes)
+        if (ios == 0) flush(u, iostat=ios, iomsg=msg)
+        isopen = .true.
+        if (ios == 0) then
+            close(u, iostat=ios, iomsg=msg)
+            isopen = .false.
+        end if
+        if (ios == 0) call files_check_size(path, nbytes - 1, ios, msg)
+        if (ios /= 0) then
+            call raise(err, err_io, 'cannot write the checkpoint ' // trim(path) // ': ' &
+                // trim(msg))
+            ! no partial file is left (the unit's state is tracked here: an inquire on a
+            ! closed newunit is not reliable in every libgfortran)
+            if (isopen) close(u, status='delete', iostat=ios)
+            open(newunit=u, file=path, status='old', iostat=ios)
+            if (ios == 0) close(u, status='delete', iostat=ios)
+        end if
     end subroutine checkpoint_write
 
-    subroutine wall_pack(w, u, s)
+    subroutine wall_pack(w, u, s, ios, msg)
         type(wall_type), intent(in) :: w
         integer, intent(in) :: u
         type(sum_type), intent(inout) :: s
+        integer, intent(inout) :: ios
+        character(len=*), intent(inout) :: msg
         integer(i4) :: wi(4)
         real(dp) :: wr(28)
         wi = [int(w%kind, i4), int(w%mat, i4), int(w%nv, i4), merge(1_i4, 0_i4, w%inside)]
         wr = [w%p, w%n, w%radius, w%half_length, w%vel, w%omega, w%center, w%force, &
             w%torque, w%disp, w%angle, w%shift]
-        write(u) wi, wr
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) wi, wr
         call mix(s, wi)
         call mix(s, wr)
         if (w%nv > 0) then
-            write(u) w%v
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) w%v
             call mix(s, w%v)
         end if
     end subroutine wall_pack

@@ -3,9 +3,12 @@
 !!
 !! Usage: hidem-run input.nml
 !! The input holds one &run group, then nmaterials &material groups, then nwalls &wall
-!! groups (docs/formats.md). Exit status 0 on success, 1 on any error (message on stderr).
+!! groups (docs/formats.md). Exit status 0 on success, 1 on any error, 2 on a wrong
+!! command line (message on stderr). Every value is checked by the rules of
+!! hidem.io.namelist.RULES, in the same words, before anything runs.
 program hidem_main
     use, intrinsic :: iso_fortran_env, only: error_unit, output_unit
+    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type
     use hidem_materials, only: law_linear, law_hertz
@@ -20,7 +23,7 @@ program hidem_main
     type(sim_type) :: sim
     type(error_type) :: err
     character(len=1024) :: input, msg
-    integer :: u, ios, k, n, iw, nv_
+    integer :: u, ios, k, n, iw, nv_, nargs
     integer(i8) :: s, chunk
     real(dp), allocatable :: props(:, :)
     real(dp) :: e(n_energies)
@@ -50,19 +53,35 @@ program hidem_main
     logical :: inside
     namelist /wall/ kind, point, normal, wall_radius, half_length, inside, nv, vertices, &
         wall_material, velocity, angular_velocity, center
+    ! the keys of each group, listed when a group cannot be read (a typo in a key)
+    character(len=*), parameter :: run_keys = 'dt, nsteps, output_every, skin, law, ' // &
+        'gravity, central, central_center, central_mu, regions, max_overlap, ' // &
+        'initial_overlap, check_dt, nmaterials, nwalls, particle_file, output_prefix, ' // &
+        'checkpoint_every, checkpoint_file, restart_file, threads'
+    character(len=*), parameter :: material_keys = 'young, poisson, density, ' // &
+        'restitution, friction, rolling_friction, kn, kt_ratio'
+    character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
+        'half_length, inside, nv, vertices, wall_material, velocity, angular_velocity, center'
 
     call hidem_malloc_policy()
-    if (command_argument_count() < 1) then
-        write(error_unit, '(a)') 'usage: hidem-run input.nml'
-        stop 1
+    nargs = command_argument_count()
+    input = ''
+    if (nargs >= 1) call get_command_argument(1, input)
+    if (nargs == 1 .and. (trim(input) == '-h' .or. trim(input) == '--help')) then
+        call usage(output_unit)
+        stop
     end if
-    call get_command_argument(1, input)
-    open(newunit=u, file=trim(input), status='old', action='read', iostat=ios)
-    if (ios /= 0) call die('cannot open ' // trim(input))
+    if (nargs /= 1 .or. input(1:1) == '-') then
+        call usage(error_unit)
+        stop 2, quiet=.true.
+    end if
+    open(newunit=u, file=trim(input), status='old', action='read', iostat=ios, iomsg=msg)
+    if (ios /= 0) call die('cannot open the input ' // trim(input) // ': ' // trim(msg))
     read(u, nml=run, iostat=ios, iomsg=msg)
-    if (ios /= 0) call die('reading &run: ' // trim(msg))
+    if (ios /= 0) call bad_group('run', run_keys)
     if (len_trim(restart_file) > 0) then
         ! a restart: the checkpoint holds the whole state; &run gives steps and output
+        call check_run(.true.)
         close(u)
         call checkpoint_read(sim, trim(restart_file), err)
         call check()
@@ -73,12 +92,14 @@ program hidem_main
         stop
     end if
 
+    call check_run(.false.)
     allocate(props(8, nmaterials))
     do k = 1, nmaterials
         young = 1.0e7_dp; poisson = 0.25_dp; density = 2500.0_dp; restitution = 0.5_dp
         friction = 0.5_dp; rolling_friction = 0.0_dp; kn = 1.0e4_dp; kt_ratio = 2.0_dp / 7.0_dp
         read(u, nml=material, iostat=ios, iomsg=msg)
-        if (ios /= 0) call die('reading &material: ' // trim(msg))
+        if (ios /= 0) call bad_group('material', material_keys)
+        call check_material()
         props(:, k) = [young, poisson, density, restitution, friction, rolling_friction, kn, &
             kt_ratio]
     end do
@@ -90,7 +111,7 @@ program hidem_main
     case ('hertz')
         call sim_set_law(sim, law_hertz, err)
     case default
-        call die('law = "' // trim(law) // '" is unknown: use "linear" or "hertz"')
+        call die("&run: law = '" // trim(law) // "' must be one of 'linear', 'hertz'")
     end select
     call check()
 
@@ -102,7 +123,8 @@ program hidem_main
         half_length = 0; inside = .true.; nv = 0; vertices = 0; wall_material = -1
         velocity = 0; angular_velocity = 0; center = 0
         read(u, nml=wall, iostat=ios, iomsg=msg)
-        if (ios /= 0) call die('reading &wall: ' // trim(msg))
+        if (ios /= 0) call bad_group('wall', wall_keys)
+        call check_wall()
         kind_name = kind
         nv_ = max(nv, 1)
         select case (trim(kind_name))
@@ -119,8 +141,8 @@ program hidem_main
             call sim_add_wall(sim, 4, point, normal, wall_radius, 0.0_dp, &
                 merge(1, 0, inside), 0, vertices, wall_material + 1, iw, err)
         case default
-            call die('wall kind = "' // trim(kind_name) // '" is unknown: plane, polygon, ' &
-                // 'cylinder, sphere')
+            call die("&wall: kind = '" // trim(kind_name) // "' must be one of 'plane', " &
+                // "'polygon', 'cylinder', 'sphere'")
         end select
         call check()
         call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)
@@ -192,6 +214,142 @@ contains
     subroutine die(text)
         character(len=*), intent(in) :: text
         write(error_unit, '(a)') 'hidem-run: error: ' // text
-        stop 1
+        stop 1, quiet=.true.
     end subroutine die
+
+    subroutine usage(unit)
+        integer, intent(in) :: unit
+        write(unit, '(a)') 'usage: hidem-run input.nml', &
+            '', &
+            'Runs the hidem engine on a namelist input: one &run group, then nmaterials', &
+            '&material groups, then nwalls &wall groups (docs/formats.md; written by', &
+            'hidem.io.program.write_program_input). Writes snapshots <output_prefix>_*.bin', &
+            'and checkpoints; exit status 0 on success, 1 on an error, 2 on a wrong', &
+            'command line.', &
+            '', &
+            '  -h, --help   this text'
+    end subroutine usage
+
+    !> A group that the namelist reader could not take: its reason, and the keys it has.
+    subroutine bad_group(group, keys)
+        character(len=*), intent(in) :: group, keys
+        call die('reading &' // group // ' from ' // trim(input) // ': ' // trim(msg) // &
+            '; the keys of &' // group // ' are: ' // keys)
+    end subroutine bad_group
+
+    ! The rules of hidem.io.namelist.RULES, in its words (tests/test_program_input.py
+    ! checks every rule there against this program).
+    subroutine check_run(restart)
+        logical, intent(in) :: restart
+        character(len=80) :: t
+        call need_int('run', 'nsteps', nsteps, 0_i8, huge(1_i8), 'must be >= 0')
+        call need_int('run', 'output_every', output_every, 0_i8, huge(1_i8), 'must be >= 0')
+        call need_int('run', 'checkpoint_every', checkpoint_every, 0_i8, huge(1_i8), &
+            'must be >= 0')
+        call need_int('run', 'threads', int(threads, i8), 1_i8, 4096_i8, &
+            'must be >= 1 and <= 4096')
+        if (restart) return
+        call need_real('run', 'dt', dt, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_real('run', 'skin', skin, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_finite('run', 'gravity', gravity)
+        call need_finite('run', 'central_center', central_center)
+        call need_real('run', 'central_mu', central_mu, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        do k = 1, 3
+            call need_int('run', 'regions', int(regions(k), i8), 1_i8, 1000000_i8, &
+                'must be >= 1 and <= 1000000')
+        end do
+        call need_real('run', 'max_overlap', max_overlap, 0.0_dp, .true., huge(1.0_dp), &
+            'must be > 0')
+        call need_real('run', 'initial_overlap', initial_overlap, 0.0_dp, .true., &
+            huge(1.0_dp), 'must be > 0')
+        call need_int('run', 'nmaterials', int(nmaterials, i8), 1_i8, 100000_i8, &
+            'must be >= 1 and <= 100000')
+        call need_int('run', 'nwalls', int(nwalls, i8), 0_i8, 1000000_i8, &
+            'must be >= 0 and <= 1000000')
+        if (initial_overlap > max_overlap) then
+            write(t, '(g0,a,g0)') initial_overlap, ' must be <= max_overlap = ', max_overlap
+            call die('&run: initial_overlap = ' // trim(t))
+        end if
+        if (int(regions(1), i8) * regions(2) * regions(3) > 1000000_i8) then
+            write(t, '(a,i0,a,i0,a,i0,a,i0,a)') '[', regions(1), ', ', regions(2), ', ', &
+                regions(3), '] makes ', int(regions(1), i8) * regions(2) * regions(3), &
+                ' regions, must be <= 1e+06'
+            call die('&run: regions = ' // trim(t))
+        end if
+    end subroutine check_run
+
+    subroutine check_material()
+        call need_real('material', 'young', young, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_real('material', 'poisson', poisson, -1.0_dp, .true., 0.5_dp, &
+            'must be > -1 and < 0.5', hi_open=.true.)
+        call need_real('material', 'density', density, 0.0_dp, .true., huge(1.0_dp), &
+            'must be > 0')
+        call need_real('material', 'restitution', restitution, 0.0_dp, .true., 1.0_dp, &
+            'must be > 0 and <= 1')
+        call need_real('material', 'friction', friction, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real('material', 'rolling_friction', rolling_friction, 0.0_dp, .false., &
+            huge(1.0_dp), 'must be >= 0')
+        call need_real('material', 'kn', kn, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_real('material', 'kt_ratio', kt_ratio, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+    end subroutine check_material
+
+    subroutine check_wall()
+        integer :: j
+        call need_finite('wall', 'point', point)
+        call need_finite('wall', 'normal', normal)
+        call need_real('wall', 'wall_radius', wall_radius, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real('wall', 'half_length', half_length, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_int('wall', 'nv', int(nv, i8), 0_i8, int(maxv, i8), 'must be >= 0 and <= 64')
+        do j = 1, nv
+            call need_finite('wall', 'vertices', vertices(:, j))
+        end do
+        call need_int('wall', 'wall_material', int(wall_material, i8), -1_i8, huge(1_i8), &
+            'must be >= -1')
+        call need_finite('wall', 'velocity', velocity)
+        call need_finite('wall', 'angular_velocity', angular_velocity)
+        call need_finite('wall', 'center', center)
+    end subroutine check_wall
+
+    subroutine need_int(group, key, v, lo, hi, rule)
+        character(len=*), intent(in) :: group, key, rule
+        integer(i8), intent(in) :: v, lo, hi
+        character(len=24) :: t
+        if (v >= lo .and. v <= hi) return
+        write(t, '(i0)') v
+        call die('&' // group // ': ' // key // ' = ' // trim(t) // ' ' // rule)
+    end subroutine need_int
+
+    subroutine need_real(group, key, v, lo, lo_open, hi, rule, hi_open)
+        character(len=*), intent(in) :: group, key, rule
+        real(dp), intent(in) :: v, lo, hi
+        logical, intent(in) :: lo_open
+        logical, intent(in), optional :: hi_open
+        logical :: ok, hopen
+        character(len=40) :: t
+        hopen = .false.
+        if (present(hi_open)) hopen = hi_open
+        ok = ieee_is_finite(v)
+        if (ok) ok = (v > lo .or. (.not. lo_open .and. v == lo)) .and. &
+            (v < hi .or. (.not. hopen .and. v == hi))
+        if (ok) return
+        write(t, '(g0)') v
+        call die('&' // group // ': ' // key // ' = ' // trim(adjustl(t)) // ' ' // rule)
+    end subroutine need_real
+
+    subroutine need_finite(group, key, v)
+        character(len=*), intent(in) :: group, key
+        real(dp), intent(in) :: v(:)
+        character(len=40) :: t
+        integer :: j
+        do j = 1, size(v)
+            if (ieee_is_finite(v(j))) cycle
+            write(t, '(g0)') v(j)
+            call die('&' // group // ': ' // key // ' = ' // trim(adjustl(t)) // ' must be finite')
+        end do
+    end subroutine need_finite
 end program hidem_main

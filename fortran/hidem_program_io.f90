@@ -8,6 +8,7 @@ module hidem_program_io
         sim_put_particles, sim_end_particles
     use, intrinsic :: iso_c_binding, only: c_char, c_int, c_null_char
     use hidem_checkpoint, only: checkpoint_write
+    use hidem_files, only: files_clear_errno, files_check_size
     implicit none
     private
 
@@ -58,7 +59,8 @@ contains
         integer :: u, ios, n, a, m
         character(len=8) :: magic
         integer(i4) :: n4
-        integer(i8) :: base, nn, k
+        integer(i8) :: base, nn, k, fsize
+        character(len=160) :: line
         real(dp), allocatable :: pos(:, :), vel(:, :), omega(:, :), radius(:)
         integer(i4), allocatable :: mat(:), fixed(:), id(:)
         open(newunit=u, file=path, access='stream', form='unformatted', status='old', &
@@ -80,6 +82,15 @@ contains
             return
         end if
         n = n4
+        ! the size the header promises, checked before anything is allocated for it
+        inquire(unit=u, size=fsize)
+        if (fsize < 12_i8 + 92_i8 * n) then
+            write(line, '(a,i0,a,i0,a,i0,a)') ': the header says ', n, ' particles (', &
+                12_i8 + 92_i8 * n, ' bytes) but the file has ', fsize, ' bytes'
+            call raise(err, err_io, trim(path) // ' is truncated' // trim(line))
+            close(u)
+            return
+        end if
         call sim_begin_particles(sim, n, n, err)
         if (err%code /= 0) then
             close(u)
@@ -121,18 +132,24 @@ contains
         character(len=*), intent(in) :: path
         type(error_type), intent(inout) :: err
         integer :: u, ios, w, n, a, m, i
+        integer(i8) :: nbytes
+        logical :: isopen
+        character(len=512) :: msg
         real(dp) :: e(n_energies)
         real(dp), allocatable :: v3(:, :), s1(:)
         integer(i4), allocatable :: i1(:), inv(:)
         call sim_energies(sim, e)
+        msg = ''
+        call files_clear_errno()
         open(newunit=u, file=trim(path) // '.tmp', access='stream', form='unformatted', &
-            status='replace', action='write', iostat=ios)
+            status='replace', action='write', iostat=ios, iomsg=msg)
         if (ios /= 0) then
-            call raise(err, err_io, 'cannot write ' // trim(path))
+            call raise(err, err_io, 'cannot write the snapshot ' // trim(path) // ': ' &
+                // trim(msg))
             return
         end if
-        write(u) snapshot_magic, 1_i4, int(sim%step, i8), sim%time, int(sim%p%n, i4), &
-            int(sim%nwall, i4)
+        write(u, iostat=ios, iomsg=msg) snapshot_magic, 1_i4, int(sim%step, i8), sim%time, &
+            int(sim%p%n, i4), int(sim%nwall, i4)
         ! in the order of the particle file (the core keeps its own order: p%uidx maps),
         ! piece by piece through the inverse map: 4 bytes a particle, not a copy of a field
         n = sim%p%n
@@ -148,22 +165,42 @@ contains
             do i = 1, m
                 s1(i) = sim%p%radius(inv(a + i - 1))
             end do
-            write(u) s1(1:m)
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) s1(1:m)
         end do
         do a = 1, n, piece
             m = min(piece, n - a + 1)
             do i = 1, m
                 i1(i) = sim%p%id(inv(a + i - 1))
             end do
-            write(u) i1(1:m)
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) i1(1:m)
         end do
-        write(u) e
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) e
         do w = 1, sim%nwall
-            write(u) sim%walls(w)%angle, sim%walls(w)%shift, sim%walls(w)%force
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%walls(w)%angle, &
+                sim%walls(w)%shift, sim%walls(w)%force
         end do
-        close(u)
-        ios = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
-        if (ios /= 0) call raise(err, err_io, 'cannot rename the snapshot to ' // trim(path))
+        ! a full disk shows at a write, at the flush of the last buffer or at the close,
+        ! or only in the file's size (gfortran may drop the error of a buffered write);
+        ! the data reach the disk (fsync) before the rename makes them the snapshot
+        if (ios == 0) inquire(unit=u, pos=nbytes)
+        if (ios == 0) flush(u, iostat=ios, iomsg=msg)
+        isopen = .true.
+        if (ios == 0) then
+            close(u, iostat=ios, iomsg=msg)
+            isopen = .false.
+        end if
+        if (ios == 0) call files_check_size(trim(path) // '.tmp', nbytes - 1, ios, msg)
+        if (isopen) close(u, iostat=i)
+        if (ios == 0) call sync_file(trim(path) // '.tmp', ios, msg)
+        if (ios == 0) then
+            ios = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
+            if (ios /= 0) msg = 'cannot rename ' // trim(path) // '.tmp over it'
+        end if
+        if (ios /= 0) then
+            call raise(err, err_io, 'cannot write the snapshot ' // trim(path) // ': ' &
+                // trim(msg))
+            call remove_file(trim(path) // '.tmp')
+        end if
     contains
         subroutine put3(x)
             real(dp), intent(in) :: x(:, :)
@@ -173,7 +210,7 @@ contains
                 do q = 1, mm
                     v3(:, q) = x(:, inv(aa + q - 1))
                 end do
-                write(u) v3(:, 1:mm)
+                if (ios == 0) write(u, iostat=ios, iomsg=msg) v3(:, 1:mm)
             end do
         end subroutine put3
     end subroutine write_snapshot
@@ -184,15 +221,51 @@ contains
         type(sim_type), intent(in) :: sim
         character(len=*), intent(in) :: path
         type(error_type), intent(inout) :: err
-        integer(c_int) :: fd, r
+        integer :: ios
+        character(len=512) :: msg
         call checkpoint_write(sim, trim(path) // '.tmp', err)
-        if (err%code /= 0) return
-        fd = c_open(trim(path) // '.tmp' // c_null_char, 0_c_int)
-        if (fd >= 0) then
-            r = c_fsync(fd)
-            r = c_close(fd)
+        if (err%code /= 0) then
+            call remove_file(trim(path) // '.tmp')
+            return
         end if
-        r = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
-        if (r /= 0) call raise(err, err_io, 'cannot rename the checkpoint to ' // trim(path))
+        call sync_file(trim(path) // '.tmp', ios, msg)
+        if (ios == 0) then
+            ios = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
+            if (ios /= 0) msg = 'cannot rename ' // trim(path) // '.tmp over it'
+        end if
+        if (ios /= 0) then
+            call raise(err, err_io, 'cannot write the checkpoint ' // trim(path) // ': ' &
+                // trim(msg))
+            call remove_file(trim(path) // '.tmp')
+        end if
     end subroutine write_checkpoint_atomic
+
+    !> fsync the file at path (its data on the disk before a rename publishes it).
+    subroutine sync_file(path, ios, msg)
+        character(len=*), intent(in) :: path
+        integer, intent(out) :: ios
+        character(len=*), intent(inout) :: msg
+        integer(c_int) :: fd, r
+        ios = 0
+        fd = c_open(path // c_null_char, 0_c_int)
+        if (fd < 0) then
+            ios = 1
+            msg = 'cannot open ' // path // ' to flush it to disk'
+            return
+        end if
+        r = c_fsync(fd)
+        if (r /= 0) then
+            ios = 1
+            msg = 'fsync of ' // path // ' failed (the disk did not take the data)'
+        end if
+        r = c_close(fd)
+    end subroutine sync_file
+
+    !> Remove a file if it exists (a partial temporary file after a failed write).
+    subroutine remove_file(path)
+        character(len=*), intent(in) :: path
+        integer :: u, ios
+        open(newunit=u, file=path, status='old', iostat=ios)
+        if (ios == 0) close(u, status='delete', iostat=ios)
+    end subroutine remove_file
 end module hidem_program_io

@@ -117,10 +117,20 @@ def _atomic(path: Path, produce) -> Path:
         raise ValueError(f"path = {str(path)!r} is a folder; give a file name for the "
                          f"checkpoint")
     tmp = path.with_name(path.name + ".tmp")
+    kept = "; the previous checkpoint there is intact" if path.exists() else ""
     try:
-        produce(tmp)
-        _fsync_file(tmp)
-        os.replace(tmp, path)
+        try:
+            produce(tmp)
+            _fsync_file(tmp)
+            os.replace(tmp, path)
+        except HidemError as e:
+            # the core names the temporary file; the user asked for path
+            reason = str(e).split(": ", 1)[1] if ": " in str(e) else str(e)
+            raise HidemError(f"cannot write the checkpoint {path}: {reason}{kept}",
+                             e.code) from None
+        except OSError as e:
+            raise HidemError(f"cannot write the checkpoint {path}: "
+                             f"{e.strerror or e}{kept}") from None
     except BaseException:
         try:
             tmp.unlink()

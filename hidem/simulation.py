@@ -144,12 +144,16 @@ def _check_interval(every, interval, what: str):
 
 
 class _DeferredInterrupt:
-    """While active (main thread, Python's own SIGINT handler in place), a first Ctrl-C
-    is only noted, so that the chunk under way and its observers finish; ``pending``
-    says it came. A second one raises KeyboardInterrupt at once."""
+    """While active (main thread, Python's own SIGINT handler in place), Ctrl-C is only
+    noted, so that the chunk under way and its observers finish; ``pending`` says it
+    came. One pressed again ``PATIENCE`` seconds or more after the first raises
+    KeyboardInterrupt at once (an observer that hangs can still be stopped)."""
+
+    PATIENCE = 1.0
 
     def __init__(self):
         self.pending = False
+        self._first = 0.0
         self._old = None
 
     def __enter__(self):
@@ -161,9 +165,11 @@ class _DeferredInterrupt:
         return self
 
     def _note(self, signum, frame):
-        if self.pending:
+        if not self.pending:
+            self.pending = True
+            self._first = _time.monotonic()
+        elif _time.monotonic() - self._first >= self.PATIENCE:
             raise KeyboardInterrupt
-        self.pending = True
 
     def __exit__(self, *exc):
         if self._old is not None:
@@ -975,8 +981,8 @@ class Simulation:
         ``chunk`` (steps, >= 1) caps the steps of one core call (default: about 2e6
         particle steps). Ctrl-C (KeyboardInterrupt) is taken at the end of the chunk
         under way, after its observers ran: every step an observer is due at is
-        observed exactly once, in this run or, after the interrupt, in none (a second
-        Ctrl-C interrupts at once).
+        observed exactly once (Ctrl-C pressed again a second or more later interrupts at
+        once).
         """
         self._check_run_args(duration, steps, progress, chunk)
         self.prepare()

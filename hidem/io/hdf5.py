@@ -340,9 +340,12 @@ class TrajectoryWriter:
         if self._closed:
             raise HidemError(f"the trajectory writer of {self.path} is closed")
         self._check_identity()
+        self._check_room()
         try:
             return self._write(sim)
-        except OSError as e:
+        except HidemError:
+            raise
+        except (OSError, RuntimeError) as e:     # h5py: RuntimeError for a failed flush
             self._fail(e)
 
     def _write(self, sim) -> bool:
@@ -427,24 +430,57 @@ class TrajectoryWriter:
         the reason, and the writer is closed (the frames flushed before stay readable)."""
         try:
             self._f.flush()
-        except OSError as e:
+        except (OSError, RuntimeError) as e:
             self._fail(e, step)
 
-    def _fail(self, e: OSError, step=None) -> None:
+    def _fail(self, e: Exception, step=None) -> None:
         """Close the writer after a failed write and raise HidemError with the reason."""
         at = "" if step is None else f" at step {step}"
         try:
             frames = int(self._step.shape[0])
         except Exception:
             frames = 0
+        # the datasets go first: HDF5 objects left alive after a failed close crash the
+        # interpreter when they are collected
+        self._values, self._energies, self._walls, self._contacts = {}, {}, {}, {}
+        self._step = self._time = None
         try:
             self._f.close()
         except Exception:
             pass
+        self._f = None
         self._closed = True
         self._nframes_closed = frames
         raise HidemError(f"cannot write the trajectory {self.path}{at}: {_os_reason(e)}; "
                          f"the writer is closed, the frames flushed before are kept") from None
+
+    def _check_room(self) -> None:
+        """Refuse a frame that might not fit on the disk (a new chunk of every growing
+        dataset, and room for the metadata), before HDF5 meets a full disk in the middle
+        of a flush, which leaves the file's objects in a state that cannot be closed."""
+        if not hasattr(self, "_abspath"):
+            return
+        need = 65536
+        for d in self._growing_datasets():
+            need += int(np.prod(d.chunks, dtype=np.int64)) * d.dtype.itemsize
+        try:
+            st = os.statvfs(self._abspath.parent)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        if free < need:
+            frames = self.frames
+            self.close()
+            raise HidemError(f"cannot write the trajectory {self.path}: {os.strerror(28)} "
+                             f"({free} bytes free, the next frame may need {need}); the "
+                             f"writer is closed, its {frames} frames are kept")
+
+    def _growing_datasets(self) -> list:
+        out = list(self._values.values()) + list(self._energies.values()) + \
+            list(self._walls.values()) + [self._step, self._time]
+        if self.contact_forces:
+            out += list(self._contacts.values())
+        return out
 
     def _check_identity(self) -> None:
         """Refuse to go on writing into a file that its path no longer names (deleted or
@@ -521,9 +557,9 @@ def _h5open(path: Path, mode: str) -> h5py.File:
             from None
 
 
-def _os_reason(e: OSError) -> str:
-    """The operating system's reason in an OSError from h5py or the OS."""
-    if e.errno:
+def _os_reason(e: Exception) -> str:
+    """The operating system's reason in an error from h5py or the OS."""
+    if getattr(e, "errno", None):
         return os.strerror(e.errno)
     text = str(e)
     m = re.search(r"error message = '([^']+)'", text)

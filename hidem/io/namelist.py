@@ -14,8 +14,8 @@ from typing import Iterable
 
 import numpy as np
 
-__all__ = ["SCHEMA", "format_value", "format_group", "parse_groups", "apply_schema",
-           "NamelistError"]
+__all__ = ["SCHEMA", "RULES", "MAX_VERTICES", "MAX_REGIONS", "format_value",
+           "format_group", "parse_groups", "apply_schema", "check_rules", "NamelistError"]
 
 #: the program's namelist variables: group -> name -> (type, shape, default).
 #: type: "f" real(dp), "i" integer, "l" logical, "s" character. shape () is a scalar.
@@ -41,6 +41,7 @@ SCHEMA = {
         "checkpoint_every": ("i", (), 0),
         "checkpoint_file": ("s", (), "checkpoint.bin"),
         "restart_file": ("s", (), ""),
+        "threads": ("i", (), 1),
     },
     "material": {
         "young": ("f", (), 1.0e7),
@@ -67,6 +68,108 @@ SCHEMA = {
         "center": ("f", (3,), 0.0),
     },
 }
+
+#: the most vertices of a polygon wall (the program's vertices(3, 64))
+MAX_VERTICES = 64
+#: the most sub-regions in all (hidem.simulation.MAX_REGIONS)
+MAX_REGIONS = 10**6
+
+#: the rules every value must keep, after the defaults are filled in: group -> name ->
+#: {"lo": bound, "lo_open": bool, "hi": bound, "hi_open": bool} (reals also finite), or
+#: {"choices": (...)}. "restart": also checked when restart_file is set (only &run is
+#: read then). The program (fortran/hidem_main.f90, check_run/check_material/check_wall)
+#: applies the same rules with the same words; tests/test_program_input.py holds the two
+#: to agree, rule by rule. Cross rules: initial_overlap <= max_overlap, the product of
+#: regions <= MAX_REGIONS.
+RULES = {
+    "run": {
+        "dt": {"lo": 0.0, "lo_open": True},
+        "nsteps": {"lo": 0, "restart": True},
+        "output_every": {"lo": 0, "restart": True},
+        "skin": {"lo": 0.0, "lo_open": True},
+        "law": {"choices": ("linear", "hertz")},
+        "gravity": {},
+        "central_center": {},
+        "central_mu": {"lo": 0.0},
+        "regions": {"lo": 1, "hi": MAX_REGIONS},
+        "max_overlap": {"lo": 0.0, "lo_open": True},
+        "initial_overlap": {"lo": 0.0, "lo_open": True},
+        "nmaterials": {"lo": 1, "hi": 100000},
+        "nwalls": {"lo": 0, "hi": 1000000},
+        "checkpoint_every": {"lo": 0, "restart": True},
+        "threads": {"lo": 1, "hi": 4096, "restart": True},
+    },
+    "material": {
+        "young": {"lo": 0.0, "lo_open": True},
+        "poisson": {"lo": -1.0, "lo_open": True, "hi": 0.5, "hi_open": True},
+        "density": {"lo": 0.0, "lo_open": True},
+        "restitution": {"lo": 0.0, "lo_open": True, "hi": 1.0},
+        "friction": {"lo": 0.0},
+        "rolling_friction": {"lo": 0.0},
+        "kn": {"lo": 0.0, "lo_open": True},
+        "kt_ratio": {"lo": 0.0},
+    },
+    "wall": {
+        "kind": {"choices": ("plane", "polygon", "cylinder", "sphere")},
+        "point": {},
+        "normal": {},
+        "wall_radius": {"lo": 0.0},
+        "half_length": {"lo": 0.0},
+        "nv": {"lo": 0, "hi": MAX_VERTICES},
+        "vertices": {},
+        "wall_material": {"lo": -1},
+        "velocity": {},
+        "angular_velocity": {},
+        "center": {},
+    },
+}
+
+
+def _words(rule: dict) -> str:
+    """A rule in the words both the Python reader and the program use."""
+    if "choices" in rule:
+        return "must be one of " + ", ".join(f"'{c}'" for c in rule["choices"])
+    lo, hi = rule.get("lo"), rule.get("hi")
+    def num(x):
+        return str(x) if isinstance(x, int) else f"{x:g}"
+    lo_s = "" if lo is None else f"{'>' if rule.get('lo_open') else '>='} {num(lo)}"
+    hi_s = "" if hi is None else f"{'<' if rule.get('hi_open') else '<='} {num(hi)}"
+    parts = [x for x in (lo_s, hi_s) if x]
+    return "must be " + (" and ".join(parts) if parts else "finite")
+
+
+def check_rules(gname: str, values: dict, restart: bool = False) -> None:
+    """Refuse (NamelistError naming the group, the key, the value and the rule) a value
+    of the group ``gname`` that breaks ``RULES``."""
+    for name, rule in RULES[gname].items():
+        if restart and not rule.get("restart"):
+            continue
+        typ = SCHEMA[gname][name][0]
+        v = values[name]
+        items = np.asarray(v).ravel(order="F") if np.ndim(v) else [v]
+        if name == "vertices":
+            items = np.asarray(v)[:, :int(values["nv"])].ravel(order="F")
+        for x in items:
+            x = x.item() if isinstance(x, np.generic) else x
+            if "choices" in rule:
+                ok = str(x).rstrip() in rule["choices"]
+            else:
+                ok = (typ != "f" or math.isfinite(x)) and \
+                    (rule.get("lo") is None or (x > rule["lo"] if rule.get("lo_open")
+                                                else x >= rule["lo"])) and \
+                    (rule.get("hi") is None or (x < rule["hi"] if rule.get("hi_open")
+                                                else x <= rule["hi"]))
+            if not ok:
+                raise NamelistError(f"&{gname}: {name} = {x!r} {_words(rule)}")
+    if gname == "run" and not restart:
+        if values["initial_overlap"] > values["max_overlap"]:
+            raise NamelistError(f"&run: initial_overlap = {values['initial_overlap']!r} "
+                                f"must be <= max_overlap = {values['max_overlap']!r}")
+        k = int(np.prod(np.asarray(values["regions"], dtype=np.int64)))
+        if k > MAX_REGIONS:
+            raise NamelistError(f"&run: regions = {list(values['regions'])} makes {k} "
+                                f"regions, must be <= {MAX_REGIONS:g}")
+
 
 #: character lengths of the program's string variables
 STRING_LENGTHS = {"law": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,

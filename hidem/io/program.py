@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import HidemError
 from .frames import ENERGY_KEYS, is_simulation
-from .namelist import NamelistError, apply_schema, format_group, parse_groups
+from .namelist import NamelistError, apply_schema, check_rules, format_group, parse_groups
 
 __all__ = ["program_path", "write_program_input", "read_program_input", "run_program",
            "ProgramResult", "read_snapshot", "snapshot_paths", "snapshots_to_hdf5",
@@ -332,18 +332,18 @@ def read_program_input(nml: PathLike) -> dict:
         run = apply_schema("run", take("run"))
         if run["restart_file"].strip():
             # a restart: the checkpoint holds the rest, the program reads no other group
+            check_rules("run", run, restart=True)
             return {"run": run, "materials": [], "walls": [], "path": nml, "restart": True}
-        if run["nmaterials"] < 1:
-            raise NamelistError(f"&run: nmaterials = {run['nmaterials']} must be >= 1")
-        if run["nwalls"] < 0:
-            raise NamelistError(f"&run: nwalls = {run['nwalls']} must be >= 0")
-        mats = [apply_schema("material", take("material")) for _ in range(run["nmaterials"])]
+        check_rules("run", run)
+        mats = []
+        for _ in range(run["nmaterials"]):
+            mats.append(apply_schema("material", take("material")))
+            check_rules("material", mats[-1])
         walls = []
         for _ in range(run["nwalls"]):
             w = apply_schema("wall", take("wall"))
+            check_rules("wall", w)
             nv = int(w["nv"])
-            if not 0 <= nv <= _MAXV:
-                raise NamelistError(f"&wall: nv = {nv} must be in 0..{_MAXV}")
             w["vertices"] = np.ascontiguousarray(w["vertices"][:, :nv].T)
             walls.append(w)
     except NamelistError as e:
