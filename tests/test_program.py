@@ -313,7 +313,8 @@ def _small_input(tmp_path, **run_overrides):
 
 def test_bad_law_gives_clear_error(tmp_path):
     nml = _small_input(tmp_path, law="'springy'")
-    with pytest.raises(HidemError, match=r'law = "springy" is unknown: use "linear" or "hertz"'):
+    with pytest.raises(HidemError, match=r"&run: law = 'springy' must be one of 'linear', "
+                                         r"'hertz'"):
         run_program(nml)
 
 
@@ -336,7 +337,7 @@ def test_unknown_key_gives_clear_error(tmp_path):
 
 def test_bad_physical_value_gives_clear_error(tmp_path):
     nml = _small_input(tmp_path, dt="-1.0")
-    with pytest.raises(HidemError, match=r"time step dt = .* must be finite and > 0"):
+    with pytest.raises(HidemError, match=r"&run: dt = -1\.0+ must be > 0"):
         run_program(nml)
     nml = _small_input(tmp_path, dt="1.0")
     with pytest.raises(HidemError, match=r"above the critical step"):
@@ -427,7 +428,7 @@ This line is ignored, as is the next group.
 &run  ! the run
    law = "linear", dt = 1.5d-4, nsteps = 10
    gravity(3) = -9.81, regions = 3*2, check_dt = F, central = .TRUE.
-   nmaterials = 2, nwalls = 1, particle_file = 'my ''odd'' file.bin'
+   nmaterials = 2, nwalls = 1, particle_file = 'my ''odd'' file.bin', skin = 1e-4
 /
 &material young = 2e7 /
 &material friction = 0.0, kn = 3e3 /
@@ -441,7 +442,7 @@ This line is ignored, as is the next group.
     assert list(run["regions"]) == [2, 2, 2]
     assert run["check_dt"] is False and run["central"] is True
     assert run["particle_file"] == "my 'odd' file.bin"
-    assert run["skin"] == 0.0 and run["output_prefix"] == "snap"        # defaults
+    assert run["skin"] == 1e-4 and run["output_prefix"] == "snap"       # a default
     assert inp["materials"][0]["young"] == 2e7 and inp["materials"][0]["friction"] == 0.5
     assert inp["materials"][1]["friction"] == 0.0 and inp["materials"][1]["young"] == 1e7
     w = inp["walls"][0]
@@ -450,7 +451,7 @@ This line is ignored, as is the next group.
     nml.write_text("&run restart_file = 'ck.bin', nsteps = 5 /\n")   # a restart: &run only
     inp = read_program_input(nml)
     assert inp["restart"] and inp["run"]["restart_file"] == "ck.bin" and not inp["walls"]
-    nml.write_text("&run nmaterials = 2 /\n&material /\n")
+    nml.write_text("&run nmaterials = 2, dt = 1e-5, skin = 1e-4 /\n&material /\n")
     with pytest.raises(NamelistError, match="&material group is missing"):
         read_program_input(nml)
     nml.write_text("&run dt = 1.0\n")
@@ -483,7 +484,7 @@ def test_cli_run_and_convert(tmp_path, capsys):
     capsys.readouterr()
     bad = _small_input(tmp_path / "bad", law="'springy'")
     assert main(["run", str(bad)]) == 1
-    assert "is unknown" in capsys.readouterr().err
+    assert "must be one of" in capsys.readouterr().err
 
 
 def test_console_script_entry_point(tmp_path):
