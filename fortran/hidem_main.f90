@@ -78,7 +78,7 @@ program hidem_main
     open(newunit=u, file=trim(input), status='old', action='read', iostat=ios, iomsg=msg)
     if (ios /= 0) call die('cannot open the input ' // trim(input) // ': ' // trim(msg))
     read(u, nml=run, iostat=ios, iomsg=msg)
-    if (ios /= 0) call bad_group('run', run_keys)
+    if (ios /= 0) call bad_group('run', 1, run_keys)
     if (len_trim(restart_file) > 0) then
         ! a restart: the checkpoint holds the whole state; &run gives steps and output
         call check_run(.true.)
@@ -98,7 +98,7 @@ program hidem_main
         young = 1.0e7_dp; poisson = 0.25_dp; density = 2500.0_dp; restitution = 0.5_dp
         friction = 0.5_dp; rolling_friction = 0.0_dp; kn = 1.0e4_dp; kt_ratio = 2.0_dp / 7.0_dp
         read(u, nml=material, iostat=ios, iomsg=msg)
-        if (ios /= 0) call bad_group('material', material_keys)
+        if (ios /= 0) call bad_group('material', k, material_keys)
         call check_material()
         props(:, k) = [young, poisson, density, restitution, friction, rolling_friction, kn, &
             kt_ratio]
@@ -123,7 +123,7 @@ program hidem_main
         half_length = 0; inside = .true.; nv = 0; vertices = 0; wall_material = -1
         velocity = 0; angular_velocity = 0; center = 0
         read(u, nml=wall, iostat=ios, iomsg=msg)
-        if (ios /= 0) call bad_group('wall', wall_keys)
+        if (ios /= 0) call bad_group('wall', k, wall_keys)
         call check_wall()
         kind_name = kind
         nv_ = max(nv, 1)
@@ -230,12 +230,221 @@ contains
             '  -h, --help   this text'
     end subroutine usage
 
-    !> A group that the namelist reader could not take: its reason, and the keys it has.
-    subroutine bad_group(group, keys)
+    !> The nth &group, which the namelist reader could not take: each of its assignments
+    !! is read again on its own to find the one at fault, which is named with the rule it
+    !! breaks (in the words of hidem.io.namelist); the group's keys are listed.
+    subroutine bad_group(group, nth, keys)
         character(len=*), intent(in) :: group, keys
+        integer, intent(in) :: nth
+        character(len=:), allocatable :: text, piece, name
+        integer :: a, b, i, ios2
+        character(len=512) :: msg2
+        call group_text(group, nth, text)
+        if (len(text) > 0) then
+            a = next_name(text, 1)
+            do while (a > 0)
+                b = next_name(text, a + 1)
+                if (b > 0) then
+                    piece = text(a:b - 1)
+                else
+                    piece = text(a:)
+                end if
+                i = index(piece, '=')
+                name = lower(adjustl(piece(1:i - 1)))
+                if (index(name, '(') > 0) name = name(1:index(name, '(') - 1)
+                name = trim(name)
+                if (index(', ' // keys // ',', ', ' // name // ',') == 0) then
+                    call die('&' // group // ': ' // name // ' is not a key of &' // group &
+                        // ' (in ' // trim(input) // '); its keys are: ' // keys)
+                end if
+                call read_piece(group, piece, ios2, msg2)
+                if (ios2 /= 0) call die('&' // group // ': ' // trim(name) // ' = ' // &
+                    trim(adjustl(piece(i + 1:))) // ' must be ' // key_type(name) // &
+                    ' (in ' // trim(input) // ')')
+                a = b
+            end do
+        end if
         call die('reading &' // group // ' from ' // trim(input) // ': ' // trim(msg) // &
             '; the keys of &' // group // ' are: ' // keys)
     end subroutine bad_group
+
+    !> The text between the nth '&group' of the input and its closing '/', comments
+    !! removed ('' when it cannot be found).
+    subroutine group_text(group, nth, text)
+        character(len=*), intent(in) :: group
+        integer, intent(in) :: nth
+        character(len=:), allocatable, intent(out) :: text
+        character(len=:), allocatable :: all
+        integer :: v, ios2, j, seen, start
+        integer(i8) :: sz
+        character(len=1) :: q
+        logical :: incomment
+        text = ''
+        open(newunit=v, file=trim(input), access='stream', form='unformatted', &
+            status='old', action='read', iostat=ios2)
+        if (ios2 /= 0) return
+        inquire(unit=v, size=sz)
+        allocate(character(len=int(sz)) :: all)
+        read(v, iostat=ios2) all
+        close(v)
+        if (ios2 /= 0) return
+        ! blank out comments and line ends outside quotes
+        q = ' '
+        incomment = .false.
+        do j = 1, len(all)
+            if (all(j:j) == achar(10)) incomment = .false.
+            if (incomment) then
+                all(j:j) = ' '
+            else if (q /= ' ') then
+                if (all(j:j) == q) q = ' '
+            else if (all(j:j) == "'" .or. all(j:j) == '"') then
+                q = all(j:j)
+            else if (all(j:j) == '!') then
+                incomment = .true.
+                all(j:j) = ' '
+            end if
+            if (all(j:j) == achar(10) .or. all(j:j) == achar(13) .or. &
+                all(j:j) == achar(9)) all(j:j) = ' '
+        end do
+        seen = 0
+        start = 0
+        j = 1
+        do while (j <= len(all) - len(group))
+            if (all(j:j) == '&' .and. lower(all(j + 1:j + len(group))) == group) then
+                if (j + len(group) + 1 > len(all)) exit
+                if (all(j + len(group) + 1:j + len(group) + 1) == ' ') then
+                    seen = seen + 1
+                    if (seen == nth) then
+                        start = j + len(group) + 1
+                        exit
+                    end if
+                end if
+            end if
+            j = j + 1
+        end do
+        if (start == 0) return
+        q = ' '
+        do j = start, len(all)
+            if (q /= ' ') then
+                if (all(j:j) == q) q = ' '
+            else if (all(j:j) == "'" .or. all(j:j) == '"') then
+                q = all(j:j)
+            else if (all(j:j) == '/') then
+                text = all(start:j - 1)
+                return
+            end if
+        end do
+    end subroutine group_text
+
+    !> Where the next assignment of text starts at or after position from: a name (and a
+    !! subscript) followed by '=', outside quotes; 0 when there is none.
+    integer function next_name(text, from) result(at)
+        character(len=*), intent(in) :: text
+        integer, intent(in) :: from
+        integer :: j, e
+        character(len=1) :: q
+        at = 0
+        q = ' '
+        ! quotes before from are balanced: from is the start of an assignment or after it
+        do j = from, len(text)
+            if (q /= ' ') then
+                if (text(j:j) == q) q = ' '
+                cycle
+            end if
+            if (text(j:j) == "'" .or. text(j:j) == '"') then
+                q = text(j:j)
+                cycle
+            end if
+            if (.not. is_name_start(text(j:j))) cycle
+            if (j > 1) then
+                if (is_name_char(text(j - 1:j - 1))) cycle
+            end if
+            e = j
+            do while (e < len(text))
+                if (.not. is_name_char(text(e + 1:e + 1))) exit
+                e = e + 1
+            end do
+            e = e + 1
+            do while (e <= len(text))
+                if (text(e:e) /= ' ') exit
+                e = e + 1
+            end do
+            if (e <= len(text)) then
+                if (text(e:e) == '(') then
+                    do while (e <= len(text))
+                        if (text(e:e) == ')') exit
+                        e = e + 1
+                    end do
+                    e = e + 1
+                    do while (e <= len(text))
+                        if (text(e:e) /= ' ') exit
+                        e = e + 1
+                    end do
+                end if
+            end if
+            if (e <= len(text)) then
+                if (text(e:e) == '=') then
+                    at = j
+                    return
+                end if
+            end if
+        end do
+    end function next_name
+
+    logical function is_name_start(c)
+        character(len=1), intent(in) :: c
+        is_name_start = (c >= 'a' .and. c <= 'z') .or. (c >= 'A' .and. c <= 'Z')
+    end function is_name_start
+
+    logical function is_name_char(c)
+        character(len=1), intent(in) :: c
+        is_name_char = is_name_start(c) .or. (c >= '0' .and. c <= '9') .or. c == '_'
+    end function is_name_char
+
+    function lower(t) result(r)
+        character(len=*), intent(in) :: t
+        character(len=len(t)) :: r
+        integer :: j
+        r = t
+        do j = 1, len(t)
+            if (t(j:j) >= 'A' .and. t(j:j) <= 'Z') r(j:j) = achar(iachar(t(j:j)) + 32)
+        end do
+    end function lower
+
+    !> Read one assignment of a group on its own (into the group's variables).
+    subroutine read_piece(group, piece, ios2, msg2)
+        character(len=*), intent(in) :: group, piece
+        integer, intent(out) :: ios2
+        character(len=*), intent(inout) :: msg2
+        character(len=:), allocatable :: buf
+        buf = '&' // group // ' ' // piece // ' /'
+        select case (group)
+        case ('run')
+            read(buf, nml=run, iostat=ios2, iomsg=msg2)
+        case ('material')
+            read(buf, nml=material, iostat=ios2, iomsg=msg2)
+        case default
+            read(buf, nml=wall, iostat=ios2, iomsg=msg2)
+        end select
+    end subroutine read_piece
+
+    !> What a key's value must be, in the words of hidem.io.namelist.
+    function key_type(name) result(words)
+        character(len=*), intent(in) :: name
+        character(len=:), allocatable :: words
+        select case (name)
+        case ('nsteps', 'output_every', 'regions', 'nmaterials', 'nwalls', &
+              'checkpoint_every', 'threads', 'nv', 'wall_material')
+            words = 'an integer'
+        case ('central', 'check_dt', 'inside')
+            words = 'a logical (.true./.false.)'
+        case ('law', 'particle_file', 'output_prefix', 'checkpoint_file', 'restart_file', &
+              'kind')
+            words = 'a quoted string'
+        case default
+            words = 'a real number'
+        end select
+    end function key_type
 
     ! The rules of hidem.io.namelist.RULES, in its words (tests/test_program_input.py
     ! checks every rule there against this program).

@@ -129,20 +129,32 @@ def test_a_typo_in_a_key_lists_the_valid_keys(tmp_path, group, typo):
     _override(nml, group, "  " + typo)
     r = _run([nml.name], tmp_path)
     assert r.returncode == 1 and "STOP" not in r.stderr, r.stderr
-    assert f"reading &{group} from run.nml" in r.stderr
-    listed = r.stderr.split(f"the keys of &{group} are: ")[1].strip()
+    name = typo.split()[0]
+    assert f"&{group}: {name} is not a key of &{group} (in run.nml)" in r.stderr, r.stderr
+    listed = r.stderr.split("its keys are: ")[1].strip()
     assert listed.split(", ") == list(SCHEMA[group]), listed
     with pytest.raises(NamelistError, match=rf"&{group}: .* is not a variable of the group"):
         program.read_program_input(nml)
 
 
-def test_a_type_error_names_the_group_and_exits_1(tmp_path):
+@pytest.mark.parametrize("group,text,words", [
+    ("run", "nsteps = fast", "nsteps = fast must be an integer"),
+    ("run", "dt = 'small'", "dt = 'small' must be a real number"),
+    ("run", "check_dt = maybe", "check_dt = maybe must be a logical (.true./.false.)"),
+    ("material", "young = 5e7, poisson = 1e", "poisson = 1e must be a real number"),
+    ("wall", "nv = 4.5", "nv = 4.5 must be an integer"),
+])
+def test_a_type_error_names_the_group_the_key_and_the_rule(tmp_path, group, text, words):
+    """Not gfortran's words ("Bad integer for item 1 in list input"): the assignment
+    at fault, found by reading each one of the group again on its own."""
     nml = _scene_input(tmp_path)
-    _override(nml, "run", "  nsteps = fast")
+    _override(nml, group, "  " + text)
     r = _run([nml.name], tmp_path)
     assert r.returncode == 1 and "STOP" not in r.stderr, r.stderr
-    assert "reading &run from run.nml" in r.stderr and "the keys of &run are" in r.stderr
+    assert f"&{group}: {words} (in run.nml)" in r.stderr, r.stderr
     assert _outputs(tmp_path) == []
+    with pytest.raises(NamelistError, match=rf"&{group}: "):
+        program.read_program_input(nml)
 
 
 def test_help_and_usage(tmp_path):
