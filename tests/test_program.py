@@ -320,7 +320,7 @@ def test_bad_law_gives_clear_error(tmp_path):
 
 def test_bad_value_type_gives_clear_error(tmp_path):
     nml = _small_input(tmp_path, nsteps="'many'")
-    with pytest.raises(HidemError, match=r"reading &run") as exc:
+    with pytest.raises(HidemError, match=r"&run: nsteps = 'many' must be an integer") as exc:
         run_program(nml)
     assert exc.value.returncode == 1
     with pytest.raises(NamelistError, match=r"nsteps = 'many' must be an integer"):
@@ -329,7 +329,7 @@ def test_bad_value_type_gives_clear_error(tmp_path):
 
 def test_unknown_key_gives_clear_error(tmp_path):
     nml = _small_input(tmp_path, time_step="1e-5")
-    with pytest.raises(HidemError, match=r"reading &run"):
+    with pytest.raises(HidemError, match=r"&run: time_step is not a key of &run"):
         run_program(nml)
     with pytest.raises(NamelistError, match=r"'time_step' is not a variable"):
         read_program_input(nml)
