@@ -16,11 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["INT32_MAX", "real", "integer", "flag", "real_array", "int_array", "flag_array",
+__all__ = ["INT32_MAX", "MAX_REGIONS", "real", "integer", "flag", "real_array", "int_array", "flag_array",
            "path_arg", "index"]
 
 #: the core's integers are int32
 INT32_MAX = 2**31 - 1
+#: most sub-regions of the internal division in all, for the Python layer and the
+#: program's namelist alike (the core counts them in int32, and laying out more than this
+#: is minutes of work for no gain at any particle count)
+MAX_REGIONS = 10**6
 
 
 def _is_bool(v) -> bool:

@@ -28,9 +28,8 @@ __all__ = ["Simulation", "Observer", "LAWS", "AUTO_DT_FRACTION"]
 LAWS = {"linear": 1, "hertz": 2}
 #: dt="auto" takes this fraction of the critical step estimate
 AUTO_DT_FRACTION = 0.2
-#: most sub-regions of the internal division in all (the core counts them in int32, and
-#: laying out more than this is minutes of work for no gain at any particle count)
-MAX_REGIONS = 10**6
+#: most sub-regions of the internal division in all
+MAX_REGIONS = chk.MAX_REGIONS
 
 _ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
                 "boundary_work", "external_work", "reference", "closure_error")

@@ -14,6 +14,8 @@ from typing import Iterable
 
 import numpy as np
 
+from .._checks import MAX_REGIONS as _MAX_REGIONS
+
 __all__ = ["SCHEMA", "RULES", "MAX_VERTICES", "MAX_REGIONS", "format_value",
            "format_group", "parse_groups", "apply_schema", "check_rules", "NamelistError"]
 
@@ -71,8 +73,8 @@ SCHEMA = {
 
 #: the most vertices of a polygon wall (the program's vertices(3, 64))
 MAX_VERTICES = 64
-#: the most sub-regions in all (hidem.simulation.MAX_REGIONS)
-MAX_REGIONS = 10**6
+#: the most sub-regions in all (the Python layer's rule)
+MAX_REGIONS = _MAX_REGIONS
 
 #: the rules every value must keep, after the defaults are filled in: group -> name ->
 #: {"lo": bound, "lo_open": bool, "hi": bound, "hi_open": bool} (reals also finite), or
