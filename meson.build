@@ -90,8 +90,9 @@ hidem_core = static_library('hidem_core', core_sources,
   install: false,
 )
 # the allocator policy (hidem_malloc.c, plain C: large freed arrays go back to the system)
-hidem_malloc = static_library('hidem_malloc', 'fortran/hidem_malloc.c', pic: true,
-  install: false)
+# and errno for the file checks (hidem_errno.c)
+hidem_malloc = static_library('hidem_malloc', 'fortran/hidem_malloc.c',
+  'fortran/hidem_errno.c', pic: true, install: false)
 core_objects = []
 if get_option('prelink')
   # no -fopenmp here (it would pull libgomp into the object); the final links add it

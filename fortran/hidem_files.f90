@@ -2,7 +2,7 @@
 !! when it did not. gfortran's buffered writes can lose an error (a full disk) between a
 !! write statement and the close, so the file's size is compared with the bytes written.
 module hidem_files
-    use, intrinsic :: iso_c_binding, only: c_int, c_ptr, c_char, c_f_pointer, c_associated
+    use, intrinsic :: iso_c_binding, only: c_int, c_ptr, c_char, c_f_pointer
     use hidem_kinds, only: i8
     implicit none
     private
@@ -10,10 +10,12 @@ module hidem_files
     public :: files_clear_errno, files_check_size, files_os_reason
 
     interface
-        function c_errno_location() bind(c, name='__errno_location') result(p)
-            import :: c_ptr
-            type(c_ptr) :: p
-        end function c_errno_location
+        function c_errno() bind(c, name='hidem_errno') result(e)
+            import :: c_int
+            integer(c_int) :: e
+        end function c_errno
+        subroutine c_errno_clear() bind(c, name='hidem_errno_clear')
+        end subroutine c_errno_clear
         function c_strerror(e) bind(c, name='strerror') result(p)
             import :: c_int, c_ptr
             integer(c_int), value :: e
@@ -25,19 +27,17 @@ contains
 
     !> Reset errno before a file is written, so that a later reason is that file's.
     subroutine files_clear_errno()
-        integer(c_int), pointer :: e
-        call c_f_pointer(c_errno_location(), e)
-        e = 0
+        call c_errno_clear()
     end subroutine files_clear_errno
 
     !> The operating system's text for errno (e.g. "No space left on device"), or
     !! "unknown reason" when errno is 0.
     function files_os_reason() result(text)
         character(len=:), allocatable :: text
-        integer(c_int), pointer :: e
+        integer(c_int) :: e
         character(kind=c_char), pointer :: s(:)
         integer :: k
-        call c_f_pointer(c_errno_location(), e)
+        e = c_errno()
         if (e == 0) then
             text = 'unknown reason'
             return

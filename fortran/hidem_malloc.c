@@ -1,4 +1,4 @@
-/* The C library's allocator policy for a run's large arrays (the one C file of the core).
+/* The C library's allocator policy for a run's large arrays (C, beside hidem_errno.c).
  *
  * glibc raises its mmap threshold each time a large block is freed (up to 32 MiB), after
  * which blocks of a few MiB -- the transient cells, sort keys and buffers of a rebuild --
