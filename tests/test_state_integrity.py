@@ -282,7 +282,7 @@ new = np.random.default_rng(1).uniform(0.02, 5.0, (m, 3))
 z = np.zeros((m, 3)); r = np.full(m, 1e-3); ones = np.ones(m, np.int32)
 soft, hard = resource.getrlimit(resource.RLIMIT_AS)
 used = int(open("/proc/self/statm").read().split()[0]) * resource.getpagesize()
-resource.setrlimit(resource.RLIMIT_AS, (used + 300 * 2**20, hard))
+resource.setrlimit(resource.RLIMIT_AS, (used + 450 * 2**20, hard))
 try:
     sim.add_particles(new, 1e-3)
     print("ACCEPTED")

@@ -37,6 +37,7 @@ import datetime as _dt
 import getpass
 import math
 import os
+import re
 import weakref
 from pathlib import Path
 from typing import Optional, Sequence
@@ -168,7 +169,7 @@ class TrajectoryWriter:
                                  f"and id")
         self.n = int(np.shape(fr0["position"])[0])
         if append and self.path.exists():
-            self._f = h5py.File(self.path, "a", locking=False)
+            self._f = _h5open(self.path, "a")
             self._closed = False
             try:
                 self._reopen(fr0)
@@ -177,8 +178,12 @@ class TrajectoryWriter:
                 self._closed = True
                 raise
         else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = h5py.File(self.path, "w", locking=False, libver=LIBVER)
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise HidemError(f"cannot make the folder of the trajectory {self.path}: "
+                                 f"{e.strerror or e}") from None
+            self._f = _h5open(self.path, "w")
             self._closed = False
             try:
                 self._create(fr0, parameters)
@@ -186,7 +191,10 @@ class TrajectoryWriter:
                 self._f.close()
                 self._closed = True
                 raise
-        self._f.flush()
+        self._flush()
+        # what the path names now (absolute: a later chdir of the script changes nothing)
+        self._abspath = self.path.absolute()
+        self._identity = _file_identity(self._abspath)
 
     # ---- layout ---------------------------------------------------------------------
     def _growing(self, group, name, tail, dtype, unit=None):
@@ -194,7 +202,8 @@ class TrajectoryWriter:
         per = int(np.prod(tail, dtype=np.int64)) * np.dtype(dtype).itemsize
         chunks = (_frame_chunks(per),) + tuple(max(t, 1) for t in tail)
         d = group.create_dataset(name, shape=shape, maxshape=(None,) + tuple(tail),
-                                 dtype=dtype, chunks=chunks, compression=self.compression)
+                                 dtype=dtype, chunks=chunks, compression=self.compression,
+                                 fletcher32=True)
         if unit is not None:
             _unit(d, unit)
         return d
@@ -240,13 +249,15 @@ class TrajectoryWriter:
         for fld in self.fields:
             self._values[fld] = self._element(part, fld, (n, 3), np.float64, FIELD_UNITS[fld])
         radius = np.asarray(fr0["radius"], dtype=np.float64)
-        _unit(part.create_dataset("radius", data=radius), "m")
+        _unit(part.create_dataset("radius", data=radius, fletcher32=n > 0), "m")
         mass = _masses(fr0, radius, parameters)
         if mass is not None:
-            _unit(part.create_dataset("mass", data=mass), "kg")
-        part.create_dataset("id", data=np.asarray(fr0["id"], dtype=np.int32))
+            _unit(part.create_dataset("mass", data=mass, fletcher32=n > 0), "kg")
+        part.create_dataset("id", data=np.asarray(fr0["id"], dtype=np.int32),
+                            fletcher32=n > 0)
         if fr0.get("material") is not None:
-            part.create_dataset("species", data=np.asarray(fr0["material"], dtype=np.int32))\
+            part.create_dataset("species", data=np.asarray(fr0["material"], dtype=np.int32),
+                                fletcher32=n > 0)\
                 .attrs["meaning"] = "material index, 0-based (Simulation.materials)"
         # energies
         self._energies = {}
@@ -383,6 +394,16 @@ class TrajectoryWriter:
         """
         if self._closed:
             raise HidemError(f"the trajectory writer of {self.path} is closed")
+        self._check_identity()
+        self._check_room()
+        try:
+            return self._write(sim)
+        except HidemError:
+            raise
+        except (OSError, RuntimeError) as e:     # h5py: RuntimeError for a failed flush
+            self._fail(e)
+
+    def _write(self, sim) -> bool:
         if is_simulation(sim):
             step = int(sim.step)
             if self._last_step is not None and step <= self._last_step:
@@ -447,17 +468,99 @@ class TrajectoryWriter:
         self._time[m] = float(fr["time"])
         # two flushes: the frame's data first, then the step that marks it complete, so
         # that a kill during a flush never leaves the step ahead of the other datasets
-        self._f.flush()
+        self._flush(step)
         self._step.resize(m + 1, axis=0)   # the step last: it marks the frame complete
         self._step[m] = step
         self._last_step = step
-        self._f.flush()
+        self._flush(step)
         frames = m + 1
         if self.xdmf and frames & (frames - 1) == 0:
             self._write_xdmf()
         return True
 
     __call__ = write
+
+    def _flush(self, step=None) -> None:
+        """Flush to disk; a failure (a full disk) becomes HidemError naming the file and
+        the reason, and the writer is closed (the frames flushed before stay readable)."""
+        try:
+            self._f.flush()
+        except (OSError, RuntimeError) as e:
+            self._fail(e, step)
+
+    def _fail(self, e: Exception, step=None) -> None:
+        """Close the writer after a failed write and raise HidemError with the reason."""
+        at = "" if step is None else f" at step {step}"
+        try:
+            frames = int(self._step.shape[0])
+        except Exception:
+            frames = 0
+        # the datasets go first: HDF5 objects left alive after a failed close crash the
+        # interpreter when they are collected
+        self._values, self._energies, self._walls, self._contacts = {}, {}, {}, {}
+        self._step = self._time = None
+        try:
+            self._f.close()
+        except Exception:
+            pass
+        self._f = None
+        self._closed = True
+        self._nframes_closed = frames
+        raise HidemError(f"cannot write the trajectory {self.path}{at}: {_os_reason(e)}; "
+                         f"the writer is closed, the frames flushed before are kept") from None
+
+    def _check_room(self) -> None:
+        """Refuse a frame that might not fit on the disk (a new chunk of every growing
+        dataset, and room for the metadata), before HDF5 meets a full disk in the middle
+        of a flush, which leaves the file's objects in a state that cannot be closed."""
+        if not hasattr(self, "_abspath"):
+            return
+        need = 65536
+        for d in self._growing_datasets():
+            need += int(np.prod(d.chunks, dtype=np.int64)) * d.dtype.itemsize
+        try:
+            st = os.statvfs(self._abspath.parent)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        if free < need:
+            frames = self.frames
+            self.close()
+            raise HidemError(f"cannot write the trajectory {self.path}: {os.strerror(28)} "
+                             f"({free} bytes free, the next frame may need {need}); the "
+                             f"writer is closed, its {frames} frames are kept")
+
+    def _growing_datasets(self) -> list:
+        out = list(self._values.values()) + list(self._energies.values()) + \
+            list(self._walls.values()) + [self._step, self._time]
+        if self.contact_forces:
+            out += list(self._contacts.values())
+        return out
+
+    def _check_identity(self) -> None:
+        """Refuse to go on writing into a file that its path no longer names (deleted or
+        replaced while the run writes it): every further frame would be lost."""
+        ident = getattr(self, "_identity", None)
+        if ident is None:
+            return
+        now = _file_identity(self._abspath)
+        if now != ident:
+            frames = self.frames
+            what = "was deleted" if now is None else "was replaced by another file"
+            self.close_quietly()
+            raise HidemError(f"the trajectory {self.path} {what} while the run wrote it: "
+                             f"its {frames} frames are lost with it, and the writer is "
+                             f"closed so that no more go the same way; start a new one "
+                             f"(sim.output) to go on writing")
+
+    def close_quietly(self) -> None:
+        """Close the file without writing the XDMF (a file that is gone)."""
+        if not self._closed:
+            self._nframes_closed = int(self._step.shape[0])
+            try:
+                self._f.close()
+            finally:
+                self._closed = True
 
     def _write_xdmf(self) -> None:
         from .xdmf import write_xdmf  # noqa: PLC0415
@@ -477,7 +580,7 @@ class TrajectoryWriter:
                 pass
         try:
             self._nframes_closed = int(self._step.shape[0])
-            self._f.flush()
+            self._flush()
             if self.xdmf:
                 self._write_xdmf()
         finally:
@@ -497,6 +600,39 @@ class TrajectoryWriter:
             pass
 
 
+def _h5open(path: Path, mode: str) -> h5py.File:
+    """h5py.File(path, mode), an OSError becoming HidemError naming the file (new files
+    with the superblock of LIBVER)."""
+    try:
+        if mode == "w":
+            return h5py.File(path, mode, locking=False, libver=LIBVER)
+        return h5py.File(path, mode, locking=False)
+    except OSError as e:
+        what = "append to" if mode == "a" else "create"
+        hint = " (it is not an HDF5 file, or a damaged one)" if mode == "a" and \
+            Path(path).is_file() else ""
+        raise HidemError(f"cannot {what} the trajectory {path}{hint}: {_os_reason(e)}") \
+            from None
+
+
+def _os_reason(e: Exception) -> str:
+    """The operating system's reason in an error from h5py or the OS."""
+    if getattr(e, "errno", None):
+        return os.strerror(e.errno)
+    text = str(e)
+    m = re.search(r"error message = '([^']+)'", text)
+    return m.group(1) if m else text
+
+
+def _file_identity(path: Path):
+    """(device, inode) of the file at path, or None when there is none."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino)
+
+
 def _prepare(sim) -> None:
     """Before the first step the core has not computed forces, contacts or the energy
     reference yet; ``prepare`` does (as ``run`` would), so that frame 0 holds them. A
@@ -510,7 +646,7 @@ def _prepare(sim) -> None:
 def _grow_rows(group, name, tail, dtype, unit, compression):
     d = group.create_dataset(name, shape=(0,) + tuple(tail), maxshape=(None,) + tuple(tail),
                              dtype=dtype, chunks=(16384,) + tuple(tail),
-                             compression=compression)
+                             compression=compression, fletcher32=True)
     if unit:
         _unit(d, unit)
     return d
