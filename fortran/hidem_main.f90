@@ -14,7 +14,8 @@ program hidem_main
     use hidem_materials, only: law_linear, law_hertz
     use hidem_simulation, only: sim_type, hidem_malloc_policy, sim_set_materials, sim_set_law, &
         sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_set_regions, &
-        sim_energies, n_energies, e_closure
+        sim_energies, n_energies, e_closure, sim_set_settings, sim_set_body_forces, &
+        sim_set_threads, sim_set_kernel
     use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
     implicit none
@@ -35,12 +36,13 @@ program hidem_main
     integer(i8) :: nsteps = 0, output_every = 0, checkpoint_every = 0
     integer :: nmaterials = 1, nwalls = 0, regions(3) = 1, threads = 1
     logical :: central = .false., check_dt = .true.
-    character(len=16) :: law = 'hertz'
+    character(len=16) :: law = 'hertz', kernel = 'batched'
     character(len=512) :: particle_file = 'particles.bin', output_prefix = 'snap'
     character(len=512) :: checkpoint_file = 'checkpoint.bin', restart_file = ''
     namelist /run/ dt, nsteps, output_every, skin, law, gravity, central, central_center, &
         central_mu, regions, max_overlap, initial_overlap, check_dt, nmaterials, nwalls, &
-        particle_file, output_prefix, checkpoint_every, checkpoint_file, restart_file, threads
+        particle_file, output_prefix, checkpoint_every, checkpoint_file, restart_file, threads, &
+        kernel
     ! &material
     real(dp) :: young, poisson, density, restitution, friction, rolling_friction, kn, kt_ratio
     namelist /material/ young, poisson, density, restitution, friction, rolling_friction, kn, &
@@ -57,7 +59,7 @@ program hidem_main
     character(len=*), parameter :: run_keys = 'dt, nsteps, output_every, skin, law, ' // &
         'gravity, central, central_center, central_mu, regions, max_overlap, ' // &
         'initial_overlap, check_dt, nmaterials, nwalls, particle_file, output_prefix, ' // &
-        'checkpoint_every, checkpoint_file, restart_file, threads'
+        'checkpoint_every, checkpoint_file, restart_file, threads, kernel'
     character(len=*), parameter :: material_keys = 'young, poisson, density, ' // &
         'restitution, friction, rolling_friction, kn, kt_ratio'
     character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
@@ -85,7 +87,8 @@ program hidem_main
         close(u)
         call checkpoint_read(sim, trim(restart_file), err)
         call check()
-        sim%threads = max(1, threads)
+        call sim_set_threads(sim, threads, err)
+        call check()
         call sim_prepare(sim, err)
         call check()
         call time_loop()
@@ -150,18 +153,15 @@ program hidem_main
     end do
     close(u)
 
-    sim%dt = dt
-    sim%skin = skin
-    sim%bf%g = gravity
-    sim%bf%central = central
-    sim%bf%center = central_center
-    sim%bf%mu = central_mu
-    sim%max_overlap = max_overlap
-    sim%initial_overlap = initial_overlap
-    sim%check_dt = check_dt
+    call sim_set_settings(sim, dt, skin, max_overlap, initial_overlap, check_dt, err)
+    call check()
+    call sim_set_body_forces(sim, gravity, central, central_center, central_mu, err)
+    call check()
     call sim_set_regions(sim, regions(1), regions(2), regions(3), err)
     call check()
-    sim%threads = max(1, threads)
+    call sim_set_threads(sim, threads, err)
+    call check()
+    call sim_set_kernel(sim, trim(kernel) == 'batched')
     call sim_prepare(sim, err)
     call check()
     if (output_every > 0) call snapshot()
@@ -475,8 +475,8 @@ contains
             words = 'an integer'
         case ('central', 'check_dt', 'inside')
             words = 'a logical (.true./.false.)'
-        case ('law', 'particle_file', 'output_prefix', 'checkpoint_file', 'restart_file', &
-              'kind')
+        case ('law', 'kernel', 'particle_file', 'output_prefix', 'checkpoint_file', &
+              'restart_file', 'kind')
             words = 'a quoted string'
         case default
             words = 'a real number'
@@ -495,6 +495,8 @@ contains
         call need_int('run', 'threads', int(threads, i8), 1_i8, 4096_i8, &
             'must be >= 1 and <= 4096')
         if (restart) return
+        if (trim(kernel) /= 'batched' .and. trim(kernel) /= 'scalar') &
+            call die("&run: kernel = '" // trim(kernel) // "' must be one of 'batched', 'scalar'")
         call need_real('run', 'dt', dt, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
         call need_real('run', 'skin', skin, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
         call need_finite('run', 'gravity', gravity)

@@ -320,3 +320,23 @@ def test_out_of_memory_in_add_particles_leaves_the_particles(tmp_path):
     assert "SET REFUSED cannot allocate" in out, out
     assert "N 27 SAME True" in out, out
     assert "RAN 210" in out, out
+
+
+@pytest.mark.parametrize("kernel", ["batched", "scalar"])
+def test_program_runs_the_kernel_it_is_given(kernel, tmp_path):
+    """write_program_input carries Simulation.kernel (namelist key kernel): the program
+    and the Python layer give the same bits with either kernel, and the two kernels
+    differ in the last bits (so the key is not ignored)."""
+    from hidem.io.program import write_program_input
+    runs = {}
+    for k in ("batched", "scalar"):
+        sim = collapse(k, 1)
+        sim.dt = 2e-6
+        if k == kernel:
+            nml = write_program_input(sim, tmp_path / "p", steps=1500)
+        sim.run(steps=1500, progress=False)
+        runs[k] = sim.angular_velocities
+        sim.close()
+    snap = read_snapshot(run_program(nml, timeout=300).final)
+    assert np.array_equal(snap["angular_velocity"], runs[kernel])
+    assert not np.array_equal(runs["batched"], runs["scalar"])

@@ -44,6 +44,7 @@ SCHEMA = {
         "checkpoint_file": ("s", (), "checkpoint.bin"),
         "restart_file": ("s", (), ""),
         "threads": ("i", (), 1),
+        "kernel": ("s", (), "batched"),
     },
     "material": {
         "young": ("f", (), 1.0e7),
@@ -90,6 +91,7 @@ RULES = {
         "output_every": {"lo": 0, "restart": True},
         "skin": {"lo": 0.0, "lo_open": True},
         "law": {"choices": ("linear", "hertz")},
+        "kernel": {"choices": ("batched", "scalar")},
         "gravity": {},
         "central_center": {},
         "central_mu": {"lo": 0.0},
@@ -174,7 +176,7 @@ def check_rules(gname: str, values: dict, restart: bool = False) -> None:
 
 
 #: character lengths of the program's string variables
-STRING_LENGTHS = {"law": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
+STRING_LENGTHS = {"law": 16, "kernel": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
                   "checkpoint_file": 512, "restart_file": 512}
 
 

@@ -232,6 +232,7 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
         initial_overlap = max(initial_overlap, float(st["max_overlap"]))
     run = [
         ("law", st["law"]),
+        ("kernel", sim.kernel),
         ("dt", dt),
         ("nsteps", int(steps)),
         ("output_every", int(output_every)),
