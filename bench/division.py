@@ -103,6 +103,7 @@ def main(argv=None) -> dict:
         "cards_per_particle": c["cards"] / args.n,
         "contacts_per_particle": (2 * c["pair_contacts"] + c["wall_contacts"]) / args.n,
         "transient_cells_peak_bytes": mem["cells_peak"], "division_bytes": mem["division"],
+        "message_bytes": mem["message"],
         "dt": sim.dt, "energy_closure": out["energy_closure"],
         "sort_every": sim.sort_every, "rebuilds": c["rebuilds"],
     }

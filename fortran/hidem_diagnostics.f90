@@ -66,18 +66,18 @@ contains
     end subroutine sim_energies
 
     !> Memory held [bytes]: 1 particle attributes, 2 card pool, 3 chain heads,
-    !! 4 division lists, working buffer and boundary message, 5 largest transient cells
-    !! so far, 6 bytes per card, 7 cards in use.
+    !! 4 division lists and working buffer, 5 largest transient cells so far, 6 bytes
+    !! per card, 7 cards in use, 8 the division's boundary message.
     subroutine sim_memory(sim, b)
         type(sim_type), intent(in) :: sim
-        integer(i8), intent(out) :: b(7)
+        integer(i8), intent(out) :: b(8)
         b = 0
         b(1) = particles_bytes(sim%p)
         b(2) = pool_bytes(sim%pool)
         if (allocated(sim%heads)) b(3) = 8_i8 * size(sim%heads)
         b(4) = division_bytes(sim%div)
         if (allocated(sim%buf%gidx)) b(4) = b(4) + buffer_bytes(size(sim%buf%gidx))
-        b(4) = b(4) + message_bytes(sim%msg)
+        b(8) = message_bytes(sim%msg)
         b(5) = sim%cells_peak
         b(6) = card_bytes(sim%pool)
         b(7) = sim%pool%nused

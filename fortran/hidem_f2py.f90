@@ -515,7 +515,7 @@ subroutine hd_critical_dt(h, dtc, ierr, errmsg)
     errmsg = err%msg
 end subroutine hd_critical_dt
 
-!> Memory [bytes], see sim_memory for the seven entries.
+!> Memory [bytes], see sim_memory for the eight entries.
 subroutine hd_memory(h, b, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
     use hidem_handles, only: handle_get
@@ -523,7 +523,7 @@ subroutine hd_memory(h, b, ierr, errmsg)
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
-    integer(c_int64_t), intent(out) :: b(7)
+    integer(c_int64_t), intent(out) :: b(8)
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim

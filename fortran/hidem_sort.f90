@@ -265,22 +265,10 @@ contains
     contains
         subroutine v3(a)
             real(dp), intent(inout) :: a(:, :)
-            real(dp) :: first(3)
-            integer :: i, j, k
-            do i = 1, n
-                if (perm(i) < 0) cycle
-                first = a(:, i)
-                j = i
-                do
-                    k = perm(j)
-                    perm(j) = -k
-                    if (k == i) exit
-                    a(:, j) = a(:, k)
-                    j = k
-                end do
-                a(:, j) = first
+            integer :: k
+            do k = 1, 3
+                call s1(a(k, 1:n))
             end do
-            perm = -perm
         end subroutine v3
         subroutine s1(a)
             real(dp), intent(inout) :: a(:)

@@ -79,14 +79,8 @@ contains
     !> Return the simulation to its empty state, freeing everything.
     subroutine sim_reset(sim)
         type(sim_type), intent(inout) :: sim
-        integer :: i
-        if (allocated(sim%heads)) then
-            do i = 1, size(sim%heads)
-                sim%heads(i)%p => null()
-            end do
-            deallocate(sim%heads)
-        end if
-        call pool_free(sim%pool)
+        call release_cards(sim)
+        if (allocated(sim%heads)) deallocate(sim%heads)
         call division_free(sim%div)
         if (allocated(sim%walls)) deallocate(sim%walls)
         if (allocated(sim%mats)) deallocate(sim%mats)
@@ -102,6 +96,8 @@ contains
         sim%ledger_set = .false.
     end subroutine sim_reset
 
+    !> Masses [kg] and moments of inertia [kg m^2] of the particles from their radii and
+    !! materials' densities (solid spheres).
     subroutine update_masses(sim)
         type(sim_type), intent(inout) :: sim
         integer :: i
@@ -112,6 +108,7 @@ contains
         end do
     end subroutine update_masses
 
+    !> Every card back to the system, the chains empty (the chain heads stay allocated).
     subroutine release_cards(sim)
         type(sim_type), intent(inout) :: sim
         integer :: i

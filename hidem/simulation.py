@@ -1167,11 +1167,13 @@ class Simulation:
         return dict(zip(_COUNT_KEYS, (int(x) for x in c)))
 
     def memory(self) -> dict:
-        """Bytes held by the core: particles, card_pool, chain_heads, division,
-        cells_peak (largest transient cells so far), bytes_per_card, cards_in_use."""
+        """Bytes held by the core: particles, card_pool, chain_heads, division (lists and
+        rebuild buffer), cells_peak (largest transient cells so far), bytes_per_card,
+        cards_in_use, message (the division's boundary message: 52 bytes per halo
+        entry of every region, held through a run)."""
         b = call_core(_core.hd_memory, self.handle)
         keys = ("particles", "card_pool", "chain_heads", "division", "cells_peak",
-                "bytes_per_card", "cards_in_use")
+                "bytes_per_card", "cards_in_use", "message")
         return dict(zip(keys, (int(x) for x in b)))
 
     def cards(self) -> tuple:

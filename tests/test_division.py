@@ -129,19 +129,40 @@ def test_memory_limit_refused_with_what_fits():
 
 
 def test_regions_auto_picks_a_division_that_fits():
+    """regions="auto" with memory_limit takes the fewest regions whose estimate fits, and
+    refuses with the budget that would fit when none does. The estimate counts the
+    division's boundary message (52 bytes per halo entry of every region, held through a
+    run): on a packing of this size every division needs more than the undivided run
+    (the message outweighs the 17-25 bytes per particle of transient cells it saves), so
+    the undivided run is the one that fits under a budget between the two."""
     probe = hidem.Simulation(law="hertz")
     probe.add_material(hidem.Material(young=1e7))
     pos, r = hidem.packing.lattice(30000, 0.001, spacing=0.002)
     probe.add_particles(pos, r)
-    e1 = probe.memory_estimate(1)["total"]
-    e64 = probe.memory_estimate(64)["total"]
-    assert e64 < e1          # smaller transient cells and buffers
+    est = {k: probe.memory_estimate(k) for k in (1, 8, 64)}
+    e1, e64 = est[1]["total"], est[64]["total"]
+    assert est[64]["transient"] < est[1]["transient"]         # smaller cells and buffers
+    for k in (8, 64):
+        assert est[k]["total"] > e1                           # but the message costs more
     sim = hidem.Simulation(law="hertz", regions="auto", memory_limit=(e1 + e64) // 2)
     sim.add_material(hidem.Material(young=1e7))
     sim.add_particles(pos, r)
     sim.run(steps=3, progress=False)
-    assert np.prod(sim.regions) > 1
-    assert probe.memory_estimate(sim.regions)["total"] <= (e1 + e64) // 2
+    assert np.prod(sim.regions) == 1
+    # an explicit division that does not fit is refused, naming the one that would
+    fixed = hidem.Simulation(law="hertz", regions=64, memory_limit=(e1 + e64) // 2)
+    fixed.add_material(hidem.Material(young=1e7))
+    fixed.add_particles(pos, r)
+    with pytest.raises(hidem.HidemError, match=r"regions=1 needs .* and would fit"):
+        fixed.run(steps=1, progress=False)
+    assert fixed.step == 0
+    # below every estimate: refused with the budget that would fit
+    tight = hidem.Simulation(law="hertz", regions="auto", memory_limit=e1 - 1)
+    tight.add_material(hidem.Material(young=1e7))
+    tight.add_particles(pos, r)
+    with pytest.raises(hidem.HidemError, match="a budget of at least"):
+        tight.run(steps=1, progress=False)
+    assert tight.step == 0
 
 
 def test_program_with_division_matches_python(tmp_path):
