@@ -5,7 +5,7 @@ module hidem_contact
     use hidem_kinds, only: dp
     use hidem_materials, only: pair_type, law_linear, law_hertz
     use hidem_contact_normal, only: linear_normal, hertz_normal, linear_normal_energy, &
-        hertz_normal_energy
+        hertz_normal_energy, damped_normal_work
     use hidem_contact_tangential, only: tangential_force
     use hidem_contact_rolling, only: rolling_torque, rolling_stiffness
     implicit none
@@ -30,8 +30,9 @@ contains
     !! delta overlap [m] (> 0), nrm unit normal from partner to i, vrel velocity of i's
     !! contact point relative to the partner's [m/s], wrel = w_i - w_j [rad/s], reff R* [m],
     !! meff m* [kg], dt [s], incr: advance the history (false for a force-only evaluation).
-    !! Out: fn normal force along nrm [N], ft tangential force [N], mr rolling torque [N m],
-    !! edamp, efric energy dissipated this step by the dashpots and by sliding/rolling [J].
+    !! Out: fn normal force along nrm [N] (>= 0: the normal law clips it), ft tangential
+    !! force [N], mr rolling torque [N m], edamp, efric energy dissipated this step by the
+    !! dashpots and by sliding/rolling [J].
     pure subroutine contact_force(m, pr, delta, nrm, vrel, wrel, reff, meff, dt, incr, hist, &
             fn, ft, mr, edamp, efric)
         type(contact_model_type), intent(in) :: m
@@ -40,8 +41,8 @@ contains
         logical, intent(in) :: incr
         real(dp), intent(inout), contiguous :: hist(:)
         real(dp), intent(out) :: fn, ft(3), mr(3), edamp, efric
-        real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, fn_pos, kr, e1, e2, delta0, kt0, k_tan0
-        real(dp) :: sr, sd, q, sm
+        real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, kr, e1, e2, delta0, kt0, k_tan0
+        real(dp) :: sr, sd, q, sm, fel
 
         vn = vrel(1) * nrm(1) + vrel(2) * nrm(2) + vrel(3) * nrm(3)
         if (m%law == law_hertz) then
@@ -50,17 +51,16 @@ contains
             sd = sqrt(delta)
             q = sqrt(sd)
             sm = sqrt(sr * meff)
-            call hertz_normal(pr%estar, pr%sqkh, pr%damp, sr, sd, q, sm, delta, vn, fn, &
-                k_tan, gamma)
+            call hertz_normal(pr%estar, pr%sqkh, pr%damp, sr, sd, q, sm, meff, delta, vn, &
+                dt, fn, fel, k_tan, gamma)
         else
-            call linear_normal(pr%kn, pr%damp, meff, delta, vn, fn, k_tan, gamma)
+            call linear_normal(pr%kn, pr%damp, meff, delta, vn, dt, fn, fel, k_tan, gamma)
         end if
         if (incr) then
-            edamp = gamma * vn * vn * dt
+            edamp = damped_normal_work(fel, fn, meff, vn, dt)
         else
             edamp = 0.0_dp
         end if
-        fn_pos = max(fn, 0.0_dp)
         ! the overlap one step before (delta changes by -vn dt per step): the stiffnesses
         ! there let the ledger book the energy the springs gain or lose as Hertz-Mindlin
         ! stiffnesses follow the overlap
@@ -80,7 +80,7 @@ contains
                 kt0 = kt
                 gt = 2.0_dp * pr%damp * sqrt(meff * kt)
             end if
-            call tangential_force(kt, kt0, gt, pr%mu, fn_pos, vt, nrm, dt, incr, &
+            call tangential_force(kt, kt0, gt, pr%mu, fn, vt, nrm, dt, incr, &
                 hist(m%it:m%it + 2), ft, e1)
             efric = e1
         end if
@@ -92,7 +92,7 @@ contains
                 k_tan0 = k_tan
             end if
             call rolling_torque(kr, rolling_stiffness(k_tan0, pr%mur, reff), pr%mur, reff, &
-                fn_pos, wrel, nrm, dt, incr, &
+                fn, wrel, nrm, dt, incr, &
                 hist(m%ir:m%ir + 2), mr, e2)
             efric = efric + e2
         end if

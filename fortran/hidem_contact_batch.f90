@@ -1,9 +1,9 @@
 !> The particle-pair contact law over a batch of contacts at once, so that the compiler
 !! runs it in the vector unit (SIMD): the same Hertz-Mindlin (or linear) normal force with
-!! damping, tangential spring with history, dashpot and Coulomb cap as hidem_contact,
-!! hidem_contact_normal and hidem_contact_tangential, written as loops over the contacts
-!! of a batch whose fields are held as separate arrays (structure of arrays) and whose
-!! branches are selects.
+!! damping (clipped at zero), tangential spring with history, dashpot and Coulomb cap as
+!! hidem_contact, hidem_contact_normal and hidem_contact_tangential, written as loops over
+!! the contacts of a batch whose fields are held as separate arrays (structure of arrays)
+!! and whose branches are selects.
 !!
 !! Why: the scalar law is a chain of about ten dependent square roots and divisions per
 !! contact, too long for the processor to overlap one contact with the next, so the
@@ -119,7 +119,8 @@ contains
         real(dp) :: ux, uy, uz, vtx, vty, vtz, hn, old2, new2, s, kt, kt0, gt
         real(dp) :: x0x, x0y, x0z, xx, xy, xz, ftx, fty, ftz, flim, f2, gd, ef, rsum
         real(dp) :: ai, aj, dtt, fn, gincr, r
-        logical :: slide, on, tang
+        real(dp) :: fel, fu, hm, c, tau, f0, v1, f1, fs, fe, dl
+        logical :: slide, on, tang, first, last
         integer :: e, n
 
         n = bt%n
@@ -175,8 +176,13 @@ contains
                 b = sqrt(bt%meff(e) * a)
                 gamma = bt%p3(e) * b
                 vn = bt%vn(e)
-                bt%fn(e) = c43 * bt%p1(e) * a * bt%delta(e) - gamma * vn
-                bt%ed(e) = gamma * vn * vn * dtt
+                ! hidem_contact_normal's damped_normal and damped_normal_work: the
+                ! dashpot at the full-step speed, the force clipped at zero
+                fel = c43 * bt%p1(e) * a * bt%delta(e)
+                hm = (0.5_dp * dt) / bt%meff(e)
+                fn = max((fel - gamma * vn) / (1.0_dp + gamma * hm), 0.0_dp)
+                bt%fn(e) = fn
+                bt%ed(e) = (fel - fn) * (vn + fn * hm) * dtt
                 if (tang) then
                     bt%kt(e) = 8.0_dp * bt%p2(e) * a
                     bt%kt0(e) = 8.0_dp * bt%p2(e) &
@@ -184,12 +190,49 @@ contains
                     bt%gt(e) = c26 * bt%p4(e) * b
                 end if
             end do
+            ! the first step of a contact (hidem_contact_normal's hertz_first_step): rare,
+            ! so a loop with a branch that only those contacts take, outside the vector loop
+            do e = 1, n
+                vn = bt%vn(e)
+                delta = bt%delta(e)
+                if (vn >= 0.0_dp .or. delta + vn * dt > 0.0_dp) cycle
+                a = sqrt(bt%reff(e) * delta)
+                fel = c43 * bt%p1(e) * a * delta
+                gamma = bt%p3(e) * sqrt(bt%meff(e) * a)
+                dl = delta - 0.5_dp * vn * dt
+                a = sqrt(bt%reff(e) * dl)
+                hm = (0.5_dp * dt) / bt%meff(e)
+                fn = (0.4_dp * (c43 * bt%p1(e) * a * dl) &
+                    - 0.8_dp * (bt%p3(e) * sqrt(bt%meff(e) * a)) * vn) &
+                    * ((delta - 0.5_dp * vn * dt) / (-vn * dt)) / (1.0_dp + gamma * hm)
+                bt%fn(e) = fn
+                bt%ed(e) = (fel - fn) * (vn + fn * hm) * dtt
+            end do
         else
             do e = 1, n
                 gamma = 2.0_dp * bt%p3(e) * sqrt(bt%meff(e) * bt%p1(e))
                 vn = bt%vn(e)
-                bt%fn(e) = bt%p1(e) * bt%delta(e) - gamma * vn
-                bt%ed(e) = gamma * vn * vn * dtt
+                delta = bt%delta(e)
+                ! hidem_contact_normal's damped_normal, linear_end_steps and
+                ! damped_normal_work, operation for operation
+                fel = bt%p1(e) * delta
+                hm = (0.5_dp * dt) / bt%meff(e)
+                fu = (fel - gamma * vn) / (1.0_dp + gamma * hm)
+                fn = max(fu, 0.0_dp)
+                c = 1.0_dp / (1.0_dp + gamma * hm)
+                first = vn < 0.0_dp .and. delta + vn * dt <= 0.0_dp
+                tau = delta / max(-vn * dt, tiny2)
+                f0 = fu - c * bt%p1(e) * delta
+                fs = 0.5_dp * fu + 0.5_dp * (f0 + fu) * tau
+                v1 = vn + 2.0_dp * hm * fu
+                f1 = c * (bt%p1(e) * (delta - v1 * dt) - gamma * v1)
+                last = vn > 0.0_dp .and. f1 <= 0.0_dp
+                r = fu / max(fu - f1, tiny2)
+                fe = 0.5_dp * fu * (1.0_dp + r)
+                fn = merge(fs, merge(fe, fn, last), first)
+                fn = merge(fn, 0.0_dp, fu > 0.0_dp)
+                bt%fn(e) = fn
+                bt%ed(e) = (fel - fn) * (vn + fn * hm) * dtt
                 if (tang) then
                     bt%kt(e) = bt%p2(e)
                     bt%kt0(e) = bt%p2(e)
@@ -234,7 +277,7 @@ contains
                 ftx = -kt * (x0x + vtx * dtt) - gt * vtx
                 fty = -kt * (x0y + vty * dtt) - gt * vty
                 ftz = -kt * (x0z + vtz * dtt) - gt * vtz
-                flim = bt%mu(e) * max(bt%fn(e), 0.0_dp)
+                flim = bt%mu(e) * bt%fn(e)
                 f2 = ftx**2 + fty**2 + ftz**2
                 slide = f2 > flim * flim
                 ! sliding: the force cut to mu fn and carried by the spring alone (none
@@ -269,7 +312,7 @@ contains
                 ftx = bt%tx(e)
                 fty = bt%ty(e)
                 ftz = bt%tz(e)
-                flim = bt%mu(e) * max(bt%fn(e), 0.0_dp)
+                flim = bt%mu(e) * bt%fn(e)
                 f2 = ftx**2 + fty**2 + ftz**2
                 slide = f2 > flim * flim
                 s = bt%slim(e)

@@ -124,25 +124,67 @@ contains
         end do
     end subroutine build_pair_table
 
-    !> Damping ratio zeta of the linear spring-dashpot that gives restitution e exactly:
-    !! e = exp(-pi zeta / sqrt(1 - zeta^2))  =>  zeta = -ln e / sqrt(pi^2 + ln^2 e).
+    !> Damping ratio zeta of the linear spring-dashpot, its force clipped at fn >= 0
+    !! (hidem_contact_normal), that gives restitution e exactly.
+    !!
+    !! The clipped force vanishes while the spheres still overlap, where the dashpot
+    !! cancels the spring, and they coast apart at that speed; the speed ratio is then
+    !! (Schwager & Poeschel 2007, Granular Matter 9:465)
+    !!     e = exp(-2 zeta g(zeta)),  g = arccos(zeta) / sqrt(1 - zeta^2)     (zeta < 1),
+    !!                                g = arccosh(zeta) / sqrt(zeta^2 - 1)   (zeta > 1),
+    !! g(1) = 1, which falls from 1 at zeta = 0 to 0 as zeta grows (an overdamped contact
+    !! still rebounds); zeta is found by bisection on it. (The unclipped law's
+    !! exp(-pi zeta / sqrt(1 - zeta^2)) would give a larger e than asked.)
     pure function linear_zeta_from_restitution(e) result(zeta)
         real(dp), intent(in) :: e
-        real(dp) :: zeta
+        real(dp) :: zeta, lo, hi, le
+        integer :: it
         if (e >= 1.0_dp) then
             zeta = 0.0_dp
-        else
-            zeta = -log(e) / sqrt(pi**2 + log(e)**2)
+            return
         end if
+        le = log(e)
+        lo = 0.0_dp
+        hi = 1.0_dp
+        do while (log_restitution_linear(hi) > le .and. hi < 1.0e150_dp)
+            hi = 2.0_dp * hi
+        end do
+        do it = 1, 200
+            zeta = 0.5_dp * (lo + hi)
+            if (log_restitution_linear(zeta) > le) then
+                lo = zeta
+            else
+                hi = zeta
+            end if
+            if (hi - lo <= 4.0_dp * epsilon(1.0_dp) * hi) exit
+        end do
+        zeta = 0.5_dp * (lo + hi)
     end function linear_zeta_from_restitution
+
+    !> ln e of the clipped linear spring-dashpot with damping ratio zeta (see above);
+    !! near zeta = 1 the series g = 1 + x/3 + 2 x^2/15, x = 1 - zeta (no 0/0).
+    pure function log_restitution_linear(zeta) result(le)
+        real(dp), intent(in) :: zeta
+        real(dp) :: le, g, x
+        x = 1.0_dp - zeta
+        if (abs(x) < 1.0e-3_dp) then
+            g = 1.0_dp + x / 3.0_dp + 2.0_dp * x * x / 15.0_dp
+        else if (zeta < 1.0_dp) then
+            g = acos(zeta) / sqrt(1.0_dp - zeta * zeta)
+        else
+            g = acosh(zeta) / sqrt(zeta * zeta - 1.0_dp)
+        end if
+        le = -2.0_dp * zeta * g
+    end function log_restitution_linear
 
     !> Dimensionless damping alpha of the Hertz law F = k d^(3/2) + alpha sqrt(k m*) d^(1/4) d'
     !! that gives restitution e exactly.
     !!
     !! With this form (Tsuji et al. 1992) the restitution does not depend on the impact speed;
-    !! in units where k = m* = v0 = 1 the overlap obeys x'' = -x^(3/2) - alpha x^(1/4) x'.
-    !! That ODE is integrated with RK4 and alpha found by bisection, so e is reproduced to
-    !! about 1e-6 (the usual closed-form fits are off by a few percent at low e).
+    !! in units where k = m* = v0 = 1 the overlap obeys x'' = -max(x^(3/2) + alpha x^(1/4) x', 0)
+    !! (the force clipped at zero, as hidem_contact_normal does). That ODE is integrated with
+    !! RK4 and alpha found by bisection, so e is reproduced to about 1e-6 (the usual
+    !! closed-form fits, made for the unclipped force, are off by a few percent at low e).
     function hertz_alpha_from_restitution(e) result(alpha)
         real(dp), intent(in) :: e
         real(dp) :: alpha
@@ -169,7 +211,8 @@ contains
         alpha = 0.5_dp * (lo + hi)
     end function hertz_alpha_from_restitution
 
-    !> Restitution of the dimensionless Hertz impact with damping alpha (RK4, h = 2e-4).
+    !> Restitution of the dimensionless Hertz impact with damping alpha, the force clipped
+    !! at zero (RK4, h = 2e-4).
     pure function restitution_of_alpha(alpha) result(e)
         real(dp), intent(in) :: alpha
         real(dp) :: e
@@ -205,7 +248,7 @@ contains
             real(dp), intent(in) :: xx, vv
             real(dp) :: a, xp
             xp = max(xx, 0.0_dp)
-            a = -xp * sqrt(xp) - alpha * sqrt(sqrt(xp)) * vv
+            a = min(-xp * sqrt(xp) - alpha * sqrt(sqrt(xp)) * vv, 0.0_dp)
         end function acc
     end function restitution_of_alpha
 end module hidem_materials
