@@ -53,19 +53,49 @@ def hertz_impact(mstar: float, rstar: float, estar: float, v: float) -> dict:
     return {"delta_max": dmax, "force_max": fmax, "duration": tc}
 
 
-def linear_impact(mstar: float, kn: float, e: float, v: float) -> dict:
-    """Linear spring-dashpot impact (Cundall & Strack 1979; the damping of
-    hidem_materials gives e = exp(-pi zeta / sqrt(1 - zeta^2))):
+def linear_zeta(e: float) -> float:
+    """Damping ratio of the linear spring-dashpot clipped at F_n >= 0 that gives
+    restitution e: the force vanishes where the dashpot cancels the spring and the
+    spheres coast apart at that speed, so (Schwager & Poeschel 2007, Granular Matter
+    9:465) e = exp(-2 zeta arccos(zeta) / sqrt(1 - zeta^2)) for zeta < 1, with arccosh
+    and sqrt(zeta^2 - 1) above 1. Solved here by bisection, independently of the core."""
+    if e >= 1.0:
+        return 0.0
 
-    omega_0 = sqrt(kn / m*), zeta = -ln e / sqrt(pi^2 + ln^2 e),
-    t_c = pi / (omega_0 sqrt(1 - zeta^2)), and for e = 1: delta_max = v / omega_0,
+    def log_e(z):
+        if abs(1.0 - z) < 1e-9:
+            return -2.0 * z
+        if z < 1.0:
+            return -2.0 * z * math.acos(z) / math.sqrt(1.0 - z * z)
+        return -2.0 * z * math.acosh(z) / math.sqrt(z * z - 1.0)
+
+    lo, hi = 0.0, 1.0
+    while log_e(hi) > math.log(e):
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if log_e(mid) > math.log(e) else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def linear_impact(mstar: float, kn: float, e: float, v: float) -> dict:
+    """Linear spring-dashpot impact, the force clipped at F_n >= 0 (Cundall & Strack
+    1979; the damping of hidem_materials, zeta = linear_zeta(e), zeta < 1 here):
+
+    omega_0 = sqrt(kn / m*), omega_d = omega_0 sqrt(1 - zeta^2); the force vanishes at
+    phase phi = omega_d t = 2 arccos(zeta) (where x'' = 0 of the damped oscillation), the
+    spheres then coast apart at e v with the overlap (v / omega_d) e^(-zeta omega_0 t)
+    sin(phi) left, so the overlap lasts t_c = (phi + sin(phi)) / omega_d (pi / omega_d for
+    e = 1); force_duration = phi / omega_d; for e = 1: delta_max = v / omega_0,
     F_max = kn delta_max."""
     w0 = math.sqrt(kn / mstar)
-    le = math.log(e)
-    zeta = -le / math.sqrt(math.pi ** 2 + le ** 2)
+    zeta = linear_zeta(e)
+    if zeta >= 1.0:
+        raise ValueError(f"e = {e}: zeta = {zeta} >= 1, the formulas here are for zeta < 1")
     wd = w0 * math.sqrt(1.0 - zeta * zeta)
-    return {"duration": math.pi / wd, "delta_max": v / w0, "force_max": kn * v / w0,
-            "zeta": zeta}
+    phi = 2.0 * math.acos(zeta)
+    return {"duration": (phi + math.sin(phi)) / wd, "force_duration": phi / wd,
+            "delta_max": v / w0, "force_max": kn * v / w0, "zeta": zeta}
 
 
 def sphere_mass(r: float, rho: float) -> float:
@@ -218,7 +248,8 @@ def dem():
     """The helpers above, as one namespace."""
     return SimpleNamespace(
         hertz_integral=hertz_integral, hertz_impact=hertz_impact,
-        linear_impact=linear_impact, sphere_mass=sphere_mass, estar_pair=estar_pair,
+        linear_impact=linear_impact, linear_zeta=linear_zeta, sphere_mass=sphere_mass,
+        estar_pair=estar_pair,
         Recorder=Recorder, crossings=crossings, sphere_on_plane=sphere_on_plane,
         polydisperse_box=polydisperse_box, wall_gaps=wall_gaps,
         brute_candidates=brute_candidates, touching=touching, card_set=card_set,

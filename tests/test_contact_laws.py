@@ -10,10 +10,11 @@ interpolated between steps.
 Time steps: dt is a stated fraction of the contact time t_c. Velocity Verlet is second
 order for the elastic force, so maxima and durations carry an O((dt/t_c)^2) error
 (1e-5 at dt = t_c/500, far under the 1 % tolerance of Chung & Ooi's comparison). The
-dashpot, though, is evaluated with the half-step velocity (hidem_integrator), which makes
-the restitution first order in dt/t_c: measured -1.8 % (Hertz, e = 0.2, sphere-plane) at
-t_c/50, -0.34 % at t_c/200, -0.09 % at t_c/1000. The restitution tests therefore use
-dt = t_c/2000 (error <= ~0.2 %, five times under the tolerance).
+dashpot takes the full-step speed and the first and last steps of a contact the mean of
+the continuous force over their kick (hidem_contact_normal), so the restitution is
+within 6e-4 of e at dt="auto" wherever in a step the contact starts
+(test_restitution_at_auto_whatever_the_start_phase); the tests of Chung & Ooi's
+benchmark still use dt = t_c/2000.
 """
 
 import math
@@ -164,9 +165,9 @@ R3, V3, KN3 = 2.5e-3, 3.9, 1.0e6     # m, m/s, N/m (linear law)
 def test_chung_ooi_3_restitution(dem, e, law, partner):
     """Alumina R = 2.5 mm at 3.9 m/s (each sphere in the sphere-sphere case), e given.
     The rebound speed ratio (relative normal velocity out / in) must be e within 1 %.
-    Linear law: kn = 1e6 N/m, t_c = pi / (omega_0 sqrt(1 - zeta^2)) (about 51 us for
-    the plane); the duration is checked too, since the contact ends exactly when the
-    overlap does (the force is not clipped)."""
+    Linear law: kn = 1e6 N/m; the overlap's duration is checked too, against the clipped
+    law's (phi + sin phi) / omega_d, phi = 2 arccos(zeta) (conftest.linear_impact; about
+    51 us for the plane at e = 1)."""
     mat = hidem.Material(restitution=e, friction=0.0, kn=KN3, **ALUMINA)
     m = dem.sphere_mass(R3, ALUMINA["density"])
     wall = partner == "plane"
@@ -326,13 +327,12 @@ def test_oblique_impact_in_gross_sliding(dem, e, mu):
 
         v_t' = v_t - mu (1 + e) v_n,   omega' R = 5/2 mu (1 + e) v_n  (I = 2/5 m R^2).
 
-    Asserted for e = 1 (Hertz without damping, so the normal force never changes sign):
-    the tangential speed change within 1e-3, the spin within 1 % (the lever arm is the
-    contact point's R - delta, which lowers it by <delta>/R ~ 0.3 %). With damping the
-    Tsuji dashpot makes the normal force attractive at the end of the contact and the
-    slider is limited by mu max(fn, 0) (hidem_contact): the tangential impulse is then
-    mu sum(max(F_n, 0)) dt exactly (to 1e-6, from the recorded forces) and above
-    mu (1 + e) m v_n (by 3.4 % for e = 0.5)."""
+    The normal force is clipped at zero (hidem_contact_normal), so the slider acts at
+    mu F_n at every step in contact and the tangential speed change is mu (1 + e) v_n
+    within 1e-3 (e itself is within 1e-4 at dt = t_c/2000), the spin within 1 % (the
+    lever arm is the contact point's R - delta, which lowers it by <delta>/R ~ 0.3 %).
+    (With an unclipped dashpot the force pulls at the end of a damped contact, friction
+    is zero there, and v_t' missed by +3.4 % at e = 0.5.)"""
     R, vn = R3, V3
     mat = hidem.Material(restitution=e, friction=mu, **ALUMINA)
     vt = 3 * 3.5 * mu * (1 + e) * vn
@@ -349,20 +349,130 @@ def test_oblique_impact_in_gross_sliding(dem, e, mu):
     v, w = sim.velocities[0], sim.angular_velocities[0]
     dvt = vt - v[0]
     fz, fx = rec.array().T
-    # the slider acts at the limit at every step in contact: F_t = -mu max(F_n, 0)
+    # the normal force never pulls, and the slider acts at the limit at every step in
+    # contact: F_t = -mu F_n
+    assert fz.min() >= 0.0
     touching = fz != 0
-    assert np.allclose(fx[touching], -mu * np.maximum(fz[touching], 0), rtol=1e-9, atol=0)
+    assert np.allclose(fx[touching], -mu * fz[touching], rtol=1e-9, atol=0)
     # velocity Verlet applies each force for dt (two half kicks): impulse = sum F dt
-    assert dvt == pytest.approx(mu * np.maximum(fz, 0).sum() * dt / m, rel=1e-6)
+    assert dvt == pytest.approx(mu * fz.sum() * dt / m, rel=1e-6)
     assert v[2] == pytest.approx(e * vn, rel=1e-3)
     slide = mu * (1 + e) * vn
     print(f"\n[oblique, e={e}, mu={mu}] dv_t err {dvt / slide - 1:.2e}, "
           f"omega R err {w[1] * R / (2.5 * slide) - 1:.2e}")
-    if e == 1.0:
-        assert dvt == pytest.approx(slide, rel=1e-3)
-        assert w[1] * R == pytest.approx(2.5 * slide, rel=0.01)
+    assert dvt == pytest.approx(slide, rel=1e-3)
+    assert w[1] * R == pytest.approx(2.5 * slide, rel=0.01)
+
+
+# ---------------------------------------------------------------------------------------
+# restitution and the friction impulse at dt="auto", wherever in a step a contact starts
+# ---------------------------------------------------------------------------------------
+
+E_SWEEP = [0.1, 0.3, 0.5, 0.7, 0.9, 0.99]
+PHASES = (np.arange(8) + 0.5) / 8
+
+
+def _impact_at_auto(law, e, partner, phase, mu=0.0, slide_factor=0.0):
+    """Alumina R = 2.5 mm at 3.9 m/s (each sphere for a pair) onto a rigid plane or a
+    second sphere, dt = "auto", the gap chosen so that the contact starts ``phase`` of a
+    step after the third step. With mu > 0 a tangential speed slide_factor times the
+    limit of gross sliding, 7/2 mu (1 + e) v_n (for a pair of equal spheres the
+    tangential and normal inverse masses are 7/m and 2/m, the same ratio as for a sphere
+    on a plane). Returns (e from the velocities, J_t / (mu J_n), J_n [N s], sim): the
+    impulses are the sums over the steps of the contact force (sim.forces, which
+    velocity Verlet applies for dt) split along the normal of the same step."""
+    mat = hidem.Material(restitution=e, friction=mu, kn=KN3, **ALUMINA)
+    sim = hidem.Simulation(law=law, dt="auto")
+    k = sim.add_material(mat)
+    vn = V3 if partner == "plane" else 2 * V3
+    vt = slide_factor * 3.5 * mu * (1 + e) * vn
+    if partner == "plane":
+        sim.add_wall(hidem.Plane((0, 0, 0), (0, 0, 1)))
+        sim.add_particles([[0, 0, 1.0]], R3, material=k, velocities=[[vt, 0, -vn]])
     else:
-        assert dvt > slide * (1 - 1e-3)
+        sim.add_particles([[-1.0, 0, 0], [1.0, 0, 0]], R3, material=k,
+                          velocities=[[V3, vt / 2, 0], [-V3, -vt / 2, 0]])
+    dt = sim.dt                      # what "auto" takes when the run starts
+    gap = vn * dt * (3 + phase)
+    if partner == "plane":
+        sim.positions = [[0, 0, R3 + gap]]
+    else:
+        sim.positions = [[-R3 - gap / 2, 0, 0], [R3 + gap / 2, 0, 0]]
+
+    def row(s):
+        p, f = s.positions, s.forces
+        if partner == "plane":
+            n, fo = np.array([0.0, 0.0, 1.0]), f[0]
+        else:
+            n, fo = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0]), f[1]
+        fn = fo @ n
+        return (fn, np.linalg.norm(fo - fn * n))
+
+    rec = []
+    obs = sim.attach(lambda s: rec.append(row(s)), every=1)
+    for _ in range(40):
+        sim.run(steps=50, progress=False)
+        c = sim.counts()
+        if c["pair_contacts"] + c["wall_contacts"] == 0 and any(r[0] for r in rec):
+            break
+    sim.detach(obs)
+    assert sim.dt == dt
+    assert c["pair_contacts"] + c["wall_contacts"] == 0, "the contact has not ended"
+    v = sim.velocities
+    e_got = v[0, 2] / vn if partner == "plane" else (v[1, 0] - v[0, 0]) / vn
+    jn, jt = np.array(rec).sum(axis=0) * dt
+    return e_got, (jt / (mu * jn) if mu > 0 else float("nan")), jn, sim
+
+
+@pytest.mark.parametrize("partner", ["plane", "sphere"])
+@pytest.mark.parametrize("law", ["hertz", "linear"])
+@pytest.mark.parametrize("e", E_SWEEP + [0.999])
+def test_restitution_at_auto_whatever_the_start_phase(e, law, partner):
+    """At dt="auto" (for these impacts t_c / 40 to t_c / 8) the restitution is within
+    0.5 % of e for every start phase of the contact within a step (8 phases, off the
+    step's ends), and never above 1. Measured: within 2e-4 (linear) and 6e-4 (Hertz)
+    over 20 phases. Before the clipping, the full-step dashpot and the first- and
+    last-step impulses (hidem_contact_normal) the linear law's e = 0.5 ranged over
+    -0.65 % .. +1.38 % (plane) and -2.5 % .. +0.38 % (sphere) with the phase, e = 0.1
+    down to -5.3 %, e = 0.999 up to 1.0013 e (above 1); Hertz e = 0.1 -1.95 %.
+    (A contact that starts exactly at a step, to round-off, may take the old impulse
+    once: where its first step is decided by delta + vn dt <= 0, the sign of a
+    difference of rounded numbers.)"""
+    got = np.array([_impact_at_auto(law, e, partner, ph)[0] for ph in PHASES])
+    err = got / e - 1.0
+    print(f"\n[auto dt, {law}, {partner}, e={e}] e err {err.min():+.2e} .. {err.max():+.2e}")
+    assert np.all(np.abs(err) < 5e-3), err
+    assert np.all(got < 1.0), got
+
+
+@pytest.mark.parametrize("partner", ["plane", "sphere"])
+@pytest.mark.parametrize("law", ["hertz", "linear"])
+@pytest.mark.parametrize("e", E_SWEEP)
+def test_friction_impulse_in_gross_sliding_at_auto(e, law, partner):
+    """In gross sliding (3x the limit) the tangential impulse is mu times the normal
+    impulse (rigid-body impact theory, Maw, Barber & Fawcett 1976) within 0.2 %, for both
+    laws, on a plane and between two spheres, at dt="auto" and two start phases; on the
+    plane e within 0.5 % as well, and the ratio from the velocities too. The normal force is clipped at zero, so no step has friction
+    capped at zero while the normal force pulls: measured 1 to 1e-7. Before the clipping
+    J_t / (mu J_n) = 1 + (tension fraction): +13.9 % at e = 0.1, +7.5 % at 0.3, +3.4 % at
+    0.5, +1.1 % at 0.7, +0.1 % at 0.9."""
+    for ph in (0.25, 0.7):
+        e_got, ratio, jn, sim = _impact_at_auto(law, e, partner, ph, mu=0.3,
+                                                slide_factor=3.0)
+        print(f"\n[gross sliding, {law}, {partner}, e={e}, phase {ph}] "
+              f"J_t/(mu J_n) - 1 = {ratio - 1:+.2e}, e err {e_got / e - 1:+.2e}")
+        assert ratio == pytest.approx(1.0, rel=2e-3)
+        if partner == "plane":
+            # the same from the velocities: J_n = m (v_n' + v_n), J_t = m (v_t - v_t')
+            v = sim.velocities[0]
+            vt0 = 3.0 * 3.5 * 0.3 * (1 + e) * V3
+            assert (vt0 - v[0]) / (0.3 * (v[2] + V3)) == pytest.approx(1.0, rel=2e-3)
+            assert _rel(e_got, e) < 5e-3
+        # (a sliding pair has no single normal: the spheres pass each other at 3x the
+        # sliding limit, the line of centres turns by a few degrees and the tangential
+        # speed opens the gap, so its e is not the frictionless one; that e is held by
+        # test_restitution_at_auto_whatever_the_start_phase)
+        assert jn > 0.0
 
 
 # ---------------------------------------------------------------------------------------
