@@ -119,7 +119,7 @@ contains
         real(dp) :: ux, uy, uz, vtx, vty, vtz, hn, old2, new2, s, kt, kt0, gt
         real(dp) :: x0x, x0y, x0z, xx, xy, xz, ftx, fty, ftz, flim, f2, gd, ef, rsum
         real(dp) :: ai, aj, dtt, fn, gincr, r
-        real(dp) :: fel, fu, hm, c, tau, f0, v1, f1, fs, fe, dl
+        real(dp) :: fel, fu, tau, f0, v1, f1, fs, fe, dl
         logical :: slide, on, tang, first, last
         integer :: e, n
 
@@ -177,12 +177,12 @@ contains
                 gamma = bt%p3(e) * b
                 vn = bt%vn(e)
                 ! hidem_contact_normal's damped_normal and damped_normal_work: the
-                ! dashpot at the full-step speed, the force clipped at zero
+                ! dashpot corrected for the half step's lag, the force clipped at zero
                 fel = c43 * bt%p1(e) * a * bt%delta(e)
-                hm = (0.5_dp * dt) / bt%meff(e)
-                fn = max((fel - gamma * vn) / (1.0_dp + gamma * hm), 0.0_dp)
+                gd = gamma * max(1.0_dp - gamma * ((0.25_dp * dt) / bt%meff(e)), 0.0_dp)
+                fn = max(fel - gd * vn, 0.0_dp)
                 bt%fn(e) = fn
-                bt%ed(e) = (fel - fn) * (vn + fn * hm) * dtt
+                bt%ed(e) = (fel - fn) * vn * dtt
                 if (tang) then
                     bt%kt(e) = 8.0_dp * bt%p2(e) * a
                     bt%kt0(e) = 8.0_dp * bt%p2(e) &
@@ -199,14 +199,11 @@ contains
                 a = sqrt(bt%reff(e) * delta)
                 fel = c43 * bt%p1(e) * a * delta
                 gamma = bt%p3(e) * sqrt(bt%meff(e) * a)
+                gd = max(1.0_dp - gamma * ((0.25_dp * dt) / bt%meff(e)), 0.0_dp)
                 dl = delta - 0.5_dp * vn * dt
                 a = sqrt(bt%reff(e) * dl)
-                hm = (0.5_dp * dt) / bt%meff(e)
-                fn = (0.4_dp * (c43 * bt%p1(e) * a * dl) &
-                    - 0.8_dp * (bt%p3(e) * sqrt(bt%meff(e) * a)) * vn) &
-                    * ((delta - 0.5_dp * vn * dt) / (-vn * dt)) / (1.0_dp + gamma * hm)
-                bt%fn(e) = fn
-                bt%ed(e) = (fel - fn) * (vn + fn * hm) * dtt
+                bt%fn(e) = fel - 0.8_dp * (bt%p3(e) * sqrt(bt%meff(e) * a) * gd) * vn &
+                    * ((delta - 0.5_dp * vn * dt) / (-vn * dt))
             end do
         else
             do e = 1, n
@@ -216,23 +213,22 @@ contains
                 ! hidem_contact_normal's damped_normal, linear_end_steps and
                 ! damped_normal_work, operation for operation
                 fel = bt%p1(e) * delta
-                hm = (0.5_dp * dt) / bt%meff(e)
-                fu = (fel - gamma * vn) / (1.0_dp + gamma * hm)
+                gd = gamma * max(1.0_dp - gamma * ((0.25_dp * dt) / bt%meff(e)), 0.0_dp)
+                fu = fel - gd * vn
                 fn = max(fu, 0.0_dp)
-                c = 1.0_dp / (1.0_dp + gamma * hm)
                 first = vn < 0.0_dp .and. delta + vn * dt <= 0.0_dp
                 tau = delta / max(-vn * dt, tiny2)
-                f0 = fu - c * bt%p1(e) * delta
+                f0 = fu - bt%p1(e) * delta
                 fs = 0.5_dp * fu + 0.5_dp * (f0 + fu) * tau
-                v1 = vn + 2.0_dp * hm * fu
-                f1 = c * (bt%p1(e) * (delta - v1 * dt) - gamma * v1)
+                v1 = vn + fu * (dt / bt%meff(e))
+                f1 = bt%p1(e) * (delta - v1 * dt) - gd * v1
                 last = vn > 0.0_dp .and. f1 <= 0.0_dp
                 r = fu / max(fu - f1, tiny2)
                 fe = 0.5_dp * fu * (1.0_dp + r)
+                bt%ed(e) = (fel - fn) * vn * dtt
                 fn = merge(fs, merge(fe, fn, last), first)
                 fn = merge(fn, 0.0_dp, fu > 0.0_dp)
                 bt%fn(e) = fn
-                bt%ed(e) = (fel - fn) * (vn + fn * hm) * dtt
                 if (tang) then
                     bt%kt(e) = bt%p2(e)
                     bt%kt0(e) = bt%p2(e)

@@ -12,14 +12,13 @@
 !! - the force is clipped at fn >= 0: a cohesionless contact never pulls, so friction,
 !!   capped at mu fn, acts through the whole normal impulse; zeta and alpha are fitted to
 !!   the clipped law (hidem_materials), so both laws still give the requested e;
-!! - vn is the half-step velocity (velocity Verlet); the dashpot takes the full-step
-!!   velocity vn + fn dt / (2 m*), solved with this contact's own force (the factor
-!!   1 / (1 + gamma dt / (2 m*)) below), which removes the O(dt) error in e;
+!! - vn is the half-step velocity (velocity Verlet), which lags: the dashpot is scaled
+!!   by (1 - gamma dt / (4 m*)) (damped_normal), which removes the O(dt) error in e;
 !! - the contact starts inside a step, and the linear law's force jumps there (by the
-!!   dashpot's gamma |vn|) and has a kink where it is clipped, Hertz's rises steeply
-!!   (delta^(1/4) dashpot): the first step (both laws) and the last (linear) take the mean
-!!   of the continuous force over their kick (linear_end_steps, hertz_first_step), so e
-!!   does not depend on where in a step the contact starts.
+!!   dashpot's gamma |vn|) and has a kink where it is clipped, Hertz's dashpot rises
+!!   steeply (delta^(1/4)): the first step (both laws) and the last (linear) take the
+!!   mean of the continuous force over their kick (linear_end_steps, hertz_first_step),
+!!   so e does not depend on where in a step the contact starts.
 module hidem_contact_normal
     use hidem_kinds, only: dp
     implicit none
@@ -31,42 +30,44 @@ module hidem_contact_normal
 contains
 
     !> The normal force of a step from the elastic force fel [N] and the dashpot gamma
-    !! [N s/m] at the half-step normal speed vn [m/s]: the dashpot at the full-step speed
-    !! (fu, unclipped), then clipped at zero (fn). m* meff [kg], dt [s].
-    pure subroutine damped_normal(fel, gamma, meff, vn, dt, fu, fn)
+    !! [N s/m] at the half-step normal speed vn [m/s]: gd, the dashpot corrected for the
+    !! half step's lag, gamma (1 - gamma dt / (4 m*)) [N s/m]; fu = fel - gd vn, the
+    !! force unclipped; fn = max(fu, 0). m* meff [kg], dt [s].
+    !! (Velocity Verlet with the dashpot on v - a dt/2 acts as the continuous law with
+    !! kn and gamma both over (1 - gamma dt / (2 m*)), zeta over its square root: e was
+    !! low by O(dt). Scaling the dashpot alone undoes that to first order and leaves a
+    !! resting contact, vn = 0, as it is.)
+    pure subroutine damped_normal(fel, gamma, meff, vn, dt, gd, fu, fn)
         real(dp), intent(in) :: fel, gamma, meff, vn, dt
-        real(dp), intent(out) :: fu, fn
-        real(dp) :: hm
-        hm = (0.5_dp * dt) / meff
-        fu = (fel - gamma * vn) / (1.0_dp + gamma * hm)
+        real(dp), intent(out) :: gd, fu, fn
+        gd = gamma * max(1.0_dp - gamma * ((0.25_dp * dt) / meff), 0.0_dp)
+        fu = fel - gd * vn
         fn = max(fu, 0.0_dp)
     end subroutine damped_normal
 
     !> Linear law: the force of the first step in contact (the overlap of the step
     !! before, delta + vn dt, was <= 0) and of the last step with a force (the next
     !! step's, predicted from this one's, is <= 0): the mean over the step's kick of the
-    !! continuous force, which is 0 before the start and after the clip. fu [N]: this
-    !! step's unclipped force (damped_normal); fn: in, fu clipped; out, the step's force.
-    !! The branch-free form (every division taken, then selected) is the one
-    !! hidem_contact_batch vectorises; the same operations give the same bits.
-    pure subroutine linear_end_steps(kn, gamma, meff, delta, vn, dt, fu, fn)
-        real(dp), intent(in) :: kn, gamma, meff, delta, vn, dt, fu
+    !! continuous force, which is 0 before the start and after the clip. gd: the dashpot
+    !! and fu [N] this step's unclipped force (damped_normal); fn: in, fu clipped; out,
+    !! the step's force. The branch-free form (every division taken, then selected) is
+    !! the one hidem_contact_batch vectorises.
+    pure subroutine linear_end_steps(kn, gd, meff, delta, vn, dt, fu, fn)
+        real(dp), intent(in) :: kn, gd, meff, delta, vn, dt, fu
         real(dp), intent(inout) :: fn
         real(dp), parameter :: tiny2 = tiny(1.0_dp)
-        real(dp) :: c, hm, tau, f0, v1, f1, r, fs, fe
+        real(dp) :: tau, f0, v1, f1, r, fs, fe
         logical :: first, last
-        hm = (0.5_dp * dt) / meff
-        c = 1.0_dp / (1.0_dp + gamma * hm)
         ! first step: the contact began a time tau ago, where the force jumped from 0 to
         ! f0 (the dashpot alone) and rose to fu; the step's kick spans dt/2 either side
         first = vn < 0.0_dp .and. delta + vn * dt <= 0.0_dp
         tau = delta / max(-vn * dt, tiny2)
-        f0 = fu - c * kn * delta
+        f0 = fu - kn * delta
         fs = 0.5_dp * fu + 0.5_dp * (f0 + fu) * tau
         ! last step: the next step's force f1 (at the velocity this force gives) is <= 0;
         ! the force falls linearly from fu to f1 and is clipped where it crosses zero
-        v1 = vn + 2.0_dp * hm * fu
-        f1 = c * (kn * (delta - v1 * dt) - gamma * v1)
+        v1 = vn + fu * (dt / meff)
+        f1 = kn * (delta - v1 * dt) - gd * v1
         last = vn > 0.0_dp .and. f1 <= 0.0_dp
         r = fu / max(fu - f1, tiny2)
         fe = 0.5_dp * fu * (1.0_dp + r)
@@ -76,66 +77,63 @@ contains
 
     !> Linear spring-dashpot. k_tan: the tangent stiffness d(fn)/d(delta) [N/m];
     !! gamma: the dashpot coefficient [N s/m]; fel: the elastic force kn delta [N];
-    !! fn: the step's normal force (clipped, end steps included) [N].
-    pure subroutine linear_normal(kn, zeta, meff, delta, vn, dt, fn, fel, k_tan, gamma)
+    !! fu: the sampled force, unclipped [N]; fn: the step's normal force (clipped, end
+    !! steps included) [N].
+    pure subroutine linear_normal(kn, zeta, meff, delta, vn, dt, fn, fel, fu, k_tan, gamma)
         real(dp), intent(in) :: kn, zeta, meff, delta, vn, dt
-        real(dp), intent(out) :: fn, fel, k_tan, gamma
-        real(dp) :: fu
+        real(dp), intent(out) :: fn, fel, fu, k_tan, gamma
+        real(dp) :: gd
         gamma = 2.0_dp * zeta * sqrt(meff * kn)
         fel = kn * delta
-        call damped_normal(fel, gamma, meff, vn, dt, fu, fn)
-        call linear_end_steps(kn, gamma, meff, delta, vn, dt, fu, fn)
+        call damped_normal(fel, gamma, meff, vn, dt, gd, fu, fn)
+        call linear_end_steps(kn, gd, meff, delta, vn, dt, fu, fn)
         k_tan = kn
     end subroutine linear_normal
 
     !> Hertz with restitution damping, from the roots the caller shares with the
     !! tangential part: sr = sqrt(R*), sd = sqrt(delta), q = sqrt(sd), sm = sqrt(sr m*),
     !! sqkh = sqrt(4/3 E*) (so sqrt(kh m* sd) = sqkh sm q). k_tan = 2 E* sqrt(R* delta) [N/m].
-    !! fel: the elastic force kh delta^(3/2) [N]; fn: the step's force (clipped) [N].
+    !! fel: the elastic force kh delta^(3/2) [N]; fu: the sampled force, unclipped [N];
+    !! fn: the step's force (clipped, the first step's mean) [N].
     pure subroutine hertz_normal(estar, sqkh, alpha, sr, sd, q, sm, meff, delta, vn, dt, &
-            fn, fel, k_tan, gamma)
+            fn, fel, fu, k_tan, gamma)
         real(dp), intent(in) :: estar, sqkh, alpha, sr, sd, q, sm, meff, delta, vn, dt
-        real(dp), intent(out) :: fn, fel, k_tan, gamma
-        real(dp) :: kh, fu, dl, sdl
+        real(dp), intent(out) :: fn, fel, fu, k_tan, gamma
+        real(dp) :: kh, gd, dl
         kh = (4.0_dp / 3.0_dp) * estar * sr
         gamma = alpha * sqkh * sm * q
         fel = kh * delta * sd
-        call damped_normal(fel, gamma, meff, vn, dt, fu, fn)
+        call damped_normal(fel, gamma, meff, vn, dt, gd, fu, fn)
         if (vn < 0.0_dp .and. delta + vn * dt <= 0.0_dp) then
             dl = delta - 0.5_dp * vn * dt
-            sdl = sqrt(dl)
-            call hertz_first_step(kh * dl * sdl, alpha * sqkh * sm * sqrt(sdl), gamma, meff, &
-                delta, vn, dt, fn)
+            call hertz_first_step(fel, alpha * sqkh * sm * sqrt(sqrt(dl)) &
+                * max(1.0_dp - gamma * ((0.25_dp * dt) / meff), 0.0_dp), delta, vn, dt, fn)
         end if
         k_tan = 1.5_dp * kh * sd
     end subroutine hertz_normal
 
     !> Hertz: the force of the first step in contact (the overlap of the step before,
-    !! delta + vn dt, was <= 0): the mean over the step's kick of the continuous force
-    !! from the contact's start, where it rises as s^(3/2) (spring) and s^(1/4) (dashpot)
-    !! with the time s since the start, so that the sampled force of the step misses by
-    !! up to a percent of e, depending on where in the step the contact starts. The
-    !! overlap at the end of the kick is dl = delta - vn dt / 2 (> 0), where the spring
-    !! force is fel_l [N] and the dashpot gamma_l [N s/m]; the impulse up to there is
-    !! (fel_l / (5/2) + gamma_l |vn| / (5/4)) dl / |vn|, over dt, with this step's
-    !! full-step factor 1 / (1 + gamma dt / (2 m*)). fn [N] out.
-    pure subroutine hertz_first_step(fel_l, gamma_l, gamma, meff, delta, vn, dt, fn)
-        real(dp), intent(in) :: fel_l, gamma_l, gamma, meff, delta, vn, dt
+    !! delta + vn dt, was <= 0): the spring fel [N] as sampled, the dashpot as the mean
+    !! over the step's kick from the contact's start, where it rises as s^(1/4) with the
+    !! time s since the start (its sample misses by up to a percent of e, depending on
+    !! where in the step the contact starts; the spring's s^(3/2) is sampled well). The
+    !! overlap at the end of the kick is dl = delta - vn dt / 2 (> 0), where the dashpot
+    !! is gamma_l [N s/m] (with the lag correction of damped_normal at delta); its
+    !! impulse up to there is gamma_l |vn| dl / |vn| / (5/4), over dt. fn [N] out.
+    pure subroutine hertz_first_step(fel, gamma_l, delta, vn, dt, fn)
+        real(dp), intent(in) :: fel, gamma_l, delta, vn, dt
         real(dp), intent(out) :: fn
-        real(dp) :: hm, w
-        hm = (0.5_dp * dt) / meff
-        w = (delta - 0.5_dp * vn * dt) / (-vn * dt)
-        fn = (0.4_dp * fel_l - 0.8_dp * gamma_l * vn) * w / (1.0_dp + gamma * hm)
+        fn = fel - 0.8_dp * gamma_l * vn * ((delta - 0.5_dp * vn * dt) / (-vn * dt))
     end subroutine hertz_first_step
 
-    !> Energy the dashpot dissipates in one step [J]: the work of the non-elastic part of
-    !! the step's force fn against the full-step normal speed, (fel - fn)(vn + fn dt/(2 m*)) dt.
-    !! (Declared here so both kernels use one expression.)
-    pure function damped_normal_work(fel, fn, meff, vn, dt) result(w)
-        real(dp), intent(in) :: fel, fn, meff, vn, dt
-        real(dp) :: w, hm
-        hm = (0.5_dp * dt) / meff
-        w = (fel - fn) * (vn + fn * hm) * dt
+    !> Energy the dashpot dissipates in one step [J]: the work of the dashpot and the
+    !! clip at the sampled force, (fel - max(fu, 0)) vn dt, fu = fel - gd vn
+    !! (damped_normal). (The first- and last-step means correct the impulse the samples
+    !! miss, an integration error the ledger's closure measures, not a dissipation.)
+    pure function damped_normal_work(fel, fu, vn, dt) result(w)
+        real(dp), intent(in) :: fel, fu, vn, dt
+        real(dp) :: w
+        w = (fel - max(fu, 0.0_dp)) * vn * dt
     end function damped_normal_work
 
     !> Elastic energy of a Hertz contact, 8/15 E* sqrt(R*) delta^(5/2) [J].

@@ -4,7 +4,7 @@ module hidem_simulation
     use hidem_kinds, only: dp, i4, i8, i1, pi
     use hidem_errors, only: error_type, raise, err_input, err_unstable, err_memory, err_state
     use hidem_materials, only: material_type, pair_type, build_pair_table, law_linear, law_hertz, &
-        harmonic_mean
+        harmonic_mean, linear_zeta_from_restitution
     use hidem_particles, only: particles_type, particles_allocate, particles_bytes, particles_bounds, &
         particles_reserve
     use hidem_cards, only: card_ptr_type, card_pool_type, card_type, pool_init, pool_free, &
@@ -520,7 +520,8 @@ contains
     !!
     !!   dtc = min over particle materials b and their partners a (the materials of other
     !!         particles, of the walls, or a rigid wall) of  D(e_ab) * t_ab,  with
-    !!   D(e) = sqrt(1 + 16 zeta^2) - 4 zeta,  zeta = -ln e / sqrt(pi^2 + ln^2 e):
+    !!   D(e) = sqrt(1 + 16 zeta^2) - 4 zeta,  zeta of the clipped linear law for e
+    !!         (hidem_materials' linear_zeta_from_restitution):
     !!         the stiffest mode of a dense packing (measured on a compressed FCC block in
     !!         a box: 12 contacts per sphere plus walls) has omega^2 ~ 16 k / m and modal
     !!         damping 4 zeta; Verlet with the dashpot on the half-step velocity is stable
@@ -705,7 +706,7 @@ contains
             if (e >= 1.0_dp) then
                 damp_factor = 1.0_dp
             else
-                z = -log(e) / sqrt(pi**2 + log(e)**2)
+                z = linear_zeta_from_restitution(e)
                 damp_factor = sqrt(1.0_dp + 16.0_dp * z * z) - 4.0_dp * z
             end if
         end function damp_factor
