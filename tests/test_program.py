@@ -196,9 +196,14 @@ def test_sphere_walls_and_central_gravity(tmp_path):
     keep = (d > 0.01 + 1.2 * r) & (d < 0.045 - 1.2 * r)
     sim.add_particles(pos[keep], rad[keep], velocities=rng.normal(0, 0.2, (keep.sum(), 3)))
     assert sim.n > 150
+    # the walls take forces during the run (an observer: the run's bits do not depend on
+    # how it is chunked, tests/test_motion.py)
+    touched = []
+    sim.attach(lambda s: touched.append(any(np.any(s.wall_state(i)["force"] != 0)
+                                            for i in range(2))), every=50)
     cross_validate(sim, tmp_path, 2000)
     assert "kind = 'sphere'" in (tmp_path / "run.nml").read_text()
-    assert any(np.any(sim.wall_state(i)["force"] != 0) for i in range(2))
+    assert any(touched)
 
 
 def test_snapshot_series_matches_python_frames(tmp_path):
