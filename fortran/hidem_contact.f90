@@ -42,7 +42,7 @@ contains
         real(dp), intent(inout), contiguous :: hist(:)
         real(dp), intent(out) :: fn, ft(3), mr(3), edamp, efric
         real(dp) :: vn, vt(3), k_tan, gamma, kt, gt, kr, e1, e2, delta0, kt0, k_tan0
-        real(dp) :: sr, sd, q, sm, fel, fu
+        real(dp) :: sr, sd, q, sm, fel, fd
 
         vn = vrel(1) * nrm(1) + vrel(2) * nrm(2) + vrel(3) * nrm(3)
         if (m%law == law_hertz) then
@@ -52,13 +52,13 @@ contains
             q = sqrt(sd)
             sm = sqrt(sr * meff)
             call hertz_normal(pr%estar, pr%sqkh, pr%damp, sr, sd, q, sm, meff, delta, vn, &
-                dt, fn, fel, fu, k_tan, gamma)
+                dt, fn, fel, fd, k_tan, gamma)
         else
-            call linear_normal(pr%kn, pr%damp, meff, delta, vn, dt, fn, fel, fu, k_tan, &
+            call linear_normal(pr%kn, pr%damp, meff, delta, vn, dt, fn, fel, fd, k_tan, &
                 gamma)
         end if
         if (incr) then
-            edamp = damped_normal_work(fel, fu, vn, dt)
+            edamp = damped_normal_work(fel, fd, vn, dt)
         else
             edamp = 0.0_dp
         end if

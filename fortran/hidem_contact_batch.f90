@@ -119,7 +119,7 @@ contains
         real(dp) :: ux, uy, uz, vtx, vty, vtz, hn, old2, new2, s, kt, kt0, gt
         real(dp) :: x0x, x0y, x0z, xx, xy, xz, ftx, fty, ftz, flim, f2, gd, ef, rsum
         real(dp) :: ai, aj, dtt, fn, gincr, r
-        real(dp) :: fel, fu, tau, f0, v1, f1, fs, fe, dl
+        real(dp) :: fel, fu, tau, f0, f1, fs, fe, dl
         logical :: slide, on, tang, first, last
         integer :: e, n
 
@@ -180,9 +180,8 @@ contains
                 ! dashpot corrected for the half step's lag, the force clipped at zero
                 fel = c43 * bt%p1(e) * a * bt%delta(e)
                 gd = gamma * max(1.0_dp - gamma * ((0.25_dp * dt) / bt%meff(e)), 0.0_dp)
-                fn = max(fel - gd * vn, 0.0_dp)
-                bt%fn(e) = fn
-                bt%ed(e) = (fel - fn) * vn * dtt
+                bt%fn(e) = max(fel - gd * vn, 0.0_dp)
+                bt%ed(e) = min(gd * vn, fel) * vn * dtt
                 if (tang) then
                     bt%kt(e) = 8.0_dp * bt%p2(e) * a
                     bt%kt0(e) = 8.0_dp * bt%p2(e) &
@@ -220,12 +219,11 @@ contains
                 tau = delta / max(-vn * dt, tiny2)
                 f0 = fu - bt%p1(e) * delta
                 fs = 0.5_dp * fu + 0.5_dp * (f0 + fu) * tau
-                v1 = vn + fu * (dt / bt%meff(e))
-                f1 = bt%p1(e) * (delta - v1 * dt) - gd * v1
+                f1 = fu - bt%p1(e) * vn * dt
                 last = vn > 0.0_dp .and. f1 <= 0.0_dp
                 r = fu / max(fu - f1, tiny2)
                 fe = 0.5_dp * fu * (1.0_dp + r)
-                bt%ed(e) = (fel - fn) * vn * dtt
+                bt%ed(e) = min(gd * vn, fel) * vn * dtt
                 fn = merge(fs, merge(fe, fn, last), first)
                 fn = merge(fn, 0.0_dp, fu > 0.0_dp)
                 bt%fn(e) = fn

@@ -52,11 +52,11 @@ contains
     !! and fu [N] this step's unclipped force (damped_normal); fn: in, fu clipped; out,
     !! the step's force. The branch-free form (every division taken, then selected) is
     !! the one hidem_contact_batch vectorises.
-    pure subroutine linear_end_steps(kn, gd, meff, delta, vn, dt, fu, fn)
-        real(dp), intent(in) :: kn, gd, meff, delta, vn, dt, fu
+    pure subroutine linear_end_steps(kn, delta, vn, dt, fu, fn)
+        real(dp), intent(in) :: kn, delta, vn, dt, fu
         real(dp), intent(inout) :: fn
         real(dp), parameter :: tiny2 = tiny(1.0_dp)
-        real(dp) :: tau, f0, v1, f1, r, fs, fe
+        real(dp) :: tau, f0, f1, r, fs, fe
         logical :: first, last
         ! first step: the contact began a time tau ago, where the force jumped from 0 to
         ! f0 (the dashpot alone) and rose to fu; the step's kick spans dt/2 either side
@@ -64,10 +64,11 @@ contains
         tau = delta / max(-vn * dt, tiny2)
         f0 = fu - kn * delta
         fs = 0.5_dp * fu + 0.5_dp * (f0 + fu) * tau
-        ! last step: the next step's force f1 (at the velocity this force gives) is <= 0;
+        ! last step: the next step's force f1, at the next overlap delta - vn dt, is <= 0;
         ! the force falls linearly from fu to f1 and is clipped where it crosses zero
-        v1 = vn + fu * (dt / meff)
-        f1 = kn * (delta - v1 * dt) - gd * v1
+        ! (vn is kept: the particles' accelerations are not known here, and taking this
+        ! contact's force for one would end a loaded resting contact at omega dt > 1)
+        f1 = fu - kn * vn * dt
         last = vn > 0.0_dp .and. f1 <= 0.0_dp
         r = fu / max(fu - f1, tiny2)
         fe = 0.5_dp * fu * (1.0_dp + r)
@@ -77,33 +78,35 @@ contains
 
     !> Linear spring-dashpot. k_tan: the tangent stiffness d(fn)/d(delta) [N/m];
     !! gamma: the dashpot coefficient [N s/m]; fel: the elastic force kn delta [N];
-    !! fu: the sampled force, unclipped [N]; fn: the step's normal force (clipped, end
-    !! steps included) [N].
-    pure subroutine linear_normal(kn, zeta, meff, delta, vn, dt, fn, fel, fu, k_tan, gamma)
+    !! fd: the dashpot's sampled force gd vn [N] (damped_normal); fn: the step's normal
+    !! force (clipped, end steps included) [N].
+    pure subroutine linear_normal(kn, zeta, meff, delta, vn, dt, fn, fel, fd, k_tan, gamma)
         real(dp), intent(in) :: kn, zeta, meff, delta, vn, dt
-        real(dp), intent(out) :: fn, fel, fu, k_tan, gamma
-        real(dp) :: gd
+        real(dp), intent(out) :: fn, fel, fd, k_tan, gamma
+        real(dp) :: gd, fu
         gamma = 2.0_dp * zeta * sqrt(meff * kn)
         fel = kn * delta
         call damped_normal(fel, gamma, meff, vn, dt, gd, fu, fn)
-        call linear_end_steps(kn, gd, meff, delta, vn, dt, fu, fn)
+        fd = gd * vn
+        call linear_end_steps(kn, delta, vn, dt, fu, fn)
         k_tan = kn
     end subroutine linear_normal
 
     !> Hertz with restitution damping, from the roots the caller shares with the
     !! tangential part: sr = sqrt(R*), sd = sqrt(delta), q = sqrt(sd), sm = sqrt(sr m*),
     !! sqkh = sqrt(4/3 E*) (so sqrt(kh m* sd) = sqkh sm q). k_tan = 2 E* sqrt(R* delta) [N/m].
-    !! fel: the elastic force kh delta^(3/2) [N]; fu: the sampled force, unclipped [N];
-    !! fn: the step's force (clipped, the first step's mean) [N].
+    !! fel: the elastic force kh delta^(3/2) [N]; fd: the dashpot's sampled force gd vn
+    !! [N]; fn: the step's force (clipped, the first step's mean) [N].
     pure subroutine hertz_normal(estar, sqkh, alpha, sr, sd, q, sm, meff, delta, vn, dt, &
-            fn, fel, fu, k_tan, gamma)
+            fn, fel, fd, k_tan, gamma)
         real(dp), intent(in) :: estar, sqkh, alpha, sr, sd, q, sm, meff, delta, vn, dt
-        real(dp), intent(out) :: fn, fel, fu, k_tan, gamma
-        real(dp) :: kh, gd, dl
+        real(dp), intent(out) :: fn, fel, fd, k_tan, gamma
+        real(dp) :: kh, gd, fu, dl
         kh = (4.0_dp / 3.0_dp) * estar * sr
         gamma = alpha * sqkh * sm * q
         fel = kh * delta * sd
         call damped_normal(fel, gamma, meff, vn, dt, gd, fu, fn)
+        fd = gd * vn
         if (vn < 0.0_dp .and. delta + vn * dt <= 0.0_dp) then
             dl = delta - 0.5_dp * vn * dt
             call hertz_first_step(fel, alpha * sqkh * sm * sqrt(sqrt(dl)) &
@@ -127,13 +130,14 @@ contains
     end subroutine hertz_first_step
 
     !> Energy the dashpot dissipates in one step [J]: the work of the dashpot and the
-    !! clip at the sampled force, (fel - max(fu, 0)) vn dt, fu = fel - gd vn
-    !! (damped_normal). (The first- and last-step means correct the impulse the samples
-    !! miss, an integration error the ledger's closure measures, not a dissipation.)
-    pure function damped_normal_work(fel, fu, vn, dt) result(w)
-        real(dp), intent(in) :: fel, fu, vn, dt
+    !! clip at the sampled force, min(fd, fel) vn dt, fd = gd vn (damped_normal; fel - fd
+    !! clipped at zero leaves fel - min(fd, fel)). The first- and last-step means
+    !! correct the impulse the samples miss, an integration error the ledger's closure
+    !! measures, not a dissipation.
+    pure function damped_normal_work(fel, fd, vn, dt) result(w)
+        real(dp), intent(in) :: fel, fd, vn, dt
         real(dp) :: w
-        w = (fel - max(fu, 0.0_dp)) * vn * dt
+        w = min(fd, fel) * vn * dt
     end function damped_normal_work
 
     !> Elastic energy of a Hertz contact, 8/15 E* sqrt(R*) delta^(5/2) [J].

@@ -120,14 +120,14 @@ def hertz_theory(mstar: float, rstar: float, estar: float, v: float) -> dict:
 
 
 def linear_theory(mstar: float, kn: float, e: float, v: float) -> dict:
-    """Linear spring-dashpot impact (Cundall & Strack 1979) at closing speed v [m/s]:
-    zeta = -ln e / sqrt(pi^2 + ln^2 e), t_c = pi / (omega_0 sqrt(1 - zeta^2)) [s],
-    omega_0 = sqrt(kn / m*); for e = 1 F_max = kn v / omega_0 [N]."""
+    """Linear spring-dashpot impact (Cundall & Strack 1979) at closing speed v [m/s], for
+    e = 1: t_c = pi / omega_0 [s], omega_0 = sqrt(kn / m*), F_max = kn v / omega_0 [N].
+    (With damping the core clips the force at zero and the overlap lasts longer:
+    docs/physics.md, tests/conftest.py::linear_impact.)"""
+    if e != 1.0:
+        raise ValueError(f"e = {e}: linear_theory is the elastic impact (e = 1)")
     w0 = math.sqrt(kn / mstar)
-    le = math.log(e)
-    zeta = -le / math.sqrt(math.pi ** 2 + le ** 2)
-    return {"duration": math.pi / (w0 * math.sqrt(1.0 - zeta ** 2)),
-            "force_max": kn * v / w0, "delta_max": v / w0}
+    return {"duration": math.pi / w0, "force_max": kn * v / w0, "delta_max": v / w0}
 
 
 def nesterenko_speed(vm: float, young: float, poisson: float, density: float) -> float:
