@@ -12,7 +12,7 @@ order for the elastic force, so maxima and durations carry an O((dt/t_c)^2) erro
 (1e-5 at dt = t_c/500, far under the 1 % tolerance of Chung & Ooi's comparison). The
 dashpot takes the full-step speed and the first and last steps of a contact the mean of
 the continuous force over their kick (hidem_contact_normal), so the restitution is
-within 6e-4 of e at dt="auto" wherever in a step the contact starts
+within 7e-4 of e at dt="auto" wherever in a step the contact starts
 (test_restitution_at_auto_whatever_the_start_phase); the tests of Chung & Ooi's
 benchmark still use dt = t_c/2000.
 """
@@ -430,8 +430,8 @@ def _impact_at_auto(law, e, partner, phase, mu=0.0, slide_factor=0.0):
 def test_restitution_at_auto_whatever_the_start_phase(e, law, partner):
     """At dt="auto" (for these impacts t_c / 40 to t_c / 8) the restitution is within
     0.5 % of e for every start phase of the contact within a step (8 phases, off the
-    step's ends), and never above 1. Measured: within 2e-4 (linear) and 6e-4 (Hertz)
-    over 20 phases. Before the clipping, the full-step dashpot and the first- and
+    step's ends), and never above 1. Measured: within 2.8e-4 (linear) and 6.7e-4
+    (Hertz) over 20 phases. Before the clipping, the full-step dashpot and the first- and
     last-step impulses (hidem_contact_normal) the linear law's e = 0.5 ranged over
     -0.65 % .. +1.38 % (plane) and -2.5 % .. +0.38 % (sphere) with the phase, e = 0.1
     down to -5.3 %, e = 0.999 up to 1.0013 e (above 1); Hertz e = 0.1 -1.95 %.
