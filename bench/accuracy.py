@@ -3,12 +3,14 @@
 reference problems (binary impact, sliding-to-rolling, solitary wave in a Hertz chain,
 a settling packing), the measured stability limits, and the cost of the energy guard.
 
-    .venv/bin/python bench/accuracy.py --quick          # a few minutes
+    .venv/bin/python bench/accuracy.py --quick          # a few minutes, into ./
     .venv/bin/python bench/accuracy.py --guard-cost 10000   # the full sweep (docs/)
 
 The same as ``hidem accuracy``; the problems, measures and references are described in
-hidem/accuracy.py. Writes docs/work_precision.csv, .md and .png (``--out`` to change the
-folder). One thread (bench/_common.py).
+hidem/accuracy.py. Writes docs/work_precision.csv, .md and .png (with --quick into the
+current directory; ``--out`` to change the folder); the last line printed is one JSON
+object: per problem, law and measure the fitted convergence order and the dt at which
+the error crosses 1e-3. One thread (bench/_common.py).
 """
 
 import sys

@@ -45,14 +45,18 @@ persistent-contact scenes (dense packings, a sphere at rest) to find where the i
 becomes unstable, for docs/stability.md. ``guard_cost`` times the energy guard on and off on
 the dense box of bench/cundall.py.
 
-``hidem accuracy [--quick] [--out docs]`` (registered with the ``hidem`` command) and
-``bench/accuracy.py`` run it and write work_precision.csv, .md and .png.
+``hidem accuracy [--quick] [--out DIR]`` (registered with the ``hidem`` command) and
+``bench/accuracy.py`` run it and write work_precision.csv, .md and .png (into docs/, or
+with --quick into the current directory); the last line printed is one JSON object
+(``summary``): per problem, law and measure the fitted convergence order and the dt at
+which the error crosses 1e-3.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import sys
 import time
@@ -68,6 +72,7 @@ from .walls import Plane, box
 
 __all__ = [
     "SCHEME", "MATERIAL", "RADIUS", "FRACTIONS", "QUICK_FRACTIONS", "BEYOND", "PROBLEMS",
+    "summary",
     "impact", "slide", "chain", "settle", "sweep", "stability_thresholds", "guard_cost",
     "hertz_theory", "linear_theory", "nesterenko_speed", "write_outputs", "main",
     "register_cli",
@@ -921,10 +926,54 @@ def _plot(rows, thresholds, path) -> None:
 # command line
 # ---------------------------------------------------------------------------------------
 
+def summary(rows: list, level: float = 1e-3) -> dict:
+    """Per problem, law and measure of a sweep (``sweep``): the convergence order, the
+    least-squares slope of log(error) against log(dt) over the runs that succeeded at
+    steps up to the critical one, and the step [s] (and fraction of the critical step)
+    at which the error crosses ``level``, interpolated log-log between the two runs
+    around it (None when no run crosses it; the first crossing from below as dt grows).
+    Errors of exactly 0 are left out of the fit. Returns {"scheme", "level",
+    "problems": {problem: {law: {measure: {"order", "dt_at_level",
+    "fraction_at_level", "points"}}}}}."""
+    out: dict = {}
+    groups: dict = {}
+    for r in rows:
+        if r.get("status") != "ok" or r["fraction"] > 1.0:
+            continue
+        for m, err in r["errors"].items():
+            groups.setdefault((r["problem"], r["law"], m), []).append(
+                (r["fraction"], r["dt"], err))
+    for (prob, law, m), pts in groups.items():
+        pts.sort()
+        fit = [(math.log(dt), math.log(err)) for _, dt, err in pts
+               if err > 0 and math.isfinite(err)]
+        order = None
+        if len(fit) >= 2:
+            xm = sum(x for x, _ in fit) / len(fit)
+            ym = sum(y for _, y in fit) / len(fit)
+            sxx = sum((x - xm) ** 2 for x, _ in fit)
+            if sxx > 0:
+                order = sum((x - xm) * (y - ym) for x, y in fit) / sxx
+        dt_at = frac_at = None
+        for (f0, d0, e0), (f1, d1, e1) in zip(pts, pts[1:]):
+            if e0 < level <= e1 and e0 > 0:
+                w = math.log(level / e0) / math.log(e1 / e0)
+                dt_at = math.exp(math.log(d0) + w * math.log(d1 / d0))
+                frac_at = math.exp(math.log(f0) + w * math.log(f1 / f0))
+                break
+        out.setdefault(prob, {}).setdefault(law, {})[m] = {
+            "order": order, "dt_at_level": dt_at, "fraction_at_level": frac_at,
+            "points": len(pts)}
+    return {"scheme": SCHEME, "level": level, "problems": out}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true",
-                   help="reduced sweep (4 steps, 300 settling spheres, short bisections)")
-    p.add_argument("--out", default="docs", help="folder for work_precision.* (default docs)")
+                   help="reduced sweep (4 steps, 300 settling spheres, short bisections), "
+                        "written into the current directory unless --out says otherwise")
+    p.add_argument("--out", default=None,
+                   help="folder for work_precision.* (default docs; with --quick the "
+                        "current directory)")
     p.add_argument("--problems", nargs="+", choices=list(PROBLEMS), default=list(PROBLEMS))
     p.add_argument("--laws", nargs="+", choices=["hertz", "linear"],
                    default=["hertz", "linear"])
@@ -945,9 +994,11 @@ def run_cli(args) -> int:
                  settle_n=300 if args.quick else 1000, log=log)
     thr = None if args.no_thresholds else stability_thresholds(args.quick, log=log)
     guard = None if args.guard_cost is None else guard_cost(args.guard_cost, log=log)
-    paths = write_outputs(rows, args.out, thr, guard, args.quick,
-                          time.perf_counter() - t0)
+    out = args.out if args.out is not None else ("." if args.quick else "docs")
+    paths = write_outputs(rows, out, thr, guard, args.quick, time.perf_counter() - t0)
     print("hidem accuracy: wrote " + ", ".join(str(p) for p in paths.values()))
+    # the last line: one JSON object, the fitted order and the dt at 1e-3 per measure
+    print(json.dumps(summary(rows)), flush=True)
     return 0
 
 

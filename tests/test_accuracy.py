@@ -11,6 +11,7 @@ floor (the lever arm r - delta of the slider, the long-wave approximation of the
 from __future__ import annotations
 
 import csv
+import json
 import math
 
 import numpy as np
@@ -203,3 +204,49 @@ def test_cli_registers_accuracy():
                               "linear", "--no-thresholds", "--out", "x"])
     assert args.quick and args.problems == ["impact"] and args.laws == ["linear"]
     assert args._run is A.run_cli
+
+
+# ---------------------------------------------------------------------------------------
+# the summary line: convergence order and the step at an error level
+# ---------------------------------------------------------------------------------------
+
+def test_summary_fits_the_order_and_the_crossing():
+    """Synthetic sweep rows with error = 0.05 (dt / dtc)^2: the fitted order is 2 and
+    the error crosses 1e-3 at dt / dtc = sqrt(1e-3 / 0.05) = 0.1414 (exact for a power
+    law, which the log-log interpolation is); failed runs and steps beyond the critical
+    one are left out of the fit; a measure that never reaches 1e-3 has no crossing."""
+    dtc = 1e-5
+    rows = [{"problem": "p", "law": "hertz", "fraction": f, "dt": f * dtc, "status": "ok",
+             "errors": {"a": 0.05 * f * f, "b": 1e-6 * f}}
+            for f in (0.02, 0.05, 0.2, 0.5)]
+    rows.append({"problem": "p", "law": "hertz", "fraction": 2.0, "dt": 2.0 * dtc,
+                 "status": "ok", "errors": {"a": 1.0, "b": 1.0}})
+    rows.append({"problem": "p", "law": "hertz", "fraction": 4.0, "dt": 4.0 * dtc,
+                 "status": "guard", "errors": {"a": 9.0, "b": 9.0}})
+    s = A.summary(rows)
+    a = s["problems"]["p"]["hertz"]["a"]
+    assert a["order"] == pytest.approx(2.0, rel=1e-12)
+    assert a["fraction_at_level"] == pytest.approx(math.sqrt(1e-3 / 0.05), rel=1e-12)
+    assert a["dt_at_level"] == pytest.approx(math.sqrt(1e-3 / 0.05) * dtc, rel=1e-12)
+    assert a["points"] == 4
+    b = s["problems"]["p"]["hertz"]["b"]
+    assert b["order"] == pytest.approx(1.0, rel=1e-12)
+    assert b["dt_at_level"] is None
+    assert s["scheme"] == A.SCHEME and s["level"] == 1e-3
+
+
+def test_quick_report_goes_into_the_current_directory(tmp_path, monkeypatch, capsys):
+    """``hidem accuracy --quick`` writes work_precision.* into the current directory (not
+    ./docs), and its last line is one JSON object with the impact problem's fitted
+    orders (the Hertz impact's force maximum and duration converge at order ~2)."""
+    monkeypatch.chdir(tmp_path)
+    assert A.main(["--quick", "--problems", "impact", "--laws", "hertz",
+                   "--no-thresholds"]) == 0
+    for ext in ("csv", "md", "png"):
+        assert (tmp_path / f"work_precision.{ext}").is_file()
+    assert not (tmp_path / "docs").exists()
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    s = json.loads(last)
+    imp = s["problems"]["impact"]["hertz"]
+    assert set(imp) == {"restitution", "force_max", "duration"}
+    assert 1.5 < imp["duration"]["order"] < 2.5
