@@ -1,7 +1,8 @@
 !> The critical time step of a scene (docs/stability.md).
 module hidem_critical_step
     use hidem_kinds, only: dp, i4, pi
-    use hidem_materials, only: build_pair_table, law_hertz, harmonic_mean
+    use hidem_materials, only: build_pair_table, law_hertz, harmonic_mean, &
+        linear_zeta_from_restitution
     use hidem_cards, only: card_type
     use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates
     use hidem_walls, only: wall_gap
@@ -19,7 +20,8 @@ contains
     !!
     !!   dtc = min over particle materials b and their partners a (the materials of other
     !!         particles, of the walls, or a rigid wall) of  D(e_ab) * t_ab,  with
-    !!   D(e) = sqrt(1 + 16 zeta^2) - 4 zeta,  zeta = -ln e / sqrt(pi^2 + ln^2 e):
+    !!   D(e) = sqrt(1 + 16 zeta^2) - 4 zeta,  zeta of the clipped linear law for e
+    !!         (hidem_materials' linear_zeta_from_restitution):
     !!         the stiffest mode of a dense packing (measured on a compressed FCC block in
     !!         a box: 12 contacts per sphere plus walls) has omega^2 ~ 16 k / m and modal
     !!         damping 4 zeta; Verlet with the dashpot on the half-step velocity is stable
@@ -204,7 +206,7 @@ contains
             if (e >= 1.0_dp) then
                 damp_factor = 1.0_dp
             else
-                z = -log(e) / sqrt(pi**2 + log(e)**2)
+                z = linear_zeta_from_restitution(e)
                 damp_factor = sqrt(1.0_dp + 16.0_dp * z * z) - 4.0_dp * z
             end if
         end function damp_factor
