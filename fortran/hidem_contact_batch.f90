@@ -103,10 +103,8 @@ contains
     !! Coulomb limit (a root and a division); then the rest. In one loop these four
     !! operations stood in one dependent chain (some 70 cycles by Zen 3's published
     !! latencies), in a loop body too long for the processor to overlap one group of
-    !! contacts with the next; split, each chain is short enough that it does. Measured
-    !! on the AMD EPYC (Zen 3) of docs/performance.md, dense_box(10^5), 400 steps,
-    !! CPU-time Cundall number, six rounds of the builds in turn: medians 5.54e6 (one
-    !! loop), 5.83e6 (the length factor apart), 6.03e6 (three loops).
+    !! contacts with the next; split, each chain is short enough that it does (the A/B
+    !! figures are in docs/performance.md).
     subroutine batch_forces(m, bt, dt, incr)
         type(contact_model_type), intent(in) :: m
         type(contact_batch_type), intent(inout) :: bt
