@@ -92,7 +92,19 @@ contains
             area2 = area2 + cross(w%v(:, k) - w%p, w%v(:, k2) - w%p)
         end do
         if (norm2(area2) <= (tol * size)**2 .or. norm2(area2) <= 1.0e-12_dp * size**2) then
-            msg = 'polygon has zero area (its vertices are on one line)'
+            ! no net area: on one line, or a loop whose parts wind in opposite senses
+            side = 0.0_dp
+            do k = 2, w%nv
+                do q = k + 1, w%nv
+                    side = max(side, norm2(cross(w%v(:, k) - w%v(:, 1), w%v(:, q) - w%v(:, 1))))
+                end do
+            end do
+            if (side > (tol * size)**2 .and. side > 1.0e-12_dp * size**2) then
+                msg = 'polygon vertices: the outline crosses itself (give the vertices ' &
+                    // 'in order around the polygon)'
+            else
+                msg = 'polygon vertices are collinear: a polygon needs an area'
+            end if
             return
         end if
         do k = 1, w%nv

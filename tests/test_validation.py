@@ -290,7 +290,7 @@ def test_degenerate_polygons_refused_by_the_core(sim, verts, pattern):
     [[math.cos(0.8 * math.pi * k), math.sin(0.8 * math.pi * k), 0] for k in range(5)],
 ])
 def test_self_intersecting_or_flat_polygons_refused(sim, verts):
-    # named by the Python layer before the core sees them (it would say "zero area")
+    # named by the Python layer before the core sees them (in the same words)
     refused(sim, lambda: sim.add_wall(hidem.Polygon(verts)), r"collinear|crosses itself")
 
 
@@ -306,6 +306,12 @@ def test_degenerate_walls_refused_by_the_core(sim):
         ((2, z, up, 0.0, 0.0, 0, np.asfortranarray(np.array([[0, 0, 0], [1, 0, 0.]]).T), 0),
          r"at least 3 vertices"),
         ((9, z, up, 0.0, 0.0, 0, none, 0), r"wall kind 9 is unknown"),
+        # a bow tie has no net area but is not flat: the core (and so the program) names
+        # the crossing, as the Python layer does, not "zero area"
+        ((2, z, up, 0.0, 0.0, 0, np.asfortranarray(np.array(
+            [[0, 0, 0], [1, 1, 0], [1, 0, 0], [0, 1, 0.]]).T), 0), r"crosses itself"),
+        ((2, z, up, 0.0, 0.0, 0, np.asfortranarray(np.array(
+            [[0, 0, 0], [1, 0, 0], [2, 0, 0.]]).T), 0), r"collinear"),
     ]
     for args, pattern in cases:
         refused(sim, lambda: call_core(_core.hd_add_wall, h, *args), pattern)
