@@ -14,7 +14,7 @@ module hidem_checkpoint
     use, intrinsic :: iso_fortran_env, only: int32
     use hidem_kinds, only: dp, i4, i8, i1
     use hidem_errors, only: error_type, raise, err_io, err_input, err_memory
-    use hidem_files, only: files_clear_errno, files_check_size
+    use hidem_files, only: files_clear_errno, files_close_checked
     use hidem_materials, only: law_linear, law_hertz
     use hidem_particles, only: particles_allocate
     use hidem_cards, only: card_type, pool_init, pool_get, flag_bits, pool_free_slots, &
@@ -90,8 +90,7 @@ contains
         type(sum_type) :: s
         integer :: u, ios, i, k, w, n, m, nh, b, kk, mask, nfree, ast
         character(len=512) :: msg
-        logical :: isopen
-        integer(i8) :: iset(n_iset), nbytes
+        integer(i8) :: iset(n_iset)
         real(dp) :: rset(n_rset)
         real(dp), allocatable :: props(:, :), hist(:, :)
         integer(i4), allocatable :: ncard(:), cint(:, :), slot(:), free(:)
@@ -193,22 +192,11 @@ contains
             end associate
         end if
         if (ios == 0) write(u, iostat=ios, iomsg=msg) s%a, s%b, endmark
-        ! a full disk shows at a write, at the flush of the last buffer or at the close,
-        ! or only in the file's size (gfortran may drop the error of a buffered write)
-        if (ios == 0) inquire(unit=u, pos=nbytes)
-        if (ios == 0) flush(u, iostat=ios, iomsg=msg)
-        isopen = .true.
-        if (ios == 0) then
-            close(u, iostat=ios, iomsg=msg)
-            isopen = .false.
-        end if
-        if (ios == 0) call files_check_size(path, nbytes - 1, ios, msg)
+        call files_close_checked(u, path, ios, msg)
         if (ios /= 0) then
             call raise(err, err_io, 'cannot write the checkpoint ' // trim(path) // ': ' &
                 // trim(msg))
-            ! no partial file is left (the unit's state is tracked here: an inquire on a
-            ! closed newunit is not reliable in every libgfortran)
-            if (isopen) close(u, status='delete', iostat=ios)
+            ! no partial file is left
             open(newunit=u, file=path, status='old', iostat=ios)
             if (ios == 0) close(u, status='delete', iostat=ios)
         end if

@@ -7,7 +7,7 @@ module hidem_files
     implicit none
     private
 
-    public :: files_clear_errno, files_check_size, files_os_reason
+    public :: files_clear_errno, files_check_size, files_os_reason, files_close_checked
 
     interface
         function c_errno() bind(c, name='hidem_errno') result(e)
@@ -68,4 +68,26 @@ contains
         msg = files_os_reason() // ' (' // trim(a) // ' of ' // trim(b) // &
             ' bytes reached the file)'
     end subroutine files_check_size
+
+    !> Close unit u, written to the file at path, checking what a full disk can lose: a
+    !! write's error shows at the flush of the last buffer, at the close, or only in the
+    !! file's size (gfortran may drop the error of a buffered write). ios /= 0 on entry
+    !! (an earlier write failed) is kept; the unit is closed in every case, and ios /= 0
+    !! on return comes with msg.
+    subroutine files_close_checked(u, path, ios, msg)
+        integer, intent(in) :: u
+        character(len=*), intent(in) :: path
+        integer, intent(inout) :: ios
+        character(len=*), intent(inout) :: msg
+        integer(i8) :: nbytes
+        integer :: ignored
+        if (ios == 0) inquire(unit=u, pos=nbytes)
+        if (ios == 0) flush(u, iostat=ios, iomsg=msg)
+        if (ios /= 0) then
+            close(u, iostat=ignored)
+            return
+        end if
+        close(u, iostat=ios, iomsg=msg)
+        if (ios == 0) call files_check_size(path, nbytes - 1, ios, msg)
+    end subroutine files_close_checked
 end module hidem_files

@@ -8,7 +8,7 @@ module hidem_program_io
         sim_put_particles, sim_end_particles
     use, intrinsic :: iso_c_binding, only: c_char, c_int, c_null_char
     use hidem_checkpoint, only: checkpoint_write
-    use hidem_files, only: files_clear_errno, files_check_size
+    use hidem_files, only: files_clear_errno, files_close_checked
     implicit none
     private
 
@@ -132,8 +132,6 @@ contains
         character(len=*), intent(in) :: path
         type(error_type), intent(inout) :: err
         integer :: u, ios, w, n, a, m, i
-        integer(i8) :: nbytes
-        logical :: isopen
         character(len=512) :: msg
         real(dp) :: e(n_energies)
         real(dp), allocatable :: v3(:, :), s1(:)
@@ -179,18 +177,8 @@ contains
             if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%walls(w)%angle, &
                 sim%walls(w)%shift, sim%walls(w)%force
         end do
-        ! a full disk shows at a write, at the flush of the last buffer or at the close,
-        ! or only in the file's size (gfortran may drop the error of a buffered write);
         ! the data reach the disk (fsync) before the rename makes them the snapshot
-        if (ios == 0) inquire(unit=u, pos=nbytes)
-        if (ios == 0) flush(u, iostat=ios, iomsg=msg)
-        isopen = .true.
-        if (ios == 0) then
-            close(u, iostat=ios, iomsg=msg)
-            isopen = .false.
-        end if
-        if (ios == 0) call files_check_size(trim(path) // '.tmp', nbytes - 1, ios, msg)
-        if (isopen) close(u, iostat=i)
+        call files_close_checked(u, trim(path) // '.tmp', ios, msg)
         if (ios == 0) call sync_file(trim(path) // '.tmp', ios, msg)
         if (ios == 0) then
             ios = c_rename(trim(path) // '.tmp' // c_null_char, trim(path) // c_null_char)
