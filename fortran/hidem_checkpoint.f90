@@ -22,6 +22,7 @@ module hidem_checkpoint
     use hidem_simulation, only: sim_type, sim_reset, n_energies, sim_settings_pack, &
         sim_settings_unpack, n_iset, n_rset
     use hidem_walls, only: wall_type
+    use hidem_integrator, only: n_schemes
     implicit none
     private
 
@@ -283,7 +284,8 @@ contains
         if ((iset(1) /= law_linear .and. iset(1) /= law_hertz) .or. nmat < 1 .or. n < 0 &
             .or. nwall < 0 .or. (nh /= 0 .and. nh /= 3 .and. nh /= 6) .or. m < 0 &
             .or. any(iset(6:8) < 1) .or. any(iset(6:8) > 65536) &
-            .or. iset(6) * iset(7) * iset(8) > 16777216_i8) then
+            .or. iset(6) * iset(7) * iset(8) > 16777216_i8 &
+            .or. iand(ishft(iset(13), -15), 3_i8) >= n_schemes) then
             call fail(trim(path) // ' has an invalid header (corrupt file?)')
             return
         end if

@@ -7,6 +7,7 @@ module hidem_critical_step
     use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates
     use hidem_walls, only: wall_gap
     use hidem_state, only: sim_type
+    use hidem_integrator, only: stable_step_factor
     implicit none
     private
 
@@ -16,7 +17,8 @@ contains
 
     !> Critical time step [s]: the largest dt at which velocity Verlet still integrates the
     !! stiffest contacts of the scene stably, with the damping and dense packings included
-    !! (docs/stability.md: derivation, safety margins and the measured thresholds).
+    !! (docs/stability.md: derivation, safety margins and the measured thresholds), times
+    !! the scheme's stable_step_factor (hidem_integrator; 1 for symplectic Euler).
     !!
     !!   dtc = min over particle materials b and their partners a (the materials of other
     !!         particles, of the walls, or a rigid wall) of  D(e_ab) * t_ab,  with
@@ -166,6 +168,8 @@ contains
                 end if
             end if
         end if
+        ! the scheme's limit over Verlet's (hidem_integrator)
+        if (dtc < huge(1.0_dp)) dtc = stable_step_factor(sim%integ%scheme) * dtc
     contains
         subroutine pair_overlap(ii, jj)
             integer, intent(in) :: ii, jj

@@ -848,3 +848,44 @@ subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_bounds
+
+! ---- issue 18: the time integration scheme ------------------------------------------
+
+!> The time integration scheme: 0 velocity Verlet (the default), 1 symplectic Euler
+!! (hidem_integrator). Refused, with nothing changed, for any other id.
+subroutine hd_set_integrator(h, scheme, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_integrator, only: integrator_select
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, scheme
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call integrator_select(sim%integ, int(scheme), err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_integrator
+
+!> The time integration scheme's id (see hd_set_integrator).
+subroutine hd_get_integrator(h, scheme, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int), intent(out) :: scheme, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    scheme = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) scheme = int(sim%integ%scheme, c_int)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_integrator

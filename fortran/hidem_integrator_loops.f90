@@ -16,12 +16,20 @@
 !! N m, m]; mass, inertia (n) [kg, kg m^2]; fixed (n), nonzero: motion prescribed (kept
 !! velocity, only drifted). g0: uniform gravity [m/s^2]; with central, the attracting point
 !! center [m] with G M = mu [m^3/s^2] adds - mu (x - c) / |x - c|^3.
+!!
+!! Two schemes (hidem_integrator): velocity Verlet (kick_drift_range, kicks_range) and
+!! symplectic Euler (euler_kick_drift_range, euler_close_range); scheme selects them in
+!! the threaded wrappers. The Euler loops live here, beside Verlet's, for the same reason:
+!! compiled apart and unfused, and in the same unit as the helpers they inline.
 module hidem_integrator_loops
     use, intrinsic :: iso_fortran_env, only: dp => real64, i1 => int8
     implicit none
     private
 
-    public :: kick_drift, kicks
+    public :: kick_drift, kicks, scheme_verlet, scheme_symplectic_euler
+
+    !> scheme ids (hidem_integrator names them; the checkpoint stores the id)
+    integer, parameter :: scheme_verlet = 0, scheme_symplectic_euler = 1
 
     !> particles per block of the threaded loops (the energy sums are taken per block)
     integer, parameter :: nblk = 8192
@@ -168,11 +176,107 @@ contains
         re = 0.5_dp * re
     end subroutine kicks_range
 
-    !> First half kick and drift of particles 1..n (kick_drift_range) on nthreads OpenMP
-    !! threads, in blocks of nblk particles.
+    !> Symplectic Euler's kick and drift of particles ia..ib: v += dt (F/m + g(x)),
+    !! w += dt T/I, forces and torques zeroed once read, x += dt v (the new v); dmax2: the
+    !! largest squared displacement since pos0 [m^2].
+    subroutine euler_kick_drift_range(ia, ib, pos, vel, omega, force, torque, mass, &
+            inertia, fixed, pos0, g0, central, center, mu, dt, rotation, dmax2)
+        integer, intent(in) :: ia, ib
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
+        integer(i1), intent(in) :: fixed(*)
+        logical, intent(in) :: central, rotation
+        real(dp), intent(out) :: dmax2
+        integer :: i
+        real(dp) :: a(3), d, hm, hi
+        dmax2 = 0.0_dp
+        a = g0
+        do i = ia, ib
+            if (fixed(i) == 0_i1) then
+                if (central) call body_accel(pos(:, i), g0, central, center, mu, a, d)
+                hm = dt / mass(i)
+                vel(1, i) = vel(1, i) + hm * force(1, i) + dt * a(1)
+                vel(2, i) = vel(2, i) + hm * force(2, i) + dt * a(2)
+                vel(3, i) = vel(3, i) + hm * force(3, i) + dt * a(3)
+                if (rotation) then
+                    hi = dt / inertia(i)
+                    omega(1, i) = omega(1, i) + hi * torque(1, i)
+                    omega(2, i) = omega(2, i) + hi * torque(2, i)
+                    omega(3, i) = omega(3, i) + hi * torque(3, i)
+                end if
+            end if
+            call zero_and_drift(force(:, i), torque(:, i), pos(:, i), vel(:, i), pos0(:, i), &
+                dt, rotation, dmax2)
+        end do
+    end subroutine euler_kick_drift_range
+
+    !> The end of a symplectic Euler step for particles ia..ib: the velocities are already
+    !! those of the step's end (the kick came before the drift), so only the energies are
+    !! summed, as kicks_range sums them (kinetic and rotational of the free particles,
+    !! their potential in the body forces [J], wfixed the work of the prescribed particles
+    !! [J]). With next, the next step's kick and drift (the operations of
+    !! euler_kick_drift_range) follow in the same pass, and dmax2 [m^2] is set.
+    subroutine euler_close_range(ia, ib, pos, vel, omega, force, torque, mass, inertia, &
+            fixed, pos0, g0, central, center, mu, dt, rotation, next, wfixed, ke, re, pe, &
+            dmax2)
+        integer, intent(in) :: ia, ib
+        real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
+        real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
+        integer(i1), intent(in) :: fixed(*)
+        logical, intent(in) :: central, rotation, next
+        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
+        integer :: i
+        real(dp) :: a(3), d, hm, hi
+        wfixed = 0.0_dp
+        ke = 0.0_dp
+        re = 0.0_dp
+        pe = 0.0_dp
+        dmax2 = 0.0_dp
+        a = g0
+        do i = ia, ib
+            if (fixed(i) == 0_i1) then
+                if (central) then
+                    call body_accel(pos(:, i), g0, central, center, mu, a, d)
+                    if (d > 0.0_dp) pe = pe - mu * mass(i) / d
+                end if
+                ke = ke + mass(i) * (vel(1, i)**2 + vel(2, i)**2 + vel(3, i)**2)
+                pe = pe - mass(i) * (g0(1) * pos(1, i) + g0(2) * pos(2, i) + g0(3) * pos(3, i))
+                if (rotation) re = re + inertia(i) * (omega(1, i)**2 + omega(2, i)**2 &
+                    + omega(3, i)**2)
+                if (next) then
+                    hm = dt / mass(i)
+                    vel(1, i) = vel(1, i) + hm * force(1, i) + dt * a(1)
+                    vel(2, i) = vel(2, i) + hm * force(2, i) + dt * a(2)
+                    vel(3, i) = vel(3, i) + hm * force(3, i) + dt * a(3)
+                    if (rotation) then
+                        hi = dt / inertia(i)
+                        omega(1, i) = omega(1, i) + hi * torque(1, i)
+                        omega(2, i) = omega(2, i) + hi * torque(2, i)
+                        omega(3, i) = omega(3, i) + hi * torque(3, i)
+                    end if
+                end if
+            else
+                ! as kicks_range: the particle's neighbours act on it with force(:, i)
+                wfixed = wfixed - dt * (force(1, i) * vel(1, i) + force(2, i) * vel(2, i) &
+                    + force(3, i) * vel(3, i))
+                if (rotation) wfixed = wfixed - dt * (torque(1, i) * omega(1, i) &
+                    + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
+            end if
+            if (next) then
+                call zero_and_drift(force(:, i), torque(:, i), pos(:, i), vel(:, i), &
+                    pos0(:, i), dt, rotation, dmax2)
+            end if
+        end do
+        ke = 0.5_dp * ke
+        re = 0.5_dp * re
+    end subroutine euler_close_range
+
+    !> First half kick and drift of particles 1..n (kick_drift_range; with scheme =
+    !! scheme_symplectic_euler the whole kick and drift, euler_kick_drift_range) on
+    !! nthreads OpenMP threads, in blocks of nblk particles.
     subroutine kick_drift(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, &
-            g0, central, center, mu, dt, rotation, nthreads, dmax2)
-        integer, intent(in) :: n, nthreads
+            g0, central, center, mu, dt, rotation, nthreads, dmax2, scheme)
+        integer, intent(in) :: n, nthreads, scheme
         real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
         real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
         integer(i1), intent(in) :: fixed(*)
@@ -185,21 +289,28 @@ contains
         !$omp parallel do schedule(static) num_threads(nthreads) if(nthreads > 1 .and. nb > 1) &
         !$omp private(d2) reduction(max: dmax2)
         do b = 1, nb
-            call kick_drift_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, &
-                force, torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, &
-                rotation, d2)
+            if (scheme == scheme_symplectic_euler) then
+                call euler_kick_drift_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, &
+                    omega, force, torque, mass, inertia, fixed, pos0, g0, central, center, &
+                    mu, dt, rotation, d2)
+            else
+                call kick_drift_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, &
+                    force, torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, &
+                    rotation, d2)
+            end if
             dmax2 = max(dmax2, d2)
         end do
         !$omp end parallel do
     end subroutine kick_drift
 
     !> Second half kick of particles 1..n, with next the next step's first half kick and
-    !! drift (kicks_range) on nthreads OpenMP threads, in blocks of nblk particles: the
-    !! energy sums of the blocks are added in block order, so they do not depend on the
-    !! number of threads.
+    !! drift (kicks_range; with scheme = scheme_symplectic_euler euler_close_range) on
+    !! nthreads OpenMP threads, in blocks of nblk particles: the energy sums of the blocks
+    !! are added in block order, so they do not depend on the number of threads.
     subroutine kicks(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, g0, &
-            central, center, mu, dt, rotation, next, nthreads, wfixed, ke, re, pe, dmax2)
-        integer, intent(in) :: n, nthreads
+            central, center, mu, dt, rotation, next, nthreads, wfixed, ke, re, pe, dmax2, &
+            scheme)
+        integer, intent(in) :: n, nthreads, scheme
         real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
         real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
         integer(i1), intent(in) :: fixed(*)
@@ -212,9 +323,15 @@ contains
         !$omp parallel do schedule(static) num_threads(nthreads) if(nthreads > 1 .and. nb > 1) &
         !$omp private(d2) reduction(max: dmax2)
         do b = 1, nb
-            call kicks_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, force, &
-                torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, rotation, &
-                next, sums(1, b), sums(2, b), sums(3, b), sums(4, b), d2)
+            if (scheme == scheme_symplectic_euler) then
+                call euler_close_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, &
+                    force, torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, &
+                    rotation, next, sums(1, b), sums(2, b), sums(3, b), sums(4, b), d2)
+            else
+                call kicks_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, &
+                    force, torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, &
+                    rotation, next, sums(1, b), sums(2, b), sums(3, b), sums(4, b), d2)
+            end if
             dmax2 = max(dmax2, d2)
         end do
         !$omp end parallel do

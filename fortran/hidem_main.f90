@@ -18,6 +18,7 @@ program hidem_main
         sim_set_threads, sim_set_kernel
     use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
+    use hidem_integrator, only: integrator_select, scheme_verlet, scheme_symplectic_euler
     implicit none
 
     integer, parameter :: maxv = 64
@@ -36,13 +37,13 @@ program hidem_main
     integer(i8) :: nsteps = 0, output_every = 0, checkpoint_every = 0
     integer :: nmaterials = 1, nwalls = 0, regions(3) = 1, threads = 1
     logical :: central = .false., check_dt = .true.
-    character(len=16) :: law = 'hertz', kernel = 'batched'
+    character(len=16) :: law = 'hertz', kernel = 'batched', integrator = 'verlet'
     character(len=512) :: particle_file = 'particles.bin', output_prefix = 'snap'
     character(len=512) :: checkpoint_file = 'checkpoint.bin', restart_file = ''
     namelist /run/ dt, nsteps, output_every, skin, law, gravity, central, central_center, &
         central_mu, regions, max_overlap, initial_overlap, check_dt, nmaterials, nwalls, &
         particle_file, output_prefix, checkpoint_every, checkpoint_file, restart_file, threads, &
-        kernel
+        kernel, integrator
     ! &material
     real(dp) :: young, poisson, density, restitution, friction, rolling_friction, kn, kt_ratio
     namelist /material/ young, poisson, density, restitution, friction, rolling_friction, kn, &
@@ -59,7 +60,7 @@ program hidem_main
     character(len=*), parameter :: run_keys = 'dt, nsteps, output_every, skin, law, ' // &
         'gravity, central, central_center, central_mu, regions, max_overlap, ' // &
         'initial_overlap, check_dt, nmaterials, nwalls, particle_file, output_prefix, ' // &
-        'checkpoint_every, checkpoint_file, restart_file, threads, kernel'
+        'checkpoint_every, checkpoint_file, restart_file, threads, kernel, integrator'
     character(len=*), parameter :: material_keys = 'young, poisson, density, ' // &
         'restitution, friction, rolling_friction, kn, kt_ratio'
     character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
@@ -162,6 +163,9 @@ program hidem_main
     call sim_set_threads(sim, threads, err)
     call check()
     call sim_set_kernel(sim, trim(kernel) == 'batched')
+    call integrator_select(sim%integ, merge(scheme_symplectic_euler, scheme_verlet, &
+        trim(integrator) == 'symplectic_euler'), err)
+    call check()
     call sim_prepare(sim, err)
     call check()
     if (output_every > 0) call snapshot()
@@ -475,8 +479,8 @@ contains
             words = 'an integer'
         case ('central', 'check_dt', 'inside')
             words = 'a logical (.true./.false.)'
-        case ('law', 'kernel', 'particle_file', 'output_prefix', 'checkpoint_file', &
-              'restart_file', 'kind')
+        case ('law', 'kernel', 'integrator', 'particle_file', 'output_prefix', &
+              'checkpoint_file', 'restart_file', 'kind')
             words = 'a quoted string'
         case default
             words = 'a real number'
@@ -497,6 +501,9 @@ contains
         if (restart) return
         if (trim(kernel) /= 'batched' .and. trim(kernel) /= 'scalar') &
             call die("&run: kernel = '" // trim(kernel) // "' must be one of 'batched', 'scalar'")
+        if (trim(integrator) /= 'verlet' .and. trim(integrator) /= 'symplectic_euler') &
+            call die("&run: integrator = '" // trim(integrator) // "' must be one of " // &
+                "'verlet', 'symplectic_euler'")
         call need_real('run', 'dt', dt, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
         call need_real('run', 'skin', skin, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
         call need_finite('run', 'gravity', gravity)

@@ -7,7 +7,7 @@ module hidem_state
     use hidem_cards, only: card_ptr_type, card_pool_type, pool_free
     use hidem_walls, only: wall_type
     use hidem_contact, only: contact_model_type
-    use hidem_integrator, only: body_force_type
+    use hidem_integrator, only: body_force_type, integrator_type
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_free
     implicit none
@@ -36,6 +36,7 @@ module hidem_state
         integer :: nwall = 0
         type(wall_type), allocatable :: walls(:)
         type(body_force_type) :: bf
+        type(integrator_type) :: integ        !< the time integration scheme
         type(division_type) :: div
         type(buffer_type) :: buf
         type(boundary_message_type) :: msg
@@ -136,7 +137,7 @@ contains
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
     !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
-    !! pair kernel), 14 cards,
+    !! pair kernel, 15:16 the integration scheme id, hidem_integrator), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23 potential energy
@@ -162,6 +163,7 @@ contains
         if (sim%energy_guard) f = ibset(f, 8)
         f = ior(f, ishft(int(sim%rotation_mode + 1, i8), 9))
         if (.not. sim%model%batch) f = ibset(f, 11)
+        f = ior(f, ishft(int(sim%integ%scheme, i8), 15))
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
@@ -206,6 +208,7 @@ contains
         sim%energy_guard = btest(iset(13), 8)
         sim%rotation_mode = int(iand(ishft(iset(13), -9), 3_i8)) - 1
         sim%model%batch = .not. btest(iset(13), 11)
+        sim%integ%scheme = int(iand(ishft(iset(13), -15), 3_i8))
         sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1

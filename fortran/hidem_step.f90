@@ -479,7 +479,7 @@ contains
         integer :: bad, k
         character(len=400) :: m
         call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, fuse, sim%threads, bad, &
-            wfixed, ke, re, pe, dmax2)
+            wfixed, ke, re, pe, dmax2, sim%integ)
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
         sim%step = sim%step + 1
         sim%time = sim%time + sim%dt
@@ -525,7 +525,7 @@ contains
         end if
     end subroutine step_close
 
-    !> Advance nsteps time steps (velocity Verlet; see hidem_integrator); stops at the
+    !> Advance nsteps time steps (sim%integ's scheme; see hidem_integrator); stops at the
     !! first error (message says where and why). A step: first half kick and drift,
     !! step_forces, step_close. Each step's second half kick is done in the same pass over
     !! the particles as the next step's first (the last step's alone, so the velocities
@@ -544,7 +544,7 @@ contains
         call sim_prepare(sim, err)
         if (err%code /= 0) return
         if (nsteps == 0) return   ! the first half kick belongs to a step
-        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, dmax2)
+        call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, dmax2, sim%integ)
         do s = 1, nsteps
             call step_forces(sim, dmax2, err)
             if (err%code /= 0) return

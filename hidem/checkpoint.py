@@ -37,6 +37,7 @@ import numpy as np
 from . import _core
 from ._checks import writable_folder
 from .errors import HidemError, call_core
+from .simulation import INTEGRATORS
 
 __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
            "restart", "attach", "read", "write_raw", "info", "to_hdf5", "from_hdf5",
@@ -55,6 +56,8 @@ END_MARKER = b"HIDEMEND"
 _P = 2147483647            # the checksum's modulus, 2^31 - 1
 _NISET, _NRSET = 16, 32    # sizes of the packed settings (hidem_simulation.f90)
 _LAWS = {1: "linear", 2: "hertz"}
+#: the integration schemes by their id in the header's flags (bits 15-16)
+_SCHEMES = {v: k for k, v in INTEGRATORS.items()}
 _MAT_COLUMNS = ("young", "poisson", "density", "restitution", "friction",
                 "rolling_friction", "kn", "kt_ratio")
 _MAT_UNITS = ("Pa", "1", "kg/m^3", "1", "1", "1", "N/m", "1")
@@ -74,6 +77,11 @@ _PARTICLES = (("position", 3, "<f8", "m"), ("velocity", 3, "<f8", "m/s"),
               ("user_index", 1, "<i4", None))
 
 PathLike = Union[str, os.PathLike]
+
+
+def _scheme_id(iset) -> int:
+    """The integration scheme's id in the header's flags iset[12], bits 15-16."""
+    return (int(iset[12]) >> 15) & 3
 
 
 # ---- paths and atomic files ----------------------------------------------------------
@@ -256,6 +264,8 @@ def _sync_python(sim) -> None:
         sim.rotation = None if mode < 0 else bool(mode)
     sim.sort_every = int(round(rset[30]))
     sim._kernel = "scalar" if flags & 2048 else "batched"   # flags bit 11
+    # flags bits 15-16: the scheme id (the core refused a file with an unknown one)
+    sim._integrator = _SCHEMES[_scheme_id(iset)]
     sim._dt_resolved = sim._dt_spec if sim._dt_spec != "auto" else None
     sim._prepared_once = bool(flags & 2)     # the ledger is set: the run has started
     sim._failed = None
@@ -346,7 +356,7 @@ def read(path: PathLike) -> dict:
     m = int(iset[13])
     nreg = int(iset[5]) * int(iset[6]) * int(iset[7])
     if law not in _LAWS or nmat < 1 or n < 0 or nwall < 0 or nh not in (0, 3, 6) \
-            or m < 0 or nreg < 1:
+            or m < 0 or nreg < 1 or _scheme_id(iset) >= len(INTEGRATORS):
         raise HidemError(f"{path} has an invalid header (corrupt file?): refused")
     out = {"version": version, "iset": iset, "rset": rset}
     out["materials"] = r.take("<f8", 8 * nmat, "materials").reshape(nmat, 8)
@@ -502,11 +512,13 @@ def write_raw(d: dict, path: PathLike) -> Path:
 
 
 def info(path: PathLike) -> dict:
-    """A verified summary of a checkpoint: version, law, step, time [s], dt [s],
-    particles, materials, walls, cards, history_per_card, regions, divided, bytes."""
+    """A verified summary of a checkpoint: version, law, integrator, step, time [s],
+    dt [s], particles, materials, walls, cards, history_per_card, regions, divided,
+    bytes."""
     d = read(path)
     iset, rset = d["iset"], d["rset"]
-    return {"version": d["version"], "law": _LAWS[int(iset[0])], "step": int(iset[8]),
+    return {"version": d["version"], "law": _LAWS[int(iset[0])],
+            "integrator": _SCHEMES[_scheme_id(iset)], "step": int(iset[8]),
             "time": float(rset[0]), "dt": float(rset[1]), "particles": int(iset[2]),
             "materials": int(iset[1]), "walls": int(iset[3]), "cards": int(iset[13]),
             "history_per_card": int(iset[4]),

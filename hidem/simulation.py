@@ -26,6 +26,8 @@ __all__ = ["Simulation", "Observer", "LAWS", "AUTO_DT_FRACTION"]
 
 #: contact laws and their core codes
 LAWS = {"linear": 1, "hertz": 2}
+#: the time integration schemes and their ids in the core (hidem_integrator.f90)
+INTEGRATORS = {"verlet": 0, "symplectic_euler": 1}
 #: dt="auto" takes this fraction of the critical step estimate
 AUTO_DT_FRACTION = 0.2
 #: most sub-regions of the internal division in all
@@ -60,6 +62,13 @@ def _as_vectors(name: str, a, n: int) -> np.ndarray:
         i = int(np.flatnonzero(bad)[0])
         raise ValueError(f"{name}[{i}] = {arr[i].tolist()} is not finite")
     return arr
+
+
+def _check_integrator(value) -> None:
+    """ValueError unless value names a scheme of INTEGRATORS."""
+    if not isinstance(value, str) or value not in INTEGRATORS:
+        raise ValueError(f"integrator = {value!r} is unknown: use one of "
+                         f"{sorted(INTEGRATORS)}")
 
 
 def _check_dt(value):
@@ -238,6 +247,8 @@ class Simulation:
         that would not fit is refused, saying what division or budget would fit. None:
         the machine's available memory. With ``regions="auto"`` the smallest division
         (1, 8, 27, ... regions) that fits is chosen.
+    integrator : "verlet" or "symplectic_euler"
+        Time integration scheme (``integrator``; docs/integrators.md). Default "verlet".
     """
 
     def __init__(self, law: str = "hertz", dt: Union[float, str] = "auto",
@@ -245,9 +256,10 @@ class Simulation:
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
                  check_dt: bool = True, memory_limit: Optional[int] = None,
                  rotation: Optional[bool] = None, sort_every: int = 1000,
-                 threads: int = 1):
+                 threads: int = 1, integrator: str = "verlet"):
         if not isinstance(law, str) or law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
+        _check_integrator(integrator)
         # every argument is checked before the core is touched
         _check_dt(dt)
         if skin is not None:
@@ -277,6 +289,7 @@ class Simulation:
         self._median_radius = None       # ((n, particles version), median radius [m])
         self._particles_version = 0
         self._kernel = "batched"         # the core's default (contact_model_type%batch)
+        self._integrator = "verlet"      # the core's default (integrator_type%scheme)
         self._max_overlap = 0.5
         self._initial_overlap = 0.01
         self._check_dt = True
@@ -297,6 +310,7 @@ class Simulation:
         call_core(_core.hd_set_sort, self.handle, int(sort_every))
         self.sort_every = int(sort_every)
         self.threads = threads
+        self.integrator = integrator
 
     # ---- lifetime -------------------------------------------------------------------
     def close(self) -> None:
@@ -509,6 +523,23 @@ class Simulation:
             raise ValueError(f"kernel = {value!r}: give 'batched' or 'scalar'")
         call_core(_core.hd_set_kernel, self.handle, int(value == "batched"))
         self._kernel = value
+
+    @property
+    def integrator(self) -> str:
+        """The time integration scheme: "verlet" (velocity Verlet, the default: second
+        order, time-reversible) or "symplectic_euler" (semi-implicit Euler, v += dt a then
+        x += dt v: first order; its positions follow Verlet's recurrence, so the same
+        critical step, ``critical_dt``; velocities at whole steps are off by dt/2 a from
+        Verlet's). docs/integrators.md. It may be changed between runs (both continue
+        from positions, whole-step velocities and the forces there); checkpoints keep it.
+        """
+        return self._integrator
+
+    @integrator.setter
+    def integrator(self, value: str) -> None:
+        _check_integrator(value)
+        call_core(_core.hd_set_integrator, self.handle, INTEGRATORS[value])
+        self._integrator = value
 
     @property
     def rotation(self) -> Optional[bool]:

@@ -45,6 +45,7 @@ SCHEMA = {
         "restart_file": ("s", (), ""),
         "threads": ("i", (), 1),
         "kernel": ("s", (), "batched"),
+        "integrator": ("s", (), "verlet"),
     },
     "material": {
         "young": ("f", (), 1.0e7),
@@ -92,6 +93,7 @@ RULES = {
         "skin": {"lo": 0.0, "lo_open": True},
         "law": {"choices": ("linear", "hertz")},
         "kernel": {"choices": ("batched", "scalar")},
+        "integrator": {"choices": ("verlet", "symplectic_euler")},
         "gravity": {},
         "central_center": {},
         "central_mu": {"lo": 0.0},
@@ -176,7 +178,7 @@ def check_rules(gname: str, values: dict, restart: bool = False) -> None:
 
 
 #: character lengths of the program's string variables
-STRING_LENGTHS = {"law": 16, "kernel": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
+STRING_LENGTHS = {"law": 16, "kernel": 16, "integrator": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
                   "checkpoint_file": 512, "restart_file": 512}
 
 

@@ -233,6 +233,7 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
     run = [
         ("law", st["law"]),
         ("kernel", sim.kernel),
+        ("integrator", sim.integrator),
         ("dt", dt),
         ("nsteps", int(steps)),
         ("output_every", int(output_every)),
