@@ -1,55 +1,63 @@
-"""Accuracy against run time (work-precision) and the measured stability limits.
+"""Accuracy against run time (work-precision), per integration scheme, and the measured
+stability limits: the report a user picks the scheme and the time step from.
 
-The core offers one integration scheme, velocity Verlet (kick-drift-kick, second order
-for conservative forces; the dashpots use the half-step velocity, which makes the
-restitution first order in dt: hidem_integrator.f90). For each contact law ("hertz",
-"linear") the time step is swept as a fraction of the critical step
-(``Simulation.critical_dt``) and each run's error is set against its wall time, on four
-reference problems (SI units throughout; spheres of radius 1 mm of ``MATERIAL``, a
-softened "numerical sand": E = 50 MPa, nu = 0.25, rho = 2650 kg/m^3, kn = 1e4 N/m):
+Schemes (``Simulation.integrator``, docs/integrators.md): velocity Verlet (second order)
+and symplectic Euler (first order). For each contact law ("hertz", "linear") and scheme
+the time step is swept as a fraction of the critical step (``Simulation.critical_dt``).
+SI units throughout; spheres of radius 1 mm of ``MATERIAL``, a softened "numerical
+sand": E = 50 MPa, nu = 0.25, rho = 2650 kg/m^3, kn = 1e4 N/m.
+
+**Errors are time-step errors.** Each deterministic problem's reference is the converged
+discrete solution of the same model and scheme: a run at ``min(fractions) / REF_DIVISOR``
+of the critical step, whose own error is estimated by the run at twice that step (the
+difference of the two, an upper bound of the finer one's error for any order >= 1). The
+error of a run is |q(dt) - q_ref| / |q_ref|; the gap between the reference and theory
+(the model's error, not the step's) is given separately:
 
 impact
-    Two spheres meeting head-on at 1 m/s. Errors: restitution (e = 0.5 run) against the
-    requested e (exact by construction of the damping, hidem_materials.f90); maximum
-    force and contact duration (e = 1 run) against Hertz theory (Johnson 1985, 11.22-24)
-    or the linear oscillator (Cundall & Strack 1979).
+    Two spheres meeting head-on at 1 m/s. restitution (e = 0.5 run; theory: the e
+    asked), force_max and duration (e = 1 run; theory: Hertz, Johnson 1985, 11.22-24, or
+    the linear oscillator, Cundall & Strack 1979).
 slide
-    A sphere resting on a rigid plane (gravity 9.81 m/s^2, mu = 0.5), launched at
-    v0 = 1 m/s without spin: it slides, then rolls. Errors: the time and the speed at
-    which it starts to roll against t* = 2 v0 / (7 mu g) and v* = 5 v0 / 7.
+    A sphere resting on a rigid plane (g = 9.81 m/s^2, mu = 0.5), launched at v0 = 0.1
+    m/s without spin: it slides, then rolls. roll_time and roll_speed, the onset of rolling
+    (theory: t* = 2 v0 / (7 mu g), v* = 5 v0 / 7).
 chain
     40 touching Hertz spheres (no precompression, e = 1, frictionless), the first struck
-    at 1 m/s. The speed of the solitary wave (arrival times of the velocity peak at
-    particles 10..30) against Nesterenko's long-wave result (Nesterenko 2001, sec. 1.2):
-    V_s = (2/sqrt 5) c xi_m^(1/4) with c^2 = 2 E / (pi rho (1 - nu^2)) and the peak strain
-    xi_m = v_m / V_s (a travelling wave u(x - V t) has particle velocity V xi), so
-    V_s = (4/5)^(2/5) c^(4/5) v_m^(1/5) with v_m the measured peak particle velocity.
-    Hertz only: a linear chain carries no solitary wave. The long-wave theory differs
-    from the discrete chain by about a percent, which is the floor of this error.
-settle
-    About 10^3 spheres poured at random (solid fraction 0.3) into a box, settling under
-    gravity for 0.05 s. Against a reference run at 1/16 of the step dt="auto" picks
-    (AUTO_DT_FRACTION / 16 of the critical step): the kinetic-energy history error
-    sqrt(mean((KE - KE_ref)^2)) / max KE_ref over 100 samples, and the RMS distance of the
-    final positions over the radius.
+    at 1 m/s: wave_speed, the speed of the solitary wave between particles 10..30
+    (theory: Nesterenko 2001, sec. 1.2, V_s = (4/5)^(2/5) c^(4/5) v_m^(1/5), c^2 = 2 E /
+    (pi rho (1 - nu^2)), v_m the measured peak particle velocity). Hertz only.
 
-Every run reports its ledger closure error (``energies()["closure_error"]``) relative to
-its energy scale (the kinetic energy put in, or the potential energy released), its wall
-time (the stepping alone, without the recording observers; the least of a few repeats for
-the short problems) and a status: "ok", "guard" (the divergence guard stopped it, with its
-message) or "diverged" (a non-finite or ledger-breaking result the guard did not catch).
+**Many-body scenes are measured by statistics.** settle: ``SETTLE_N`` spheres poured at
+random (solid fraction 0.3) into a box settle for ``SETTLE_TIME`` under gravity
+(mu = 0.5, e = 0.5), for ``SEEDS`` pours: packing_fraction (solid fraction of the lower
+half of the bed, spherical caps cut exactly), coordination (pair contacts per sphere),
+ke_decay_time (from the kinetic-energy peak to 1e-2 of it) and wall_pressure (normal
+force on the floor over its area [Pa]). Trajectories of a packing are chaotic, so the
+dt-error is that of the ensemble mean against the mean at the smallest step, set against
+the seed-to-seed spread (sample standard deviation over the seeds, relative); the dt at
+which the dt-error rises above the spread is reported.
 
-The sweep runs past 0.5 of the critical step (``check_dt=False``) until a run fails, to show
-where runs actually become unstable. ``stability_thresholds`` bisects the time step of
-persistent-contact scenes (dense packings, a sphere at rest) to find where the integration
-becomes unstable, for docs/stability.md. ``guard_cost`` times the energy guard on and off on
-the dense box of bench/cundall.py.
+**The x-axis is the run time that dt costs on a real scene**: ``measure_cost`` times
+steps of hidem.scenes.dense_box(10^5) (bench/cundall.py's packing, the same material) on
+one core with each scheme; a run at dt = f critical_dt then costs step_seconds / (f
+dtc_packing) wall seconds per simulated second of that packing (``run_seconds``). It is
+the cost of the step fraction f on the 10^5 packing, measured once and scaled by 1/dt.
 
-``hidem accuracy [--quick] [--out DIR]`` (registered with the ``hidem`` command; DIR
-defaults to ./work_precision, with --quick to the current directory) and
-``bench/accuracy.py`` (the repository's docs/) run it and write work_precision.csv, .md
-and .png; the last line printed is one JSON object (``summary``): per problem, law and
-measure the fitted convergence order and the dt at which the error crosses 1e-3.
+Every run reports its ledger closure error relative to its energy scale and a status:
+"ok", "guard" (the divergence guard stopped it, message kept) or "diverged" (a
+non-finite or ledger-breaking result the guard did not catch). The sweep runs past the
+critical step (``check_dt=False``) until a run fails. ``stability_thresholds`` bisects
+the step of persistent-contact scenes (velocity Verlet; symplectic Euler has the same
+position recurrence and limit, tests/test_integrators.py); ``guard_cost`` times the
+energy guard.
+
+``hidem accuracy [--quick] [--out DIR]`` (DIR defaults to ./work_precision, with --quick
+to the current directory) and ``bench/accuracy.py`` (the repository's docs/) write
+work_precision.csv, .md and .png; the last line printed is one JSON object
+(``summary``): per problem, law and scheme the fitted convergence order of each measure
+and the dt where its error crosses 1e-3, and per ensemble observable the dt where the
+dt-error rises above the seed spread.
 """
 
 from __future__ import annotations
@@ -67,19 +75,24 @@ import numpy as np
 
 from .errors import HidemError, HidemInstabilityError
 from .materials import Material
-from .simulation import AUTO_DT_FRACTION, Simulation
+from .simulation import AUTO_DT_FRACTION, INTEGRATORS, Simulation
 from .walls import Plane, box
 
 __all__ = [
-    "SCHEME", "MATERIAL", "RADIUS", "FRACTIONS", "QUICK_FRACTIONS", "BEYOND", "PROBLEMS",
-    "summary",
-    "impact", "slide", "chain", "settle", "sweep", "stability_thresholds", "guard_cost",
-    "hertz_theory", "linear_theory", "nesterenko_speed", "write_outputs", "main",
-    "register_cli",
+    "SCHEMES", "SCHEME_NAMES", "FORMAL_ORDER", "MATERIAL", "RADIUS", "FRACTIONS",
+    "QUICK_FRACTIONS", "BEYOND", "PROBLEMS", "ENSEMBLES", "REF_DIVISOR", "summary",
+    "impact", "slide", "chain", "settle", "sweep", "ensemble", "measure_cost",
+    "attach_errors", "ensemble_stats", "stability_thresholds", "guard_cost",
+    "hertz_theory", "linear_theory", "nesterenko_speed", "write_outputs", "reading",
+    "main", "register_cli",
 ]
 
-#: the one integration scheme of the core
-SCHEME = "velocity Verlet"
+#: the schemes of the core (Simulation.integrator), in report order
+SCHEMES = tuple(INTEGRATORS)
+#: their names in the report
+SCHEME_NAMES = {"verlet": "velocity Verlet", "symplectic_euler": "symplectic Euler"}
+#: their formal orders (the order lines of the plot)
+FORMAL_ORDER = {"verlet": 2, "symplectic_euler": 1}
 #: the reference material (hidem.scenes.DENSE_MATERIAL, restitution and friction per problem)
 MATERIAL = Material(young=5.0e7, poisson=0.25, density=2650.0, restitution=0.5,
                     friction=0.5, kn=1.0e4)
@@ -90,11 +103,15 @@ G = 9.81
 #: dt / critical_dt of the full sweep (includes the dt="auto" fraction)
 FRACTIONS = (0.02, 0.035, 0.05, 0.1, 0.2, 0.35, 0.5)
 #: the --quick sweep
-QUICK_FRACTIONS = (0.02, 0.05, 0.2, 0.5)
+QUICK_FRACTIONS = (0.05, 0.1, 0.2, 0.5)
 #: beyond the sweep, until a run fails (check_dt off)
 BEYOND = (0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0, 11.3, 16.0)
+#: the reference run is at min(fractions) / REF_DIVISOR (its own error from twice that)
+REF_DIVISOR = 8
 #: a ledger closure beyond this fraction of the energy scale marks a run as diverged
 CLOSURE_LIMIT = 0.5
+#: the error level of the summary
+LEVEL = 1e-3
 
 
 def _mat(**kw) -> Material:
@@ -155,22 +172,6 @@ class _Failed(Exception):
         self.message = message
 
 
-def _time_steps(build: Callable[[], Simulation], steps: int, repeats: int) -> float:
-    """Least wall time [s] of ``repeats`` runs of ``steps`` steps on fresh simulations
-    (no observers); the first force phase (prepare) is excluded."""
-    best = float("inf")
-    for _ in range(max(1, repeats)):
-        sim = build()
-        sim.prepare()
-        try:
-            best = min(best, sim.run(steps=steps, progress=False)["seconds"])
-        except HidemError:
-            return float("nan")
-        finally:
-            sim.close()
-    return best
-
-
 def _run(sim: Simulation, steps: int) -> dict:
     try:
         out = sim.run(steps=steps, progress=False)
@@ -184,19 +185,39 @@ def _closure(sim: Simulation, scale: float) -> float:
     return abs(c) / scale if scale > 0 else float("nan")
 
 
-def _check(errors: dict, closure: float) -> None:
-    bad = [k for k, v in errors.items() if not math.isfinite(v)]
+def _check(values: dict, closure: float) -> None:
+    bad = [k for k, v in values.items() if not math.isfinite(v)]
     if bad or not math.isfinite(closure) or closure > CLOSURE_LIMIT:
         raise _Failed("diverged", f"non-finite {bad} or ledger closure {closure:.3g} of the "
                                   f"energy scale")
 
 
+def _result(out: dict, steps: int, seconds: float, values: dict, theory: dict,
+            closure: float, **extra) -> dict:
+    return {**out, "steps": steps, "seconds": seconds, "values": values, "theory": theory,
+            "closure": closure, "status": "ok", "message": "", **extra}
+
+
+def _failed(out: dict, steps: int, f: _Failed) -> dict:
+    return {**out, "steps": steps, "seconds": float("nan"), "values": {}, "theory": {},
+            "closure": float("nan"), "status": f.status, "message": f.message}
+
+
+def _check_scheme(scheme: str) -> None:
+    if scheme not in INTEGRATORS:
+        raise ValueError(f"scheme = {scheme!r} is unknown: use one of {sorted(INTEGRATORS)}")
+
+
 # ---------------------------------------------------------------------------------------
-# the problems: each takes (law, fraction) and returns one result dict
+# the deterministic problems: each takes (law, fraction, scheme) and returns one result
+# dict: dt [s], dt_critical [s], steps, seconds (wall time of the stepping, one core),
+# values {measure: value}, theory {measure: value}, closure (relative), status, message
 # ---------------------------------------------------------------------------------------
 
-def _pair(law: str, mat: Material, speed: float, dt: Optional[float]) -> Simulation:
-    sim = Simulation(law=law, dt=1.0 if dt is None else dt, check_dt=False)
+def _pair(law: str, mat: Material, speed: float, dt: Optional[float],
+          scheme: str = "verlet") -> Simulation:
+    sim = Simulation(law=law, dt=1.0 if dt is None else dt, check_dt=False,
+                     integrator=scheme)
     k = sim.add_material(mat)
     gap = 1e-3 * RADIUS
     sim.add_particles([[-RADIUS - gap / 2, 0, 0], [RADIUS + gap / 2, 0, 0]], RADIUS,
@@ -219,11 +240,11 @@ def _impact_record(sim: Simulation, max_steps: int):
 
     rec(sim)
     sim.attach(rec, every=1)
-    _run(sim, max_steps)
+    out = _run(sim, max_steps)
     a = np.array(rows)
     if not state["touched"] or a[-1, 1] > 0:
         raise _Failed("diverged", "the contact did not start and end within the run")
-    return a, sim.step
+    return a, sim.step, out["seconds"]
 
 
 def _duration(a: np.ndarray) -> float:
@@ -238,16 +259,19 @@ def _duration(a: np.ndarray) -> float:
     return cut(i1 - 1, i1) - cut(i0 - 1, i0)
 
 
-def impact(law: str, fraction: float, speed: float = 1.0, repeats: int = 5) -> dict:
+def impact(law: str, fraction: float, scheme: str = "verlet", speed: float = 1.0) -> dict:
     """Binary head-on impact of two spheres (radius RADIUS) at closing speed ``speed``
-    [m/s], dt = fraction * critical_dt of the e = 0.5 scene. Errors (relative):
-    restitution (e = 0.5), force_max and duration (e = 1) against theory."""
+    [m/s], dt = fraction * critical_dt of the e = 0.5 scene. Values: restitution
+    (e = 0.5 run, from the velocities after the contact), force_max [N] (largest sampled
+    contact force) and duration [s] (zero crossings of the overlap, interpolated) of the
+    e = 1 run; theory: 0.5, and Hertz or linear-oscillator theory."""
+    _check_scheme(scheme)
     m = _mass(RADIUS, MATERIAL.density)
     mstar, rstar = m / 2, RADIUS / 2
     estar = MATERIAL.young / (2 * (1 - MATERIAL.poisson ** 2))
     damped = _mat(restitution=0.5, friction=0.0)
     elastic = _mat(restitution=1.0, friction=0.0)
-    probe = _pair(law, damped, speed, None)
+    probe = _pair(law, damped, speed, None, scheme)
     dtc = probe.critical_dt
     probe.close()
     dt = fraction * dtc
@@ -260,35 +284,32 @@ def impact(law: str, fraction: float, speed: float = 1.0, repeats: int = 5) -> d
     steps = 0
     sims = []
     try:
-        s1 = _pair(law, elastic, speed, dt)
-        a1, n1 = _impact_record(s1, budget)
-        s2 = _pair(law, damped, speed, dt)
-        a2, n2 = _impact_record(s2, budget)
+        s1 = _pair(law, elastic, speed, dt, scheme)
+        s2 = _pair(law, damped, speed, dt, scheme)
         sims = [s1, s2]
+        a1, n1, t1 = _impact_record(s1, budget)
+        a2, n2, t2 = _impact_record(s2, budget)
         v = s2.velocities
-        e_num = float(v[1, 0] - v[0, 0]) / speed
-        errors = {
-            "restitution": abs(e_num - 0.5) / 0.5,
-            "force_max": abs(float(a1[:, 2].max()) - th["force_max"]) / th["force_max"],
-            "duration": abs(_duration(a1) - th["duration"]) / th["duration"],
-        }
+        values = {"restitution": float(v[1, 0] - v[0, 0]) / speed,
+                  "force_max": float(a1[:, 2].max()), "duration": _duration(a1)}
         ke0 = 0.5 * mstar * speed ** 2
         closure = max(_closure(s1, ke0), _closure(s2, ke0))
         steps = n1 + n2
-        _check(errors, closure)
+        _check(values, closure)
     except _Failed as f:
-        return {**out, "steps": steps, "seconds": float("nan"), "errors": {},
-                "closure": float("nan"), "status": f.status, "message": f.message}
+        return _failed(out, steps, f)
     finally:
         for s in sims:
             s.close()
-    seconds = (_time_steps(lambda: _pair(law, elastic, speed, dt), n1, repeats)
-               + _time_steps(lambda: _pair(law, damped, speed, dt), n2, repeats))
-    return {**out, "steps": steps, "seconds": seconds, "errors": errors, "closure": closure,
-            "status": "ok", "message": "", "restitution_measured": e_num}
+    theory = {"restitution": 0.5, "force_max": th["force_max"], "duration": th["duration"]}
+    return _result(out, steps, t1 + t2, values, theory, closure)
 
 
-def _slider(law: str, v0: float, dt: Optional[float]) -> Simulation:
+#: launch speed of the slide problem [m/s] (the slide lasts 2 v0 / (7 mu g))
+SLIDE_V0 = 0.1
+
+
+def _slider(law: str, v0: float, dt: Optional[float], scheme: str = "verlet") -> Simulation:
     mat = _mat(restitution=0.5, friction=0.5)
     m = _mass(RADIUS, mat.density)
     if law == "hertz":
@@ -297,31 +318,32 @@ def _slider(law: str, v0: float, dt: Optional[float]) -> Simulation:
     else:
         d = m * G / mat.kn
     sim = Simulation(law=law, dt=1.0 if dt is None else dt, gravity=(0, 0, -G),
-                     check_dt=False)
+                     check_dt=False, integrator=scheme)
     k = sim.add_material(mat)
     sim.add_wall(Plane((0, 0, 0), (0, 0, 1)))
     sim.add_particles([[0, 0, RADIUS - d]], RADIUS, material=k, velocities=[[v0, 0, 0]])
     return sim
 
 
-def slide(law: str, fraction: float, v0: float = 1.0, repeats: int = 3) -> dict:
-    """A sphere sliding on a plane (mu = 0.5) until it rolls; errors (relative) of the
-    time and speed of the onset of rolling against t* = 2 v0 / (7 mu g), v* = 5 v0 / 7.
+def slide(law: str, fraction: float, scheme: str = "verlet", v0: float = SLIDE_V0) -> dict:
+    """A sphere sliding on a plane (mu = 0.5) until it rolls. Values: roll_time [s] and
+    roll_speed [m/s] of the onset of rolling; theory t* = 2 v0 / (7 mu g), v* = 5 v0 / 7.
 
     The slip speed v_x - r w_y falls linearly while the sphere slides; the onset is where
     the straight line through the samples with slip in (0.1, 0.9) v0 reaches zero, and
     the speed there is the straight line through v_x on the same samples."""
+    _check_scheme(scheme)
     mu = 0.5
     t_th = 2 * v0 / (7 * mu * G)
     v_th = 5 * v0 / 7
-    probe = _slider(law, v0, None)
+    probe = _slider(law, v0, None, scheme)
     dtc = probe.critical_dt
     probe.close()
     dt = fraction * dtc
     steps = int(math.ceil(1.3 * t_th / dt))
     every = max(1, steps // 1500)
     out = {"dt": dt, "dt_critical": dtc}
-    sim = _slider(law, v0, dt)
+    sim = _slider(law, v0, dt, scheme)
     rows = []
 
     def rec(s):
@@ -331,7 +353,7 @@ def slide(law: str, fraction: float, v0: float = 1.0, repeats: int = 3) -> dict:
     rec(sim)
     sim.attach(rec, every=every)
     try:
-        _run(sim, steps)
+        res = _run(sim, steps)
         a = np.array(rows)
         sel = (a[:, 2] > 0.1 * v0) & (a[:, 2] < 0.9 * v0)
         if sel.sum() < 3:
@@ -339,27 +361,25 @@ def slide(law: str, fraction: float, v0: float = 1.0, repeats: int = 3) -> dict:
         ps = np.polyfit(a[sel, 0], a[sel, 2], 1)
         pv = np.polyfit(a[sel, 0], a[sel, 1], 1)
         t_on = -ps[1] / ps[0]
-        v_on = float(np.polyval(pv, t_on))
-        errors = {"roll_time": abs(t_on - t_th) / t_th, "roll_speed": abs(v_on - v_th) / v_th}
+        values = {"roll_time": float(t_on), "roll_speed": float(np.polyval(pv, t_on))}
         closure = _closure(sim, 0.5 * sim.masses[0] * v0 ** 2)
-        _check(errors, closure)
+        _check(values, closure)
     except _Failed as f:
-        return {**out, "steps": sim.step, "seconds": float("nan"), "errors": {},
-                "closure": float("nan"), "status": f.status, "message": f.message}
+        return _failed(out, sim.step, f)
     finally:
         sim.close()
-    seconds = _time_steps(lambda: _slider(law, v0, dt), steps, repeats)
-    return {**out, "steps": steps, "seconds": seconds, "errors": errors, "closure": closure,
-            "status": "ok", "message": ""}
+    return _result(out, steps, res["seconds"], values,
+                   {"roll_time": t_th, "roll_speed": v_th}, closure)
 
 
 CHAIN_N = 40
 CHAIN_SPAN = (10, 30)
 
 
-def _chain(law: str, v0: float, dt: Optional[float]) -> Simulation:
+def _chain(law: str, v0: float, dt: Optional[float], scheme: str = "verlet") -> Simulation:
     mat = _mat(restitution=1.0, friction=0.0)
-    sim = Simulation(law=law, dt=1.0 if dt is None else dt, check_dt=False)
+    sim = Simulation(law=law, dt=1.0 if dt is None else dt, check_dt=False,
+                     integrator=scheme)
     k = sim.add_material(mat)
     x = 2 * RADIUS * np.arange(CHAIN_N)
     pos = np.column_stack([x, np.zeros(CHAIN_N), np.zeros(CHAIN_N)])
@@ -369,33 +389,35 @@ def _chain(law: str, v0: float, dt: Optional[float]) -> Simulation:
     return sim
 
 
-def chain(law: str, fraction: float, v0: float = 1.0, repeats: int = 3) -> dict:
+def chain(law: str, fraction: float, scheme: str = "verlet", v0: float = 1.0) -> dict:
     """Solitary wave in a chain of CHAIN_N touching Hertz spheres, the first struck at v0
-    [m/s]. Error (relative) of the wave speed measured between particles CHAIN_SPAN
-    against ``nesterenko_speed`` of the measured peak particle velocity."""
+    [m/s]. Values: wave_speed [m/s] between particles CHAIN_SPAN (arrival times of the
+    velocity peaks, parabola-interpolated); theory ``nesterenko_speed`` of the measured
+    peak particle velocity (also returned, peak_velocity [m/s])."""
+    _check_scheme(scheme)
     if law != "hertz":
         raise ValueError("the chain problem is for the Hertz law only (a linear chain "
                          "carries no solitary wave)")
-    probe = _chain(law, v0, None)
+    probe = _chain(law, v0, None, scheme)
     dtc = probe.critical_dt
     probe.close()
     dt = fraction * dtc
     v_est = nesterenko_speed(0.5 * v0, MATERIAL.young, MATERIAL.poisson, MATERIAL.density)
     steps = int(math.ceil(1.6 * 2 * RADIUS * CHAIN_N / v_est / dt))
     out = {"dt": dt, "dt_critical": dtc}
-    sim = _chain(law, v0, dt)
+    sim = _chain(law, v0, dt, scheme)
+    lo, hi = CHAIN_SPAN
     rows = []
-    sim.attach(lambda s: rows.append(s.velocities[:, 0]), every=1)
+    sim.attach(lambda s: rows.append(s.velocities[lo:hi + 1, 0]), every=1)
     try:
-        _run(sim, steps)
-        v = np.array(rows)            # (steps, n)
+        res = _run(sim, steps)
+        v = np.array(rows)            # (steps, hi - lo + 1)
         t = dt * np.arange(1, len(v) + 1)
-        lo, hi = CHAIN_SPAN
         tp, vp = [], []
-        for i in range(lo, hi + 1):
+        for i in range(v.shape[1]):
             k = int(np.argmax(v[:, i]))
             if k == 0 or k == len(v) - 1:
-                raise _Failed("diverged", f"no velocity peak at particle {i}")
+                raise _Failed("diverged", f"no velocity peak at particle {lo + i}")
             y0, y1, y2 = v[k - 1, i], v[k, i], v[k + 1, i]
             den = y0 - 2 * y1 + y2
             s = 0.5 * (y0 - y2) / den if den != 0 else 0.0
@@ -405,133 +427,337 @@ def chain(law: str, fraction: float, v0: float = 1.0, repeats: int = 3) -> dict:
         speed = float(np.polyfit(tp, xs, 1)[0])
         vm = float(np.mean(vp))
         vs = nesterenko_speed(vm, MATERIAL.young, MATERIAL.poisson, MATERIAL.density)
-        errors = {"wave_speed": abs(speed - vs) / vs}
+        values = {"wave_speed": speed}
         closure = _closure(sim, 0.5 * sim.masses[0] * v0 ** 2)
-        _check(errors, closure)
+        _check(values, closure)
     except _Failed as f:
-        return {**out, "steps": sim.step, "seconds": float("nan"), "errors": {},
-                "closure": float("nan"), "status": f.status, "message": f.message}
+        return _failed(out, sim.step, f)
     finally:
         sim.close()
-    seconds = _time_steps(lambda: _chain(law, v0, dt), steps, repeats)
-    return {**out, "steps": steps, "seconds": seconds, "errors": errors, "closure": closure,
-            "status": "ok", "message": "", "wave_speed": speed, "theory_speed": vs,
-            "peak_velocity": vm}
-
-
-SETTLE_TIME = 0.05
-SETTLE_SAMPLES = 100
-
-
-def _settle_scene(law: str, n: int, dt: Optional[float], seed: int = 7) -> Simulation:
-    from .packing import random_box  # noqa: PLC0415
-    v1 = _mass(RADIUS, 1.0)
-    side = (n * v1 / 0.6) ** (1.0 / 3.0)
-    h0 = n * v1 / (0.3 * side * side)
-    sim = Simulation(law=law, dt=1.0 if dt is None else dt, gravity=(0, 0, -G),
-                     check_dt=False)
-    k = sim.add_material(_mat(restitution=0.5, friction=0.5))
-    sim.add_walls(box((0, 0, 0), (side, side, 1.5 * h0)))
-    pos, r = random_box(n, RADIUS, (0, 0, 0), (side, side, h0), rng=seed,
-                        max_fraction=0.31)
-    sim.add_particles(pos, r, material=k)
-    return sim
-
-
-def _settle_run(law: str, n: int, dt: float):
-    sim = _settle_scene(law, n, dt)
-    mass = sim.masses
-    rows = []
-
-    def rec(s):
-        v = s.velocities
-        rows.append((s.time, 0.5 * float(np.einsum("i,ij,ij->", mass, v, v))))
-
-    rec(sim)
-    sim.attach(rec, interval=SETTLE_TIME / SETTLE_SAMPLES)
-    pe0 = sim.energies()["potential"]
-    steps = int(round(SETTLE_TIME / dt))
-    try:
-        out = _run(sim, steps)
-        pe = sim.energies()["potential"]
-        closure = _closure(sim, abs(pe0 - pe))
-        pos = sim.positions
-    finally:
-        sim.close()
-    return np.array(rows), pos, closure, out["seconds"], steps
-
-
-_SETTLE_REF: dict = {}
-
-
-def settle(law: str, fraction: float, n: int = 1000) -> dict:
-    """n spheres settling in a box for SETTLE_TIME; errors against a run at
-    AUTO_DT_FRACTION / 16 of the critical step: ke_history = sqrt(mean((KE - KE_ref)^2))
-    / max KE_ref on the sample times, positions = RMS |x - x_ref| / RADIUS at the end."""
-    probe = _settle_scene(law, n, None)
-    dtc = probe.critical_dt
-    probe.close()
-    key = (law, n)
-    if key not in _SETTLE_REF:
-        _SETTLE_REF[key] = _settle_run(law, n, AUTO_DT_FRACTION / 16 * dtc)
-    ref_ke, ref_pos, _, _, _ = _SETTLE_REF[key]
-    dt = fraction * dtc
-    out = {"dt": dt, "dt_critical": dtc}
-    try:
-        ke, pos, closure, seconds, steps = _settle_run(law, n, dt)
-        kr = np.interp(ke[:, 0], ref_ke[:, 0], ref_ke[:, 1])
-        errors = {
-            "ke_history": float(np.sqrt(np.mean((ke[:, 1] - kr) ** 2)) / ref_ke[:, 1].max()),
-            "positions": float(np.sqrt(np.mean(np.sum((pos - ref_pos) ** 2, axis=1)))
-                               / RADIUS),
-        }
-        _check(errors, closure)
-    except _Failed as f:
-        return {**out, "steps": 0, "seconds": float("nan"), "errors": {},
-                "closure": float("nan"), "status": f.status, "message": f.message}
-    return {**out, "steps": steps, "seconds": seconds, "errors": errors, "closure": closure,
-            "status": "ok", "message": ""}
+    return _result(out, steps, res["seconds"], values, {"wave_speed": vs}, closure,
+                   peak_velocity=vm)
 
 
 #: problem name -> (function, laws, primary measure)
 PROBLEMS = {
-    "impact": (impact, ("hertz", "linear"), "force_max"),
+    "impact": (impact, ("hertz", "linear"), "duration"),
     "slide": (slide, ("hertz", "linear"), "roll_time"),
     "chain": (chain, ("hertz",), "wave_speed"),
-    "settle": (settle, ("hertz", "linear"), "ke_history"),
 }
 
 
 # ---------------------------------------------------------------------------------------
-# the sweep
+# the many-body scene: statistics over seeds
 # ---------------------------------------------------------------------------------------
 
-def sweep(problems=tuple(PROBLEMS), laws=("hertz", "linear"), fractions=FRACTIONS,
-          beyond=BEYOND, settle_n: int = 1000, log=None) -> list:
-    """Run every problem for every law at dt = fraction * critical_dt, then at the
-    ``beyond`` fractions until the first run that fails. Returns a list of result dicts
-    (problem, law, scheme, fraction, dt [s], dt_critical [s], steps, seconds [s], errors
-    {measure: relative error}, closure (relative), status, message)."""
+#: spheres of the settling scene, its duration [s], the seeds of the ensemble
+SETTLE_N = 100
+SETTLE_TIME = 0.1
+SEEDS = (1, 2, 3, 4, 5)
+#: the settling sweep (the smallest is the ensemble's reference)
+SETTLE_FRACTIONS = (0.1, 0.2, 0.35, 0.5, 1.0)
+#: the --quick ensembles: fractions, spheres, duration [s]
+QUICK_SETTLE = ((0.15, 0.4, 1.0), 40, 0.06)
+#: the kinetic-energy samples of a settling run
+SETTLE_SAMPLES = 200
+#: the kinetic energy has decayed at this fraction of its peak
+KE_DECAY = 1e-2
+#: solid fraction of the random pour
+POUR_FRACTION = 0.25
+
+
+def _settle_box(n: int) -> tuple:
+    """Side of the box floor [m] (a bed about as high as wide at solid fraction 0.6) and
+    the height of the pour [m] (solid fraction 0.3)."""
+    v1 = _mass(RADIUS, 1.0)
+    side = (n * v1 / 0.6) ** (1.0 / 3.0)
+    return side, n * v1 / (POUR_FRACTION * side * side)
+
+
+def _settle_scene(law: str, n: int, dt: Optional[float], seed: int = 7,
+                  scheme: str = "verlet") -> Simulation:
+    from .packing import random_box  # noqa: PLC0415
+    side, h0 = _settle_box(n)
+    sim = Simulation(law=law, dt=1.0 if dt is None else dt, gravity=(0, 0, -G),
+                     check_dt=False, integrator=scheme)
+    k = sim.add_material(_mat(restitution=0.5, friction=0.5))
+    sim.add_walls(box((0, 0, 0), (side, side, 1.5 * h0)))   # wall 4: the floor (z = 0)
+    pos, r = random_box(n, RADIUS, (0, 0, 0), (side, side, h0), rng=seed,
+                        max_fraction=POUR_FRACTION + 0.01)
+    sim.add_particles(pos, r, material=k)
+    return sim
+
+
+def _cap_volume(z: np.ndarray, r: np.ndarray, zc: float) -> float:
+    """Volume [m^3] of the spheres (centres at heights z, radii r) below the plane z = zc:
+    spherical caps of height h, pi h^2 (3 r - h) / 3."""
+    h = np.clip(zc - (z - r), 0.0, 2.0 * r)
+    return float(np.sum(math.pi * h * h * (3.0 * r - h) / 3.0))
+
+
+def _ke_decay_time(t: np.ndarray, ke: np.ndarray) -> float:
+    """Time [s] from the kinetic-energy peak to the first sample below KE_DECAY of it
+    (log-linear between the samples around it); nan if it does not decay in the run."""
+    k = int(np.argmax(ke))
+    below = np.flatnonzero(ke[k:] < KE_DECAY * ke[k])
+    if len(below) == 0:
+        return float("nan")
+    j = k + int(below[0])
+    a, b = math.log(ke[j - 1]), math.log(max(ke[j], 1e-300))
+    w = (math.log(KE_DECAY * ke[k]) - a) / (b - a) if b != a else 1.0
+    return float(t[j - 1] + w * (t[j] - t[j - 1]) - t[k])
+
+
+def settle(law: str, fraction: float, scheme: str = "verlet", seed: int = 1,
+           n: Optional[int] = None, duration: Optional[float] = None) -> dict:
+    """n spheres (default SETTLE_N) poured at random into a box settle for ``duration``
+    (default SETTLE_TIME) [s], pour ``seed``. Values: packing_fraction (solid fraction of
+    the lower half of the bed, z < side / 2), coordination (pair contacts per sphere),
+    ke_decay_time [s], wall_pressure [Pa] (the floor's normal force over its area), all
+    at the end; closure relative to the potential energy released."""
+    _check_scheme(scheme)
+    n = SETTLE_N if n is None else n
+    duration = SETTLE_TIME if duration is None else duration
+    probe = _settle_scene(law, n, None, seed, scheme)
+    dtc = probe.critical_dt
+    probe.close()
+    dt = fraction * dtc
+    out = {"dt": dt, "dt_critical": dtc, "seed": seed}
+    sim = _settle_scene(law, n, dt, seed, scheme)
+    side, _ = _settle_box(n)
     rows = []
+    sim.attach(lambda s: rows.append((s.time, s.energies()["kinetic"])),
+               interval=duration / SETTLE_SAMPLES)
+    pe0 = sim.energies()["potential"]
+    steps = int(round(duration / dt))
+    try:
+        res = _run(sim, steps)
+        a = np.array(rows)
+        pos, rad = sim.positions, sim.radii
+        values = {
+            "packing_fraction": _cap_volume(pos[:, 2], rad, side / 2) / (side * side * side / 2),
+            "coordination": 2.0 * sim.counts()["pair_contacts"] / n,
+            "ke_decay_time": _ke_decay_time(a[:, 0], a[:, 1]),
+            "wall_pressure": -float(sim.wall_state(4)["force"][2]) / (side * side),
+        }
+        closure = _closure(sim, abs(pe0 - sim.energies()["potential"]))
+        # a bed still moving at the end has no decay time (nan), which is no divergence
+        _check({m: v for m, v in values.items() if m != "ke_decay_time"}, closure)
+    except _Failed as f:
+        return _failed(out, sim.step, f)
+    finally:
+        sim.close()
+    return _result(out, steps, res["seconds"], values, {}, closure)
+
+
+#: ensemble name -> (function, laws)
+ENSEMBLES = {"settle": (settle, ("hertz", "linear"))}
+
+
+def ensemble(law: str, scheme: str = "verlet", fractions=SETTLE_FRACTIONS, seeds=SEEDS,
+             n: Optional[int] = None, duration: Optional[float] = None, log=None) -> list:
+    """``settle`` for every fraction and seed; a list of result dicts (problem "settle")."""
+    rows = []
+    for f in fractions:
+        for seed in seeds:
+            t0 = time.perf_counter()
+            r = settle(law, f, scheme, seed, n, duration)
+            r.update(problem="settle", law=law, scheme=scheme, fraction=f, role="sweep")
+            rows.append(r)
+            if log:
+                vals = ", ".join(f"{m} {v:.4g}" for m, v in r["values"].items())
+                print(f"settle  {law:6s} {scheme:16s} dt = {f:6.3f} dtc seed {seed}  "
+                      f"{r['status']:8s} {vals}  [{time.perf_counter() - t0:.1f} s]",
+                      file=log, flush=True)
+    return rows
+
+
+def ensemble_stats(rows: list) -> dict:
+    """Per (law, scheme) of the settle rows: per fraction and measure the ensemble mean,
+    the spread (sample standard deviation over the seeds, relative to the reference's
+    mean) and the dt-error |mean - mean_ref| / |mean_ref| against the ensemble at the
+    smallest fraction (the reference; its own error is spread / sqrt(seeds)); and per
+    measure the fraction and dt [s] at which the dt-error first rises above the spread
+    (log-log interpolation; None if it never does). Fractions where any seed failed are
+    left out. Returns {(law, scheme): {"fractions": [...], "measures": {m: {...}}}}."""
+    out: dict = {}
+    groups: dict = {}
+    for r in rows:
+        if r.get("problem") == "settle":
+            groups.setdefault((r["law"], r["scheme"]), []).append(r)
+    for key, sub in groups.items():
+        fr = sorted({r["fraction"] for r in sub})
+        ok = [f for f in fr if all(r["status"] == "ok" for r in sub if r["fraction"] == f)]
+        if len(ok) < 2:
+            continue
+        ref_f = ok[0]
+        meas = list(next(r for r in sub if r["fraction"] == ref_f)["values"])
+        res = {"fractions": ok, "reference_fraction": ref_f, "measures": {}}
+        for m in meas:
+            def vals(f, m=m):
+                return np.array([r["values"][m] for r in sub if r["fraction"] == f])
+            ref = vals(ref_f)
+            mref = float(np.mean(ref))
+            spread = float(np.std(ref, ddof=1)) / abs(mref) if len(ref) > 1 and mref else \
+                float("nan")
+            means, errs, dts = [], [], []
+            for f in ok:
+                v = vals(f)
+                means.append(float(np.mean(v)))
+                errs.append(abs(float(np.mean(v)) - mref) / abs(mref) if mref else float("nan"))
+                dts.append(next(r["dt"] for r in sub if r["fraction"] == f))
+            cross_f = cross_dt = None
+            for i in range(1, len(ok)):
+                if errs[i] > spread:
+                    # between the last fraction within the spread and this one (at the
+                    # last one when it has no error to interpolate from: the reference)
+                    w = 0.0
+                    if errs[i - 1] > 0:
+                        w = math.log(spread / errs[i - 1]) / math.log(errs[i] / errs[i - 1])
+                    cross_f = math.exp(math.log(ok[i - 1]) + w * math.log(ok[i] / ok[i - 1]))
+                    cross_dt = math.exp(math.log(dts[i - 1]) + w * math.log(dts[i] / dts[i - 1]))
+                    break
+            res["measures"][m] = {"mean": means, "error": errs, "dt": dts, "spread": spread,
+                                  "reference_mean": mref,
+                                  "reference_error": spread / math.sqrt(len(ref)),
+                                  "fraction_above_spread": cross_f,
+                                  "dt_above_spread": cross_dt}
+        out[key] = res
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# the cost of a step on a real scene
+# ---------------------------------------------------------------------------------------
+
+def measure_cost(n: int = 100000, schemes=SCHEMES, steps: int = 20, rounds: int = 5,
+                 settle: bool = True, log=None) -> dict:
+    """Wall seconds per step [s] of hidem.scenes.dense_box(n) (Hertz, mu = 0.5, the
+    settled packing of bench/cundall.py, from its cache; one core, regions = 1) with each
+    scheme, at its dt="auto" step, median of ``rounds`` alternating runs of ``steps``
+    steps after a warm-up. A packing that is not cached is settled first (minutes, once;
+    then cached), unless ``settle`` is False: then a block of at most 10^4 spheres is
+    poured and not settled (fewer contacts, cheaper per step) and its time per step is
+    scaled by n / block (settled = False says so). Returns n, dt_critical [s], settled,
+    measured_n, step_seconds {scheme: s}."""
+    from . import scenes  # noqa: PLC0415
+    cached = scenes.dense_box_cache_file(n).is_file()
+    m = n if (cached or settle) else min(n, 10000)
+    sim = scenes.dense_box(m, settle=cached or settle)
+    sim.prepare()
+    dtc = sim.critical_dt
+    times: dict = {s: [] for s in schemes}
+    for s in schemes:                    # warm-up
+        sim.integrator = s
+        sim.run(steps=2, progress=False)
+    for _ in range(rounds):
+        for s in schemes:
+            sim.integrator = s
+            times[s].append(sim.run(steps=steps, progress=False)["seconds"] / steps)
+    sim.close()
+    res = {"n": n, "dt_critical": dtc, "settled": cached or settle, "measured_n": m,
+           "step_seconds": {s: float(np.median(v)) * n / m for s, v in times.items()}}
+    if log:
+        print(f"cost: dense_box({m}) {'settled' if res['settled'] else 'poured, not settled'}"
+              f", per step of {n}: " + ", ".join(f"{s} {v * 1e3:.1f} ms" for s, v in
+                                                 res["step_seconds"].items()),
+              file=log, flush=True)
+    return res
+
+
+def run_seconds(cost: dict, scheme: str, fraction: float) -> float:
+    """Wall seconds per simulated second [s/s] of the cost scene (``measure_cost``) at
+    dt = fraction * its critical step: step_seconds / (fraction dtc)."""
+    return cost["step_seconds"][scheme] / (fraction * cost["dt_critical"])
+
+
+# ---------------------------------------------------------------------------------------
+# the sweep and its errors against the converged discrete solution
+# ---------------------------------------------------------------------------------------
+
+def sweep(problems=tuple(PROBLEMS), laws=("hertz", "linear"), schemes=SCHEMES,
+          fractions=FRACTIONS, beyond=BEYOND, log=None) -> list:
+    """Run every deterministic problem for every law and scheme: the reference at
+    min(fractions) / REF_DIVISOR (role "reference") and at twice that step (role
+    "reference2", for the reference's own error), then dt = fraction * critical_dt
+    (role "sweep") and the ``beyond`` fractions until the first run that fails. Returns
+    the result dicts (problem, law, scheme, fraction, role, dt [s], dt_critical [s],
+    steps, seconds [s], values, theory, closure, status, message) with their errors
+    (``attach_errors``)."""
+    rows = []
+    fmin = min(fractions)
     for name in problems:
         fn, plaws, _ = PROBLEMS[name]
         for law in laws:
             if law not in plaws:
                 continue
-            for k, f in enumerate(tuple(fractions) + tuple(beyond)):
-                if k >= len(fractions) and rows and rows[-1]["status"] != "ok":
-                    break
-                kw = {"n": settle_n} if name == "settle" else {}
-                t0 = time.perf_counter()
-                r = fn(law, f, **kw)
-                r.update(problem=name, law=law, scheme=SCHEME, fraction=f)
-                rows.append(r)
-                if log:
-                    errs = ", ".join(f"{m} {e:.3g}" for m, e in r["errors"].items())
-                    print(f"{name:7s} {law:6s} dt = {f:6.3f} dtc  {r['status']:8s} "
-                          f"{r['seconds']:.3g} s  {errs}  closure {r['closure']:.2g}  "
-                          f"[{time.perf_counter() - t0:.1f} s]", file=log, flush=True)
+            for scheme in schemes:
+                plan = [(fmin / REF_DIVISOR, "reference"), (2 * fmin / REF_DIVISOR, "reference2")]
+                plan += [(f, "sweep") for f in fractions] + [(f, "beyond") for f in beyond]
+                for f, role in plan:
+                    if role == "beyond" and rows and rows[-1]["status"] != "ok":
+                        break
+                    t0 = time.perf_counter()
+                    r = fn(law, f, scheme)
+                    r.update(problem=name, law=law, scheme=scheme, fraction=f, role=role)
+                    rows.append(r)
+                    if log:
+                        vals = ", ".join(f"{m} {v:.6g}" for m, v in r["values"].items())
+                        print(f"{name:7s} {law:6s} {scheme:16s} dt = {f:8.5f} dtc {role:10s} "
+                              f"{r['status']:8s} {vals}  closure {r['closure']:.2g}  "
+                              f"[{time.perf_counter() - t0:.1f} s]", file=log, flush=True)
+    attach_errors(rows)
     return rows
+
+
+def attach_errors(rows: list) -> None:
+    """Set, on every ok row of a deterministic problem, errors {measure: |q - q_ref| /
+    |q_ref|} against the row of role "reference" of its (problem, law, scheme), and on
+    that reference reference_error {measure: |q_ref - q_ref2| / |q_ref|} (its own error,
+    from the run at twice its step) and theory_gap {measure: |q_ref - theory| /
+    |theory|}. Rows of a group without a reference get no errors."""
+    refs = {}
+    for r in rows:
+        if r.get("role") in ("reference", "reference2") and r["status"] == "ok":
+            refs[(r["problem"], r["law"], r["scheme"], r["role"])] = r
+    for r in rows:
+        r.setdefault("errors", {})
+        if r["status"] != "ok" or r.get("problem") not in PROBLEMS:
+            continue
+        ref = refs.get((r["problem"], r["law"], r["scheme"], "reference"))
+        if ref is None:
+            continue
+        r["errors"] = {m: abs(v - ref["values"][m]) / abs(ref["values"][m])
+                       for m, v in r["values"].items() if ref["values"].get(m)}
+        if r["role"] == "reference":
+            ref2 = refs.get((r["problem"], r["law"], r["scheme"], "reference2"))
+            r["reference_error"] = {m: (abs(ref2["values"][m] - v) / abs(v) if ref2 else
+                                        float("nan")) for m, v in r["values"].items()}
+            r["theory_gap"] = {m: abs(v - r["theory"][m]) / abs(r["theory"][m])
+                               for m, v in r["values"].items() if r["theory"].get(m)}
+
+
+def _order(pts: list, floor: float = 0.0):
+    """Least-squares slope of log(error) on log(dt) over (dt, error) points with error
+    above ``floor`` (None with fewer than 2)."""
+    fit = [(math.log(dt), math.log(e)) for dt, e in pts if e > floor and math.isfinite(e)]
+    if len(fit) < 2:
+        return None
+    xm = sum(x for x, _ in fit) / len(fit)
+    ym = sum(y for _, y in fit) / len(fit)
+    sxx = sum((x - xm) ** 2 for x, _ in fit)
+    return sum((x - xm) * (y - ym) for x, y in fit) / sxx if sxx > 0 else None
+
+
+def _crossing(pts: list, level: float):
+    """First (fraction, dt) where the error of (fraction, dt, error) points, in order of
+    dt, rises through ``level`` (log-log interpolation); (None, None) if none does."""
+    for (f0, d0, e0), (f1, d1, e1) in zip(pts, pts[1:]):
+        if e0 < level <= e1 and e0 > 0:
+            w = math.log(level / e0) / math.log(e1 / e0)
+            return (math.exp(math.log(f0) + w * math.log(f1 / f0)),
+                    math.exp(math.log(d0) + w * math.log(d1 / d0)))
+    return None, None
 
 
 # ---------------------------------------------------------------------------------------
@@ -691,118 +917,304 @@ def guard_cost(n: int = 10000, steps: Optional[int] = None, repeats: int = 5,
 
 
 # ---------------------------------------------------------------------------------------
-# outputs
+# the summary line and the reading
 # ---------------------------------------------------------------------------------------
 
-_CSV_FIELDS = ("problem", "law", "scheme", "fraction", "dt", "dt_critical", "steps",
-               "seconds", "measure", "error", "closure", "status", "message")
+def _within(pts: list, level: float):
+    """The largest fraction of (fraction, dt, error) points, in order of dt, up to which
+    every error is <= level (None when the first is above it)."""
+    best = None
+    for f, _, e in pts:
+        if not e <= level:
+            break
+        best = f
+    return best
 
 
-def _flat(rows: list) -> list:
-    out = []
+def summary(rows: list, cost: Optional[dict] = None, level: float = LEVEL) -> dict:
+    """The sweep's figures, per problem, law and scheme and measure: order (least-squares
+    slope of log error on log dt over the ok runs at steps up to the critical one whose
+    error is above twice the reference's own error), dt_at_level [s] and
+    fraction_at_level (where the error first rises through ``level``, log-log
+    interpolated; None if it does not), fraction_within_level (the largest fraction up to
+    which every error is within it), run_seconds_at_level (wall s per simulated s of the
+    cost scene there, with ``cost``), points, reference_error, theory_gap; per ensemble
+    observable (law, scheme): order, spread (relative), fraction_above_spread,
+    dt_above_spread [s], run_seconds_above_spread; and the one-line ``reading``."""
+    probs: dict = {}
+    groups: dict = {}
+    refs = {}
     for r in rows:
-        base = {k: r.get(k, "") for k in _CSV_FIELDS if k not in ("measure", "error")}
-        if r["status"] == "ok":
-            for m, e in r["errors"].items():
-                out.append({**base, "measure": m, "error": e})
-        else:
-            out.append({**base, "measure": "", "error": float("nan")})
+        if r.get("problem") not in PROBLEMS or r.get("status") != "ok":
+            continue
+        key = (r["problem"], r["law"], r.get("scheme", "verlet"))
+        if r.get("role") == "reference":
+            refs[key] = r
+        if r.get("role", "sweep") in ("sweep", "beyond") and r["fraction"] <= 1.0:
+            for m, e in r.get("errors", {}).items():
+                groups.setdefault(key + (m,), []).append((r["fraction"], r["dt"], e))
+    for (prob, law, scheme, m), pts in groups.items():
+        pts.sort()
+        ref = refs.get((prob, law, scheme), {})
+        own = ref.get("reference_error", {}).get(m, float("nan"))
+        floor = 2 * own if math.isfinite(own) else 0.0
+        f_at, dt_at = _crossing(pts, level)
+        d = {"order": _order([(dt, e) for _, dt, e in pts], floor), "dt_at_level": dt_at,
+             "fraction_at_level": f_at, "fraction_within_level": _within(pts, level),
+             "run_seconds_at_level": (run_seconds(cost, scheme, f_at)
+                                      if cost and f_at else None),
+             "points": len(pts), "reference_error": own if math.isfinite(own) else None,
+             "theory_gap": ref.get("theory_gap", {}).get(m)}
+        probs.setdefault(prob, {}).setdefault(law, {}).setdefault(scheme, {})[m] = d
+    ens: dict = {}
+    for (law, scheme), st in ensemble_stats(rows).items():
+        for m, d in st["measures"].items():
+            pts = [(dt, e) for dt, e in zip(d["dt"], d["error"])][1:]
+            f = d["fraction_above_spread"]
+            ens.setdefault("settle", {}).setdefault(law, {}).setdefault(scheme, {})[m] = {
+                "order": _order(pts, d["reference_error"]), "spread": d["spread"],
+                "fraction_above_spread": f, "dt_above_spread": d["dt_above_spread"],
+                "run_seconds_above_spread": run_seconds(cost, scheme, f) if cost and f
+                else None}
+    out = {"schemes": list(dict.fromkeys(r.get("scheme", "verlet") for r in rows)),
+           "level": level, "cost": cost, "problems": probs, "ensembles": ens}
+    out["reading"] = reading(out)
     return out
 
 
-def _first_failure(rows: list, problem: str, law: str):
-    ok = [r["fraction"] for r in rows if r["problem"] == problem and r["law"] == law
-          and r["status"] == "ok"]
-    bad = [r for r in rows if r["problem"] == problem and r["law"] == law
-           and r["status"] != "ok"]
+def reading(s: dict) -> str:
+    """One line for the user from a ``summary``: per scheme the largest dt (fraction of
+    the critical step) at which every deterministic problem's primary measure is within
+    the level, its run time on the cost scene, and the dt at which the settling
+    statistics leave their seed spread; then the scheme that allows the largest step
+    (per-step costs within 25 % count as equal: the schemes make the same passes over
+    the particles, and a shared machine's timing noise is of that size)."""
+    parts = []
+    allowed = {}
+    for scheme in s["schemes"]:
+        fr = []
+        for prob, (_, laws, prim) in PROBLEMS.items():
+            for law in laws:
+                d = s["problems"].get(prob, {}).get(law, {}).get(scheme, {}).get(prim)
+                if d is not None:
+                    fr.append(d["fraction_within_level"] or 0.0)
+        if not fr:
+            continue
+        f = min(fr)
+        rs = run_seconds(s["cost"], scheme, f) if s.get("cost") and f > 0 else None
+        ens = [d["fraction_above_spread"] for law in s["ensembles"].get("settle", {}).values()
+               for m, d in law.get(scheme, {}).items() if d["fraction_above_spread"]]
+        txt = f"{SCHEME_NAMES[scheme]} up to dt = {f:g} critical_dt" if f > 0 else \
+            f"{SCHEME_NAMES[scheme]} not even at the smallest step"
+        if rs:
+            txt += f" ({rs:.3g} wall s per simulated s of 10^5 spheres)"
+        if ens:
+            txt += f", settling statistics within their seed spread up to {min(ens):.2g}"
+        parts.append(txt)
+        allowed[scheme] = f
+    if not parts:
+        return ""
+    head = f"For a {s['level']:g} time-step error on every single-contact problem: "
+    tail = "."
+    if len(allowed) > 1:
+        best = max(allowed.values())
+        top = [k for k, v in allowed.items() if v == best]
+        cost = (s.get("cost") or {}).get("step_seconds", {})
+        if len(top) == 1:
+            tail = f"; {SCHEME_NAMES[top[0]]} allows the largest step."
+        elif cost and all(k in cost for k in top) and \
+                max(cost[k] for k in top) / min(cost[k] for k in top) > 1.25:
+            k = min(top, key=lambda k: cost[k])
+            tail = f"; the same step for both, {SCHEME_NAMES[k]} cheaper per step."
+        else:
+            tail = ("; the same step and cost per step for both (the default, velocity "
+                    "Verlet, is second order where positions matter).")
+    return head + "; ".join(parts) + tail
+
+
+# ---------------------------------------------------------------------------------------
+# outputs
+# ---------------------------------------------------------------------------------------
+
+_CSV_FIELDS = ("problem", "law", "scheme", "role", "seed", "fraction", "dt", "dt_critical",
+               "steps", "seconds", "run_seconds", "measure", "value", "theory", "error",
+               "reference_error", "theory_gap", "closure", "status", "message")
+
+
+def _flat(rows: list, cost: Optional[dict]) -> list:
+    out = []
+    for r in rows:
+        base = {k: r.get(k, "") for k in _CSV_FIELDS}
+        base["run_seconds"] = run_seconds(cost, r["scheme"], r["fraction"]) if cost else ""
+        if r["status"] == "ok":
+            for m, v in r["values"].items():
+                out.append({**base, "measure": m, "value": v,
+                            "theory": r.get("theory", {}).get(m, ""),
+                            "error": r.get("errors", {}).get(m, ""),
+                            "reference_error": r.get("reference_error", {}).get(m, ""),
+                            "theory_gap": r.get("theory_gap", {}).get(m, "")})
+        else:
+            out.append({**base, "measure": "", "value": float("nan"), "theory": "",
+                        "error": float("nan"), "reference_error": "", "theory_gap": ""})
+    return out
+
+
+def _first_failure(rows: list, problem: str, law: str, scheme: str):
+    sub = [r for r in rows if r["problem"] == problem and r["law"] == law
+           and r["scheme"] == scheme and r.get("role", "sweep") in ("sweep", "beyond")]
+    ok = [r["fraction"] for r in sub if r["status"] == "ok"]
+    bad = [r for r in sub if r["status"] != "ok"]
     return (max(ok) if ok else None), (bad[0] if bad else None)
 
 
 def write_outputs(rows: list, out_dir, thresholds: Optional[list] = None,
                   guard: Optional[dict] = None, quick: bool = False,
-                  seconds: Optional[float] = None) -> dict:
+                  seconds: Optional[float] = None, cost: Optional[dict] = None) -> dict:
     """Write work_precision.csv, .md and .png into ``out_dir``; returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {k: out_dir / f"work_precision.{k}" for k in ("csv", "md", "png")}
-    flat = _flat(rows)
+    flat = _flat(rows, cost)
     for t in thresholds or ():
         flat.append({"problem": f"threshold: {t['scene']}", "law": t["law"],
-                     "scheme": SCHEME, "fraction": t["lo"], "dt": "", "dt_critical": "",
-                     "steps": "", "seconds": "", "measure": "stable_up_to",
-                     "error": t["hi"], "closure": "",
+                     "scheme": "verlet", "role": "threshold", "fraction": t["lo"],
+                     "measure": "stable_up_to", "value": t["hi"],
                      "status": f"e={t['restitution']} mu={t['friction']} {t['note']}".strip(),
-                     "message": "fraction = largest stable dt / estimate, error column = "
+                     "message": "fraction = largest stable dt / estimate, value = "
                                 "smallest unstable"})
     with open(paths["csv"], "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=_CSV_FIELDS)
         w.writeheader()
         for r in flat:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    paths["md"].write_text(_markdown(rows, thresholds, guard, quick, seconds))
-    _plot(rows, thresholds, paths["png"])
+    s = summary(rows, cost)
+    paths["md"].write_text(_markdown(rows, s, thresholds, guard, quick, seconds, cost))
+    _plot(rows, s, thresholds, cost, paths["png"])
     return paths
 
 
 def _fmt(x, spec=".2e"):
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+    if x is None or x == "" or (isinstance(x, float) and not math.isfinite(x)):
         return "-"
     return format(x, spec)
 
 
-def _markdown(rows, thresholds, guard, quick, seconds) -> str:
-    L = ["# Work-precision of hidem: error against run time", "",
+def _cost_words(cost: Optional[dict]) -> str:
+    if not cost:
+        return "wall time of the run itself"
+    st = ", ".join(f"{SCHEME_NAMES[k]} {v * 1e3:.1f} ms" for k, v in
+                   cost["step_seconds"].items())
+    how = "settled" if cost["settled"] else \
+        f"timed on {cost['measured_n']} poured, unsettled spheres (no cached packing), scaled"
+    return (f"wall seconds per simulated second of hidem.scenes.dense_box({cost['n']}) "
+            f"({how}) on one core at that fraction of its critical step "
+            f"({cost['dt_critical']:.3e} s): a step measured at dt=\"auto\" ({st} per "
+            f"step), scaled by 1/dt")
+
+
+def _markdown(rows, s, thresholds, guard, quick, seconds, cost) -> str:
+    L = ["# Work-precision of hidem: time-step error against run time", "",
+         f"**Reading:** {s['reading']}", "",
          f"Generated by `bench/accuracy.py{' --quick' if quick else ''}` "
-         f"(= `hidem accuracy`){'' if seconds is None else f' in {seconds:.0f} s'}. "
-         f"Scheme: **{SCHEME}** (the only integrator of the core, hidem_integrator.f90). "
-         f"Spheres of radius {RADIUS * 1e3:g} mm, E = {MATERIAL.young:.3g} Pa, nu = "
-         f"{MATERIAL.poisson}, rho = {MATERIAL.density:g} kg/m^3, kn = {MATERIAL.kn:g} N/m "
-         f"(linear law). dt is given as a fraction of `critical_dt` of each scene; "
-         f"dt=\"auto\" is {AUTO_DT_FRACTION}. Errors are relative; closure is the energy "
-         f"ledger's closure error over the energy scale of the run; seconds is the wall "
-         f"time of the stepping alone (one core). See docs/stability.md for the critical "
-         f"step and the measured stability limits.", ""]
-    for name, (_, plaws, _) in PROBLEMS.items():
+         f"(= `hidem accuracy`){'' if seconds is None else f' in {seconds:.0f} s'} "
+         f"(the machine may have been shared). Schemes: "
+         + ", ".join(f"**{SCHEME_NAMES[k]}** (`integrator=\"{k}\"`, order "
+                     f"{FORMAL_ORDER[k]})" for k in s["schemes"])
+         + f" (docs/integrators.md). Spheres of radius {RADIUS * 1e3:g} mm, E = "
+         f"{MATERIAL.young:.3g} Pa, nu = {MATERIAL.poisson}, rho = {MATERIAL.density:g} "
+         f"kg/m^3, kn = {MATERIAL.kn:g} N/m (linear law). dt is a fraction of "
+         f"`critical_dt` of each scene; dt=\"auto\" is {AUTO_DT_FRACTION}. Errors are "
+         f"time-step errors, relative to the converged discrete solution of the same "
+         f"model and scheme (a run at 1/{REF_DIVISOR} of the smallest step; its own error "
+         f"from the run at twice its step); the gap of that solution to theory is given "
+         f"apart. Run time (x-axis): {_cost_words(cost)}. Closure: the energy ledger's "
+         f"closure error over the energy scale of the run. See docs/stability.md for the "
+         f"critical step and the measured stability limits.", ""]
+    for name, (_, plaws, prim) in PROBLEMS.items():
         sub = [r for r in rows if r["problem"] == name]
         if not sub:
             continue
-        measures = []
-        for r in sub:
-            for m in r["errors"]:
-                if m not in measures:
-                    measures.append(m)
-        L += [f"## {name}", "", (PROBLEMS_DOC.get(name, "")), ""]
-        head = "| law | dt/dtc | dt [s] | steps | seconds | " + \
+        measures = list(dict.fromkeys(m for r in sub for m in r["values"]))
+        L += [f"## {name}", "", PROBLEMS_DOC.get(name, ""), ""]
+        for law in plaws:
+            for scheme in s["schemes"]:
+                ref = next((r for r in sub if r["law"] == law and r["scheme"] == scheme
+                            and r.get("role") == "reference" and r["status"] == "ok"), None)
+                if ref is None:
+                    continue
+                fits = s["problems"].get(name, {}).get(law, {}).get(scheme, {})
+                L.append(f"**{law}, {SCHEME_NAMES[scheme]}**: reference at dt/dtc = "
+                         f"{ref['fraction']:g}: "
+                         + "; ".join(f"{m} = {ref['values'][m]:.7g} (own error "
+                                     f"{_fmt(ref['reference_error'].get(m))}, gap to "
+                                     f"theory {_fmt(ref['theory_gap'].get(m))})"
+                                     for m in measures if m in ref["values"])
+                         + ". Fitted order: "
+                         + ", ".join(f"{m} {_fmt(fits.get(m, {}).get('order'), '.2f')}"
+                                     for m in measures) + ".")
+                L.append("")
+        head = "| law | scheme | dt/dtc | dt [s] | run s/s | " + \
             " | ".join(measures) + " | closure | status |"
         L += [head, "|" + "---|" * (head.count("|") - 1)]
         for r in sub:
-            errs = " | ".join(_fmt(r["errors"].get(m)) for m in measures)
+            if r.get("role") not in ("sweep", "beyond"):
+                continue
+            errs = " | ".join(_fmt(r.get("errors", {}).get(m)) for m in measures)
             st = r["status"] if r["status"] == "ok" else \
                 f"{r['status']}: {r['message'][:90]}"
             mark = " (auto)" if abs(r["fraction"] - AUTO_DT_FRACTION) < 1e-12 else ""
-            L.append(f"| {r['law']} | {r['fraction']:g}{mark} | {_fmt(r['dt'], '.3e')} | "
-                     f"{r['steps']} | {_fmt(r['seconds'], '.3g')} | {errs} | "
+            rs = run_seconds(cost, r["scheme"], r["fraction"]) if cost else r["seconds"]
+            L.append(f"| {r['law']} | {r['scheme']} | {r['fraction']:g}{mark} | "
+                     f"{_fmt(r['dt'], '.3e')} | {_fmt(rs, '.3g')} | {errs} | "
                      f"{_fmt(r['closure'], '.1e')} | {st} |")
         L.append("")
         for law in plaws:
-            ok, bad = _first_failure(rows, name, law)
-            if bad is not None:
-                L.append(f"- {law}: runs fine up to dt = {ok:g} of the estimate; at "
-                         f"{bad['fraction']:g} it {bad['status']}: {bad['message'][:160]}")
-            elif ok is not None:
-                L.append(f"- {law}: no failure up to dt = {ok:g} of the estimate")
+            for scheme in s["schemes"]:
+                ok, bad = _first_failure(rows, name, law, scheme)
+                if bad is not None:
+                    L.append(f"- {law}, {scheme}: runs fine up to dt = {ok:g} of the "
+                             f"estimate; at {bad['fraction']:g} it {bad['status']}: "
+                             f"{bad['message'][:160]}")
+                elif ok is not None:
+                    L.append(f"- {law}, {scheme}: no failure up to dt = {ok:g} of the "
+                             f"estimate")
+        L.append("")
+    st = ensemble_stats(rows)
+    if st:
+        L += ["## settle (statistics over seeds)", "", PROBLEMS_DOC["settle"], "",
+              "| law | scheme | dt/dtc | " + " | ".join(
+                  f"{m} mean (dt-error)" for m in next(iter(st.values()))["measures"]) + " |",
+              "|---|---|---|" + "---|" * len(next(iter(st.values()))["measures"])]
+        for (law, scheme), d in st.items():
+            for i, f in enumerate(d["fractions"]):
+                cells = " | ".join(f"{md['mean'][i]:.4g} ({_fmt(md['error'][i])})"
+                                   for md in d["measures"].values())
+                L.append(f"| {law} | {scheme} | {f:g} | {cells} |")
+        L.append("")
+        for (law, scheme), d in st.items():
+            L.append(f"- {law}, {scheme}: seed spread (relative std over "
+                     f"{len(SEEDS)} seeds) and the dt/dtc where the dt-error rises above "
+                     f"it: " + "; ".join(
+                         f"{m} {md['spread']:.2g}, "
+                         f"{_fmt(md['fraction_above_spread'], '.2g')}"
+                         for m, md in d["measures"].items()))
         L.append("")
     if thresholds:
-        L += ["## Stability limits of persistent contacts (bisection on dt)", "",
-              "dt / critical_dt of the scene at which the run is still stable (lo) and is "
-              "not (hi): the guard stopped it, or its ledger stopped closing (energy "
-              "created by the integration). Estimate = 1.", "",
+        L += ["## Stability limits of persistent contacts (bisection on dt, velocity Verlet)",
+              "", "dt / critical_dt of the scene at which the run is still stable (lo) and "
+              "is not (hi): the guard stopped it, or its ledger stopped closing (energy "
+              "created by the integration). Estimate = 1. Symplectic Euler shares the "
+              "position recurrence and so the limits (tests/test_integrators.py).", "",
               "| scene | law | e | mu | stable up to | unstable at | note |",
               "|---|---|---|---|---|---|---|"]
         for t in thresholds:
             L.append(f"| {t['scene']} | {t['law']} | {t['restitution']} | {t['friction']} | "
                      f"{_fmt(t['lo'], '.3g')} | {_fmt(t['hi'], '.3g')} | {t['note']} |")
         L.append("")
+    else:
+        L += ["The bisected stability limits of persistent contacts are in "
+              "docs/stability.md (this report was made without them: `--no-thresholds`, "
+              "or `--quick`).", ""]
     if guard:
         L += ["## Cost of the energy guard", "",
               f"hidem.scenes.dense_box({guard['n']}) (the scene of bench/cundall.py), "
@@ -814,111 +1226,180 @@ def _markdown(rows, thresholds, guard, quick, seconds) -> str:
 
 
 PROBLEMS_DOC = {
-    "impact": "Two spheres head-on at 1 m/s. restitution: e = 0.5 run against e; "
-              "force_max, duration: e = 1 run against Hertz theory (Johnson 1985) or the "
-              "linear oscillator.",
-    "slide": "A sphere launched at 1 m/s on a plane (mu = 0.5): time and speed of the onset "
-             "of rolling against t* = 2 v0 / (7 mu g), v* = 5 v0 / 7.",
+    "impact": "Two spheres head-on at 1 m/s. restitution: e = 0.5 run (theory: the e "
+              "asked); force_max, duration: e = 1 run (theory: Hertz, Johnson 1985, or "
+              "the linear oscillator).",
+    "slide": f"A sphere launched at {SLIDE_V0} m/s on a plane (mu = 0.5): time and speed of "
+             "the onset of rolling (theory: t* = 2 v0 / (7 mu g), v* = 5 v0 / 7).",
     "chain": "40 touching Hertz spheres, the first struck at 1 m/s: solitary-wave speed "
-             "against Nesterenko's V_s = (4/5)^(2/5) c^(4/5) v_m^(1/5), c^2 = 2E / (pi rho "
-             "(1 - nu^2)) (Hertz only; the long-wave theory is the floor of this error).",
-    "settle": "About 10^3 spheres settling in a box for 0.05 s, against a run at 1/16 of "
-              "the dt=\"auto\" step: ke_history = RMS(KE - KE_ref) / max KE_ref, positions "
-              "= RMS |x - x_ref| / radius at the end (the packing is chaotic: positions "
-              "decorrelate once the grains collide many times).",
+             "(theory: Nesterenko's V_s = (4/5)^(2/5) c^(4/5) v_m^(1/5), c^2 = 2E / (pi rho "
+             "(1 - nu^2)); Hertz only).",
+    "settle": f"{SETTLE_N} spheres poured into a box settle for {SETTLE_TIME} s (mu = 0.5, "
+              f"e = 0.5), {len(SEEDS)} pours: packing fraction of the lower half of the "
+              f"bed, coordination number, kinetic-energy decay time (peak to 1e-2 of it), "
+              f"floor pressure [Pa]. dt-error = |ensemble mean - mean at the smallest "
+              f"step| / that mean, against the seed-to-seed spread.",
 }
 
 
-def _plot(rows, thresholds, path) -> None:
+_STYLE = {"verlet": "-", "symplectic_euler": "--"}
+_MARK = {"verlet": "o", "symplectic_euler": "s"}
+
+
+def _xval(cost, r):
+    return run_seconds(cost, r["scheme"], r["fraction"]) if cost else r["seconds"]
+
+
+def _plot(rows, s, thresholds, cost, path) -> None:
     import matplotlib  # noqa: PLC0415
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
-    fig, axes = plt.subplots(2, 3, figsize=(15, 9))
-    styles = {"hertz": "-", "linear": "--"}
-    markers = ["o", "s", "^", "D", "v"]
-    for ax, name in zip(axes.flat[:4], PROBLEMS):
-        sub = [r for r in rows if r["problem"] == name and r["status"] == "ok"]
-        measures = []
-        for r in sub:
-            for m in r["errors"]:
-                if m not in measures:
-                    measures.append(m)
-        for law in ("hertz", "linear"):
+    fig, axes = plt.subplots(3, 3, figsize=(17, 14))
+    xlabel = ("wall s per simulated s, 10^5 dense spheres, one core\n(measured at "
+              "dt=\"auto\", scaled by 1/dt)" if cost else "wall time of the run [s]")
+    panels = [(p, law) for p, (_, laws, _) in PROBLEMS.items() for law in laws]
+    st = ensemble_stats(rows)
+    k = 0
+    for prob, law in panels:
+        sub = [r for r in rows if r["problem"] == prob and r["law"] == law]
+        if not sub:
+            continue
+        ax = axes.flat[k]
+        k += 1
+        measures = list(dict.fromkeys(m for r in sub for m in r["values"]))
+        notes = []
+        for scheme in s["schemes"]:
+            pts_s = [r for r in sub if r["scheme"] == scheme and r["status"] == "ok"
+                     and r.get("role") in ("sweep", "beyond") and r["fraction"] <= 1.0]
             for mi, m in enumerate(measures):
-                pts = [(r["seconds"], r["errors"][m], r["fraction"]) for r in sub
-                       if r["law"] == law and m in r["errors"]
-                       and r["errors"][m] > 0 and r["seconds"] > 0]
+                pts = [(_xval(cost, r), r["errors"][m], r["fraction"]) for r in pts_s
+                       if r.get("errors", {}).get(m, 0) > 0]
                 if not pts:
                     continue
                 x, y, f = map(np.array, zip(*pts))
-                ax.loglog(x, y, styles[law] + markers[mi % 5], ms=4,
-                          label=f"{law}: {m}")
+                ax.loglog(x, y, _STYLE[scheme] + _MARK[scheme], color=f"C{mi}", ms=4,
+                          label=f"{m} ({SCHEME_NAMES[scheme]})")
                 a = np.flatnonzero(np.abs(f - AUTO_DT_FRACTION) < 1e-12)
                 if len(a):
-                    ax.loglog(x[a], y[a], "*", ms=14, mfc="none", mec="k")
-        ax.set_title(f"{name} ({SCHEME})")
-        ax.set_xlabel("wall time [s]")
-        ax.set_ylabel("relative error")
+                    ax.loglog(x[a], y[a], "*", ms=13, mfc="none", mec="k")
+            # the scheme's order line through the primary measure's coarsest point
+            prim = PROBLEMS[prob][2]
+            pp = sorted((r["fraction"], _xval(cost, r), r["errors"][prim]) for r in pts_s
+                        if r.get("errors", {}).get(prim, 0) > 0)
+            if pp:
+                f0, x0, y0 = pp[-1]
+                xs = np.array([x0, x0 * 30])
+                p = FORMAL_ORDER[scheme]
+                ax.loglog(xs, y0 * (xs / x0) ** (-p), _STYLE[scheme], color="0.5", lw=0.8)
+                ax.text(xs[1], y0 * 30.0 ** (-p), f" order {p}", fontsize=7, color="0.4")
+            ref = next((r for r in sub if r["scheme"] == scheme and r.get("role") ==
+                        "reference" and r["status"] == "ok"), None)
+            if ref:
+                notes.append(f"{SCHEME_NAMES[scheme]}: ref. own error "
+                             + ", ".join(f"{_fmt(ref['reference_error'].get(m), '.0e')}"
+                                         for m in measures)
+                             + "; gap to theory "
+                             + ", ".join(f"{_fmt(ref['theory_gap'].get(m), '.0e')}"
+                                         for m in measures))
+        ax.axhline(LEVEL, color="k", lw=0.6, ls=":")
+        ax.set_title(f"{prob}, {law}: error vs converged discrete solution", fontsize=10)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel("relative time-step error")
+        ax.grid(True, which="both", alpha=0.3)
+        if notes:
+            ax.text(0.02, 0.02, f"({', '.join(measures)})\n" + "\n".join(notes),
+                    transform=ax.transAxes, fontsize=6, va="bottom",
+                    bbox={"fc": "w", "alpha": 0.8, "lw": 0})
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6, loc="upper right")
+    for law in ENSEMBLES["settle"][1]:
+        keys = [key for key in st if key[0] == law]
+        if not keys:
+            continue
+        ax = axes.flat[k]
+        k += 1
+        for key in keys:
+            scheme = key[1]
+            d = st[key]
+            for mi, (m, md) in enumerate(d["measures"].items()):
+                x = np.array([run_seconds(cost, scheme, f) if cost else f
+                              for f in d["fractions"]])
+                y = np.array(md["error"])
+                sel = y > 0
+                ax.loglog(x[sel], y[sel], _STYLE[scheme] + _MARK[scheme], color=f"C{mi}",
+                          ms=4, label=f"{m} ({SCHEME_NAMES[scheme]})")
+                ax.axhline(md["spread"], color=f"C{mi}", lw=0.7, ls=_STYLE[scheme],
+                           alpha=0.5)
+                if md["fraction_above_spread"]:
+                    xc = run_seconds(cost, scheme, md["fraction_above_spread"]) if cost \
+                        else md["fraction_above_spread"]
+                    ax.loglog([xc], [md["spread"]], "x", color=f"C{mi}", ms=10, mew=2)
+        ax.set_title(f"settle, {law}: ensemble-mean dt-error ({len(SEEDS)} seeds);\n"
+                     f"thin lines: seed spread, x: dt-error rises above it", fontsize=9)
+        ax.set_xlabel(xlabel if cost else "dt / critical_dt", fontsize=8)
+        ax.set_ylabel("relative dt-error of the mean")
         ax.grid(True, which="both", alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-        else:
-            ax.text(0.5, 0.5, "no error to plot", transform=ax.transAxes, ha="center")
+            ax.legend(fontsize=6)
     # error against dt / dtc, with failures
-    ax = axes.flat[4]
-    for k, (name, (_, plaws, prim)) in enumerate(PROBLEMS.items()):
+    ax = axes.flat[k]
+    k += 1
+    for pi, (name, (_, plaws, prim)) in enumerate(PROBLEMS.items()):
         for law in plaws:
-            sub = [r for r in rows if r["problem"] == name and r["law"] == law]
-            pts = [(r["fraction"], r["errors"][prim]) for r in sub
-                   if r["status"] == "ok" and r["errors"].get(prim, 0) > 0]
-            if not pts:
-                continue
-            f, y = map(np.array, zip(*pts))
-            line, = ax.loglog(f, y, styles[law] + markers[k % 5], ms=4,
-                              label=f"{name} {law}: {prim}")
-            _, bad = _first_failure(rows, name, law)
-            if bad is not None:
-                ax.loglog([bad["fraction"]], [y.max()], "x", ms=12, mew=2,
-                          color=line.get_color())
+            for scheme in s["schemes"]:
+                sub = [r for r in rows if r["problem"] == name and r["law"] == law
+                       and r["scheme"] == scheme and r.get("role") in ("sweep", "beyond")]
+                pts = [(r["fraction"], r["errors"][prim]) for r in sub
+                       if r["status"] == "ok" and r.get("errors", {}).get(prim, 0) > 0]
+                if not pts:
+                    continue
+                f, y = map(np.array, zip(*pts))
+                line, = ax.loglog(f, y, _STYLE[scheme] + _MARK[scheme], ms=3,
+                                  label=f"{name} {law} {prim} ({scheme})")
+                _, bad = _first_failure(rows, name, law, scheme)
+                if bad is not None:
+                    ax.loglog([bad["fraction"]], [y.max()], "x", ms=10, mew=2,
+                              color=line.get_color())
     ax.axvline(AUTO_DT_FRACTION, color="k", ls=":", lw=1)
     ax.axvline(1.0, color="r", ls="-", lw=1)
-    ax.text(AUTO_DT_FRACTION, ax.get_ylim()[1], ' dt="auto"', va="top", fontsize=8)
-    ax.text(1.0, ax.get_ylim()[1], " estimate", va="top", fontsize=8, color="r")
+    ax.axhline(LEVEL, color="k", lw=0.6, ls=":")
     ax.set_xlabel("dt / critical_dt  (x: first failed run)")
     ax.set_ylabel("relative error (primary measure)")
-    ax.set_title("error against the step; where runs fail")
+    ax.set_title("error against the step; where runs fail", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=6)
+    ax.legend(fontsize=5)
     # measured stability limits of persistent contacts
-    ax = axes.flat[5]
-    if thresholds:
-        labels = []
-        for i, t in enumerate(thresholds):
-            short = "dense box" if t["scene"].startswith("dense") else "sphere on plane"
-            lab = f"{short}, {t['law']}, e={t['restitution']}, mu={t['friction']}" \
-                + (f", {t['note']}" if t["note"] else "")
-            labels.append(lab)
-            lo = t["lo"] if t["lo"] is not None else 0.1
-            hi = t["hi"] if t["hi"] is not None else 16.0
-            ax.plot([lo, hi], [i, i], "-", color="C3", lw=3)
-            ax.plot([lo], [i], "|", color="k", ms=10)
-        ax.set_yticks(range(len(labels)))
-        ax.set_yticklabels(labels, fontsize=6)
-        ax.set_xscale("log")
-        ax.set_xlim(0.15, 20.0)
-        ax.set_xticks([0.2, 0.5, 1, 2, 5, 10])
-        ax.set_xticklabels(["0.2", "0.5", "1", "2", "5", "10"])
-        ax.minorticks_off()
-        ax.axvline(1.0, color="r", lw=1)
-        ax.axvline(AUTO_DT_FRACTION, color="k", ls=":", lw=1)
-        ax.set_xlabel("dt / critical_dt where instability starts (bisection)")
-        ax.set_title("measured instability vs the estimate (= 1)")
-        ax.grid(True, which="both", axis="x", alpha=0.3)
-    else:
+    if k < 9:
+        ax = axes.flat[k]
+        k += 1
+        if thresholds:
+            labels = []
+            for i, t in enumerate(thresholds):
+                short = "dense box" if t["scene"].startswith("dense") else "sphere on plane"
+                labels.append(f"{short}, {t['law']}, e={t['restitution']}, "
+                              f"mu={t['friction']}" + (f", {t['note']}" if t["note"] else ""))
+                lo = t["lo"] if t["lo"] is not None else 0.1
+                hi = t["hi"] if t["hi"] is not None else 16.0
+                ax.plot([lo, hi], [i, i], "-", color="C3", lw=3)
+                ax.plot([lo], [i], "|", color="k", ms=10)
+            ax.set_yticks(range(len(labels)))
+            ax.set_yticklabels(labels, fontsize=6)
+            ax.set_xscale("log")
+            ax.set_xlim(0.15, 20.0)
+            ax.axvline(1.0, color="r", lw=1)
+            ax.axvline(AUTO_DT_FRACTION, color="k", ls=":", lw=1)
+            ax.set_xlabel("dt / critical_dt where instability starts (bisection, Verlet)")
+            ax.set_title("measured instability vs the estimate (= 1)", fontsize=10)
+            ax.grid(True, which="both", axis="x", alpha=0.3)
+        else:
+            ax.axis("off")
+    for ax in axes.flat[k:]:
         ax.axis("off")
-    fig.suptitle("hidem work-precision (one core); star: dt=\"auto\"", fontsize=12)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.suptitle("hidem work-precision by scheme (solid: velocity Verlet, dashed: "
+                 "symplectic Euler; star: dt=\"auto\"; dotted: 1e-3)\n" + s["reading"],
+                 fontsize=10, wrap=True)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -926,60 +1407,25 @@ def _plot(rows, thresholds, path) -> None:
 # command line
 # ---------------------------------------------------------------------------------------
 
-def summary(rows: list, level: float = 1e-3) -> dict:
-    """Per problem, law and measure of a sweep (``sweep``): the convergence order, the
-    least-squares slope of log(error) against log(dt) over the runs that succeeded at
-    steps up to the critical one, and the step [s] (and fraction of the critical step)
-    at which the error crosses ``level``, interpolated log-log between the two runs
-    around it (None when no run crosses it; the first crossing from below as dt grows).
-    Errors of exactly 0 are left out of the fit. Returns {"scheme", "level",
-    "problems": {problem: {law: {measure: {"order", "dt_at_level",
-    "fraction_at_level", "points"}}}}}."""
-    out: dict = {}
-    groups: dict = {}
-    for r in rows:
-        if r.get("status") != "ok" or r["fraction"] > 1.0:
-            continue
-        for m, err in r["errors"].items():
-            groups.setdefault((r["problem"], r["law"], m), []).append(
-                (r["fraction"], r["dt"], err))
-    for (prob, law, m), pts in groups.items():
-        pts.sort()
-        fit = [(math.log(dt), math.log(err)) for _, dt, err in pts
-               if err > 0 and math.isfinite(err)]
-        order = None
-        if len(fit) >= 2:
-            xm = sum(x for x, _ in fit) / len(fit)
-            ym = sum(y for _, y in fit) / len(fit)
-            sxx = sum((x - xm) ** 2 for x, _ in fit)
-            if sxx > 0:
-                order = sum((x - xm) * (y - ym) for x, y in fit) / sxx
-        dt_at = frac_at = None
-        for (f0, d0, e0), (f1, d1, e1) in zip(pts, pts[1:]):
-            if e0 < level <= e1 and e0 > 0:
-                w = math.log(level / e0) / math.log(e1 / e0)
-                dt_at = math.exp(math.log(d0) + w * math.log(d1 / d0))
-                frac_at = math.exp(math.log(f0) + w * math.log(f1 / f0))
-                break
-        out.setdefault(prob, {}).setdefault(law, {})[m] = {
-            "order": order, "dt_at_level": dt_at, "fraction_at_level": frac_at,
-            "points": len(pts)}
-    return {"scheme": SCHEME, "level": level, "problems": out}
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true",
-                   help="reduced sweep (4 steps, 300 settling spheres, short bisections), "
-                        "written into the current directory unless --out says otherwise")
+                   help="reduced sweep (4 steps, small settling ensembles, no bisection of "
+                        "the stability limits), written into the current directory unless "
+                        "--out says otherwise")
     p.add_argument("--out", default=None,
                    help="folder for work_precision.* (default ./work_precision; with "
                         "--quick the current directory; bench/accuracy.py writes the "
                         "repository's docs/)")
-    p.add_argument("--problems", nargs="+", choices=list(PROBLEMS), default=list(PROBLEMS))
+    p.add_argument("--problems", nargs="+", choices=list(PROBLEMS) + list(ENSEMBLES),
+                   default=list(PROBLEMS) + list(ENSEMBLES))
     p.add_argument("--laws", nargs="+", choices=["hertz", "linear"],
                    default=["hertz", "linear"])
+    p.add_argument("--schemes", nargs="+", choices=list(SCHEMES), default=list(SCHEMES))
     p.add_argument("--no-thresholds", action="store_true",
                    help="skip the bisection of the stability limits")
+    p.add_argument("--cost-n", type=int, default=100000, metavar="N",
+                   help="spheres of the packing that times a step (default 10^5; 0: the "
+                        "x-axis is the wall time of each run)")
     p.add_argument("--guard-cost", type=int, default=None, metavar="N",
                    help="also time the energy guard on dense_box(N) (e.g. 10000)")
 
@@ -995,26 +1441,37 @@ def output_folder(args) -> Path:
 def run_cli(args) -> int:
     t0 = time.perf_counter()
     log = sys.stderr
-    print(f"hidem accuracy: scheme {SCHEME}; laws {args.laws}; problems {args.problems}",
-          file=log)
-    rows = sweep(args.problems, args.laws,
+    print(f"hidem accuracy: schemes {args.schemes}; laws {args.laws}; problems "
+          f"{args.problems}", file=log)
+    cost = (measure_cost(args.cost_n, args.schemes, settle=not args.quick, log=log)
+            if args.cost_n else None)
+    det = [p for p in args.problems if p in PROBLEMS]
+    rows = sweep(det, args.laws, args.schemes,
                  QUICK_FRACTIONS if args.quick else FRACTIONS,
-                 BEYOND[1::2] if args.quick else BEYOND,
-                 settle_n=300 if args.quick else 1000, log=log)
-    thr = None if args.no_thresholds else stability_thresholds(args.quick, log=log)
+                 BEYOND[1::2] if args.quick else BEYOND, log=log)
+    if "settle" in args.problems:
+        for law in args.laws:
+            for scheme in args.schemes:
+                if args.quick:
+                    rows += ensemble(law, scheme, QUICK_SETTLE[0], SEEDS,
+                                     n=QUICK_SETTLE[1], duration=QUICK_SETTLE[2], log=log)
+                else:
+                    rows += ensemble(law, scheme, log=log)
+    thr = None if (args.no_thresholds or args.quick) else stability_thresholds(log=log)
     guard = None if args.guard_cost is None else guard_cost(args.guard_cost, log=log)
     out = output_folder(args)
-    paths = write_outputs(rows, out, thr, guard, args.quick, time.perf_counter() - t0)
+    paths = write_outputs(rows, out, thr, guard, args.quick, time.perf_counter() - t0, cost)
     print("hidem accuracy: wrote " + ", ".join(str(p) for p in paths.values()))
-    # the last line: one JSON object, the fitted order and the dt at 1e-3 per measure
-    print(json.dumps(summary(rows)), flush=True)
+    # the last line: one JSON object, per problem, law and scheme the fitted order and the
+    # dt at 1e-3, per ensemble observable the dt above the seed spread, the reading
+    print(json.dumps(summary(rows, cost)), flush=True)
     return 0
 
 
 def register_cli(register) -> None:
     """Register ``hidem accuracy`` (hidem/cli.py loads this lazily)."""
     register("accuracy", add_arguments, run_cli,
-             "work-precision sweep and stability limits -> ./work_precision/")
+             "work-precision sweep by scheme and stability limits -> ./work_precision/")
 
 
 def main(argv=None) -> int:

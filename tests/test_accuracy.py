@@ -1,6 +1,7 @@
-"""The work-precision problems of hidem.accuracy: their theory, their measured errors at
-fine and coarse steps, the convergence order of velocity Verlet, the stability criterion
-of the bisection, the outputs and the ``hidem accuracy`` command.
+"""The work-precision problems of hidem.accuracy: their theory, their values at fine and
+coarse steps for both integration schemes, the errors against the converged discrete
+solution, the statistics of the settling ensembles, the cost scene of the x-axis, the
+stability criterion of the bisection, the outputs and the ``hidem accuracy`` command.
 
 Expected values come from formulas (sources in hidem/accuracy.py); tolerances are
 justified next to each assertion from the order of the scheme (second order for the
@@ -61,54 +62,75 @@ def test_hertz_theory_constants():
 # the problems
 # ---------------------------------------------------------------------------------------
 
+def _rel(r, m):
+    return abs(r["values"][m] - r["theory"][m]) / abs(r["theory"][m])
+
+
 @pytest.mark.parametrize("law", ["hertz", "linear"])
 def test_impact_converges_at_second_order(law):
     """The contact duration of the elastic impact (zero crossings of the overlap,
-    interpolated) is second order in dt (velocity Verlet): from 0.2 to 0.5 of the
-    critical step its error grows by 2.5^2 = 6.25 (asserted between 3.5 and 11, i.e. an
-    order between 1.4 and 2.6: where the contact starts between two steps adds a
-    fluctuating part, which is also why finer steps are not compared). At 0.02 the
-    duration and the sampled maximum force are within 1e-4 of theory; the restitution
-    (dashpot on the half-step velocity, first order) within 2e-3."""
-    r1, r2, r3 = (A.impact(law, f, repeats=1) for f in (0.5, 0.2, 0.02))
-    for r in (r1, r2, r3):
+    interpolated) is second order in dt (velocity Verlet): against the converged run (at
+    0.0025 of the critical step) its error grows from 0.2 to 0.5 of the critical step by
+    2.5^2 = 6.25 (asserted between 3.5 and 11, i.e. an order between 1.4 and 2.6: where
+    the contact starts between two steps adds a fluctuating part). At 0.02 the duration
+    and the sampled maximum force are within 1e-4 of theory; the restitution (dashpot on
+    the half-step velocity, first order) within 2e-3."""
+    ref, r1, r2, r3 = (A.impact(law, f) for f in (0.0025, 0.5, 0.2, 0.02))
+    for r in (ref, r1, r2, r3):
         assert r["status"] == "ok"
-    ratio = r1["errors"]["duration"] / r2["errors"]["duration"]
-    assert 3.5 < ratio < 11.0, (r1["errors"], r2["errors"])
-    assert r3["errors"]["duration"] < 1e-4 and r3["errors"]["force_max"] < 1e-4
-    assert r3["errors"]["restitution"] < 2e-3
+
+    def err(r):
+        return abs(r["values"]["duration"] - ref["values"]["duration"]) \
+            / ref["values"]["duration"]
+    ratio = err(r1) / err(r2)
+    assert 3.5 < ratio < 11.0, (r1["values"], r2["values"], ref["values"])
+    assert _rel(r3, "duration") < 1e-4 and _rel(r3, "force_max") < 1e-4
+    assert _rel(r3, "restitution") < 2e-3
     assert r3["closure"] < 5e-3
-    assert r3["seconds"] > 0 and r3["steps"] > r1["steps"]
+    assert r3["steps"] > r1["steps"]
+
+
+def test_impact_is_the_same_under_both_schemes():
+    """Head-on without gravity the spheres fly free (a = 0) until they touch: symplectic
+    Euler's first kick equals Verlet's, its positions then follow the same recurrence
+    (docs/integrators.md) and the velocities after the contact are those of free flight
+    again: the same values to round-off (1e-12 relative)."""
+    v, e = A.impact("linear", 0.2, "verlet"), A.impact("linear", 0.2, "symplectic_euler")
+    for m in v["values"]:
+        assert e["values"][m] == pytest.approx(v["values"][m], rel=1e-12, abs=0), m
 
 
 def test_impact_fails_loudly_far_above_the_estimate():
     """At 8x the critical step the impact is stopped by the guard (status "guard", its
     message kept), not reported as a result."""
-    r = A.impact("hertz", 8.0, repeats=1)
+    r = A.impact("hertz", 8.0)
     assert r["status"] == "guard"
     assert "reduce dt" in r["message"]
-    assert r["errors"] == {}
+    assert r["values"] == {}
 
 
+@pytest.mark.parametrize("scheme", ["verlet", "symplectic_euler"])
 @pytest.mark.parametrize("law", ["hertz", "linear"])
-def test_slide_to_roll(law):
+def test_slide_to_roll(law, scheme):
     """The 5/7 law: while sliding, the forces are constant (gravity, the normal force at
-    rest, Coulomb friction mu m g), which velocity Verlet integrates exactly; the error
-    is the model's floor, the lever arm r - delta of the contact force (delta / r =
-    1.3e-4 Hertz, 1.1e-5 linear), and the same at any step (to 1e-6)."""
+    rest, Coulomb friction mu m g), which both schemes integrate with exact velocities
+    (velocity Verlet exactly, symplectic Euler's whole-step velocities too: v += dt a);
+    the onset of rolling is fitted on the velocities, so the error is the model's floor,
+    the lever arm r - delta of the contact force (delta / r = 1.3e-4 Hertz, 1.1e-5
+    linear), and the same at any step (to 1e-6)."""
     m = 4 / 3 * math.pi * A.RADIUS ** 3 * A.MATERIAL.density
     if law == "hertz":
         es = A.MATERIAL.young / (1 - A.MATERIAL.poisson ** 2)
         delta = (m * A.G / (4 / 3 * es * math.sqrt(A.RADIUS))) ** (2 / 3)
     else:
         delta = m * A.G / A.MATERIAL.kn
-    fine, coarse = A.slide(law, 0.1, repeats=1), A.slide(law, 1.0, repeats=1)
+    fine, coarse = A.slide(law, 0.1, scheme), A.slide(law, 1.0, scheme)
     for r in (fine, coarse):
         assert r["status"] == "ok"
-        for e in r["errors"].values():
-            assert e < 2 * delta / A.RADIUS
-    for k in fine["errors"]:
-        assert abs(fine["errors"][k] - coarse["errors"][k]) < 1e-6
+        for k in r["values"]:
+            assert _rel(r, k) < 2 * delta / A.RADIUS
+    for k in fine["values"]:
+        assert abs(_rel(fine, k) - _rel(coarse, k)) < 1e-6
 
 
 def test_chain_solitary_wave_speed():
@@ -116,27 +138,116 @@ def test_chain_solitary_wave_speed():
     amplitude within 1.5 % (the long-wave theory is ~0.8 % off the discrete chain, the
     floor of this error), its peak particle velocity is below the striker's 1 m/s, and
     the wave keeps its speed on halving the step (within 0.1 %)."""
-    r1, r2 = A.chain("hertz", 0.1, repeats=1), A.chain("hertz", 0.05, repeats=1)
+    r1, r2 = A.chain("hertz", 0.1), A.chain("hertz", 0.05)
     for r in (r1, r2):
         assert r["status"] == "ok"
-        assert r["errors"]["wave_speed"] < 0.015
+        assert _rel(r, "wave_speed") < 0.015
         assert 0.3 < r["peak_velocity"] < 1.0
-    assert r1["wave_speed"] == pytest.approx(r2["wave_speed"], rel=1e-3)
+    assert r1["values"]["wave_speed"] == pytest.approx(r2["values"]["wave_speed"], rel=1e-3)
     with pytest.raises(ValueError, match="Hertz law only"):
         A.chain("linear", 0.1)
+    with pytest.raises(ValueError, match="scheme = 'gear'"):
+        A.chain("hertz", 0.1, "gear")
 
 
-def test_settle_against_its_reference(monkeypatch):
-    """A short settling run (100 spheres, 5 ms) against the run at 1/16 of the auto step:
-    finite errors, a kinetic-energy history within 10 % of the reference's maximum at
-    the auto step, and a ledger that closes to 2 % of the potential energy released."""
-    monkeypatch.setattr(A, "SETTLE_TIME", 0.005)
-    monkeypatch.setattr(A, "_SETTLE_REF", {})
-    r = A.settle("hertz", hidem.AUTO_DT_FRACTION, n=100)
-    assert r["status"] == "ok"
-    assert r["errors"]["ke_history"] < 0.1
-    assert np.isfinite(r["errors"]["positions"])
-    assert r["closure"] < 0.02
+def test_errors_are_against_the_converged_discrete_solution():
+    """attach_errors: each run's error is |q - q_ref| / |q_ref| against the run of role
+    reference of its problem, law and scheme; the reference carries its own error (from
+    the run at twice its step) and its gap to theory."""
+    rows = A.sweep(problems=("impact",), laws=("linear",), schemes=("verlet",),
+                   fractions=(0.1, 0.4), beyond=())
+    assert [r["role"] for r in rows] == ["reference", "reference2", "sweep", "sweep"]
+    assert [r["fraction"] for r in rows[:2]] == [0.1 / A.REF_DIVISOR, 0.2 / A.REF_DIVISOR]
+    ref, ref2, a, b = rows
+    for m in ref["values"]:
+        assert a["errors"][m] == abs(a["values"][m] - ref["values"][m]) / abs(ref["values"][m])
+        assert ref["errors"][m] == 0.0
+        assert ref["reference_error"][m] == \
+            abs(ref2["values"][m] - ref["values"][m]) / abs(ref["values"][m])
+        assert ref["theory_gap"][m] == \
+            abs(ref["values"][m] - ref["theory"][m]) / abs(ref["theory"][m])
+    # the duration's step error is second order and far above the reference's own error
+    assert b["errors"]["duration"] > 4 * a["errors"]["duration"] > \
+        4 * ref["reference_error"]["duration"]
+
+
+# ---------------------------------------------------------------------------------------
+# the settling ensembles
+# ---------------------------------------------------------------------------------------
+
+def test_cap_volume():
+    """Spherical caps below a plane: a sphere wholly below counts 4/3 pi r^3, one cut
+    through its centre half of it, one above nothing."""
+    r = np.array([1.0, 1.0, 1.0])
+    full = 4 / 3 * math.pi
+    assert A._cap_volume(np.array([-5.0]), r[:1], 0.0) == pytest.approx(full, rel=1e-14)
+    assert A._cap_volume(np.array([0.0]), r[:1], 0.0) == pytest.approx(full / 2, rel=1e-14)
+    assert A._cap_volume(np.array([5.0]), r[:1], 0.0) == 0.0
+
+
+def test_settle_ensemble_statistics():
+    """A small settling ensemble (30 spheres, 0.08 s, 5 pours, two steps): every run
+    settles (kinetic energy decays to 1e-2 of its peak) with a loose bed (packing fraction
+    of the lower half between 0.3 and 0.64, the random close packing), a few contacts per
+    sphere, and a floor carrying at most the weight of the bed (side-wall friction takes
+    the rest, Janssen; 5 % for the spheres still moving) and at least a third of it;
+    ensemble_stats gives per measure a spread > 0 and the dt-error of the mean at the
+    larger step against the smaller."""
+    rows = []
+    for scheme in ("verlet", "symplectic_euler"):
+        rows += A.ensemble("hertz", scheme, (0.2, 0.5), A.SEEDS, n=30, duration=0.08)
+    side, _ = A._settle_box(30)
+    weight = 30 * 4 / 3 * math.pi * A.RADIUS ** 3 * A.MATERIAL.density * A.G
+    for r in rows:
+        assert r["status"] == "ok", r["message"]
+        v = r["values"]
+        assert 0.3 < v["packing_fraction"] < 0.64
+        assert 0.5 < v["coordination"] < 6
+        assert 0 < v["ke_decay_time"] < 0.08
+        assert weight / 3 < v["wall_pressure"] * side * side < 1.05 * weight
+        assert r["closure"] < 0.05
+    st = A.ensemble_stats(rows)
+    assert set(st) == {("hertz", "verlet"), ("hertz", "symplectic_euler")}
+    for d in st.values():
+        assert d["fractions"] == [0.2, 0.5]
+        for m, md in d["measures"].items():
+            vals = [r["values"][m] for r in rows if r["fraction"] == 0.2
+                    and r["scheme"] == ("verlet" if d is st[("hertz", "verlet")]
+                                        else "symplectic_euler")]
+            assert md["reference_mean"] == pytest.approx(np.mean(vals), rel=1e-12)
+            assert md["spread"] == pytest.approx(np.std(vals, ddof=1) / np.mean(vals),
+                                                 rel=1e-12)
+            assert md["error"][0] == 0.0 and md["error"][1] >= 0.0
+
+
+def test_ensemble_crossing_of_the_spread():
+    """Synthetic ensembles: mean = 1 + 0.01 (f / 0.1)^2 with a seed spread of 0.02: the
+    dt-error 0.01 ((f / 0.1)^2 - 1) rises above 0.02 between f = 0.1 sqrt(3) (exactly
+    there for a power law; log-log interpolation between the tested fractions)."""
+    rows = []
+    for f in (0.1, 0.2, 0.4):
+        for k, dev in enumerate((-1, -0.5, 0, 0.5, 1)):
+            # sample std of (-1, -.5, 0, .5, 1) x a is 0.7906 a
+            rows.append({"problem": "settle", "law": "hertz", "scheme": "verlet",
+                         "fraction": f, "dt": f * 1e-5, "status": "ok",
+                         "values": {"q": 1 + 0.01 * (f / 0.1) ** 2 + dev * 0.02 / 0.7906}})
+    st = A.ensemble_stats(rows)[("hertz", "verlet")]["measures"]["q"]
+    assert st["spread"] == pytest.approx(0.02 / 1.01, rel=1e-3)
+    assert st["error"][1] == pytest.approx(0.03 / 1.01, rel=1e-9)
+    # between 0.1 (error 0) and 0.2 (error 0.0297 > spread): at the reference, 0.1
+    assert st["fraction_above_spread"] == pytest.approx(0.1, rel=1e-12)
+
+
+def test_measure_cost_times_both_schemes():
+    """The cost scene: a poured (not cached, not settled) packing of 2000 spheres timed
+    with both schemes; per-step times > 0 of the same order (the schemes do the same
+    passes over the particles), and run_seconds = step / (fraction dtc)."""
+    c = A.measure_cost(2000, steps=3, rounds=1, settle=False)
+    assert c["settled"] is False and c["measured_n"] == 2000
+    v, e = c["step_seconds"]["verlet"], c["step_seconds"]["symplectic_euler"]
+    assert v > 0 and e > 0 and 0.2 < v / e < 5
+    assert A.run_seconds(c, "verlet", 0.2) == pytest.approx(v / (0.2 * c["dt_critical"]),
+                                                            rel=1e-12)
 
 
 # ---------------------------------------------------------------------------------------
@@ -175,23 +286,30 @@ def test_persistent_criterion_finds_the_verlet_limit():
 
 def test_sweep_and_outputs(tmp_path):
     """A tiny sweep (impact, two steps and one beyond the estimate that fails) writes the
-    CSV (one row per measure), the markdown (scheme named, auto step marked, the failure
-    reported) and the PNG."""
-    rows = A.sweep(problems=("impact",), laws=("hertz",), fractions=(0.05, 0.2),
-                   beyond=(8.0, 16.0))
-    assert [r["fraction"] for r in rows] == [0.05, 0.2, 8.0]       # stops at the failure
-    assert rows[-1]["status"] == "guard"
+    CSV (one row per measure), the markdown (reading on top, scheme named, auto step
+    marked, the failure reported) and the PNG."""
+    rows = A.sweep(problems=("impact",), laws=("hertz",), schemes=("verlet",),
+                   fractions=(0.05, 0.2), beyond=(8.0, 16.0))
+    sw = [r for r in rows if r["role"] in ("sweep", "beyond")]
+    assert [r["fraction"] for r in sw] == [0.05, 0.2, 8.0]       # stops at the failure
+    assert sw[-1]["status"] == "guard"
     thr = [{"scene": "s", "law": "hertz", "restitution": 0.5, "friction": 0.5, "lo": 1.2,
             "hi": 1.3, "note": ""}]
+    cost = {"n": 100000, "dt_critical": 9e-6, "settled": True, "measured_n": 100000,
+            "step_seconds": {"verlet": 0.05}}
     paths = A.write_outputs(rows, tmp_path, thresholds=thr,
                             guard={"n": 10, "steps": 5, "seconds_on": 1.01,
-                                   "seconds_off": 1.0, "cost": 0.01})
+                                   "seconds_off": 1.0, "cost": 0.01}, cost=cost)
     with open(paths["csv"]) as f:
         got = list(csv.DictReader(f))
-    ok = [g for g in got if g["status"] == "ok"]
+    ok = [g for g in got if g["status"] == "ok" and g["role"] == "sweep"]
     assert {g["measure"] for g in ok} == {"restitution", "force_max", "duration"}
-    assert len(ok) == 6 and all(g["scheme"] == "velocity Verlet" for g in ok)
+    assert len(ok) == 6 and all(g["scheme"] == "verlet" for g in ok)
+    # run seconds of the 10^5 packing: 0.05 s per step / (0.2 x 9e-6 s)
+    at_auto = [g for g in ok if float(g["fraction"]) == 0.2]
+    assert float(at_auto[0]["run_seconds"]) == pytest.approx(0.05 / (0.2 * 9e-6), rel=1e-5)
     md = paths["md"].read_text()
+    assert md.splitlines()[2].startswith("**Reading:** For a 0.001 time-step error")
     assert "velocity Verlet" in md and "0.2 (auto)" in md and "guard" in md
     assert "+1.0 %" in md and "| s | hertz |" in md
     assert paths["png"].stat().st_size > 10000
@@ -202,8 +320,10 @@ def test_cli_registers_accuracy():
     from hidem import cli
     parser = cli.build_parser()
     args = parser.parse_args(["accuracy", "--quick", "--problems", "impact", "--laws",
-                              "linear", "--no-thresholds", "--out", "x"])
+                              "linear", "--schemes", "symplectic_euler", "--no-thresholds",
+                              "--out", "x", "--cost-n", "0"])
     assert args.quick and args.problems == ["impact"] and args.laws == ["linear"]
+    assert args.schemes == ["symplectic_euler"] and args.cost_n == 0
     assert args._run is A.run_cli
     # by default it writes into ./work_precision, with --quick into the current folder,
     # never into a docs/ folder of the cwd
@@ -219,39 +339,57 @@ def test_summary_fits_the_order_and_the_crossing():
     """Synthetic sweep rows with error = 0.05 (dt / dtc)^2: the fitted order is 2 and
     the error crosses 1e-3 at dt / dtc = sqrt(1e-3 / 0.05) = 0.1414 (exact for a power
     law, which the log-log interpolation is); failed runs and steps beyond the critical
-    one are left out of the fit; a measure that never reaches 1e-3 has no crossing."""
+    one are left out of the fit, and so are errors below twice the reference's own error
+    (measure b: its points at 0.02 and 0.05 would pull the slope from 1 towards 0); a
+    measure that never reaches 1e-3 has no crossing."""
     dtc = 1e-5
-    rows = [{"problem": "p", "law": "hertz", "fraction": f, "dt": f * dtc, "status": "ok",
-             "errors": {"a": 0.05 * f * f, "b": 1e-6 * f}}
-            for f in (0.02, 0.05, 0.2, 0.5)]
-    rows.append({"problem": "p", "law": "hertz", "fraction": 2.0, "dt": 2.0 * dtc,
-                 "status": "ok", "errors": {"a": 1.0, "b": 1.0}})
-    rows.append({"problem": "p", "law": "hertz", "fraction": 4.0, "dt": 4.0 * dtc,
-                 "status": "guard", "errors": {"a": 9.0, "b": 9.0}})
-    s = A.summary(rows)
-    a = s["problems"]["p"]["hertz"]["a"]
+    rows = [{"problem": "impact", "law": "hertz", "scheme": "verlet", "role": "reference",
+             "fraction": 0.0025, "dt": 0.0025 * dtc, "status": "ok",
+             "values": {"a": 1.0, "b": 1.0}, "theory": {"a": 1.0, "b": 2.0},
+             "errors": {"a": 0.0, "b": 0.0}, "reference_error": {"a": 1e-9, "b": 1e-6},
+             "theory_gap": {"a": 0.0, "b": 0.5}}]
+    rows += [{"problem": "impact", "law": "hertz", "scheme": "verlet", "role": "sweep",
+              "fraction": f, "dt": f * dtc, "status": "ok", "values": {},
+              "errors": {"a": 0.05 * f * f, "b": 1e-5 * f if f > 0.1 else 1.5e-6}}
+             for f in (0.02, 0.05, 0.2, 0.5)]
+    rows.append({"problem": "impact", "law": "hertz", "scheme": "verlet", "role": "beyond",
+                 "fraction": 2.0, "dt": 2.0 * dtc, "status": "ok", "values": {},
+                 "errors": {"a": 1.0, "b": 1.0}})
+    rows.append({"problem": "impact", "law": "hertz", "scheme": "verlet", "role": "beyond",
+                 "fraction": 4.0, "dt": 4.0 * dtc, "status": "guard", "values": {},
+                 "errors": {"a": 9.0, "b": 9.0}})
+    cost = {"n": 100000, "dt_critical": 2e-5, "settled": True, "measured_n": 100000,
+            "step_seconds": {"verlet": 0.04}}
+    s = A.summary(rows, cost)
+    a = s["problems"]["impact"]["hertz"]["verlet"]["a"]
+    f_at = math.sqrt(1e-3 / 0.05)
     assert a["order"] == pytest.approx(2.0, rel=1e-12)
-    assert a["fraction_at_level"] == pytest.approx(math.sqrt(1e-3 / 0.05), rel=1e-12)
-    assert a["dt_at_level"] == pytest.approx(math.sqrt(1e-3 / 0.05) * dtc, rel=1e-12)
-    assert a["points"] == 4
-    b = s["problems"]["p"]["hertz"]["b"]
+    assert a["fraction_at_level"] == pytest.approx(f_at, rel=1e-12)
+    assert a["dt_at_level"] == pytest.approx(f_at * dtc, rel=1e-12)
+    assert a["run_seconds_at_level"] == pytest.approx(0.04 / (f_at * 2e-5), rel=1e-12)
+    assert a["fraction_within_level"] == 0.05 and a["points"] == 4
+    b = s["problems"]["impact"]["hertz"]["verlet"]["b"]
     assert b["order"] == pytest.approx(1.0, rel=1e-12)
-    assert b["dt_at_level"] is None
-    assert s["scheme"] == A.SCHEME and s["level"] == 1e-3
+    assert b["dt_at_level"] is None and b["theory_gap"] == 0.5
+    assert s["schemes"] == ["verlet"] and s["level"] == 1e-3
+    assert "velocity Verlet up to dt = 0.05 critical_dt" in s["reading"]
 
 
 def test_quick_report_goes_into_the_current_directory(tmp_path, monkeypatch, capsys):
     """``hidem accuracy --quick`` writes work_precision.* into the current directory (not
     ./docs), and its last line is one JSON object with the impact problem's fitted
-    orders (the Hertz impact's force maximum and duration converge at order ~2)."""
+    orders per scheme (the Hertz impact's duration converges at order ~2 under both:
+    symplectic Euler equals Verlet on it, test_impact_is_the_same_under_both_schemes)."""
     monkeypatch.chdir(tmp_path)
     assert A.main(["--quick", "--problems", "impact", "--laws", "hertz",
-                   "--no-thresholds"]) == 0
+                   "--no-thresholds", "--cost-n", "0"]) == 0
     for ext in ("csv", "md", "png"):
         assert (tmp_path / f"work_precision.{ext}").is_file()
     assert not (tmp_path / "docs").exists()
     last = capsys.readouterr().out.strip().splitlines()[-1]
     s = json.loads(last)
-    imp = s["problems"]["impact"]["hertz"]
-    assert set(imp) == {"restitution", "force_max", "duration"}
-    assert 1.5 < imp["duration"]["order"] < 2.5
+    for scheme in ("verlet", "symplectic_euler"):
+        imp = s["problems"]["impact"]["hertz"][scheme]
+        assert set(imp) == {"restitution", "force_max", "duration"}
+        assert 1.5 < imp["duration"]["order"] < 2.5
+    assert s["reading"].startswith("For a 0.001 time-step error")
