@@ -1,17 +1,21 @@
 #!/usr/bin/env python
-"""Work-precision of hidem: error against run time for each contact law on four
-reference problems (binary impact, sliding-to-rolling, solitary wave in a Hertz chain,
-a settling packing), the measured stability limits, and the cost of the energy guard.
+"""Work-precision of hidem: time-step error against run time for each contact law and
+integration scheme on three deterministic problems (binary impact, sliding-to-rolling,
+solitary wave in a Hertz chain; errors against the converged discrete solution, the gap
+to theory apart) and settling ensembles over 5 seeds (statistical observables against
+their seed spread), the x-axis the run time of a 10^5-sphere dense packing at that step;
+the measured stability limits, and the cost of the energy guard.
 
-    .venv/bin/python bench/accuracy.py --quick          # a few minutes, into ./
-    .venv/bin/python bench/accuracy.py --guard-cost 10000   # the full sweep (docs/)
+    .venv/bin/python bench/accuracy.py --quick          # about a minute of CPU, into ./
+    .venv/bin/python bench/accuracy.py --no-thresholds  # the full sweep (docs/)
 
 The same as ``hidem accuracy``; the problems, measures and references are described in
 hidem/accuracy.py. Writes the repository's docs/work_precision.csv, .md and .png
 (``--out`` to change the folder; ``hidem accuracy`` writes into ./work_precision, with
 --quick into the current directory); the last line printed is one JSON object: per
-problem, law and measure the fitted convergence order and the dt at which the error
-crosses 1e-3. One thread (bench/_common.py).
+problem, law, scheme and measure the fitted convergence order and the dt at which the
+error crosses 1e-3, per ensemble observable the dt where its dt-error rises above the
+seed spread, and the one-line reading. One thread (bench/_common.py).
 """
 
 import sys

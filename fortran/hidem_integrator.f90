@@ -27,9 +27,9 @@
 !! recurrence as Verlet's, x(t+dt) - 2 x(t) + x(t-dt) = dt^2 a(x(t), (x(t) - x(t-dt))/dt),
 !! with the dashpot on the same velocity (x(t+dt) - x(t))/dt; they differ in the first
 !! step of a run from a given state (v(t) + dt a against v(t) + dt/2 a) and in the
-!! velocity reported at the whole step, off by dt/2 a from Verlet's. Hence the same
-!! stability limit (stable_step_factor) and first-order error in every observable that
-!! reads a whole-step velocity or starts from one.
+!! velocity reported at the whole step. Hence the same stability limit
+!! (stable_step_factor) and a first-order error in the positions under a force present
+!! at the start (free fall: x lags by g t dt / 2, v exact; tests/test_integrators.py).
 module hidem_integrator
     use hidem_kinds, only: dp
     use hidem_integrator_loops, only: kick_drift, kicks, scheme_verlet, &

@@ -577,8 +577,8 @@ def ensemble_stats(rows: list) -> dict:
     the spread (sample standard deviation over the seeds, relative to the reference's
     mean) and the dt-error |mean - mean_ref| / |mean_ref| against the ensemble at the
     smallest fraction (the reference; its own error is spread / sqrt(seeds)); and per
-    measure the fraction and dt [s] at which the dt-error first rises above the spread
-    (log-log interpolation; None if it never does). Fractions where any seed failed are
+    measure the fraction and dt [s] from which on the dt-error stays above the spread
+    (log-log interpolation; None if it does not end above it). Fractions where any seed failed are
     left out. Returns {(law, scheme): {"fractions": [...], "measures": {m: {...}}}}."""
     out: dict = {}
     groups: dict = {}
@@ -606,17 +606,21 @@ def ensemble_stats(rows: list) -> dict:
                 means.append(float(np.mean(v)))
                 errs.append(abs(float(np.mean(v)) - mref) / abs(mref) if mref else float("nan"))
                 dts.append(next(r["dt"] for r in sub if r["fraction"] == f))
+            # the dt-error has risen above the spread where it stays above it at every
+            # larger step: a single excursion is the noise of the means (the difference
+            # of two means of 5 seeds has a spread of 0.63 of one seed's)
             cross_f = cross_dt = None
-            for i in range(1, len(ok)):
-                if errs[i] > spread:
-                    # between the last fraction within the spread and this one (at the
-                    # last one when it has no error to interpolate from: the reference)
-                    w = 0.0
-                    if errs[i - 1] > 0:
-                        w = math.log(spread / errs[i - 1]) / math.log(errs[i] / errs[i - 1])
-                    cross_f = math.exp(math.log(ok[i - 1]) + w * math.log(ok[i] / ok[i - 1]))
-                    cross_dt = math.exp(math.log(dts[i - 1]) + w * math.log(dts[i] / dts[i - 1]))
-                    break
+            i = len(ok)
+            while i > 1 and errs[i - 1] > spread:
+                i -= 1
+            if i < len(ok):
+                # between the last step within the spread and the next (at the last one
+                # when it has no error to interpolate from: the reference)
+                w = 0.0
+                if errs[i - 1] > 0:
+                    w = math.log(spread / errs[i - 1]) / math.log(errs[i] / errs[i - 1])
+                cross_f = math.exp(math.log(ok[i - 1]) + w * math.log(ok[i] / ok[i - 1]))
+                cross_dt = math.exp(math.log(dts[i - 1]) + w * math.log(dts[i] / dts[i - 1]))
             res["measures"][m] = {"mean": means, "error": errs, "dt": dts, "spread": spread,
                                   "reference_mean": mref,
                                   "reference_error": spread / math.sqrt(len(ref)),
@@ -1002,14 +1006,18 @@ def reading(s: dict) -> str:
             continue
         f = min(fr)
         rs = run_seconds(s["cost"], scheme, f) if s.get("cost") and f > 0 else None
-        ens = [d["fraction_above_spread"] for law in s["ensembles"].get("settle", {}).values()
-               for m, d in law.get(scheme, {}).items() if d["fraction_above_spread"]]
+        ens_all = [d for law in s["ensembles"].get("settle", {}).values()
+                   for d in law.get(scheme, {}).values()]
+        ens = [d["fraction_above_spread"] for d in ens_all if d["fraction_above_spread"]]
         txt = f"{SCHEME_NAMES[scheme]} up to dt = {f:g} critical_dt" if f > 0 else \
             f"{SCHEME_NAMES[scheme]} not even at the smallest step"
         if rs:
             txt += f" ({rs:.3g} wall s per simulated s of 10^5 spheres)"
         if ens:
-            txt += f", settling statistics within their seed spread up to {min(ens):.2g}"
+            txt += (f", settling statistics within their seed spread up to dt = "
+                    f"{min(ens):.2g} critical_dt")
+        elif ens_all:
+            txt += ", settling statistics within their seed spread at every step tested"
         parts.append(txt)
         allowed[scheme] = f
     if not parts:

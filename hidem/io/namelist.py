@@ -178,8 +178,8 @@ def check_rules(gname: str, values: dict, restart: bool = False) -> None:
 
 
 #: character lengths of the program's string variables
-STRING_LENGTHS = {"law": 16, "kernel": 16, "integrator": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
-                  "checkpoint_file": 512, "restart_file": 512}
+STRING_LENGTHS = {"law": 16, "kernel": 16, "integrator": 16, "kind": 16, "particle_file": 512,
+                  "output_prefix": 512, "checkpoint_file": 512, "restart_file": 512}
 
 
 class NamelistError(ValueError):
