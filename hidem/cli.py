@@ -29,8 +29,9 @@ __all__ = ["main", "register", "SUBCOMMANDS", "PLUGIN_MODULES", "build_parser"]
 
 #: name -> (add_arguments, run, help)
 SUBCOMMANDS: dict = {}
-#: modules that may register subcommands (``demo``, ``accuracy``) via ``register_cli``
-PLUGIN_MODULES = ("hidem.scenes", "hidem.accuracy", "hidem.demo")
+#: modules that may register subcommands (``demo``, ``accuracy``, ``view``) via
+#: ``register_cli``
+PLUGIN_MODULES = ("hidem.scenes", "hidem.accuracy", "hidem.demo", "hidem.view")
 
 
 def register(name: str, add_arguments: Callable, run: Callable, help: str = "") -> None:
