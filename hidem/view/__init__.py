@@ -98,7 +98,7 @@ def serve(sim, every: int = 100, port: int = 8080, host: str = "127.0.0.1",
 
 def drum_controls(view, controller=None) -> None:
     """The lottery drum's own controls: its spin [rad/s] (applied at the next chunk) and
-    "Stop the drum". A ``DrumController`` given (or found attached) is detached by the
+    "Stop the drum"; ``view.drum_spin_to(omega)`` does what they do. A ``DrumController`` given (or found attached) is detached by the
     first of them, so that the hand on the page wins over the schedule."""
     from .. import scenes  # noqa: PLC0415
     sim = view.sim
@@ -114,8 +114,9 @@ def drum_controls(view, controller=None) -> None:
         if ctrl is None:
             ctrl = next((o.fn for o in s._observers
                          if isinstance(o.fn, scenes.DrumController)), None)
-        if ctrl is not None and getattr(ctrl, "_obs", None) in s._observers:
-            s.detach(ctrl._obs)
+        if ctrl is not None and getattr(ctrl, "_obs", None) is not None:
+            from .live import detach_now  # noqa: PLC0415
+            detach_now(s, ctrl._obs)
         state["controller"] = None
 
     def spin(omega):
@@ -128,10 +129,16 @@ def drum_controls(view, controller=None) -> None:
         view.drum_spin = g.add_number("drum spin [rad/s]", round(omega0, 6), min=-50.0,
                                       max=50.0, step=0.1)
         stop = g.add_button("Stop the drum")
-    view.drum_spin.on_update(
-        lambda e: math.isfinite(float(view.drum_spin.value))
-        and view.at_next_chunk(spin(float(view.drum_spin.value))))
-    stop.on_click(lambda e: view.at_next_chunk(spin(0.0)))
+    def spin_to(omega: float) -> None:
+        """Spin the drum at ``omega`` [rad/s] from the next chunk on (any thread)."""
+        if isinstance(omega, (int, float)) and math.isfinite(omega):
+            view.at_next_chunk(spin(float(omega)))
+        else:
+            raise ValueError(f"drum spin = {omega!r}: give a finite number [rad/s]")
+
+    view.drum_spin_to = spin_to
+    view.drum_spin.on_update(lambda e: spin_to(float(view.drum_spin.value)))
+    stop.on_click(lambda e: spin_to(0.0))
 
 
 register_scene_controls("lottery_drum", drum_controls)

@@ -28,7 +28,7 @@ from .. import _checks as chk
 from ..simulation import AUTO_DT_FRACTION, Simulation
 from . import frames as fr
 
-__all__ = ["LiveView", "LOOPBACK"]
+__all__ = ["LiveView", "LOOPBACK", "detach_now"]
 
 #: host names that reach this machine only
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -38,13 +38,23 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 POLL_SECONDS = 0.05
 
 
+def detach_now(sim: Simulation, observer) -> None:
+    """Detach ``observer`` from ``sim`` so that it is not called again, not even later in
+    the pass of observers under way (``run`` walks a copy of the list)."""
+    if observer in sim._observers:
+        sim.detach(observer)
+    observer.next_step = -1
+
+
 class LiveView:
     """A browser page that shows ``sim`` while it runs and steers it between chunks.
 
     Made by ``hidem.view.serve`` (see there for the arguments). Attributes: ``url``,
     ``port``, ``host``, ``every`` [steps], ``max_points``, ``stats`` (frames_sent,
-    frames_dropped, frames_skipped_no_page, commands, errors, latency_ms: request to
-    applied, roundtrip_ms: request to the frame that shows it handed to the page).
+    frames_dropped (of them frames_dropped_page: a page had not taken the last one yet),
+    frames_skipped_no_page, dt (the last dt_fraction applied: fraction, critical_dt [s],
+    dt [s]), commands, errors, latency_ms: request to applied, roundtrip_ms: request to
+    the frame that shows it handed to the page).
     ``request(name, value)`` is what the page's controls call; a script may call it too.
     """
 
@@ -76,7 +86,8 @@ class LiveView:
         self.sim = sim
         self.host = host
         self.verbose = bool(verbose)
-        self.stats = {"frames_sent": 0, "frames_dropped": 0, "frames_skipped_no_page": 0,
+        self.stats = {"frames_sent": 0, "frames_dropped": 0, "frames_dropped_page": 0,
+                      "frames_skipped_no_page": 0, "dt": None,
                       "commands": 0, "errors": [], "latency_ms": [], "roundtrip_ms": []}
         self._colour = colour
         self._requests: queue.Queue = queue.Queue()
@@ -285,6 +296,7 @@ class LiveView:
             if not math.isfinite(dtc):
                 raise ValueError("the critical step is not defined (no particles)")
             sim.dt = f * dtc
+            self.stats["dt"] = (f, dtc, sim.dt)
         elif name == "checkpoint":
             self.out.mkdir(parents=True, exist_ok=True)
             path = self.out / f"view_step{sim.step}.chk"
@@ -306,7 +318,7 @@ class LiveView:
             self.output_note.content = f"recording every {self.every} steps to {path}"
         elif not on and self._recorder is not None:
             w, self._recorder = self._recorder, None
-            sim.detach(w.observer)
+            detach_now(sim, w.observer)
             w.close()
             self.output_note.content = f"recorded {w.frames} frames to {w.path}"
 
@@ -369,9 +381,12 @@ class LiveView:
             self._pending_roundtrips.clear()
             return
         with self._cv:
-            if self._busy or self._mailbox is not None or self._page_busy():
-                self.stats["frames_dropped"] += 1
-                return                   # dropped: the frame after it shows the newer state
+            busy = self._busy or self._mailbox is not None
+        behind = not busy and self._page_busy()
+        if busy or behind:
+            self.stats["frames_dropped"] += 1
+            self.stats["frames_dropped_page"] += int(behind)
+            return                       # dropped: the frame after it shows the newer state
         frame = self._read(sim)
         with self._cv:
             self._mailbox = frame
@@ -503,6 +518,21 @@ class LiveView:
         if note:
             lines.append(f"\n\n*{note}*")
         return "\n".join(lines)
+
+    def detach(self) -> None:
+        """Stop feeding and steering the run (the page stays served); ``attach`` again."""
+        if self._observer in self.sim._observers:
+            self.sim.detach(self._observer)
+
+    def attach(self) -> None:
+        """Feed and steer the run again after ``detach`` (from the next multiple of
+        ``every``, also within a run)."""
+        if self._closed:
+            raise ValueError("this view is closed")
+        if self._observer not in self.sim._observers:
+            self._observer = self.sim.attach(self._observe, every=self.every)
+            self._observer.next_step = (self.sim.step // self.every + 1) * self.every
+            self._last_call = None
 
     # ---- the end -------------------------------------------------------------------
     def close(self) -> None:

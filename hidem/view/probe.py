@@ -43,6 +43,16 @@ class Probe:
         self._closed = False
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
+        self._send_camera()
+
+    def _send_camera(self) -> None:
+        """viser counts a connection as a page once it has reported its camera."""
+        import msgspec  # noqa: PLC0415
+        self._ws.send(msgspec.msgpack.encode({
+            "type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
+            "position": (0.0, -1.0, 0.5), "fov": 1.0, "near": 0.01, "far": 100.0,
+            "image_height": 600, "image_width": 800, "look_at": (0.0, 0.0, 0.0),
+            "up_direction": (0.0, 0.0, 1.0)}))
 
     def _read(self) -> None:
         import msgspec  # noqa: PLC0415
@@ -73,10 +83,10 @@ class Probe:
                     props = m.get("props") or {}
                     if isinstance(props, dict) and "label" in props and "uuid" in m:
                         self.labels[props["label"]] = m["uuid"]
-                    if isinstance(props, dict) and "content" in props and "uuid" in m:
-                        self.contents[m["uuid"]] = props["content"]
-                    if t == "GuiUpdateMessage" and "content" in (m.get("updates") or {}):
-                        self.contents[m["uuid"]] = m["updates"]["content"]
+                    if isinstance(props, dict) and "_markdown" in props and "uuid" in m:
+                        self.contents[m["uuid"]] = props["_markdown"]
+                    if t == "GuiUpdateMessage" and "_markdown" in (m.get("updates") or {}):
+                        self.contents[m["uuid"]] = m["updates"]["_markdown"]
                 if frame:
                     self.frames += 1
                 self._changed.notify_all()

@@ -1,0 +1,319 @@
+"""The live view (hidem.view): what a frame holds, the steering requests and their
+effect on the run, the drop-not-queue rule, the safety rules (loopback, no share URL),
+and that a run without the view imports none of it. The page here is
+``hidem.view.probe``, which speaks viser's websocket protocol as the browser does (the
+real browser: tests/test_view_browser.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem import scenes
+from hidem.view import frames as fr
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+import hidem.view as hv  # noqa: E402  (the light module: no web library)
+
+needs_viser = pytest.mark.skipif(hv.available() is not None,
+                                 reason="the view extra (viser) is not installed: "
+                                        "pip install 'hidem[view]'")
+
+
+# ---- a run without the view pays nothing --------------------------------------------------
+
+def test_a_run_without_the_view_imports_none_of_it():
+    code = (
+        "import sys, hidem, hidem.cli\n"
+        "sim = hidem.Simulation()\n"
+        "m = sim.add_material(hidem.GLASS)\n"
+        "sim.add_particles([[0, 0, 0], [0, 0, 0.0025]], 0.001, material=m)\n"
+        "sim.run(steps=10, progress=False)\n"
+        "a = sorted(k for k in sys.modules if k.split('.')[0] in ('viser', 'websockets',"
+        " 'msgspec', 'zstandard') or k.startswith('hidem.view'))\n"
+        "hidem.cli.build_parser()\n"
+        "b = sorted(k for k in sys.modules if k.split('.')[0] in ('viser', 'websockets'))\n"
+        "print(a, b)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.strip()
+    # the plain run: nothing of the view; the command line (which lists `hidem view`)
+    # loads hidem.view's light module but no web library
+    assert out == "[] []", out
+
+
+# ---- frames ----------------------------------------------------------------------------
+
+def test_decimation_is_a_fixed_sample_and_says_so():
+    d = fr.Decimation.make(1000, 100)
+    assert d.shown == 100 and len(np.unique(d.keep)) == 100
+    assert np.all(np.diff(d.keep) > 0)
+    assert np.array_equal(d.keep, fr.Decimation.make(1000, 100).keep)   # no flicker
+    assert "100 of 1,000" in d.note()
+    full = fr.Decimation.make(100, 100)
+    assert full.keep is None and full.note() == ""
+    a = np.arange(1000.0)
+    assert np.array_equal(d.take(a), a[d.keep])
+
+
+def test_colours_map_the_field_range_onto_the_table():
+    lut = fr.colour_lut("viridis")
+    v = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 1.0], [0.0, 3.0, 0.0]])   # speeds 5, 1, 3
+    dec = fr.Decimation.make(3, 10)
+    cl = fr.RadiusClasses.make(np.full(3, 0.01))
+    clouds, (lo, hi) = fr.encode_particles(np.zeros((3, 3)), v, "speed", dec, cl, lut)
+    assert (lo, hi) == (1.0, 5.0)
+    pts, rgb, diameter = clouds[0]
+    assert pts.dtype == np.float32 and rgb.dtype == np.uint8 and diameter == 0.02
+    # 5 -> the top of the table, 1 -> the bottom, 3 -> the middle: (3-1)/(5-1)*255 = 127.5
+    assert np.array_equal(rgb[0], lut[255]) and np.array_equal(rgb[1], lut[0])
+    assert np.array_equal(rgb[2], lut[127])
+    mats, _ = fr.colours(np.array([0, 1, 10]), lut, categorical=True)
+    assert np.array_equal(mats[0], mats[2]) and not np.array_equal(mats[0], mats[1])
+
+
+def test_radius_classes_split_sizes_and_keep_every_particle_once():
+    r = np.array([1e-3, 2e-3, 1e-3, 2e-3, 1.001e-3])
+    cl = fr.RadiusClasses.make(r)
+    assert len(cl.radius) == 2
+    assert np.array_equal(np.sort(np.concatenate(cl.index)), np.arange(5))
+    for idx, rad in zip(cl.index, cl.radius):
+        assert np.allclose(r[idx], rad, rtol=0.01)
+    clouds = fr.encode_points(np.arange(15.0).reshape(5, 3), np.zeros((5, 3), np.uint8),
+                              fr.Decimation.make(5, 10), cl)
+    assert sorted(round(c[2], 6) for c in clouds) == [0.002, 0.004]
+    assert fr.RadiusClasses.make(np.full(4, 1e-3)).index is None
+
+
+def _area(v, f):
+    a = v[f[:, 1]] - v[f[:, 0]]
+    b = v[f[:, 2]] - v[f[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(a, b), axis=1).sum()
+
+
+def test_wall_meshes_have_the_walls_geometry():
+    sim = hidem.Simulation()
+    sim.add_walls([hidem.Polygon([[0, 0, 0], [2, 0, 0], [2, 1, 0], [0, 1, 0]]),
+                   hidem.Plane((0, 0, 0.5), (0, 0, 1)),
+                   hidem.Cylinder((0, 0, 0), (0, 0, 1), 0.5, half_length=1.0),
+                   hidem.Sphere((1, 1, 1), 0.25)])
+    st = [sim.wall_state(i) for i in range(4)]
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([3.0, 2.0, 2.0])
+    v, f = fr.wall_mesh(st[0], lo, hi)
+    assert math.isclose(_area(v, f), 2.0, rel_tol=1e-12)          # the 2 x 1 rectangle
+    v, f = fr.wall_mesh(st[1], lo, hi)
+    assert math.isclose(_area(v, f), 4.0 * 3.0, rel_tol=1e-12)    # the box's cut at z=0.5
+    assert np.allclose(v[:, 2], 0.5)
+    v, f = fr.wall_mesh(st[2], lo, hi)
+    assert np.allclose(np.hypot(v[:, 0], v[:, 1]), 0.5) and np.allclose(abs(v[:, 2]), 1.0)
+    # 48 flat facets of the tube: 2 pi r h * sin(pi/48)/(pi/48)
+    seg = 48
+    assert math.isclose(_area(v, f), 2 * 0.5 * 2.0 * seg * math.sin(math.pi / seg),
+                        rel_tol=1e-9)
+    v, f = fr.wall_mesh(st[3], lo, hi)
+    assert np.allclose(np.linalg.norm(v - 1.0, axis=1), 0.25)
+    allv, allf = fr.walls_mesh(st, lo, hi)
+    assert allf.max() == len(allv) - 1 and allv.dtype == np.float32
+
+
+# ---- the server: arguments, safety ------------------------------------------------------
+
+@needs_viser
+def test_bad_arguments_are_refused_before_anything_starts():
+    sim = scenes.lottery_drum(n_balls=20)
+    port = free_port()
+    for kw, word in (({"every": 0}, "every"), ({"host": ""}, "host"),
+                     ({"max_points": 0}, "max_points"), ({"colour": "heat"}, "colour"),
+                     ({"port": 70000}, "port"), ({"fields": {"speed": len}}, "built-in"),
+                     ({"max_fps": -1}, "max_fps")):
+        with pytest.raises(ValueError, match=word):
+            hv.serve(sim, **({"port": port, "verbose": False} | kw))
+    with pytest.raises(ValueError, match="Simulation"):
+        hv.serve(object(), port=port)
+    # nothing was attached and nothing listens on the port
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+    res = sim.run(steps=5, progress=False)
+    assert res["steps"] == 5
+
+
+@needs_viser
+def test_loopback_by_default_and_never_a_share_url():
+    from viser import _messages
+    sim = scenes.lottery_drum(n_balls=20)
+    view = hv.serve(sim, port=free_port(), verbose=False)
+    try:
+        assert view.host == "127.0.0.1" and view.url.startswith("http://127.0.0.1:")
+        handlers = view.server._websock_server._incoming_handlers
+        assert _messages.ShareUrlRequest not in handlers
+        with pytest.raises(RuntimeError, match="never opens a public share URL"):
+            view.server.request_share_url()
+        # and the port is not reachable on another address of this machine
+        ip = socket.gethostbyname(socket.gethostname())
+        if not ip.startswith("127."):
+            with socket.socket() as s:
+                s.settimeout(2)
+                assert s.connect_ex((ip, view.port)) != 0
+    finally:
+        view.close()
+
+
+# ---- steering through the page's protocol -----------------------------------------------
+
+@pytest.fixture
+def drum_view():
+    sim = scenes.lottery_drum(n_balls=150, omega=2.0)
+    sim.skin = sim.scene_info["ball_radius"]
+    view = hv.serve(sim, every=20, port=free_port(), verbose=False)
+    yield sim, view
+    view.close()
+    sim.close()
+
+
+@needs_viser
+def test_page_pause_single_step_and_resume(drum_view):
+    from hidem.view.probe import Probe
+    sim, view = drum_view
+    seen = {}
+    steps = []
+
+    def page():
+        p = Probe(view.url)
+        try:
+            assert p.wait_for_text("**PAUSED**", 30)
+            s1 = steps[-1] if steps else 0
+            time.sleep(0.5)
+            seen["held"] = (s1, steps[-1] if steps else 0)
+            p.click("Single step")
+            time.sleep(1.0)
+            seen["stepped"] = steps[-1]
+            p.click("Pause")                       # the button now says Resume
+            assert p.wait_for_text("**running**", 30)
+            time.sleep(0.5)
+            seen["resumed"] = steps[-1]
+            p.click("Stop the run")
+        finally:
+            p.close()
+
+    view.request("pause")                          # held at the view's first call
+    sim.attach(lambda s: steps.append(s.step), every=1)
+    th = threading.Thread(target=page)
+    th.start()
+    res = sim.run(steps=10**7, progress=False)
+    th.join()
+    s1, s2 = seen["held"]
+    # held at the view's first call (step 20, before the recorder attached after it has
+    # seen step 20): no step while paused, exactly one for "Single step" (held again at
+    # step 21, the recorder has seen 20), then on until "Stop the run"
+    assert s1 == s2 == 19, seen
+    assert seen["stepped"] == 20, seen
+    assert seen["resumed"] > 20 and res["steps"] < 10**7
+    assert view.stats["commands"] >= 4
+
+
+@needs_viser
+def test_requests_change_the_run_at_the_next_chunk(drum_view, tmp_path):
+    sim, view = drum_view
+    view.out = tmp_path
+    view.request("gravity", (0.0, 1.0, -5.0))
+    view.request("wall_motion", (0, (0.0, 0.0, 0.0), (1.5, 0.0, 0.0)))
+    view.request("dt_fraction", 0.1)
+    view.request("dt_fraction", 2.0)               # above the critical step: refused
+    view.request("checkpoint")
+    view.request("record", True)
+    sim.run(steps=125, progress=False)             # the requests taken at step 20
+    view.request("record", False)
+    sim.run(steps=20, progress=False)
+    assert np.allclose(sim.gravity, (0.0, 1.0, -5.0))
+    assert np.allclose(sim.wall_state(0)["angular_velocity"], (1.5, 0, 0))
+    f, dtc, dt = view.stats["dt"]                  # 0.1 of the critical step then
+    assert f == 0.1 and dt == 0.1 * dtc and sim.dt == dt
+    assert any("dt_fraction = 2.0 refused" in e for e in view.stats["errors"])
+    chk = sorted(tmp_path.glob("view_step*.chk"))
+    assert len(chk) == 1 and chk[0].name == "view_step20.chk"
+    back = hidem.Simulation.restart(chk[0])
+    assert back.step == 20 and back.n == sim.n
+    back.close()
+    rec = sorted(tmp_path.glob("view_record_step*.h5"))
+    assert len(rec) == 1
+    from hidem.io.hdf5 import trajectory_info
+    info = trajectory_info(rec[0])
+    # frame 0 at step 20, then every 20 steps to 120, then stopped (no frame at 140)
+    assert info["frames"] == 6 and info["particles"] == sim.n
+
+
+@needs_viser
+def test_drum_controls_spin_and_stop_the_drum(drum_view):
+    sim, view = drum_view
+    ctrl = scenes.DrumController([(0.0, 2.0)]).attach(sim, every=10)
+    sim.run(steps=20, progress=False)
+    # what the page's number input does: set the spin at the next chunk, and take the
+    # drum from the schedule
+    view.drum_spin_to(4.0)
+    sim.run(steps=40, progress=False)
+    w = sim.wall_state(0)["angular_velocity"]
+    assert np.allclose(w, (4.0, 0, 0)), w
+    assert all(np.allclose(sim.wall_state(i)["angular_velocity"], w)
+               for i in sim.scene_info["drum_walls"])
+    assert ctrl._obs not in sim._observers        # the schedule no longer drives it
+    view.drum_spin_to(0.0)                         # "Stop the drum"
+    with pytest.raises(ValueError, match="drum spin"):
+        view.drum_spin_to(float("nan"))
+    sim.run(steps=40, progress=False)
+    assert np.allclose(sim.wall_state(0)["angular_velocity"], 0.0)
+
+
+@needs_viser
+def test_a_slow_page_gets_fewer_frames_and_the_run_is_not_held(drum_view):
+    from hidem.view.probe import Probe
+    sim, view = drum_view
+    view.every = 1
+    view.max_fps = 1000.0
+    slow = Probe(view.url, slow=0.5)
+    try:
+        assert view.wait_for_page(30)
+        t0 = time.perf_counter()
+        res = sim.run(steps=4000, progress=False)
+        wall = time.perf_counter() - t0
+    finally:
+        slow.close()
+    st = view.stats
+    # queued for a page that takes a websocket message per 0.5 s, the frames due would
+    # hold the run for 0.5 s each; they were dropped instead (while the page had not
+    # taken the last one), and the run went on at its own speed
+    assert res["steps"] == 4000
+    assert st["frames_dropped_page"] > 0
+    assert wall < 0.5 * (st["frames_sent"] + st["frames_dropped"])
+
+
+@needs_viser
+def test_closing_the_page_mid_run_lets_the_run_finish(drum_view):
+    from hidem.view.probe import Probe
+    sim, view = drum_view
+    p = Probe(view.url)
+    assert view.wait_for_page(30)
+
+    def close_soon(s):
+        if s.step == 200:
+            p.close()
+    sim.attach(close_soon, every=100)
+    res = sim.run(steps=1000, progress=False)
+    assert res["steps"] == 1000 and sim.step == 1000
+    t_end = time.monotonic() + 10
+    while view.server.get_clients() and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert not view.server.get_clients()
