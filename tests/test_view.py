@@ -82,6 +82,8 @@ def test_colours_map_the_field_range_onto_the_table():
     # 5 -> the top of the table, 1 -> the bottom, 3 -> the middle: (3-1)/(5-1)*255 = 127.5
     assert np.array_equal(rgb[0], lut[255]) and np.array_equal(rgb[1], lut[0])
     assert np.array_equal(rgb[2], lut[127])
+    one, _ = fr.colours(np.full(4, 2.0), lut)         # one value: the middle colour
+    assert np.array_equal(one, np.repeat(lut[127:128], 4, axis=0))
     mats, _ = fr.colours(np.array([0, 1, 10]), lut, categorical=True)
     assert np.array_equal(mats[0], mats[2]) and not np.array_equal(mats[0], mats[1])
 

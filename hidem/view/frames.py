@@ -111,7 +111,8 @@ def colours(values: np.ndarray, lut: np.ndarray, categorical: bool = False,
             limits: Optional[tuple] = None) -> tuple:
     """(rgb (m, 3) uint8, (lo, hi)) for ``values`` (m,): a categorical field (material)
     cycles through tab10, a continuous one is mapped linearly from lo..hi (default its
-    finite min..max) onto the table ``lut`` (non-finite values get its lowest colour)."""
+    finite min..max) onto the table ``lut`` (non-finite values get its lowest colour, a
+    field of one value its middle one)."""
     v = np.asarray(values)
     if categorical:
         t = _tab10()
@@ -126,9 +127,11 @@ def colours(values: np.ndarray, lut: np.ndarray, categorical: bool = False,
             lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
     else:
         lo, hi = float(limits[0]), float(limits[1])
-    span = hi - lo if hi > lo else 1.0
-    q = v - np.float32(lo)
-    q *= np.float32(255.0 / span)
+    if hi > lo:
+        q = v - np.float32(lo)
+        q *= np.float32(255.0 / (hi - lo))
+    else:                           # one value: the middle of the table
+        q = np.full(v.shape, 127.0, np.float32)
     np.clip(q, 0.0, 255.0, out=q)
     if not finite:
         q[~np.isfinite(q)] = 0.0
