@@ -8,8 +8,10 @@ VPY    := $(VENV)/bin/python
 STAMP  := $(VENV)/.hidem-installed
 SOURCES := $(shell find fortran hidem -type f \( -name '*.f90' -o -name '*.py' -o -name 'meson.build' \) 2>/dev/null) meson.build meson.options pyproject.toml
 PIP_DEPS := numpy h5py matplotlib tqdm pytest hypothesis psutil meshio meson-python meson ninja
+# the live view (hidem[view]) and its browser test's driver
+VIEW_DEPS := viser selenium
 
-.PHONY: demo test test-all bench gfortran venv-module paraview install clean help
+.PHONY: demo test test-all bench gfortran venv-module paraview chromium install clean help
 
 help:
 	@echo "make demo      run the lottery drum, outputs under out/lottery/"
@@ -55,12 +57,25 @@ paraview:
 	  fi; \
 	fi
 
+# Chromium and its driver (Debian's, the same build) for the live view's browser test
+# (tests/test_view_browser.py); when they cannot be installed that test skips and says why
+chromium:
+	@if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "== installing chromium and chromium-driver with apt-get (the view's browser test)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver \
+	      || echo "warning: chromium not installed: the browser test will skip"; \
+	  else \
+	    echo "note: chromium/chromedriver missing (Debian: sudo apt-get install chromium chromium-driver): the browser test will skip"; \
+	  fi; \
+	fi
+
 $(VPY): | venv-module
 	$(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
 
 $(STAMP): $(VPY) $(SOURCES) | gfortran
-	$(VPY) -m pip install -q $(PIP_DEPS)
+	$(VPY) -m pip install -q $(PIP_DEPS) $(VIEW_DEPS)
 	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VPY) -m pip install -q --no-build-isolation --no-deps .
 	@touch $(STAMP)
 
@@ -69,10 +84,10 @@ install: gfortran $(STAMP)
 demo: install
 	$(VPY) examples/lottery_drum.py --out out/lottery
 
-test: install
+test: install chromium
 	cd tests && ../$(VPY) -m pytest -q -ra
 
-test-all: install paraview
+test-all: install paraview chromium
 	cd tests && ../$(VPY) -m pytest -q -ra -m "slow or not slow"
 
 bench: install

@@ -3,6 +3,7 @@
 
     .venv/bin/python examples/lottery_drum.py --out out/lottery
     .venv/bin/python examples/lottery_drum.py --quick --out /tmp/lottery   # seconds
+    .venv/bin/python examples/lottery_drum.py --view     # watch and steer it in the browser
 
 A hexagonal drum on a horizontal axis holds 3000 balls of two colours (material 0 on the
 y < 0 side, material 1 on the other). The balls fall into the turning drum and the script
@@ -12,6 +13,11 @@ chosen orientation; the balls then come to rest. On the way it writes the trajec
 (HDF5 + XDMF for ParaView) and a few PNG frames, and prints how well the colours mix.
 At the end it prints the Cundall number (balls x steps / wall second) and the energy
 ledger with its closure.
+
+With ``--view`` the run is served to the browser (``hidem.view``, http://127.0.0.1:8080
+unless ``--port``): the page shows it and steers it; touching the drum's spin there takes
+the drum from the schedule, and the run goes on until "Stop the run" on the page (at most
+120 s of simulated time).
 """
 
 from __future__ import annotations
@@ -60,6 +66,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a tiny, fast version (tests)")
     ap.add_argument("--balls", type=int, default=None, help="number of balls")
     ap.add_argument("--no-png", action="store_true", help="skip the PNG frames")
+    ap.add_argument("--view", action="store_true",
+                    help="watch and steer the run in the browser (pip install 'hidem[view]')")
+    ap.add_argument("--port", type=int, default=8080, help="the port of --view")
     a = ap.parse_args(argv)
     if a.balls is not None and a.balls < 2:
         ap.error(f"--balls {a.balls}: need at least 2 balls")
@@ -116,8 +125,19 @@ def main(argv=None) -> int:
                 s.stop()
 
     sim.attach(watch, every=max(1, int(round(0.01 / sim.dt))))
+    view = None
+    if a.view:
+        import hidem.view  # noqa: PLC0415
+        view = hidem.view.serve(sim, every=50, port=a.port, colour="material",
+                                out=out / "view")
+        state["rest_until"] = math.inf        # the page ends the run ("Stop the run")
+        p["t_max"] = 120.0                    # at most (the trajectory grows with it)
     frame(sim, "start")
-    res = sim.run(duration=p["t_max"], progress=False)
+    try:
+        res = sim.run(duration=p["t_max"], progress=False)
+    finally:
+        if view is not None:
+            view.close()
     frame(sim, "stopped")
     writer.close()
 

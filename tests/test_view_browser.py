@@ -55,6 +55,7 @@ def free_port() -> int:
 def browser():
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
+    os.environ.setdefault("SE_OFFLINE", "true")    # Selenium Manager: never download
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
     # software WebGL (SwiftShader) in a headless browser without a GPU
