@@ -319,3 +319,18 @@ def test_closing_the_page_mid_run_lets_the_run_finish(drum_view):
     while view.server.get_clients() and time.monotonic() < t_end:
         time.sleep(0.05)
     assert not view.server.get_clients()
+
+
+@needs_viser
+def test_the_hidem_view_command(capsys, tmp_path):
+    from hidem.cli import build_parser, main
+    assert "view" in build_parser().format_help()
+    assert main(["view", str(tmp_path / "none.chk")]) == 1
+    assert "give lottery_drum, dense_box or an existing checkpoint" in capsys.readouterr().err
+    # a short run served with no page: it runs to its end and the server is stopped
+    port = free_port()
+    assert main(["view", "lottery_drum", "--n", "50", "--duration", "0.002", "--port",
+                 str(port), "--out", str(tmp_path)]) == 0
+    assert "run ended at t = 0.002" in capsys.readouterr().out
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
