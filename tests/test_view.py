@@ -229,22 +229,31 @@ def test_page_pause_single_step_and_resume(drum_view):
 
 @needs_viser
 def test_requests_change_the_run_at_the_next_chunk(drum_view, tmp_path):
+    from hidem.view.probe import Probe
     sim, view = drum_view
     view.out = tmp_path
+    page = Probe(view.url)                         # frames are read only for a page
+    assert view.wait_for_page(30)
     view.request("gravity", (0.0, 1.0, -5.0))
     view.request("wall_motion", (0, (0.0, 0.0, 0.0), (1.5, 0.0, 0.0)))
     view.request("dt_fraction", 0.1)
     view.request("dt_fraction", 2.0)               # above the critical step: refused
     view.request("checkpoint")
     view.request("record", True)
+    view.fields["bad"] = lambda s: np.zeros(3)       # a scene field of the wrong length
+    view.request("colour", "bad")
     sim.run(steps=125, progress=False)             # the requests taken at step 20
     view.request("record", False)
     sim.run(steps=20, progress=False)
+    page.close()
     assert np.allclose(sim.gravity, (0.0, 1.0, -5.0))
     assert np.allclose(sim.wall_state(0)["angular_velocity"], (1.5, 0, 0))
     f, dtc, dt = view.stats["dt"]                  # 0.1 of the critical step then
     assert f == 0.1 and dt == 0.1 * dtc and sim.dt == dt
     assert any("dt_fraction = 2.0 refused" in e for e in view.stats["errors"])
+    # the failing field was reported and the view went back to speed; the run went on
+    assert any("colour field 'bad' failed" in e for e in view.stats["errors"])
+    assert view._colour == "speed" and sim.step == 145
     chk = sorted(tmp_path.glob("view_step*.chk"))
     assert len(chk) == 1 and chk[0].name == "view_step20.chk"
     back = hidem.Simulation.restart(chk[0])

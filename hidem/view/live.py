@@ -101,6 +101,7 @@ class LiveView:
         self._force_frame = True
         self._rate = None                      # measured steps per wall second
         self._last_call = None
+        self._paused_here = False
         self._cundall = float("nan")
         self._particles_key = None
         self._dec = None
@@ -387,7 +388,15 @@ class LiveView:
             self.stats["frames_dropped"] += 1
             self.stats["frames_dropped_page"] += int(behind)
             return                       # dropped: the frame after it shows the newer state
-        frame = self._read(sim)
+        try:
+            frame = self._read(sim)
+        except Exception as e:           # a scene's colour field that fails: not the run
+            msg = f"colour field {self._colour!r} failed at step {step}: {e}; back to speed"
+            self.stats["errors"].append(msg)
+            self.note.content = f"**{msg}**"
+            print(f"hidem.view: {msg}", file=sys.stderr)
+            self._colour = "speed"
+            return
         with self._cv:
             self._mailbox = frame
             self._busy = True
