@@ -22,12 +22,13 @@ module hidem_checkpoint
     use hidem_simulation, only: sim_type, sim_reset, n_energies, sim_settings_pack, &
         sim_settings_unpack, n_iset, n_rset
     use hidem_walls, only: wall_type
+    use hidem_sources_sim, only: sim_sources_section, sim_sources_restore
     implicit none
     private
 
     public :: checkpoint_write, checkpoint_read, checkpoint_version
 
-    integer, parameter :: checkpoint_version = 2
+    integer, parameter :: checkpoint_version = 3
     character(len=8), parameter :: magic = 'HIDEMC01', endmark = 'HIDEMEND'
     integer(i8), parameter :: modp = 2147483647_i8
 
@@ -93,7 +94,8 @@ contains
         integer(i8) :: iset(n_iset)
         real(dp) :: rset(n_rset)
         real(dp), allocatable :: props(:, :), hist(:, :)
-        integer(i4), allocatable :: ncard(:), cint(:, :), slot(:), free(:)
+        integer(i4), allocatable :: ncard(:), cint(:, :), slot(:), free(:), src_i(:)
+        real(dp), allocatable :: src_r(:)
         integer(i4) :: layout(2)
         type(card_type), pointer :: c
 
@@ -191,6 +193,15 @@ contains
                 call mix(s, d%halo_list)
             end associate
         end if
+        ! version 3: the driven regions (hidem_sources), when iset(13) bit 12 is set
+        if (btest(iset(13), 12)) then
+            call sim_sources_section(sim, src_i, src_r)
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) int(size(src_i), i4), &
+                int(size(src_r), i4), src_i, src_r
+            call mix(s, [int(size(src_i), i4), int(size(src_r), i4)])
+            call mix(s, src_i)
+            call mix(s, src_r)
+        end if
         if (ios == 0) write(u, iostat=ios, iomsg=msg) s%a, s%b, endmark
         call files_close_checked(u, path, ios, msg)
         if (ios /= 0) then
@@ -238,7 +249,9 @@ contains
         real(dp), allocatable :: ffor(:, :), ftor(:, :), fpos0(:, :), frad(:), fmass(:), fin(:)
         integer(i4), allocatable :: fmat(:), fid(:), ffix(:), fuidx(:), ncard(:), cint(:, :)
         integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
-        integer(i4), allocatable :: slot(:), free(:)
+        integer(i4), allocatable :: slot(:), free(:), src_i(:)
+        real(dp), allocatable :: src_r(:)
+        integer(i4) :: src_n(2)
         integer(i1), allocatable :: seen(:)
         integer(i4) :: layout(2)
         integer(i8) :: nslots
@@ -260,7 +273,7 @@ contains
             call fail(trim(path) // ' is not a hidem checkpoint')
             return
         end if
-        if (version /= checkpoint_version .and. version /= 1) then
+        if (version < 1 .or. version > checkpoint_version) then
             write(msg, '(a,a,i0,a,i0,a)') trim(path), ': checkpoint version ', version, &
                 ' cannot be read by this hidem (it reads versions 1 to ', &
                 checkpoint_version, ')'
@@ -412,6 +425,22 @@ contains
             call mix(s, [maxbuf, int(nhalo, i4)])
             call mix(s, dstart); call mix(s, dmem); call mix(s, dhstart); call mix(s, dhalo)
         end if
+        if (version >= 3 .and. btest(iset(13), 12)) then
+            read(u, iostat=ios) src_n
+            if (ios /= 0 .or. any(src_n < 1) .or. 4_i8 * src_n(1) + 8_i8 * src_n(2) > fsize) then
+                call fail(trim(path) // ' is truncated or corrupt (driven regions)')
+                return
+            end if
+            allocate(src_i(src_n(1)), src_r(src_n(2)))
+            read(u, iostat=ios) src_i, src_r
+            if (ios /= 0) then
+                call fail(trim(path) // ' is truncated (driven regions)')
+                return
+            end if
+            call mix(s, src_n)
+            call mix(s, src_i)
+            call mix(s, src_r)
+        end if
         read(u, iostat=ios) sa, sb, em
         close(u)
         if (ios /= 0 .or. em /= endmark) then
@@ -502,6 +531,13 @@ contains
             call move_alloc(dmem, sim%div%members)
             call move_alloc(dhstart, sim%div%hstart)
             call move_alloc(dhalo, sim%div%halo_list)
+        end if
+        if (allocated(src_i)) then
+            call sim_sources_restore(sim, src_i, src_r, err)
+            if (err%code /= 0) then
+                call sim_reset(sim)
+                return
+            end if
         end if
     contains
         subroutine fail(text)

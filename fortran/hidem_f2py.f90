@@ -424,7 +424,7 @@ subroutine hd_advance(h, nsteps, ierr, errmsg)
     errmsg = err%msg
 end subroutine hd_advance
 
-!> The energy ledger [J], see sim_energies for the ten entries.
+!> The energy ledger [J], see sim_energies for the entries (hidem_state e_*).
 subroutine hd_energies(h, e, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
@@ -432,7 +432,7 @@ subroutine hd_energies(h, e, ierr, errmsg)
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
-    real(c_double), intent(out) :: e(10)
+    real(c_double), intent(out) :: e(11)
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
@@ -848,3 +848,78 @@ subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_bounds
+
+! ---- issue 20: driven regions (hidem_sources) ----
+
+!> Add a driven region: shape 1 box, 2 cylinder, 3 cap, 4 band, geometry g(13) as in
+!! hidem_sources' driven_type [m, rad]; mode 1 constant velocity vel(3) [m/s], 2 radial
+!! at speed [m/s] (> 0 outwards) from vc(3) [m]; edge [m] (0: sharp). k: its index.
+subroutine hd_add_driven(h, shape, g, mode, vel, speed, vc, edge, k, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_add_driven
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, shape, mode
+    real(c_double), intent(in) :: g(13), vel(3), speed, vc(3), edge
+    integer(c_int), intent(out) :: k, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: kk
+    kk = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_add_driven(sim, shape, g, mode, vel, speed, vc, edge, kk, err)
+    k = kk
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_add_driven
+
+!> A new field for driven region k (1-based), from the start of the next run.
+subroutine hd_set_driven_velocity(h, k, mode, vel, speed, vc, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_set_driven_velocity
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, k, mode
+    real(c_double), intent(in) :: vel(3), speed, vc(3)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_driven_velocity(sim, k, mode, vel, speed, vc, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_driven_velocity
+
+!> Driven region k as stored (nd: how many there are; k out of range: only nd).
+subroutine hd_driven_info(h, k, nd, shape, g, mode, vel, speed, vc, edge, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_driven_info
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, k
+    integer(c_int), intent(out) :: nd, shape, mode
+    real(c_double), intent(out) :: g(13), vel(3), speed, vc(3), edge
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: nd_, sh, mo
+    nd = 0; shape = 0; mode = 0; g = 0; vel = 0; speed = 0; vc = 0; edge = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        call sim_driven_info(sim, k, nd_, sh, g, mo, vel, speed, vc, edge)
+        nd = nd_
+        shape = sh
+        mode = mo
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_driven_info

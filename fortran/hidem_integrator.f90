@@ -71,25 +71,26 @@ contains
     !> Second half kick. Returns the kinetic and rotational energy of the free particles
     !! and their potential energy in the body forces [J] (summed on the way, for the
     !! divergence guard); bad: index of the first particle whose velocity is not finite
-    !! (0 if none); wfixed: work done this step by the prescribed particles [J]. With next
+    !! (0 if none); wfixed: work done this step by the particles the user prescribed,
+    !! wdrive: by those a driven region moves (hidem_sources) [J]. With next
     !! (within a run; a run's last step goes without, so that velocities are reported at
     !! whole steps) the next step's first half kick and drift follow in the same pass over
     !! the particles, with the same operations as first_half_kick, bit for bit, and dmax2
     !! is set as first_half_kick sets it [m^2]; the energies are those of the whole step.
     subroutine second_half_kick(p, bf, dt, rotation, next, nthreads, bad, wfixed, ke, re, &
-            pe, dmax2)
+            pe, dmax2, wdrive)
         type(particles_type), intent(inout) :: p
         type(body_force_type), intent(in) :: bf
         real(dp), intent(in) :: dt
         logical, intent(in) :: rotation, next
         integer, intent(in) :: nthreads
         integer, intent(out) :: bad
-        real(dp), intent(out) :: wfixed, ke, re, pe
+        real(dp), intent(out) :: wfixed, ke, re, pe, wdrive
         real(dp), intent(inout) :: dmax2
         real(dp) :: d2
         call kicks(p%n, p%pos, p%vel, p%omega, p%force, p%torque, p%mass, p%inertia, &
             p%fixed, p%pos0, bf%g, bf%central, bf%center, bf%mu, dt, rotation, next, &
-            nthreads, wfixed, ke, re, pe, d2)
+            nthreads, wfixed, ke, re, pe, d2, wdrive)
         if (next) dmax2 = d2
         bad = first_bad(p, ke + re)
     end subroutine second_half_kick

@@ -14,7 +14,8 @@
 !!
 !! Arrays of n particles: pos, vel, omega, force, torque, pos0 (3, n) [m, m/s, rad/s, N,
 !! N m, m]; mass, inertia (n) [kg, kg m^2]; fixed (n), nonzero: motion prescribed (kept
-!! velocity, only drifted). g0: uniform gravity [m/s^2]; with central, the attracting point
+!! velocity, only drifted; 1: by the user, its work in wfixed, 2: by a driven region,
+!! its work in wdrive). g0: uniform gravity [m/s^2]; with central, the attracting point
 !! center [m] with G M = mu [m^3/s^2] adds - mu (x - c) / |x - c|^3.
 module hidem_integrator_loops
     use, intrinsic :: iso_fortran_env, only: dp => real64, i1 => int8
@@ -101,17 +102,19 @@ contains
     !! particles did this step [J]. With next, the next step's first half kick and drift
     !! (the same operations as kick_drift) follow in the same pass, and dmax2 [m^2] is set.
     subroutine kicks_range(ia, ib, pos, vel, omega, force, torque, mass, inertia, fixed, &
-            pos0, g0, central, center, mu, dt, rotation, next, wfixed, ke, re, pe, dmax2)
+            pos0, g0, central, center, mu, dt, rotation, next, wfixed, ke, re, pe, dmax2, &
+            wdrive)
         integer, intent(in) :: ia, ib
         real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
         real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
         integer(i1), intent(in) :: fixed(*)
         logical, intent(in) :: central, rotation, next
-        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
+        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2, wdrive
         integer :: i
         real(dp) :: h, a(3), d, hm, hi, v1, v2, v3
         h = 0.5_dp * dt
         wfixed = 0.0_dp
+        wdrive = 0.0_dp
         ke = 0.0_dp
         re = 0.0_dp
         pe = 0.0_dp
@@ -152,11 +155,17 @@ contains
                     omega(2, i) = v2
                     omega(3, i) = v3
                 end if
-            else
+            else if (fixed(i) == 1_i1) then
                 ! the particle's neighbours act on it with force(:, i); it works on them
                 wfixed = wfixed - dt * (force(1, i) * vel(1, i) + force(2, i) * vel(2, i) &
                     + force(3, i) * vel(3, i))
                 if (rotation) wfixed = wfixed - dt * (torque(1, i) * omega(1, i) &
+                    + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
+            else
+                ! driven by a region (hidem_sources, fixed = 2): the region's work
+                wdrive = wdrive - dt * (force(1, i) * vel(1, i) + force(2, i) * vel(2, i) &
+                    + force(3, i) * vel(3, i))
+                if (rotation) wdrive = wdrive - dt * (torque(1, i) * omega(1, i) &
                     + torque(2, i) * omega(2, i) + torque(3, i) * omega(3, i))
             end if
             if (next) then
@@ -198,15 +207,16 @@ contains
     !! energy sums of the blocks are added in block order, so they do not depend on the
     !! number of threads.
     subroutine kicks(n, pos, vel, omega, force, torque, mass, inertia, fixed, pos0, g0, &
-            central, center, mu, dt, rotation, next, nthreads, wfixed, ke, re, pe, dmax2)
+            central, center, mu, dt, rotation, next, nthreads, wfixed, ke, re, pe, dmax2, &
+            wdrive)
         integer, intent(in) :: n, nthreads
         real(dp), intent(inout) :: pos(3, *), vel(3, *), omega(3, *), force(3, *), torque(3, *)
         real(dp), intent(in) :: mass(*), inertia(*), pos0(3, *), g0(3), center(3), mu, dt
         integer(i1), intent(in) :: fixed(*)
         logical, intent(in) :: central, rotation, next
-        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2
+        real(dp), intent(out) :: wfixed, ke, re, pe, dmax2, wdrive
         integer :: b, nb
-        real(dp) :: sums(4, (n + nblk - 1) / nblk), d2
+        real(dp) :: sums(5, (n + nblk - 1) / nblk), d2
         nb = (n + nblk - 1) / nblk
         dmax2 = 0.0_dp
         !$omp parallel do schedule(static) num_threads(nthreads) if(nthreads > 1 .and. nb > 1) &
@@ -214,7 +224,7 @@ contains
         do b = 1, nb
             call kicks_range((b - 1) * nblk + 1, min(b * nblk, n), pos, vel, omega, force, &
                 torque, mass, inertia, fixed, pos0, g0, central, center, mu, dt, rotation, &
-                next, sums(1, b), sums(2, b), sums(3, b), sums(4, b), d2)
+                next, sums(1, b), sums(2, b), sums(3, b), sums(4, b), d2, sums(5, b))
             dmax2 = max(dmax2, d2)
         end do
         !$omp end parallel do
@@ -222,8 +232,10 @@ contains
         ke = 0.0_dp
         re = 0.0_dp
         pe = 0.0_dp
+        wdrive = 0.0_dp
         do b = 1, nb
             wfixed = wfixed + sums(1, b)
+            wdrive = wdrive + sums(5, b)
             ke = ke + sums(2, b)
             re = re + sums(3, b)
             pe = pe + sums(4, b)

@@ -3,7 +3,7 @@
 !!
 !! Usage: hidem-run input.nml
 !! The input holds one &run group, then nmaterials &material groups, then nwalls &wall
-!! groups (docs/formats.md). Exit status 0 on success, 1 on any error, 2 on a wrong
+!! groups, then any number of &driven groups (docs/formats.md, docs/sources.md). Exit status 0 on success, 1 on any error, 2 on a wrong
 !! command line (message on stderr). Every value is checked by the rules of
 !! hidem.io.namelist.RULES, in the same words, before anything runs.
 program hidem_main
@@ -18,6 +18,7 @@ program hidem_main
         sim_set_threads, sim_set_kernel
     use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
+    use hidem_sources_sim, only: sim_add_driven
     implicit none
 
     integer, parameter :: maxv = 64
@@ -55,6 +56,14 @@ program hidem_main
     logical :: inside
     namelist /wall/ kind, point, normal, wall_radius, half_length, inside, nv, vertices, &
         wall_material, velocity, angular_velocity, center
+    ! &driven (issue 20, any number of groups after the walls; docs/sources.md)
+    character(len=16) :: shape, field
+    real(dp) :: lo(3), hi(3), origin(3), axis(3), radius, half_angle, outer_radius, depth
+    real(dp) :: width, along(3), half_arc, drive_velocity(3), speed, field_center(3), edge
+    integer :: nd
+    namelist /driven/ shape, lo, hi, origin, axis, radius, half_length, half_angle, &
+        outer_radius, depth, width, along, half_arc, field, drive_velocity, speed, &
+        field_center, edge
     ! the keys of each group, listed when a group cannot be read (a typo in a key)
     character(len=*), parameter :: run_keys = 'dt, nsteps, output_every, skin, law, ' // &
         'gravity, central, central_center, central_mu, regions, max_overlap, ' // &
@@ -64,6 +73,9 @@ program hidem_main
         'restitution, friction, rolling_friction, kn, kt_ratio'
     character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
         'half_length, inside, nv, vertices, wall_material, velocity, angular_velocity, center'
+    character(len=*), parameter :: driven_keys = 'shape, lo, hi, origin, axis, radius, ' // &
+        'half_length, half_angle, outer_radius, depth, width, along, half_arc, field, ' // &
+        'drive_velocity, speed, field_center, edge'
 
     call hidem_malloc_policy()
     nargs = command_argument_count()
@@ -151,6 +163,7 @@ program hidem_main
         call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)
         call check()
     end do
+    call read_driven()
     close(u)
 
     call sim_set_settings(sim, dt, skin, max_overlap, initial_overlap, check_dt, err)
@@ -460,6 +473,8 @@ contains
             read(buf, nml=run, iostat=ios2, iomsg=msg2)
         case ('material')
             read(buf, nml=material, iostat=ios2, iomsg=msg2)
+        case ('driven')
+            read(buf, nml=driven, iostat=ios2, iomsg=msg2)
         case default
             read(buf, nml=wall, iostat=ios2, iomsg=msg2)
         end select
@@ -476,7 +491,7 @@ contains
         case ('central', 'check_dt', 'inside')
             words = 'a logical (.true./.false.)'
         case ('law', 'kernel', 'particle_file', 'output_prefix', 'checkpoint_file', &
-              'restart_file', 'kind')
+              'restart_file', 'kind', 'shape', 'field')
             words = 'a quoted string'
         case default
             words = 'a real number'
@@ -562,6 +577,83 @@ contains
         call need_finite('wall', 'angular_velocity', angular_velocity)
         call need_finite('wall', 'center', center)
     end subroutine check_wall
+
+    !> Every &driven group after the walls (each read finds the next one), checked by
+    !! the rules of hidem.io.namelist and added as a driven region.
+    subroutine read_driven()
+        real(dp) :: g(13)
+        integer :: code, mode, kk
+        nd = 0
+        do
+            shape = 'box'; field = 'constant'; lo = 0; hi = 0; origin = 0
+            axis = [0.0_dp, 0.0_dp, 1.0_dp]; radius = 0; half_length = 0; half_angle = 0
+            outer_radius = 0; depth = 0; width = 0; along = 0; half_arc = 4.0_dp
+            drive_velocity = 0; speed = 0; field_center = 0; edge = 0
+            read(u, nml=driven, iostat=ios, iomsg=msg)
+            if (is_iostat_end(ios)) exit
+            if (ios /= 0) call bad_group('driven', nd + 1, driven_keys)
+            nd = nd + 1
+            call check_driven()
+            g = 0
+            select case (trim(shape))
+            case ('box')
+                code = 1
+                g(1:3) = lo
+                g(4:6) = hi
+            case ('cylinder')
+                code = 2
+                g(1:3) = origin
+                g(4:6) = axis
+                g(7:8) = [radius, half_length]
+            case ('cap')
+                code = 3
+                g(1:3) = origin
+                g(4:6) = axis
+                g(7:9) = [half_angle, outer_radius, depth]
+            case default
+                code = 4
+                g(1:3) = origin
+                g(4:6) = axis
+                g(7:9) = [width, outer_radius, depth]
+                g(10:12) = along
+                g(13) = half_arc
+            end select
+            mode = merge(1, 2, trim(field) == 'constant')
+            call sim_add_driven(sim, code, g, mode, drive_velocity, speed, field_center, &
+                edge, kk, err)
+            call check()
+        end do
+    end subroutine read_driven
+
+    subroutine check_driven()
+        if (trim(shape) /= 'box' .and. trim(shape) /= 'cylinder' .and. trim(shape) /= 'cap' &
+                .and. trim(shape) /= 'band') &
+            call die("&driven: shape = '" // trim(shape) // "' must be one of 'box', " &
+                // "'cylinder', 'cap', 'band'")
+        if (trim(field) /= 'constant' .and. trim(field) /= 'radial') &
+            call die("&driven: field = '" // trim(field) // "' must be one of 'constant', " &
+                // "'radial'")
+        call need_finite('driven', 'lo', lo)
+        call need_finite('driven', 'hi', hi)
+        call need_finite('driven', 'origin', origin)
+        call need_finite('driven', 'axis', axis)
+        call need_real('driven', 'radius', radius, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+        call need_real('driven', 'half_length', half_length, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real('driven', 'half_angle', half_angle, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real('driven', 'outer_radius', outer_radius, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real('driven', 'depth', depth, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+        call need_real('driven', 'width', width, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+        call need_finite('driven', 'along', along)
+        call need_real('driven', 'half_arc', half_arc, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_finite('driven', 'drive_velocity', drive_velocity)
+        call need_finite('driven', 'speed', [speed])
+        call need_finite('driven', 'field_center', field_center)
+        call need_real('driven', 'edge', edge, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+    end subroutine check_driven
 
     subroutine need_int(group, key, v, lo, hi, rule)
         character(len=*), intent(in) :: group, key, rule

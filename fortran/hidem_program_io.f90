@@ -172,7 +172,9 @@ contains
             end do
             if (ios == 0) write(u, iostat=ios, iomsg=msg) i1(1:m)
         end do
-        if (ios == 0) write(u, iostat=ios, iomsg=msg) e
+        ! the ledger's first ten entries (snapshot version 1; the entries after e_closure,
+        ! e.g. the driven regions' work, are in the checkpoint)
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) e(1:10)
         do w = 1, sim%nwall
             if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%walls(w)%angle, &
                 sim%walls(w)%shift, sim%walls(w)%force

@@ -18,7 +18,8 @@ module hidem_step
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     !$ use omp_lib, only: omp_get_num_procs, omp_get_thread_num
     use hidem_state, only: sim_type, release_cards, e_damping, e_friction, e_boundary, &
-        e_external, e_reference
+        e_external, e_reference, e_driven
+    use hidem_sources_sim, only: sim_drive
     use hidem_critical_step, only: sim_critical_dt
     use hidem_diagnostics, only: sim_energy_now
     implicit none
@@ -475,12 +476,13 @@ contains
         logical, intent(in) :: fuse
         real(dp), intent(inout) :: dmax2
         type(error_type), intent(inout) :: err
-        real(dp) :: wfixed, lever, ke, re, pe, budget, flow
+        real(dp) :: wfixed, lever, ke, re, pe, budget, flow, wdrive
         integer :: bad, k
         character(len=400) :: m
         call second_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, fuse, sim%threads, bad, &
-            wfixed, ke, re, pe, dmax2)
+            wfixed, ke, re, pe, dmax2, wdrive)
         sim%acc(e_boundary) = sim%acc(e_boundary) + wfixed
+        if (sim%src%nd > 0) sim%acc(e_driven) = sim%acc(e_driven) + wdrive
         sim%step = sim%step + 1
         sim%time = sim%time + sim%dt
         if (bad > 0) then
@@ -498,9 +500,10 @@ contains
         ! guard allows a quarter of that flow, plus a floor, and catches a divergence
         ! (energy grows by factors) within a few steps.
         if (sim%energy_guard .and. sim%ledger_set) then
-            budget = sim%acc(e_reference) + sim%acc(e_boundary) + sim%acc(e_external) - pe
+            budget = sim%acc(e_reference) + sim%acc(e_boundary) + sim%acc(e_external) &
+                + sim%acc(e_driven) - pe
             flow = abs(sim%acc(e_reference) - sim%pe0) + abs(pe - sim%pe0) &
-                + abs(sim%acc(e_boundary)) + abs(sim%acc(e_external)) &
+                + abs(sim%acc(e_boundary)) + abs(sim%acc(e_external)) + abs(sim%acc(e_driven)) &
                 + sim%acc(e_damping) + abs(sim%acc(e_friction))
             if (ke + re > max(budget, 0.0_dp) + 0.25_dp * flow + sim%energy_floor) then
                 ! name the fastest free particle (only now: the loop costs nothing otherwise)
@@ -544,9 +547,13 @@ contains
         call sim_prepare(sim, err)
         if (err%code /= 0) return
         if (nsteps == 0) return   ! the first half kick belongs to a step
+        if (sim%src%nd > 0) call sim_drive(sim, .false., err)
+        if (err%code /= 0) return
         call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, dmax2)
         do s = 1, nsteps
             call step_forces(sim, dmax2, err)
+            if (err%code /= 0) return
+            if (sim%src%nd > 0) call sim_drive(sim, .true., err)
             if (err%code /= 0) return
             call step_close(sim, s < nsteps, dmax2, err)
             if (err%code /= 0) return

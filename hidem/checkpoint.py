@@ -43,9 +43,12 @@ __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
            "write_restart_input", "reopen_output"]
 
 #: version of the binary layout (the core's ``checkpoint_version``)
-CHECKPOINT_VERSION = 2
-#: the versions ``read`` and the core accept (1: without the card pool's layout)
-READABLE_VERSIONS = (1, 2)
+CHECKPOINT_VERSION = 3
+#: the versions ``read`` and the core accept (1: without the card pool's layout; 3: with
+#: the features' sections: the driven regions when bit 12 of iset[12] is set)
+READABLE_VERSIONS = (1, 2, 3)
+#: the flag bit (of iset[12], 0-based) of the driven regions' section (issue 20)
+_SOURCES_BIT = 12
 #: version of the HDF5 layout written by ``to_hdf5`` (root attribute
 #: ``hidem_checkpoint_hdf5_version``)
 HDF5_VERSION = 1
@@ -259,6 +262,9 @@ def _sync_python(sim) -> None:
     sim._dt_resolved = sim._dt_spec if sim._dt_spec != "auto" else None
     sim._prepared_once = bool(flags & 2)     # the ledger is set: the run has started
     sim._failed = None
+    if flags & (1 << _SOURCES_BIT):      # the driven regions (hidem.sources)
+        from . import sources
+        sources.resync(sim)
 
 
 def attach(sim, path: PathLike, every: int):
@@ -410,6 +416,13 @@ def read(path: PathLike) -> dict:
             # a structural check on top of the checksum
             raise HidemError(f"{path} is corrupt (division buffer size {maxbuf}, the "
                              f"lists need {int(span.max())}): refused")
+    out["sources"] = None
+    if version >= 3 and (int(iset[12]) >> _SOURCES_BIT) & 1:
+        ni, nr = (int(x) for x in r.take("<i4", 2, "driven regions"))
+        if ni < 1 or nr < 1:
+            raise HidemError(f"{path} is corrupt (driven regions): refused")
+        out["sources"] = {"ints": r.take("<i4", ni, "driven regions"),
+                          "reals": r.take("<f8", nr, "driven regions")}
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
         raise HidemError(f"{path} is truncated (no end marker): refused")
     sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
@@ -487,6 +500,14 @@ def _encode(d: dict) -> bytes:
         body.append(put(dv["hstart"], "<i4", (nreg + 1,), "division/hstart"))
         body.append(put(dv["halo_list"], "<i4", (len(dv["halo_list"]),),
                         "division/halo_list"))
+    src = d.get("sources")
+    if (src is not None) != (version >= 3 and bool((int(iset[12]) >> _SOURCES_BIT) & 1)):
+        raise ValueError("the driven regions are present exactly when bit 12 of iset[12] "
+                         "(0-based) is set, in version 3")
+    if src is not None:
+        body.append(put([len(src["ints"]), len(src["reals"])], "<i4", (2,), "sources/sizes"))
+        body.append(put(src["ints"], "<i4", (len(src["ints"]),), "sources/ints"))
+        body.append(put(src["reals"], "<f8", (len(src["reals"]),), "sources/reals"))
     a, b = _fletcher(mixed)
     head = [MAGIC, np.array([version], "<i4").tobytes()]
     tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]
@@ -612,6 +633,14 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                 dg.attrs["maxbuf"] = dv["maxbuf"]
                 for key in ("start", "members", "hstart", "halo_list"):
                     dg.create_dataset(key, data=dv[key])
+            if d.get("sources") is not None:
+                sg = f.create_group("sources")
+                sg.create_dataset("ints", data=d["sources"]["ints"])
+                sg.create_dataset("reals", data=d["sources"]["reals"])
+                sg.attrs["note"] = ("the driven regions (fortran/hidem_sources.f90 "
+                                    "sources_pack): ints [n, (shape, field) per region], "
+                                    "reals [work of the regions (J), (geometry(13), "
+                                    "velocity(3), speed, centre(3), edge) per region]")
 
     return _atomic(h5_path, produce)
 
@@ -671,6 +700,10 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
             d["division"] = {"halo": float(dg.attrs["halo"]), "maxbuf": int(dg.attrs["maxbuf"]),
                              **{key: dg[key][()] for key in
                                 ("start", "members", "hstart", "halo_list")}}
+        d["sources"] = None
+        if "sources" in f:
+            d["sources"] = {"ints": f["sources"]["ints"][()],
+                            "reals": f["sources"]["reals"][()]}
     return write_raw(d, checkpoint_path)
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from . import _checks as chk
 from . import _core
+from . import sources as _sources
 from .errors import HidemError, HidemInstabilityError, call_core
 from .materials import Material
 from .walls import Wall
@@ -32,7 +33,8 @@ AUTO_DT_FRACTION = 0.2
 MAX_REGIONS = chk.MAX_REGIONS
 
 _ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
-                "boundary_work", "external_work", "reference", "closure_error")
+                "boundary_work", "external_work", "reference", "closure_error",
+                "driven_work")
 _COUNT_KEYS = ("particles", "step", "rebuilds", "cards", "pair_contacts", "wall_contacts",
                "cards_added", "cards_removed", "pool_blocks", "walls", "regions",
                "history_per_card")
@@ -267,6 +269,7 @@ class Simulation:
         self._materials: list[Material] = []
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
+        self._driven: list = []          # hidem.sources.DrivenRegion, in core order
         self._writers: list = []
         self._stop = False
         self._failed: Optional[str] = None
@@ -823,8 +826,27 @@ class Simulation:
 
     @property
     def fixed(self) -> np.ndarray:
-        """True where a particle's motion is prescribed (n,)."""
-        return call_core(_core.hd_get_integer, self.handle, 3, self.n).astype(bool)
+        """True where a particle's motion is prescribed by the user (n,) (a driven
+        region's particles: ``driven``)."""
+        return call_core(_core.hd_get_integer, self.handle, 3, self.n) == 1
+
+    @property
+    def driven(self) -> np.ndarray:
+        """True where a driven region imposes a particle's velocity now (n,)."""
+        return _sources.driven_mask(self)
+
+    def add_driven_region(self, region, velocity, edge: float = 0.0):
+        """Impose ``velocity`` on every particle whose centre lies in ``region`` (a
+        hidem.sources Box, Cylinder, Cap or Band): a 3-vector [m/s], a
+        ``hidem.sources.Radial(speed [m/s], center)`` or a callable of the simulated
+        time [s] returning either (evaluated before every chunk of a run). ``edge`` [m]
+        > 0 ramps the field up smoothly over that depth from the region's boundary
+        (0: sharp). Driven particles keep the imposed velocity (their own dynamics
+        suspended), their forces on the others act; the work the regions do is the
+        ledger's ``driven_work`` (docs/sources.md). Returns a
+        hidem.sources.DrivenRegion. Refused (ValueError, nothing added) for a bad
+        region or field, or a region wholly behind the walls."""
+        return _sources.add_driven_region(self, region, velocity, edge)
 
     def snapshot(self) -> dict:
         """Copies of the whole particle state and the clock: position, velocity,
@@ -1040,6 +1062,8 @@ class Simulation:
                     for obs in self._observers:
                         if cur < obs.next_step < nxt:
                             nxt = obs.next_step
+                    if self._driven:
+                        _sources.before_chunk(self)
                     try:
                         call_core(_core.hd_advance, self.handle, nxt - cur)
                     except HidemInstabilityError as e:

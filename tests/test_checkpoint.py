@@ -171,7 +171,10 @@ def test_python_checkpoint_restarted_by_program(case):
     assert snap["step"] == N
     for k in ("position", "velocity", "angular_velocity"):
         assert np.array_equal(snap[k], ref[k]), f"Python -> program: {k} differs"
-    assert np.array_equal(np.array(list(snap["energies"].values())), ref["energies"])
+    # the snapshot holds the ledger's first ten entries (the features' ones are in the
+    # checkpoint, compared below)
+    se = np.array(list(snap["energies"].values()))
+    assert np.array_equal(se, ref["energies"][:len(se)])
     # the program's checkpoint at step N holds the cards and their history
     assert hc.info(ck)["step"] == N
     assert_same(state_of(ck), ref, "Python -> program (its final checkpoint)")

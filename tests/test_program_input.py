@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import hidem
+import hidem.sources
 from hidem.io import program
 from hidem.io.namelist import MAX_REGIONS, RULES, SCHEMA, NamelistError, _words
 
@@ -25,6 +26,9 @@ def _scene_input(folder: Path) -> Path:
     sim.add_walls(hidem.box((0, 0, 0), (0.02, 0.02, 0.02), kind="polygon"))
     pos, r = hidem.packing.random_box(20, 1e-3, (0, 0, 0), (0.02, 0.02, 0.02), rng=0)
     sim.add_particles(pos, r)
+    # a driven region (issue 20), so that &driven's rules are broken too
+    sim.add_driven_region(hidem.sources.Box((0, 0, 0), (0.02, 0.02, 0.005)),
+                          velocity=(0.0, 0.0, 0.01))
     nml = program.write_program_input(sim, folder, steps=20, output_every=10,
                                       checkpoint_every=10)
     sim.close()

@@ -3,7 +3,7 @@ back (a subset of the Fortran namelist syntax that covers hand-written inputs).
 
 The program's groups and their defaults are those of fortran/hidem_main.f90 (see
 docs/formats.md): ``&run`` once, then ``nmaterials`` ``&material`` groups, then
-``nwalls`` ``&wall`` groups.
+``nwalls`` ``&wall`` groups, then any number of ``&driven`` groups (issue 20).
 """
 
 from __future__ import annotations
@@ -70,6 +70,28 @@ SCHEMA = {
         "angular_velocity": ("f", (3,), 0.0),
         "center": ("f", (3,), 0.0),
     },
+    # issue 20: a driven region (hidem.sources, docs/sources.md); any number of groups
+    # after the walls
+    "driven": {
+        "shape": ("s", (), "box"),
+        "lo": ("f", (3,), 0.0),
+        "hi": ("f", (3,), 0.0),
+        "origin": ("f", (3,), 0.0),
+        "axis": ("f", (3,), (0.0, 0.0, 1.0)),
+        "radius": ("f", (), 0.0),
+        "half_length": ("f", (), 0.0),
+        "half_angle": ("f", (), 0.0),
+        "outer_radius": ("f", (), 0.0),
+        "depth": ("f", (), 0.0),
+        "width": ("f", (), 0.0),
+        "along": ("f", (3,), 0.0),
+        "half_arc": ("f", (), 4.0),
+        "field": ("s", (), "constant"),
+        "drive_velocity": ("f", (3,), 0.0),
+        "speed": ("f", (), 0.0),
+        "field_center": ("f", (3,), 0.0),
+        "edge": ("f", (), 0.0),
+    },
 }
 
 #: the most vertices of a polygon wall (the program's vertices(3, 64))
@@ -126,6 +148,26 @@ RULES = {
         "angular_velocity": {},
         "center": {},
     },
+    "driven": {
+        "shape": {"choices": ("box", "cylinder", "cap", "band")},
+        "field": {"choices": ("constant", "radial")},
+        "lo": {},
+        "hi": {},
+        "origin": {},
+        "axis": {},
+        "radius": {"lo": 0.0},
+        "half_length": {"lo": 0.0},
+        "half_angle": {"lo": 0.0},
+        "outer_radius": {"lo": 0.0},
+        "depth": {"lo": 0.0},
+        "width": {"lo": 0.0},
+        "along": {},
+        "half_arc": {"lo": 0.0},
+        "drive_velocity": {},
+        "speed": {},
+        "field_center": {},
+        "edge": {"lo": 0.0},
+    },
 }
 
 
@@ -176,7 +218,8 @@ def check_rules(gname: str, values: dict, restart: bool = False) -> None:
 
 
 #: character lengths of the program's string variables
-STRING_LENGTHS = {"law": 16, "kernel": 16, "kind": 16, "particle_file": 512, "output_prefix": 512,
+STRING_LENGTHS = {"law": 16, "kernel": 16, "kind": 16, "shape": 16, "field": 16,
+                  "particle_file": 512, "output_prefix": 512,
                   "checkpoint_file": 512, "restart_file": 512}
 
 

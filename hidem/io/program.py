@@ -269,6 +269,10 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
         text.append(f"! wall {iw}: {ws['kind']}\n")
         text.append(format_group("wall", _wall_items(ws, walls[iw] if iw < len(walls)
                                                      else None)))
+    from .. import sources as _sources
+    for k, items in enumerate(_sources.namelist_groups(sim)):
+        text.append(f"! driven region {k}\n")
+        text.append(format_group("driven", items))
     (directory / name).write_text("".join(text))
     return directory / name
 
@@ -334,7 +338,8 @@ def read_program_input(nml: PathLike) -> dict:
         if run["restart_file"].strip():
             # a restart: the checkpoint holds the rest, the program reads no other group
             check_rules("run", run, restart=True)
-            return {"run": run, "materials": [], "walls": [], "path": nml, "restart": True}
+            return {"run": run, "materials": [], "walls": [], "driven": [], "path": nml,
+                    "restart": True}
         check_rules("run", run)
         mats = []
         for _ in range(run["nmaterials"]):
@@ -347,9 +352,15 @@ def read_program_input(nml: PathLike) -> dict:
             nv = int(w["nv"])
             w["vertices"] = np.ascontiguousarray(w["vertices"][:, :nv].T)
             walls.append(w)
+        driven = []
+        for k in range(pos, len(groups)):
+            if groups[k][0] == "driven":
+                driven.append(apply_schema("driven", groups[k][1]))
+                check_rules("driven", driven[-1])
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
-    return {"run": run, "materials": mats, "walls": walls, "path": nml, "restart": False}
+    return {"run": run, "materials": mats, "walls": walls, "driven": driven, "path": nml,
+            "restart": False}
 
 
 # ---- running ---------------------------------------------------------------------------

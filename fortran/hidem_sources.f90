@@ -1,0 +1,501 @@
+!> Driven regions (issue 20): regions of space (box, cylinder, spherical cap, band about
+!! a great circle) in which every particle whose centre lies inside has its velocity
+!! imposed by a field (constant, or radial from a centre at a speed), HiDEM's kind of
+!! source and sink of material (the shell's ridge and subduction zone).
+!!
+!! A driven particle is marked p%fixed = fixed_driven (2): the integrator then keeps its
+!! velocity and only drifts it, like a particle prescribed by the user (fixed = 1), and
+!! its partners see it as of infinite mass. Its contact forces on the others are kept.
+!! The membership is decided once per step, after the force phase and before the second
+!! half kick (driven_update with half = .true.), from the positions at the whole step, and
+!! at the start of every run (half = .false.), where a field changed between chunks
+!! takes effect.
+!!
+!! Energy (the ledger's e_driven entry, docs/sources.md): the kinetic, rotational and
+!! potential energy of a particle leave the free particles' sums when it enters a region
+!! and come back when it leaves; the change is booked as work of the regions at that
+!! moment (with the whole-step velocity the integrator's energy sum would give it), and
+!! the work a driven particle does on its partners while driven, - dt F . v per step, is
+!! booked by the integrator's loop (kicks_range's wdrive).
+!!
+!! Cost: a scene without regions never calls this module (sim%src%nd == 0). With
+!! regions, each candidate rebuild lists the particles that can reach a region before
+!! the next rebuild (centre within one skin of it at the rebuild: no particle moves more
+!! than half a skin between rebuilds), and a step tests only those.
+module hidem_sources
+    use hidem_kinds, only: dp, i1, i4, i8, pi
+    use hidem_errors, only: error_type, raise, err_input, err_memory
+    use hidem_particles, only: particles_type
+    use hidem_integrator, only: body_force_type
+    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
+    implicit none
+    private
+
+    public :: sources_type, driven_type, driven_add, driven_set_velocity, driven_update
+    public :: driven_depth, driven_field, sources_pack, sources_unpack, sources_sizes
+    public :: sources_free, driven_count
+
+    !> region shapes
+    integer, parameter, public :: shape_box = 1, shape_cylinder = 2, shape_cap = 3, &
+        shape_band = 4
+    !> velocity fields
+    integer, parameter, public :: drive_constant = 1, drive_radial = 2
+    !> p%fixed of a driven particle
+    integer(i1), parameter, public :: fixed_driven = 2_i1
+    !> geometry values per region (g below)
+    integer, parameter, public :: n_geo = 13
+    !> reals of a region in the checkpoint: geometry, velocity, speed, centre, edge
+    integer, parameter :: n_rpack = n_geo + 8
+
+    !> One driven region. Geometry g [m, rad] by shape:
+    !!   box:      g(1:3) lower corner, g(4:6) upper corner
+    !!   cylinder: g(1:3) centre, g(4:6) unit axis, g(7) radius, g(8) half length
+    !!   cap:      g(1:3) sphere centre, g(4:6) unit axis, g(7) half angle, g(8) outer
+    !!             radius, g(9) depth (radial extent inwards from the outer radius)
+    !!   band:     g(1:3) sphere centre, g(4:6) unit normal of the great circle's plane,
+    !!             g(7) width (|n . (x - c)| <= width / 2), g(8) outer radius, g(9) depth,
+    !!             g(10:12) unit direction in the plane the arc is centred on, g(13) half
+    !!             arc [rad] (>= pi: the whole circle)
+    type :: driven_type
+        integer :: shape = 0
+        real(dp) :: g(n_geo) = 0.0_dp
+        integer :: mode = drive_constant
+        real(dp) :: vel(3) = 0.0_dp        !< constant field [m/s]
+        real(dp) :: speed = 0.0_dp         !< radial field: speed, > 0 outwards [m/s]
+        real(dp) :: vc(3) = 0.0_dp         !< radial field: its centre [m]
+        real(dp) :: edge = 0.0_dp          !< smooth edge: width over which the field ramps up [m]
+    end type driven_type
+
+    !> The driven regions of a simulation and the particles near them.
+    type :: sources_type
+        integer :: nd = 0
+        type(driven_type), allocatable :: d(:)
+        integer(i4), allocatable :: near(:)  !< particles that may be inside before the next rebuild
+        integer :: nnear = 0
+        integer(i8) :: near_at = -1          !< the rebuild count the list was made at (-1: none)
+        integer :: near_n = -1               !< the particle count it was made for
+    end type sources_type
+
+contains
+
+    !> Number of driven regions.
+    pure function driven_count(src) result(k)
+        type(sources_type), intent(in) :: src
+        integer :: k
+        k = src%nd
+    end function driven_count
+
+    !> Free every region and list.
+    subroutine sources_free(src)
+        type(sources_type), intent(inout) :: src
+        if (allocated(src%d)) deallocate(src%d)
+        if (allocated(src%near)) deallocate(src%near)
+        src%nd = 0
+        src%nnear = 0
+        src%near_at = -1
+        src%near_n = -1
+    end subroutine sources_free
+
+    !> Add a driven region (shape, geometry g(n_geo) as in driven_type), with its field:
+    !! mode drive_constant (vel [m/s]) or drive_radial (speed [m/s], > 0 outwards from
+    !! centre vc [m]); edge [m] >= 0 (0: sharp). Checked first; refused with nothing
+    !! changed. k: the new region's index.
+    subroutine driven_add(src, shape, g, mode, vel, speed, vc, edge, k, err)
+        type(sources_type), intent(inout) :: src
+        integer, intent(in) :: shape, mode
+        real(dp), intent(in) :: g(n_geo), vel(3), speed, vc(3), edge
+        integer, intent(out) :: k
+        type(error_type), intent(inout) :: err
+        type(driven_type) :: d
+        type(driven_type), allocatable :: t(:)
+        integer :: stat
+        k = 0
+        call check_geometry(shape, g, err)
+        if (err%code /= 0) return
+        d%shape = shape
+        d%g = g
+        if (shape /= shape_box) d%g(4:6) = g(4:6) / norm2(g(4:6))
+        if (shape == shape_band .and. g(13) < pi) then
+            ! the arc's centre direction, made exactly normal to the plane
+            d%g(10:12) = g(10:12) - dot_product(g(10:12), d%g(4:6)) * d%g(4:6)
+            d%g(10:12) = d%g(10:12) / norm2(d%g(10:12))
+        end if
+        if (.not. (ieee_is_finite(edge) .and. edge >= 0.0_dp)) then
+            call raise(err, err_input, 'driven region: edge must be finite and >= 0 m')
+            return
+        end if
+        d%edge = edge
+        call set_field(d, mode, vel, speed, vc, err)
+        if (err%code /= 0) return
+        allocate(t(src%nd + 1), stat=stat)
+        if (stat /= 0) then
+            call raise(err, err_memory, 'cannot allocate the driven regions')
+            return
+        end if
+        if (src%nd > 0) t(1:src%nd) = src%d(1:src%nd)
+        t(src%nd + 1) = d
+        call move_alloc(t, src%d)
+        src%nd = src%nd + 1
+        k = src%nd
+        src%near_at = -1
+    end subroutine driven_add
+
+    !> A new field for region k (between runs: it takes effect at the start of the next).
+    subroutine driven_set_velocity(src, k, mode, vel, speed, vc, err)
+        type(sources_type), intent(inout) :: src
+        integer, intent(in) :: k, mode
+        real(dp), intent(in) :: vel(3), speed, vc(3)
+        type(error_type), intent(inout) :: err
+        type(driven_type) :: d
+        character(len=120) :: m
+        if (k < 1 .or. k > src%nd) then
+            write(m, '(a,i0,a,i0,a)') 'driven region ', k, ' does not exist (there are ', &
+                src%nd, ')'
+            call raise(err, err_input, m)
+            return
+        end if
+        d = src%d(k)
+        call set_field(d, mode, vel, speed, vc, err)
+        if (err%code == 0) src%d(k) = d
+    end subroutine driven_set_velocity
+
+    subroutine set_field(d, mode, vel, speed, vc, err)
+        type(driven_type), intent(inout) :: d
+        integer, intent(in) :: mode
+        real(dp), intent(in) :: vel(3), speed, vc(3)
+        type(error_type), intent(inout) :: err
+        select case (mode)
+        case (drive_constant)
+            if (.not. all(ieee_is_finite(vel))) then
+                call raise(err, err_input, 'driven region: the velocity must be finite')
+                return
+            end if
+        case (drive_radial)
+            if (.not. (ieee_is_finite(speed) .and. all(ieee_is_finite(vc)))) then
+                call raise(err, err_input, 'driven region: the radial speed and its centre ' &
+                    // 'must be finite')
+                return
+            end if
+        case default
+            call raise(err, err_input, 'driven region: the velocity kind must be 1 ' &
+                // '(constant) or 2 (radial)')
+            return
+        end select
+        d%mode = mode
+        d%vel = vel
+        d%speed = speed
+        d%vc = vc
+    end subroutine set_field
+
+    subroutine check_geometry(shape, g, err)
+        integer, intent(in) :: shape
+        real(dp), intent(in) :: g(n_geo)
+        type(error_type), intent(inout) :: err
+        character(len=300) :: m
+        m = ''
+        if (.not. all(ieee_is_finite(g))) then
+            m = 'its geometry must be finite'
+        else
+            select case (shape)
+            case (shape_box)
+                if (any(g(4:6) <= g(1:3))) m = 'a box needs hi > lo on every axis (zero size)'
+            case (shape_cylinder)
+                if (norm2(g(4:6)) <= 0.0_dp) then
+                    m = 'a cylinder needs a nonzero axis'
+                else if (g(7) <= 0.0_dp .or. g(8) <= 0.0_dp) then
+                    m = 'a cylinder needs radius > 0 and half_length > 0 (zero size)'
+                end if
+            case (shape_cap, shape_band)
+                if (norm2(g(4:6)) <= 0.0_dp) then
+                    m = 'a cap or band needs a nonzero axis or normal'
+                else if (g(8) <= 0.0_dp .or. g(9) <= 0.0_dp .or. g(9) > g(8)) then
+                    write(m, '(a,es11.4,a,es11.4,a)') 'a cap or band needs outer_radius > 0 ' &
+                        // 'and 0 < depth <= outer_radius (got outer_radius ', g(8), &
+                        ' m, depth ', g(9), ' m)'
+                else if (shape == shape_cap .and. (g(7) <= 0.0_dp .or. g(7) > pi)) then
+                    m = 'a cap needs 0 < half_angle <= pi'
+                else if (shape == shape_band .and. (g(7) <= 0.0_dp .or. g(7) > 2.0_dp * g(8))) &
+                        then
+                    write(m, '(a,es11.4,a,es11.4,a)') 'a band needs 0 < width <= 2 outer_radius ' &
+                        // '(got width ', g(7), ' m, 2 outer_radius ', 2.0_dp * g(8), ' m)'
+                else if (shape == shape_band .and. g(13) <= 0.0_dp) then
+                    m = 'a band needs half_arc > 0'
+                else if (shape == shape_band .and. g(13) < pi) then
+                    if (norm2(g(10:12) - dot_product(g(10:12), g(4:6)) * g(4:6) &
+                            / dot_product(g(4:6), g(4:6))) <= 1.0e-12_dp * norm2(g(10:12))) &
+                        m = 'a band with half_arc < pi needs a direction along the circle ' &
+                            // 'not parallel to its normal'
+                end if
+            case default
+                m = 'the shape must be 1 (box), 2 (cylinder), 3 (cap) or 4 (band)'
+            end select
+        end if
+        if (len_trim(m) > 0) call raise(err, err_input, 'driven region: ' // trim(m))
+    end subroutine check_geometry
+
+    !> Signed depth of x inside region d [m]: >= 0 inside (the centre is in the region,
+    !! boundary included), < 0 outside, where minus it is never more than the distance
+    !! of x to the region (so depth > -s finds every point within s of it).
+    pure function driven_depth(d, x) result(s)
+        type(driven_type), intent(in) :: d
+        real(dp), intent(in) :: x(3)
+        real(dp) :: s, r(3), a, rho, rr, phi, q(3), psi
+        select case (d%shape)
+        case (shape_box)
+            s = min(minval(x - d%g(1:3)), minval(d%g(4:6) - x))
+        case (shape_cylinder)
+            r = x - d%g(1:3)
+            a = dot_product(r, d%g(4:6))
+            rho = norm2(r - a * d%g(4:6))
+            s = min(d%g(7) - rho, d%g(8) - abs(a))
+        case (shape_cap)
+            r = x - d%g(1:3)
+            rr = norm2(r)
+            s = min(rr - (d%g(8) - d%g(9)), d%g(8) - rr)
+            if (rr > 0.0_dp) then
+                phi = acos(max(-1.0_dp, min(1.0_dp, dot_product(r, d%g(4:6)) / rr)))
+                s = min(s, angular(rr, d%g(7) - phi))
+            end if
+        case (shape_band)
+            r = x - d%g(1:3)
+            rr = norm2(r)
+            a = dot_product(r, d%g(4:6))
+            s = min(rr - (d%g(8) - d%g(9)), d%g(8) - rr, 0.5_dp * d%g(7) - abs(a))
+            if (d%g(13) < pi) then
+                q = r - a * d%g(4:6)
+                rho = norm2(q)
+                if (rho > 0.0_dp) then
+                    psi = acos(max(-1.0_dp, min(1.0_dp, dot_product(q, d%g(10:12)) / rho)))
+                    s = min(s, angular(rho, d%g(13) - psi))
+                else
+                    s = min(s, 0.0_dp)
+                end if
+            end if
+        case default
+            s = -huge(1.0_dp)
+        end select
+    contains
+        !> depth of a point at distance l from an axis, dang [rad] inside an angular limit
+        pure function angular(l, dang) result(t)
+            real(dp), intent(in) :: l, dang
+            real(dp) :: t
+            if (dang >= 0.5_dp * pi) then
+                t = l
+            else if (dang <= -0.5_dp * pi) then
+                t = -l
+            else
+                t = l * sin(dang)
+            end if
+        end function angular
+    end function driven_depth
+
+    !> The imposed velocity [m/s] at x, at depth s >= 0 inside region d (with a smooth
+    !! edge, the field times smoothstep(s / edge)).
+    pure function driven_field(d, x, s) result(v)
+        type(driven_type), intent(in) :: d
+        real(dp), intent(in) :: x(3), s
+        real(dp) :: v(3), r(3), rr, t
+        if (d%mode == drive_constant) then
+            v = d%vel
+        else
+            r = x - d%vc
+            rr = norm2(r)
+            if (rr > 0.0_dp) then
+                v = (d%speed / rr) * r
+            else
+                v = 0.0_dp
+            end if
+        end if
+        if (d%edge > 0.0_dp) then
+            if (s < d%edge) then
+                t = s / d%edge
+                v = (t * t * (3.0_dp - 2.0_dp * t)) * v
+            end if
+        end if
+    end function driven_field
+
+    !> Update which particles are driven and impose the field on them (see the module
+    !! head). half: called between the force phase and the second half kick (velocities
+    !! at the half step); .false.: at the start of a run (velocities at a whole step).
+    !! nrebuild: the simulation's rebuild count (a new count, or a new particle count,
+    !! makes the list of particles near the regions anew from p%pos0, margin skin [m]).
+    !! ework: the energy the free particles gained from particles joining them minus
+    !! what left them with particles entering a region [J].
+    subroutine driven_update(src, p, bf, dt, skin, rotation, nrebuild, half, ework, err)
+        type(sources_type), intent(inout) :: src
+        type(particles_type), intent(inout) :: p
+        type(body_force_type), intent(in) :: bf
+        real(dp), intent(in) :: dt, skin
+        logical, intent(in) :: rotation, half
+        integer(i8), intent(in) :: nrebuild
+        real(dp), intent(out) :: ework
+        type(error_type), intent(inout) :: err
+        integer :: k, i, r, hit
+        real(dp) :: s, sbest
+        ework = 0.0_dp
+        if (src%nd == 0) return
+        if (src%near_at /= nrebuild .or. src%near_n /= p%n) then
+            call make_near(src, p, skin, err)
+            if (err%code /= 0) return
+            src%near_at = nrebuild
+            src%near_n = p%n
+        end if
+        do k = 1, src%nnear
+            i = src%near(k)
+            if (p%fixed(i) == 1_i1) cycle
+            ! the first region that holds the centre drives it
+            hit = 0
+            sbest = 0.0_dp
+            do r = 1, src%nd
+                s = driven_depth(src%d(r), p%pos(:, i))
+                if (s >= 0.0_dp) then
+                    hit = r
+                    sbest = s
+                    exit
+                end if
+            end do
+            if (hit > 0) then
+                if (p%fixed(i) == 0_i1) then
+                    ework = ework - free_energy(i)
+                    p%fixed(i) = fixed_driven
+                end if
+                p%vel(:, i) = driven_field(src%d(hit), p%pos(:, i), sbest)
+                if (rotation) p%omega(:, i) = 0.0_dp
+            else if (p%fixed(i) == fixed_driven) then
+                p%fixed(i) = 0_i1
+                ework = ework + free_energy(i)
+            end if
+        end do
+    contains
+        !> The energy particle i counts for among the free particles now [J]: kinetic
+        !! (with the whole-step velocity), rotational, potential in the body forces.
+        function free_energy(j) result(e)
+            integer, intent(in) :: j
+            real(dp) :: e, v(3), w(3), a(3), rv(3), d2, h
+            h = 0.5_dp * dt
+            a = bf%g
+            d2 = 0.0_dp
+            if (bf%central) then
+                rv = p%pos(:, j) - bf%center
+                d2 = sum(rv**2)
+                if (d2 > 0.0_dp) a = a - bf%mu * rv / (d2 * sqrt(d2))
+            end if
+            v = p%vel(:, j)
+            if (half) v = v + (h / p%mass(j)) * p%force(:, j) + h * a
+            e = 0.5_dp * p%mass(j) * sum(v**2) - p%mass(j) * dot_product(bf%g, p%pos(:, j))
+            if (bf%central .and. d2 > 0.0_dp) e = e - bf%mu * p%mass(j) / sqrt(d2)
+            if (rotation) then
+                w = p%omega(:, j)
+                if (half) w = w + (h / p%inertia(j)) * p%torque(:, j)
+                e = e + 0.5_dp * p%inertia(j) * sum(w**2)
+            end if
+        end function free_energy
+    end subroutine driven_update
+
+    !> The particles whose position at the last rebuild (pos0) is within skin of a region,
+    !! and every particle driven now, in index order.
+    subroutine make_near(src, p, skin, err)
+        type(sources_type), intent(inout) :: src
+        type(particles_type), intent(in) :: p
+        real(dp), intent(in) :: skin
+        type(error_type), intent(inout) :: err
+        integer :: i, r, m, stat
+        logical :: near
+        integer(i4), allocatable :: t(:)
+        m = 0
+        if (.not. allocated(src%near)) then
+            allocate(src%near(max(64, p%n / 64)), stat=stat)
+            if (stat /= 0) then
+                call raise(err, err_memory, 'cannot allocate the list of particles near ' &
+                    // 'the driven regions')
+                return
+            end if
+        end if
+        do i = 1, p%n
+            near = p%fixed(i) == fixed_driven
+            if (.not. near) then
+                do r = 1, src%nd
+                    if (driven_depth(src%d(r), p%pos0(:, i)) > -skin) then
+                        near = .true.
+                        exit
+                    end if
+                end do
+            end if
+            if (.not. near) cycle
+            if (m == size(src%near)) then
+                ! grown geometrically: the old list copied once per doubling
+                allocate(t(2 * m), stat=stat)
+                if (stat /= 0) then
+                    call raise(err, err_memory, 'cannot allocate the list of particles ' &
+                        // 'near the driven regions')
+                    return
+                end if
+                t(1:m) = src%near(1:m)
+                call move_alloc(t, src%near)
+            end if
+            m = m + 1
+            src%near(m) = i
+        end do
+        src%nnear = m
+    end subroutine make_near
+
+    !> Sizes of the checkpoint section: ni integers, nr reals.
+    pure subroutine sources_sizes(src, ni, nr)
+        type(sources_type), intent(in) :: src
+        integer, intent(out) :: ni, nr
+        ni = 1 + 2 * src%nd
+        nr = 1 + n_rpack * src%nd
+    end subroutine sources_sizes
+
+    !> The checkpoint section: ints = [nd, (shape, mode) per region], reals = [e_driven
+    !! account, (g, vel, speed, vc, edge) per region]. The list of near particles is not
+    !! kept (made anew after a restart: the same list, from the same pos0).
+    subroutine sources_pack(src, edrive, ints, reals)
+        type(sources_type), intent(in) :: src
+        real(dp), intent(in) :: edrive
+        integer(i4), intent(out) :: ints(:)
+        real(dp), intent(out) :: reals(:)
+        integer :: k, o
+        ints(1) = src%nd
+        reals(1) = edrive
+        do k = 1, src%nd
+            ints(2 * k:2 * k + 1) = [src%d(k)%shape, src%d(k)%mode]
+            o = 1 + (k - 1) * n_rpack
+            reals(o + 1:o + n_geo) = src%d(k)%g
+            reals(o + n_geo + 1:o + n_geo + 3) = src%d(k)%vel
+            reals(o + n_geo + 4) = src%d(k)%speed
+            reals(o + n_geo + 5:o + n_geo + 7) = src%d(k)%vc
+            reals(o + n_geo + 8) = src%d(k)%edge
+        end do
+    end subroutine sources_pack
+
+    !> Inverse of sources_pack (stat /= 0: the section is inconsistent).
+    subroutine sources_unpack(src, ints, reals, edrive, stat)
+        type(sources_type), intent(inout) :: src
+        integer(i4), intent(in) :: ints(:)
+        real(dp), intent(in) :: reals(:)
+        real(dp), intent(out) :: edrive
+        integer, intent(out) :: stat
+        integer :: k, o, nd
+        stat = 1
+        edrive = 0.0_dp
+        if (size(ints) < 1 .or. size(reals) < 1) return
+        nd = ints(1)
+        if (nd < 0 .or. size(ints) /= 1 + 2 * nd .or. size(reals) /= 1 + n_rpack * nd) return
+        call sources_free(src)
+        allocate(src%d(nd))
+        do k = 1, nd
+            src%d(k)%shape = ints(2 * k)
+            src%d(k)%mode = ints(2 * k + 1)
+            o = 1 + (k - 1) * n_rpack
+            src%d(k)%g = reals(o + 1:o + n_geo)
+            src%d(k)%vel = reals(o + n_geo + 1:o + n_geo + 3)
+            src%d(k)%speed = reals(o + n_geo + 4)
+            src%d(k)%vc = reals(o + n_geo + 5:o + n_geo + 7)
+            src%d(k)%edge = reals(o + n_geo + 8)
+        end do
+        src%nd = nd
+        edrive = reals(1)
+        stat = 0
+    end subroutine sources_unpack
+end module hidem_sources

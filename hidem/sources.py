@@ -1,0 +1,446 @@
+"""Driven regions (issue 20): regions of space in which the velocity of every particle
+whose centre lies inside is imposed (HiDEM's sources and sinks of material: a ridge
+driven outwards, a subduction zone driven inwards). See docs/sources.md.
+
+Regions: :class:`Box`, :class:`Cylinder`, :class:`Cap` (a spherical cap of a shell),
+:class:`Band` (a band about a great circle of a shell, optionally only an arc of it).
+Fields: a constant velocity (3,) [m/s], :class:`Radial` (speed [m/s] away from a
+centre, negative: towards it), or a callable ``f(t)`` of the simulated time [s] that
+returns either; a callable is evaluated before every chunk of a run (so the field is
+piecewise constant in time, over chunks; ``Simulation.run(chunk=...)`` sets their
+length).
+
+The core (fortran/hidem_sources.f90) owns the regions: ``Simulation.add_driven_region``
+checks here, then hands them over; the standalone program reads them from ``&driven``
+groups (hidem.io.namelist), a checkpoint carries them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _checks as chk
+from . import _core
+from .errors import call_core
+
+__all__ = ["Box", "Cylinder", "Cap", "Band", "Radial", "DrivenRegion", "SHAPES",
+           "FIELDS", "add_driven_region", "driven_mask", "driven_regions",
+           "namelist_groups", "before_chunk", "resync"]
+
+#: region shapes and their core codes
+SHAPES = {"box": 1, "cylinder": 2, "cap": 3, "band": 4}
+#: velocity fields and their core codes
+FIELDS = {"constant": 1, "radial": 2}
+#: geometry values per region in the core (hidem_sources n_geo)
+N_GEO = 13
+
+
+def _vec(name: str, v) -> np.ndarray:
+    a = np.asarray(chk.real_array(name, v), dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f"{name} must be a 3-vector, got shape {np.shape(v)}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} = {a.tolist()} is not finite")
+    return a
+
+
+def _axis(name: str, v) -> np.ndarray:
+    a = _vec(name, v)
+    if not np.linalg.norm(a) > 0:
+        raise ValueError(f"{name} = {a.tolist()} must be a nonzero vector")
+    return a
+
+
+def _pos(name: str, v, unit: str = "m") -> float:
+    return chk.real(name, v, lo=0, lo_open=True, unit=unit)
+
+
+class _Region:
+    """Common part of the region shapes."""
+
+    kind = ""
+
+    def geometry(self) -> np.ndarray:
+        """The core's geometry vector (13,) (hidem_sources driven_type)."""
+        raise NotImplementedError
+
+    def depth(self, x) -> np.ndarray:
+        """Signed depth [m] of points x (m, 3) inside the region: >= 0 inside (boundary
+        included), < 0 outside (minus it at most the distance to the region); the
+        formula of the core (hidem_sources driven_depth), in NumPy."""
+        g = self.geometry()
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        code = SHAPES[self.kind]
+        if code == 1:
+            return np.minimum((x - g[0:3]).min(axis=1), (g[3:6] - x).min(axis=1))
+        c, a = g[0:3], g[3:6] / np.linalg.norm(g[3:6])
+        r = x - c
+        if code == 2:
+            ax = r @ a
+            rho = np.linalg.norm(r - ax[:, None] * a, axis=1)
+            return np.minimum(g[6] - rho, g[7] - np.abs(ax))
+        rr = np.linalg.norm(r, axis=1)
+        s = np.minimum(rr - (g[7] - g[8]), g[7] - rr)
+
+        def angular(l, dang):
+            return np.where(dang >= 0.5 * math.pi, l,
+                            np.where(dang <= -0.5 * math.pi, -l, l * np.sin(dang)))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            if code == 3:
+                phi = np.arccos(np.clip((r @ a) / rr, -1, 1))
+                s = np.where(rr > 0, np.minimum(s, angular(rr, g[6] - phi)), s)
+                return s
+            ax = r @ a
+            s = np.minimum(s, 0.5 * g[6] - np.abs(ax))
+            if g[12] < math.pi:
+                al = g[9:12] - (g[9:12] @ a) * a
+                al = al / np.linalg.norm(al)
+                q = r - ax[:, None] * a
+                rho = np.linalg.norm(q, axis=1)
+                psi = np.arccos(np.clip((q @ al) / rho, -1, 1))
+                s = np.where(rho > 0, np.minimum(s, angular(rho, g[12] - psi)),
+                             np.minimum(s, 0.0))
+            return s
+
+    def contains(self, x) -> np.ndarray:
+        """True where the points x (m, 3) [m] lie in the region."""
+        return self.depth(x) >= 0
+
+    def sample(self, m: int = 4096, rng=0) -> np.ndarray:
+        """Up to m points [m] inside the region (uniform in its bounding box, rejected
+        outside), for checks."""
+        lo, hi = self.bounds()
+        gen = np.random.default_rng(rng)
+        p = lo + (hi - lo) * gen.random((m, 3))
+        return p[self.contains(p)]
+
+    def bounds(self):
+        """An axis-aligned box (lo, hi) [m] holding the region."""
+        raise NotImplementedError
+
+    def namelist_items(self) -> list:
+        """The region's keys of the program's &driven group."""
+        raise NotImplementedError
+
+
+class Box(_Region):
+    """An axis-aligned box lo <= x <= hi [m] (each axis hi > lo)."""
+
+    kind = "box"
+
+    def __init__(self, lo: Sequence[float], hi: Sequence[float]):
+        self.lo = _vec("lo", lo)
+        self.hi = _vec("hi", hi)
+        if not (self.hi > self.lo).all():
+            raise ValueError(f"Box: hi = {self.hi.tolist()} must be > lo = "
+                             f"{self.lo.tolist()} on every axis (zero or negative size)")
+
+    def geometry(self):
+        g = np.zeros(N_GEO)
+        g[0:3], g[3:6] = self.lo, self.hi
+        return g
+
+    def bounds(self):
+        return self.lo.copy(), self.hi.copy()
+
+    def namelist_items(self):
+        return [("lo", self.lo.tolist()), ("hi", self.hi.tolist())]
+
+
+class Cylinder(_Region):
+    """A solid cylinder: centre [m], axis (any length), radius [m], half_length [m]
+    (along the axis on either side of the centre)."""
+
+    kind = "cylinder"
+
+    def __init__(self, center, axis, radius: float, half_length: float):
+        self.center = _vec("center", center)
+        self.axis = _axis("axis", axis)
+        self.radius = _pos("radius", radius)
+        self.half_length = _pos("half_length", half_length)
+
+    def geometry(self):
+        g = np.zeros(N_GEO)
+        g[0:3], g[3:6], g[6], g[7] = self.center, self.axis, self.radius, self.half_length
+        return g
+
+    def bounds(self):
+        e = self.radius + self.half_length
+        return self.center - e, self.center + e
+
+    def namelist_items(self):
+        return [("origin", self.center.tolist()), ("axis", self.axis.tolist()),
+                ("radius", self.radius), ("half_length", self.half_length)]
+
+
+class Cap(_Region):
+    """A spherical cap of a shell about the sphere centre [m]: the points within
+    half_angle [rad] of the axis direction and between outer_radius - depth and
+    outer_radius [m] from the centre (0 < depth <= outer_radius, 0 < half_angle <= pi)."""
+
+    kind = "cap"
+
+    def __init__(self, center, axis, half_angle: float, outer_radius: float, depth: float):
+        self.center = _vec("center", center)
+        self.axis = _axis("axis", axis)
+        self.half_angle = chk.real("half_angle", half_angle, lo=0, lo_open=True, hi=math.pi,
+                                   unit="rad")
+        self.outer_radius = _pos("outer_radius", outer_radius)
+        self.depth_ = _pos("depth", depth)
+        if self.depth_ > self.outer_radius:
+            raise ValueError(f"Cap: depth = {depth!r} m must be <= outer_radius = "
+                             f"{outer_radius!r} m (deeper than the shell's centre)")
+
+    def geometry(self):
+        g = np.zeros(N_GEO)
+        g[0:3], g[3:6] = self.center, self.axis
+        g[6], g[7], g[8] = self.half_angle, self.outer_radius, self.depth_
+        return g
+
+    def bounds(self):
+        return self.center - self.outer_radius, self.center + self.outer_radius
+
+    def namelist_items(self):
+        return [("origin", self.center.tolist()), ("axis", self.axis.tolist()),
+                ("half_angle", self.half_angle), ("outer_radius", self.outer_radius),
+                ("depth", self.depth_)]
+
+
+class Band(_Region):
+    """A band about a great circle of a shell: centre [m] of the sphere, normal of the
+    circle's plane, the points with |normal . (x - centre)| <= width / 2 [m] and between
+    outer_radius - depth and outer_radius [m] from the centre. With half_arc < pi [rad]
+    only the arc within half_arc of the direction ``along`` (in the plane) — a
+    line-shaped band of length 2 half_arc outer_radius. 0 < width <= 2 outer_radius."""
+
+    kind = "band"
+
+    def __init__(self, center, normal, width: float, outer_radius: float, depth: float,
+                 along=None, half_arc: float = math.pi):
+        self.center = _vec("center", center)
+        self.normal = _axis("normal", normal)
+        self.width = _pos("width", width)
+        self.outer_radius = _pos("outer_radius", outer_radius)
+        self.depth_ = _pos("depth", depth)
+        if self.depth_ > self.outer_radius:
+            raise ValueError(f"Band: depth = {depth!r} m must be <= outer_radius = "
+                             f"{outer_radius!r} m (deeper than the shell's centre)")
+        if self.width > 2 * self.outer_radius:
+            raise ValueError(f"Band: width = {width!r} m is wider than the shell "
+                             f"(2 outer_radius = {2 * self.outer_radius!r} m)")
+        self.half_arc = chk.real("half_arc", half_arc, lo=0, lo_open=True, unit="rad")
+        if along is None:
+            along = np.zeros(3)
+            if self.half_arc < math.pi:
+                raise ValueError("Band: half_arc < pi needs along (the direction in the "
+                                 "circle's plane the arc is centred on)")
+        self.along = _vec("along", along)
+        if self.half_arc < math.pi:
+            n = self.normal / np.linalg.norm(self.normal)
+            t = self.along - (self.along @ n) * n
+            if not np.linalg.norm(t) > 1e-12 * np.linalg.norm(self.along):
+                raise ValueError(f"Band: along = {self.along.tolist()} must not be parallel "
+                                 f"to normal = {self.normal.tolist()}")
+
+    def geometry(self):
+        g = np.zeros(N_GEO)
+        g[0:3], g[3:6] = self.center, self.normal
+        g[6], g[7], g[8] = self.width, self.outer_radius, self.depth_
+        g[9:12], g[12] = self.along, self.half_arc
+        return g
+
+    def bounds(self):
+        return self.center - self.outer_radius, self.center + self.outer_radius
+
+    def namelist_items(self):
+        return [("origin", self.center.tolist()), ("axis", self.normal.tolist()),
+                ("width", self.width), ("outer_radius", self.outer_radius),
+                ("depth", self.depth_), ("along", self.along.tolist()),
+                ("half_arc", self.half_arc)]
+
+
+@dataclass(frozen=True)
+class Radial:
+    """A radial field: speed [m/s] away from center [m] (negative: towards it). center
+    None: the region's centre (Cap, Band, Cylinder), required for a Box."""
+
+    speed: float
+    center: Optional[Sequence[float]] = None
+
+
+def _field(region: _Region, v):
+    """(mode, vel(3), speed, vc(3)) of a field value, checked."""
+    if isinstance(v, Radial):
+        sp = chk.real("Radial.speed", v.speed, unit="m/s")
+        if v.center is None:
+            if isinstance(region, Box):
+                raise ValueError("Radial(center=None) on a Box: give the centre of the field")
+            c = region.center
+        else:
+            c = _vec("Radial.center", v.center)
+        return 2, np.zeros(3), sp, np.asarray(c, dtype=float)
+    try:
+        vel = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"velocity = {v!r} must be a 3-vector [m/s], a Radial or a "
+                         f"callable of time returning one") from None
+    if vel.shape != (3,):
+        raise ValueError(f"velocity must be a 3-vector [m/s], got shape {vel.shape}")
+    if not np.isfinite(vel).all():
+        raise ValueError(f"velocity = {vel.tolist()} m/s is not finite")
+    return 1, vel, 0.0, np.zeros(3)
+
+
+class DrivenRegion:
+    """A driven region of a Simulation (returned by ``add_driven_region``): the region,
+    its velocity field (a value or a callable of time) and its edge [m]."""
+
+    def __init__(self, sim, index: int, region: _Region, velocity, edge: float):
+        self.sim = sim
+        self.index = index          # 0-based
+        self.region = region
+        self.velocity = velocity
+        self.edge = edge
+
+    def set_velocity(self, velocity) -> None:
+        """A new field (value or callable), in effect from the start of the next run
+        (or chunk). Checked first; refused with nothing changed."""
+        mode, vel, sp, vc = _field(self.region, velocity(self.sim.time)
+                                   if callable(velocity) else velocity)
+        call_core(_core.hd_set_driven_velocity, self.sim.handle, self.index + 1, mode,
+                  vel, sp, vc)
+        self.velocity = velocity
+
+    def field_now(self) -> dict:
+        """The field as the core holds it: {"kind", "velocity" [m/s], "speed" [m/s],
+        "center" [m]}."""
+        info = call_core(_core.hd_driven_info, self.sim.handle, self.index + 1)
+        nd, shape, g, mode, vel, sp, vc, edge = info
+        return {"kind": "constant" if mode == 1 else "radial", "velocity": np.array(vel),
+                "speed": float(sp), "center": np.array(vc)}
+
+
+def add_driven_region(sim, region: _Region, velocity, edge: float = 0.0) -> DrivenRegion:
+    """Add a driven region to ``sim`` (Simulation.add_driven_region calls this; see
+    there). Checks: the region's type, the field (finite), edge finite and >= 0 [m] and
+    no larger than the region, and that the region is not wholly behind a wall."""
+    if not isinstance(region, _Region):
+        raise ValueError(f"region = {region!r} must be a hidem.sources Box, Cylinder, Cap "
+                         f"or Band")
+    edge = chk.real("edge", edge, lo=0, unit="m")
+    value = velocity(sim.time) if callable(velocity) else velocity
+    mode, vel, sp, vc = _field(region, value)
+    pts = region.sample(8192)
+    if len(pts) == 0:
+        raise ValueError(f"the {region.kind} region is too thin to hold a point of a "
+                         f"sample of its bounding box (zero size?)")
+    if edge > 0 and not (region.depth(pts) > edge).any():
+        raise ValueError(f"edge = {edge!r} m is deeper than the {region.kind} region "
+                         f"(no point of it lies that far inside)")
+    _check_walls(sim, region, pts)
+    k = call_core(_core.hd_add_driven, sim.handle, SHAPES[region.kind], region.geometry(),
+                  mode, vel, sp, vc, edge)
+    d = DrivenRegion(sim, int(k) - 1, region, velocity, edge)
+    sim._driven.append(d)
+    return d
+
+
+def _behind(ws: dict, pts: np.ndarray) -> np.ndarray:
+    """True for the points on a wall's solid side (planes, spheres, cylinders; a polygon
+    is finite and leaves every point free)."""
+    kind = ws["kind"]
+    p = np.asarray(ws["point"], dtype=float)
+    n = np.asarray(ws["normal"], dtype=float)
+    if kind == "plane":
+        return (pts - p) @ n < 0
+    if kind == "sphere":
+        d = np.linalg.norm(pts - p, axis=1)
+        return d > ws["radius"] if ws["inside"] else d < ws["radius"]
+    if kind == "cylinder":
+        r = pts - p
+        rho = np.linalg.norm(r - np.outer(r @ n, n), axis=1)
+        return rho > ws["radius"] if ws["inside"] else rho < ws["radius"]
+    return np.zeros(len(pts), dtype=bool)
+
+
+def _check_walls(sim, region: _Region, pts: np.ndarray) -> None:
+    """Refuse a region whose every sample point lies behind some wall (inside its
+    solid, or outside a container): no particle can ever be in it."""
+    if sim.n_walls == 0:
+        return
+    free = np.ones(len(pts), dtype=bool)
+    for iw in range(sim.n_walls):
+        free &= ~_behind(sim.wall_state(iw), pts)
+    if not free.any():
+        raise ValueError(f"the {region.kind} region lies wholly outside the space the "
+                         f"walls leave to the particles: no particle can enter it")
+
+
+def driven_mask(sim) -> np.ndarray:
+    """True for the particles (n,) a driven region moves now (in the user's order)."""
+    return call_core(_core.hd_get_integer, sim.handle, 3, sim.n) == 2
+
+
+def driven_regions(sim) -> list:
+    """The core's driven regions as dicts (kind, geometry, field, edge): also after a
+    restart from a checkpoint, where the Python objects are not carried."""
+    out = []
+    nd = call_core(_core.hd_driven_info, sim.handle, 0)[0]
+    inv = {v: k for k, v in SHAPES.items()}
+    for k in range(1, int(nd) + 1):
+        _, shape, g, mode, vel, sp, vc, edge = call_core(_core.hd_driven_info, sim.handle, k)
+        out.append({"kind": inv.get(int(shape), "?"), "geometry": np.array(g),
+                    "field": "constant" if mode == 1 else "radial",
+                    "velocity": np.array(vel), "speed": float(sp), "center": np.array(vc),
+                    "edge": float(edge)})
+    return out
+
+
+def _region_from_core(shape: int, g) -> _Region:
+    g = np.asarray(g, dtype=float)
+    if shape == 1:
+        return Box(g[0:3], g[3:6])
+    if shape == 2:
+        return Cylinder(g[0:3], g[3:6], g[6], g[7])
+    if shape == 3:
+        return Cap(g[0:3], g[3:6], g[6], g[7], g[8])
+    return Band(g[0:3], g[3:6], g[6], g[7], g[8], along=g[9:12], half_arc=g[12])
+
+
+def resync(sim) -> None:
+    """Rebuild ``sim``'s DrivenRegion objects from the core (after a restart from a
+    checkpoint: the fields come back as the values they had; a callable is not in the
+    file and must be set again with ``set_velocity``)."""
+    sim._driven = []
+    for k, d in enumerate(driven_regions(sim)):
+        shape = SHAPES[d["kind"]]
+        region = _region_from_core(shape, d["geometry"])
+        v = d["velocity"] if d["field"] == "constant" else Radial(d["speed"], d["center"])
+        sim._driven.append(DrivenRegion(sim, k, region, v, d["edge"]))
+
+
+def before_chunk(sim) -> None:
+    """Evaluate the callable fields at the present time and give the core their values
+    (Simulation.run calls this before every chunk)."""
+    for d in sim._driven:
+        if callable(d.velocity):
+            mode, vel, sp, vc = _field(d.region, d.velocity(sim.time))
+            call_core(_core.hd_set_driven_velocity, sim.handle, d.index + 1, mode, vel, sp, vc)
+
+
+def namelist_groups(sim) -> list:
+    """The program's &driven groups [(items)] of sim's regions, with each field as it is
+    now (a callable's present value: the program has no callables)."""
+    out = []
+    for d in sim._driven:
+        f = d.field_now()
+        items = [("shape", d.region.kind)] + d.region.namelist_items()
+        items += [("field", f["kind"]), ("drive_velocity", f["velocity"].tolist()),
+                  ("speed", f["speed"]), ("field_center", f["center"].tolist()),
+                  ("edge", float(d.edge))]
+        out.append(items)
+    return out
