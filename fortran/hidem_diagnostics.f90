@@ -16,7 +16,7 @@ module hidem_diagnostics
         buffer_bytes, max_halo, message_bytes, message_entry_bytes
     use hidem_state, only: sim_type, n_energies, e_kinetic, e_rotational, e_elastic, &
         e_potential, e_damping, e_friction, e_boundary, e_external, e_reference, e_closure, &
-        e_driven
+        e_driven, e_exchange
     implicit none
     private
 
@@ -39,8 +39,9 @@ contains
     !! prescribed particles, energy put in by the user between chunks, the reference
     !! energy at the start, the closure error
     !!   (kinetic + rotational + elastic + potential)
-    !!      - (reference + boundary + external - damping - friction + driven),
-    !! and the work of the driven regions (hidem_sources).
+    !!      - (reference + boundary + external - damping - friction + driven + exchange),
+    !! the work of the driven regions and the energy the sources brought in less what the
+    !! sinks took out (hidem_sources).
     subroutine sim_energies(sim, e)
         type(sim_type), intent(in) :: sim
         real(dp), intent(out) :: e(n_energies)
@@ -64,9 +65,10 @@ contains
         e(e_external) = sim%acc(e_external)
         e(e_reference) = sim%acc(e_reference)
         e(e_driven) = sim%acc(e_driven)
+        e(e_exchange) = sim%acc(e_exchange)
         e(e_closure) = e(e_kinetic) + e(e_rotational) + e(e_elastic) + e(e_potential) &
             - (e(e_reference) + e(e_boundary) + e(e_external) - e(e_damping) - e(e_friction) &
-            + e(e_driven))
+            + e(e_driven) + e(e_exchange))
     end subroutine sim_energies
 
     !> Memory held [bytes]: 1 particle attributes, 2 card pool, 3 chain heads,

@@ -432,7 +432,7 @@ subroutine hd_energies(h, e, ierr, errmsg)
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
-    real(c_double), intent(out) :: e(11)
+    real(c_double), intent(out) :: e(12)
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
@@ -923,3 +923,81 @@ subroutine hd_driven_info(h, k, nd, shape, g, mode, vel, speed, vc, edge, ierr, 
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_driven_info
+
+!> Add a sink (shape and geometry as hd_add_driven's); recycle_to: a source (1-based) or
+!! 0. k: its index (1-based).
+subroutine hd_add_sink(h, shape, g, recycle_to, k, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_add_sink
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, shape, recycle_to
+    real(c_double), intent(in) :: g(13)
+    integer(c_int), intent(out) :: k, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: kk
+    kk = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_add_sink(sim, shape, g, recycle_to, kk, err)
+    k = kk
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_add_sink
+
+!> Add a source: mode 1 rate [kg/s] / 2 count over [start, stop] [s], radii uniform in
+!! [rmin, rmax] [m], velocity [m/s], material (1-based), seed >= 0, tries per particle.
+subroutine hd_add_source(h, shape, g, mode, amount, rmin, rmax, vel, mat, seed, start, &
+        stop, tries, k, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_add_source
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, shape, mode, mat, tries
+    real(c_double), intent(in) :: g(13), amount, rmin, rmax, vel(3), start, stop
+    integer(c_int64_t), intent(in) :: seed
+    integer(c_int), intent(out) :: k, ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: kk
+    kk = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_add_source(sim, shape, g, mode, amount, rmin, rmax, vel, &
+        mat, seed, start, stop, tries, kk, err)
+    k = kk
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_add_source
+
+!> What sink (kind 1) or source (kind 2) k did (hidem_sources_sim sim_exchange_report).
+subroutine hd_exchange_report(h, kind, k, nk, vals, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_exchange_report
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, kind, k
+    integer(c_int), intent(out) :: nk
+    real(c_double), intent(out) :: vals(5)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: nn
+    nk = 0
+    vals = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        call sim_exchange_report(sim, kind, k, nn, vals)
+        nk = nn
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_exchange_report

@@ -33,7 +33,8 @@ module hidem_sources
 
     public :: sources_type, driven_type, driven_add, driven_set_velocity, driven_update
     public :: driven_depth, driven_field, sources_pack, sources_unpack, sources_sizes
-    public :: sources_free, driven_count
+    public :: sources_free, driven_count, sink_type, source_type, check_geometry
+    public :: rng_seed, rng_uniform, source_target, source_due, sources_any, region_depth
 
     !> region shapes
     integer, parameter, public :: shape_box = 1, shape_cylinder = 2, shape_cap = 3, &
@@ -66,10 +67,49 @@ module hidem_sources
         real(dp) :: edge = 0.0_dp          !< smooth edge: width over which the field ramps up [m]
     end type driven_type
 
-    !> The driven regions of a simulation and the particles near them.
+    !> A sink: particles whose centre is in its region are removed (at the next
+    !! candidate rebuild, which the step asks for as soon as one is in it); their mass
+    !! may be handed to a source (recycle_to > 0).
+    type :: sink_type
+        integer :: shape = 0
+        real(dp) :: g(n_geo) = 0.0_dp
+        integer :: recycle_to = 0              !< source that gets the removed mass (0: none)
+        integer(i8) :: removed = 0             !< particles removed so far
+        real(dp) :: removed_mass = 0.0_dp      !< their mass [kg]
+    end type sink_type
+
+    !> A source: inserts particles of radius uniform in [rmin, rmax] [m] at random places
+    !! of its region (never overlapping a particle or a wall), at a mass rate [kg/s]
+    !! (mode 1) or a count over [start, stop] (mode 2), plus the mass sinks recycle to it.
+    type :: source_type
+        integer :: shape = 0
+        real(dp) :: g(n_geo) = 0.0_dp
+        integer :: mode = 1
+        integer :: mat = 1
+        integer :: tries = 100                 !< places tried per particle and attempt
+        real(dp) :: rate = 0.0_dp              !< mode 1 [kg/s]
+        real(dp) :: count = 0.0_dp             !< mode 2: particles over [start, stop]
+        real(dp) :: rmin = 0.0_dp, rmax = 0.0_dp, density = 0.0_dp
+        real(dp) :: vel(3) = 0.0_dp            !< velocity of the inserted particles [m/s]
+        real(dp) :: start = 0.0_dp, stop = 0.0_dp   !< [s]
+        integer(i4) :: s1 = 1, s2 = 1          !< the random stream (L'Ecuyer 1988)
+        integer(i8) :: inserted = 0
+        integer(i8) :: failed = 0              !< attempts that found no room
+        real(dp) :: inserted_mass = 0.0_dp, recycled_mass = 0.0_dp   !< [kg]
+        real(dp) :: next_r = 0.0_dp            !< radius of the next particle [m]
+    end type source_type
+
+    !> The driven regions, sinks and sources of a simulation, and the particles near them.
     type :: sources_type
         integer :: nd = 0
         type(driven_type), allocatable :: d(:)
+        integer :: nsink = 0, nsrc = 0
+        type(sink_type), allocatable :: sinks(:)
+        type(source_type), allocatable :: srcs(:)
+        logical :: sink_due = .false.          !< a particle is in a sink: rebuild
+        integer(i8) :: last_attempt = -1000000000_i8  !< step of the last insertion attempt
+        integer(i8) :: every = 20              !< steps between insertion attempts
+        integer(i4) :: next_id = 0             !< id of the next inserted particle (0: unset)
         integer(i4), allocatable :: near(:)  !< particles that may be inside before the next rebuild
         integer :: nnear = 0
         integer(i8) :: near_at = -1          !< the rebuild count the list was made at (-1: none)
@@ -89,6 +129,13 @@ contains
     subroutine sources_free(src)
         type(sources_type), intent(inout) :: src
         if (allocated(src%d)) deallocate(src%d)
+        if (allocated(src%sinks)) deallocate(src%sinks)
+        if (allocated(src%srcs)) deallocate(src%srcs)
+        src%nsink = 0
+        src%nsrc = 0
+        src%sink_due = .false.
+        src%last_attempt = -1000000000_i8
+        src%next_id = 0
         if (allocated(src%near)) deallocate(src%near)
         src%nd = 0
         src%nnear = 0
@@ -186,6 +233,70 @@ contains
         d%speed = speed
         d%vc = vc
     end subroutine set_field
+
+    !> Whether any region, sink or source exists (the step's flag test).
+    pure function sources_any(src) result(yes)
+        type(sources_type), intent(in) :: src
+        logical :: yes
+        yes = src%nd + src%nsink + src%nsrc > 0
+    end function sources_any
+
+    !> Seed the random stream of a source from seed (>= 0).
+    subroutine rng_seed(s, seed)
+        type(source_type), intent(inout) :: s
+        integer(i8), intent(in) :: seed
+        real(dp) :: u
+        integer :: k
+        s%s1 = int(mod(seed, 2147483562_i8) + 1_i8, i4)
+        s%s2 = int(mod(seed * 7_i8 + 12345_i8, 2147483398_i8) + 1_i8, i4)
+        do k = 1, 8
+            u = rng_uniform(s)
+        end do
+    end subroutine rng_seed
+
+    !> The next number of the source's stream, uniform in (0, 1): L'Ecuyer's combined
+    !! generator (CACM 31, 1988), period ~2.3e18, in 64-bit integers without overflow.
+    function rng_uniform(s) result(u)
+        type(source_type), intent(inout) :: s
+        real(dp) :: u
+        integer(i8) :: a, b, z
+        a = mod(40014_i8 * s%s1, 2147483563_i8)
+        b = mod(40692_i8 * s%s2, 2147483399_i8)
+        s%s1 = int(a, i4)
+        s%s2 = int(b, i4)
+        z = a - b
+        if (z < 1) z = z + 2147483562_i8
+        u = real(z, dp) * 4.656613057391769e-10_dp
+    end function rng_uniform
+
+    !> What source s should have inserted by time t: mass [kg] (mode 1, recycled mass
+    !! included) or particles (mode 2).
+    pure function source_target(s, t) result(x)
+        type(source_type), intent(in) :: s
+        real(dp), intent(in) :: t
+        real(dp) :: x, te
+        te = min(t, s%stop) - s%start
+        x = 0.0_dp
+        if (s%mode == 1) then
+            if (te > 0.0_dp) x = s%rate * te
+            x = x + s%recycled_mass
+        else if (te > 0.0_dp) then
+            x = s%count * te / (s%stop - s%start)
+        end if
+    end function source_target
+
+    !> Whether source s owes at least its next particle at time t.
+    pure function source_due(s, t) result(yes)
+        type(source_type), intent(in) :: s
+        real(dp), intent(in) :: t
+        logical :: yes
+        if (s%mode == 1) then
+            yes = s%inserted_mass + (4.0_dp / 3.0_dp) * pi * s%next_r**3 * s%density &
+                <= source_target(s, t)
+        else
+            yes = real(s%inserted + 1, dp) <= source_target(s, t)
+        end if
+    end function source_due
 
     subroutine check_geometry(shape, g, err)
         integer, intent(in) :: shape
@@ -289,6 +400,17 @@ contains
         end function angular
     end function driven_depth
 
+    !> driven_depth of a sink's or source's region (shape, g) at x [m].
+    pure function region_depth(shape, g, x) result(s)
+        integer, intent(in) :: shape
+        real(dp), intent(in) :: g(n_geo), x(3)
+        real(dp) :: s
+        type(driven_type) :: d
+        d%shape = shape
+        d%g = g
+        s = driven_depth(d, x)
+    end function region_depth
+
     !> The imposed velocity [m/s] at x, at depth s >= 0 inside region d (with a smooth
     !! edge, the field times smoothstep(s / edge)).
     pure function driven_field(d, x, s) result(v)
@@ -333,7 +455,7 @@ contains
         integer :: k, i, r, hit
         real(dp) :: s, sbest
         ework = 0.0_dp
-        if (src%nd == 0) return
+        if (src%nd == 0 .and. src%nsink == 0) return
         if (src%near_at /= nrebuild .or. src%near_n /= p%n) then
             call make_near(src, p, skin, err)
             if (err%code /= 0) return
@@ -343,6 +465,11 @@ contains
         do k = 1, src%nnear
             i = src%near(k)
             if (p%fixed(i) == 1_i1) cycle
+            ! a centre in a sink: the next step rebuilds, and the rebuild removes it
+            do r = 1, src%nsink
+                if (region_depth(src%sinks(r)%shape, src%sinks(r)%g, p%pos(:, i)) >= 0.0_dp) &
+                    src%sink_due = .true.
+            end do
             ! the first region that holds the centre drives it
             hit = 0
             sbest = 0.0_dp
@@ -421,6 +548,15 @@ contains
                     end if
                 end do
             end if
+            if (.not. near) then
+                do r = 1, src%nsink
+                    if (region_depth(src%sinks(r)%shape, src%sinks(r)%g, p%pos0(:, i)) &
+                            > -skin) then
+                        near = .true.
+                        exit
+                    end if
+                end do
+            end if
             if (.not. near) cycle
             if (m == size(src%near)) then
                 ! grown geometrically: the old list copied once per doubling
@@ -443,59 +579,131 @@ contains
     pure subroutine sources_sizes(src, ni, nr)
         type(sources_type), intent(in) :: src
         integer, intent(out) :: ni, nr
-        ni = 1 + 2 * src%nd
-        nr = 1 + n_rpack * src%nd
+        ni = 5 + 2 * src%nd + 2 * src%nsink + 6 * src%nsrc
+        nr = 3 + n_rpack * src%nd + (n_geo + 2) * src%nsink + (n_geo + 15) * src%nsrc
     end subroutine sources_sizes
 
-    !> The checkpoint section: ints = [nd, (shape, mode) per region], reals = [e_driven
-    !! account, (g, vel, speed, vc, edge) per region]. The list of near particles is not
-    !! kept (made anew after a restart: the same list, from the same pos0).
-    subroutine sources_pack(src, edrive, ints, reals)
+    !> The checkpoint section: ints = [nd, nsink, nsrc, next id, sink due, (shape, field)
+    !! per region, (shape, recycle_to) per sink, (shape, mode, material, tries, stream 1,
+    !! stream 2) per source]; reals = [e_driven, e_exchange accounts, step of the last
+    !! insertion attempt, (g, vel, speed, vc, edge) per region, (g, removed, removed
+    !! mass) per sink, (g, rate, count, rmin, rmax, density, vel, start, stop, inserted,
+    !! failed, inserted mass, recycled mass, next radius) per source]. The list of near
+    !! particles is not kept (made anew after a restart: the same list, from the same
+    !! pos0).
+    subroutine sources_pack(src, edrive, eexch, ints, reals)
         type(sources_type), intent(in) :: src
-        real(dp), intent(in) :: edrive
+        real(dp), intent(in) :: edrive, eexch
         integer(i4), intent(out) :: ints(:)
         real(dp), intent(out) :: reals(:)
-        integer :: k, o
-        ints(1) = src%nd
-        reals(1) = edrive
+        integer :: k, o, q
+        ints(1:5) = [int(src%nd, i4), int(src%nsink, i4), int(src%nsrc, i4), src%next_id, &
+            merge(1_i4, 0_i4, src%sink_due)]
+        reals(1:2) = [edrive, eexch]
+        reals(3) = real(src%last_attempt, dp)
+        q = 5
+        o = 3
         do k = 1, src%nd
-            ints(2 * k:2 * k + 1) = [src%d(k)%shape, src%d(k)%mode]
-            o = 1 + (k - 1) * n_rpack
+            ints(q + 1:q + 2) = [src%d(k)%shape, src%d(k)%mode]
+            q = q + 2
             reals(o + 1:o + n_geo) = src%d(k)%g
             reals(o + n_geo + 1:o + n_geo + 3) = src%d(k)%vel
             reals(o + n_geo + 4) = src%d(k)%speed
             reals(o + n_geo + 5:o + n_geo + 7) = src%d(k)%vc
             reals(o + n_geo + 8) = src%d(k)%edge
+            o = o + n_rpack
+        end do
+        do k = 1, src%nsink
+            associate (z => src%sinks(k))
+                ints(q + 1:q + 2) = [z%shape, z%recycle_to]
+                q = q + 2
+                reals(o + 1:o + n_geo) = z%g
+                reals(o + n_geo + 1:o + n_geo + 2) = [real(z%removed, dp), z%removed_mass]
+                o = o + n_geo + 2
+            end associate
+        end do
+        do k = 1, src%nsrc
+            associate (z => src%srcs(k))
+                ints(q + 1:q + 6) = [int(z%shape, i4), int(z%mode, i4), int(z%mat, i4), &
+                    int(z%tries, i4), z%s1, z%s2]
+                q = q + 6
+                reals(o + 1:o + n_geo) = z%g
+                reals(o + n_geo + 1:o + n_geo + 15) = [z%rate, z%count, z%rmin, z%rmax, &
+                    z%density, z%vel, z%start, z%stop, real(z%inserted, dp), &
+                    real(z%failed, dp), z%inserted_mass, z%recycled_mass, z%next_r]
+                o = o + n_geo + 15
+            end associate
         end do
     end subroutine sources_pack
 
     !> Inverse of sources_pack (stat /= 0: the section is inconsistent).
-    subroutine sources_unpack(src, ints, reals, edrive, stat)
+    subroutine sources_unpack(src, ints, reals, edrive, eexch, stat)
         type(sources_type), intent(inout) :: src
         integer(i4), intent(in) :: ints(:)
         real(dp), intent(in) :: reals(:)
-        real(dp), intent(out) :: edrive
+        real(dp), intent(out) :: edrive, eexch
         integer, intent(out) :: stat
-        integer :: k, o, nd
+        integer :: k, o, q, nd, nk, ns
         stat = 1
         edrive = 0.0_dp
-        if (size(ints) < 1 .or. size(reals) < 1) return
+        eexch = 0.0_dp
+        if (size(ints) < 5 .or. size(reals) < 3) return
         nd = ints(1)
-        if (nd < 0 .or. size(ints) /= 1 + 2 * nd .or. size(reals) /= 1 + n_rpack * nd) return
+        nk = ints(2)
+        ns = ints(3)
+        if (nd < 0 .or. nk < 0 .or. ns < 0) return
+        if (size(ints) /= 5 + 2 * nd + 2 * nk + 6 * ns .or. size(reals) /= 3 + n_rpack * nd &
+            + (n_geo + 2) * nk + (n_geo + 15) * ns) return
         call sources_free(src)
-        allocate(src%d(nd))
+        allocate(src%d(nd), src%sinks(nk), src%srcs(ns))
+        src%next_id = ints(4)
+        src%sink_due = ints(5) /= 0
+        edrive = reals(1)
+        eexch = reals(2)
+        src%last_attempt = nint(reals(3), i8)
+        q = 5
+        o = 3
         do k = 1, nd
-            src%d(k)%shape = ints(2 * k)
-            src%d(k)%mode = ints(2 * k + 1)
-            o = 1 + (k - 1) * n_rpack
+            src%d(k)%shape = ints(q + 1)
+            src%d(k)%mode = ints(q + 2)
+            q = q + 2
             src%d(k)%g = reals(o + 1:o + n_geo)
             src%d(k)%vel = reals(o + n_geo + 1:o + n_geo + 3)
             src%d(k)%speed = reals(o + n_geo + 4)
             src%d(k)%vc = reals(o + n_geo + 5:o + n_geo + 7)
             src%d(k)%edge = reals(o + n_geo + 8)
+            o = o + n_rpack
+        end do
+        do k = 1, nk
+            associate (z => src%sinks(k))
+                z%shape = ints(q + 1)
+                z%recycle_to = ints(q + 2)
+                q = q + 2
+                z%g = reals(o + 1:o + n_geo)
+                z%removed = nint(reals(o + n_geo + 1), i8)
+                z%removed_mass = reals(o + n_geo + 2)
+                o = o + n_geo + 2
+            end associate
+        end do
+        do k = 1, ns
+            associate (z => src%srcs(k))
+                z%shape = ints(q + 1); z%mode = ints(q + 2); z%mat = ints(q + 3)
+                z%tries = ints(q + 4); z%s1 = ints(q + 5); z%s2 = ints(q + 6)
+                q = q + 6
+                z%g = reals(o + 1:o + n_geo)
+                o = o + n_geo
+                z%rate = reals(o + 1); z%count = reals(o + 2); z%rmin = reals(o + 3)
+                z%rmax = reals(o + 4); z%density = reals(o + 5); z%vel = reals(o + 6:o + 8)
+                z%start = reals(o + 9); z%stop = reals(o + 10)
+                z%inserted = nint(reals(o + 11), i8); z%failed = nint(reals(o + 12), i8)
+                z%inserted_mass = reals(o + 13); z%recycled_mass = reals(o + 14)
+                z%next_r = reals(o + 15)
+                o = o + 15
+            end associate
         end do
         src%nd = nd
-        edrive = reals(1)
+        src%nsink = nk
+        src%nsrc = ns
         stat = 0
     end subroutine sources_unpack
 end module hidem_sources

@@ -16,15 +16,16 @@ module hidem_state
 
     public :: sim_type, hidem_malloc_policy, n_iset, n_rset, e_kinetic, e_rotational
     public :: e_elastic, e_potential, e_damping, e_friction, e_boundary, e_external
-    public :: e_reference, e_closure, e_driven, n_energies, sim_reset, update_masses, release_cards
+    public :: e_reference, e_closure, e_driven, e_exchange, n_energies, sim_reset, update_masses, release_cards
     public :: invalidate_cards, sim_settings_pack, sim_settings_unpack
 
     !> Indices of the energy ledger [J].
     integer, parameter :: e_kinetic = 1, e_rotational = 2, e_elastic = 3, e_potential = 4
     integer, parameter :: e_damping = 5, e_friction = 6, e_boundary = 7, e_external = 8
     integer, parameter :: e_reference = 9, e_closure = 10
-    !> work done by the driven regions (hidem_sources) [J]
-    integer, parameter :: e_driven = 11, n_energies = 11
+    !> work done by the driven regions, energy brought by inserted particles less that
+    !! taken by removed ones (hidem_sources) [J]
+    integer, parameter :: e_driven = 11, e_exchange = 12, n_energies = 12
     !> Sizes of the packed settings (sim_settings_pack)
     integer, parameter :: n_iset = 16, n_rset = 32
 
@@ -168,7 +169,7 @@ contains
         if (sim%energy_guard) f = ibset(f, 8)
         f = ior(f, ishft(int(sim%rotation_mode + 1, i8), 9))
         if (.not. sim%model%batch) f = ibset(f, 11)
-        if (sim%src%nd > 0) f = ibset(f, 12)
+        if (sim%src%nd + sim%src%nsink + sim%src%nsrc > 0) f = ibset(f, 12)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]

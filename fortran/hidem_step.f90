@@ -18,8 +18,8 @@ module hidem_step
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     !$ use omp_lib, only: omp_get_num_procs, omp_get_thread_num
     use hidem_state, only: sim_type, release_cards, e_damping, e_friction, e_boundary, &
-        e_external, e_reference, e_driven
-    use hidem_sources_sim, only: sim_drive
+        e_external, e_reference, e_driven, e_exchange
+    use hidem_sources_sim, only: sim_drive, sim_exchange, sim_exchange_due
     use hidem_critical_step, only: sim_critical_dt
     use hidem_diagnostics, only: sim_energy_now
     implicit none
@@ -167,6 +167,12 @@ contains
         sim%cards_valid = .false.
         nrem = 0
         nadd = 0
+        ! sinks and sources change the particles here (not in a rebuild of the script's
+        ! changes: those call with sort)
+        if (sim%src%nsink + sim%src%nsrc > 0 .and. .not. present(sort)) then
+            call sim_exchange(sim, err)
+            if (err%code /= 0) return
+        end if
         if (sim%p%n == 0) then
             sim%cards_valid = .true.
             return
@@ -458,6 +464,7 @@ contains
                 need = need .or. (dmax + sim%walls(w)%disp > sim%skin)
             end do
         end if
+        if (sim%src%nsink + sim%src%nsrc > 0) need = need .or. sim_exchange_due(sim)
         if (need) then
             call sim_rebuild(sim, err)
             if (err%code /= 0) return
@@ -501,9 +508,10 @@ contains
         ! (energy grows by factors) within a few steps.
         if (sim%energy_guard .and. sim%ledger_set) then
             budget = sim%acc(e_reference) + sim%acc(e_boundary) + sim%acc(e_external) &
-                + sim%acc(e_driven) - pe
+                + sim%acc(e_driven) + sim%acc(e_exchange) - pe
             flow = abs(sim%acc(e_reference) - sim%pe0) + abs(pe - sim%pe0) &
                 + abs(sim%acc(e_boundary)) + abs(sim%acc(e_external)) + abs(sim%acc(e_driven)) &
+                + abs(sim%acc(e_exchange)) &
                 + sim%acc(e_damping) + abs(sim%acc(e_friction))
             if (ke + re > max(budget, 0.0_dp) + 0.25_dp * flow + sim%energy_floor) then
                 ! name the fastest free particle (only now: the loop costs nothing otherwise)
@@ -547,13 +555,13 @@ contains
         call sim_prepare(sim, err)
         if (err%code /= 0) return
         if (nsteps == 0) return   ! the first half kick belongs to a step
-        if (sim%src%nd > 0) call sim_drive(sim, .false., err)
+        if (sim%src%nd + sim%src%nsink > 0) call sim_drive(sim, .false., err)
         if (err%code /= 0) return
         call first_half_kick(sim%p, sim%bf, sim%dt, sim%rotation, sim%threads, dmax2)
         do s = 1, nsteps
             call step_forces(sim, dmax2, err)
             if (err%code /= 0) return
-            if (sim%src%nd > 0) call sim_drive(sim, .true., err)
+            if (sim%src%nd + sim%src%nsink > 0) call sim_drive(sim, .true., err)
             if (err%code /= 0) return
             call step_close(sim, s < nsteps, dmax2, err)
             if (err%code /= 0) return

@@ -34,7 +34,7 @@ MAX_REGIONS = chk.MAX_REGIONS
 
 _ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
                 "boundary_work", "external_work", "reference", "closure_error",
-                "driven_work")
+                "driven_work", "exchange_work")
 _COUNT_KEYS = ("particles", "step", "rebuilds", "cards", "pair_contacts", "wall_contacts",
                "cards_added", "cards_removed", "pool_blocks", "walls", "regions",
                "history_per_card")
@@ -270,6 +270,8 @@ class Simulation:
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
         self._driven: list = []          # hidem.sources.DrivenRegion, in core order
+        self._sinks: list = []           # hidem.sources.Sink
+        self._sources: list = []         # hidem.sources.Source
         self._writers: list = []
         self._stop = False
         self._failed: Optional[str] = None
@@ -847,6 +849,32 @@ class Simulation:
         hidem.sources.DrivenRegion. Refused (ValueError, nothing added) for a bad
         region or field, or a region wholly behind the walls."""
         return _sources.add_driven_region(self, region, velocity, edge)
+
+    def add_sink(self, region, recycle_to=None):
+        """Remove every particle whose centre enters ``region`` (a hidem.sources region;
+        the user's prescribed particles excepted), with its contact cards; the others
+        keep their ids (their indices close up, in order). ``recycle_to``: a Source
+        (with a rate) that inserts the removed mass again on top of its rate. The energy
+        they take out is the ledger's ``exchange_work``. Returns a hidem.sources.Sink.
+        Refused (ValueError, nothing added) for a bad region, one behind the walls or
+        one covering a source."""
+        return _sources.add_sink(self, region, recycle_to)
+
+    def add_source(self, region, rate=None, count=None, radius=None, radius_max=None,
+                   velocity=(0.0, 0.0, 0.0), material: int = 0, seed: int = 0,
+                   start: float = 0.0, stop: float = math.inf, tries: int = 100):
+        """Insert spheres into ``region`` (a hidem.sources region) at ``rate`` [kg/s] or
+        ``count`` spheres evenly over [start, stop] [s]; radii uniform in [radius,
+        radius_max] [m] (default radius_max = radius), ``velocity`` [m/s], ``material``
+        index, ``seed`` of the source's own random stream (in the checkpoint), ``tries``
+        places per sphere and attempt. A sphere is placed only where it overlaps no
+        particle and no wall; a shortfall is carried to the next attempt (every 20 steps
+        while owed) and reported (``Source.report``). The energy the spheres bring is the
+        ledger's ``exchange_work``. Returns a hidem.sources.Source. Refused (ValueError,
+        nothing added) for bad values, a radius larger than the region, or a rate or
+        count that cannot fit."""
+        return _sources.add_source(self, region, rate, count, radius, radius_max, velocity,
+                                   material, seed, start, stop, tries)
 
     def snapshot(self) -> dict:
         """Copies of the whole particle state and the clock: position, velocity,

@@ -29,7 +29,8 @@ from .errors import call_core
 
 __all__ = ["Box", "Cylinder", "Cap", "Band", "Radial", "DrivenRegion", "SHAPES",
            "FIELDS", "add_driven_region", "driven_mask", "driven_regions",
-           "namelist_groups", "before_chunk", "resync"]
+           "namelist_groups", "before_chunk", "resync", "Sink", "Source", "add_sink",
+           "add_source", "exchange_report"]
 
 #: region shapes and their core codes
 SHAPES = {"box": 1, "cylinder": 2, "cap": 3, "band": 4}
@@ -421,6 +422,168 @@ def resync(sim) -> None:
         region = _region_from_core(shape, d["geometry"])
         v = d["velocity"] if d["field"] == "constant" else Radial(d["speed"], d["center"])
         sim._driven.append(DrivenRegion(sim, k, region, v, d["edge"]))
+
+
+# ---- sinks and sources -------------------------------------------------------------
+
+class Sink:
+    """A sink of a Simulation (returned by ``add_sink``): particles whose centre enters
+    its region are removed (at the next step's candidate rebuild, which the core asks
+    for as soon as one is inside), their cards with them; the others keep their ids."""
+
+    def __init__(self, sim, index: int, region: _Region, recycle_to):
+        self.sim = sim
+        self.index = index
+        self.region = region
+        self.recycle_to = recycle_to
+
+    def report(self) -> dict:
+        """{"removed": particles, "removed_mass": kg} so far."""
+        nk, v = call_core(_core.hd_exchange_report, self.sim.handle, 1, self.index + 1)
+        return {"removed": int(v[0]), "removed_mass": float(v[1])}
+
+
+class Source:
+    """A source of a Simulation (returned by ``add_source``)."""
+
+    def __init__(self, sim, index: int, region: _Region, mode: str):
+        self.sim = sim
+        self.index = index
+        self.region = region
+        self.mode = mode
+
+    def report(self) -> dict:
+        """{"inserted": particles, "inserted_mass": kg, "target": what it owes by now (kg
+        for a rate, particles for a count; recycled mass included), "shortfall": target
+        less what was inserted (kg or particles; a place not found is carried, never
+        overlapped in), "failed_attempts", "recycled_mass": kg}."""
+        nk, v = call_core(_core.hd_exchange_report, self.sim.handle, 2, self.index + 1)
+        done = float(v[1]) if self.mode == "rate" else float(v[0])
+        return {"inserted": int(v[0]), "inserted_mass": float(v[1]), "target": float(v[2]),
+                "shortfall": float(v[2]) - done, "failed_attempts": int(v[3]),
+                "recycled_mass": float(v[4])}
+
+
+def _covered(a: _Region, b: _Region, m: int = 4096) -> float:
+    """Fraction of region a's sample points that lie in region b."""
+    pts = a.sample(m)
+    return float(b.contains(pts).mean()) if len(pts) else 0.0
+
+
+def add_sink(sim, region: _Region, recycle_to: Optional[Source] = None) -> Sink:
+    """See Simulation.add_sink."""
+    if not isinstance(region, _Region):
+        raise ValueError(f"region = {region!r} must be a hidem.sources Box, Cylinder, Cap "
+                         f"or Band")
+    if recycle_to is not None and not (isinstance(recycle_to, Source)
+                                       and recycle_to.sim is sim):
+        raise ValueError(f"recycle_to = {recycle_to!r} must be a Source of this simulation")
+    if recycle_to is not None and recycle_to.mode != "rate":
+        raise ValueError("recycle_to needs a source with a rate (kg/s; rate=0 is not "
+                         "allowed: give a small rate) to hand the removed mass to")
+    pts = region.sample(8192)
+    if len(pts) == 0:
+        raise ValueError(f"the {region.kind} sink is too thin to hold a point of a "
+                         f"sample of its bounding box (zero size?)")
+    _check_walls(sim, region, pts)
+    for src in sim._sources:
+        f = _covered(src.region, region)
+        if f > 0.5:
+            raise ValueError(f"the sink covers {100 * f:.0f} % of source {src.index}'s "
+                             f"region: what it inserts would be removed at once")
+    k = call_core(_core.hd_add_sink, sim.handle, SHAPES[region.kind], region.geometry(),
+                  0 if recycle_to is None else recycle_to.index + 1)
+    sk = Sink(sim, int(k) - 1, region, recycle_to)
+    sim._sinks.append(sk)
+    return sk
+
+
+def add_source(sim, region: _Region, rate: Optional[float] = None,
+               count: Optional[int] = None, radius: float = None,
+               radius_max: Optional[float] = None, velocity=(0.0, 0.0, 0.0),
+               material: int = 0, seed: int = 0, start: float = 0.0,
+               stop: float = math.inf, tries: int = 100) -> Source:
+    """See Simulation.add_source."""
+    if not isinstance(region, _Region):
+        raise ValueError(f"region = {region!r} must be a hidem.sources Box, Cylinder, Cap "
+                         f"or Band")
+    if (rate is None) == (count is None):
+        raise ValueError("give exactly one of rate [kg/s] and count [particles]")
+    if radius is None:
+        raise ValueError("radius [m] is required (radius_max for a size distribution)")
+    r0 = chk.real("radius", radius, lo=0, lo_open=True, unit="m")
+    r1 = r0 if radius_max is None else chk.real("radius_max", radius_max, lo=r0,
+                                                unit="m")
+    vel = _vec("velocity", velocity)
+    mats = sim.materials
+    material = chk.index("material", material, len(mats), "material")
+    seed = chk.integer("seed", seed, lo=0, hi=None)
+    tries = chk.integer("tries", tries, lo=1)
+    start = chk.real("start", start, unit="s")
+    stop = float(stop)
+    if not (stop > start):
+        raise ValueError(f"stop = {stop!r} s must be > start = {start!r} s")
+    pts = region.sample(8192)
+    if len(pts) == 0:
+        raise ValueError(f"the {region.kind} source is too thin to hold a point of a "
+                         f"sample of its bounding box (zero size?)")
+    if not (region.depth(pts) >= r1).any():
+        raise ValueError(f"radius = {r1!r} m is larger than the {region.kind} region (no "
+                         f"sphere of it fits inside)")
+    _check_walls(sim, region, pts)
+    # what the region can hold: its volume (Monte Carlo over its bounding box) at a
+    # random close packing fraction of 0.64
+    lo, hi = region.bounds()
+    vol = float(np.prod(hi - lo)) * len(pts) / 8192
+    rho = mats[material].density
+    cap_mass = 0.64 * vol * rho
+    if rate is not None:
+        amount = chk.real("rate", rate, lo=0, lo_open=True, unit="kg/s")
+        mode = "rate"
+        if math.isfinite(stop) and amount * (stop - start) > cap_mass:
+            raise ValueError(f"rate = {rate!r} kg/s over [{start!r}, {stop!r}] s is "
+                             f"{amount * (stop - start):.4g} kg; the region holds at most "
+                             f"about {cap_mass:.4g} kg (0.64 of its volume)")
+    else:
+        amount = float(chk.integer("count", count, lo=1, hi=None))
+        mode = "count"
+        if not math.isfinite(stop):
+            raise ValueError("count needs a finite stop [s] (the particles are inserted "
+                             "at an even rate over [start, stop])")
+        vmin = 4 / 3 * math.pi * r0 ** 3
+        if amount * vmin > 0.64 * vol:
+            raise ValueError(f"count = {count!r} spheres of radius >= {r0!r} m need "
+                             f"{amount * vmin:.4g} m^3; the region holds at most about "
+                             f"{int(0.64 * vol / vmin)} of them")
+    for sk in sim._sinks:
+        f = _covered(region, sk.region)
+        if f > 0.5:
+            raise ValueError(f"sink {sk.index} covers {100 * f:.0f} % of this source's "
+                             f"region: what it inserts would be removed at once")
+    k = call_core(_core.hd_add_source, sim.handle, SHAPES[region.kind], region.geometry(),
+                  1 if mode == "rate" else 2, amount, r0, r1, vel, material + 1, seed,
+                  start, stop, tries)
+    src = Source(sim, int(k) - 1, region, mode)
+    sim._sources.append(src)
+    return src
+
+
+def exchange_report(sim) -> dict:
+    """What the core's sinks and sources did: {"sinks": [{"removed", "removed_mass"}],
+    "sources": [{"inserted", "inserted_mass", "target", "failed_attempts",
+    "recycled_mass"}]} (read from the core: also after a restart)."""
+    out = {"sinks": [], "sources": []}
+    for kind, key in ((1, "sinks"), (2, "sources")):
+        nk = int(call_core(_core.hd_exchange_report, sim.handle, kind, 0)[0])
+        for k in range(1, nk + 1):
+            v = call_core(_core.hd_exchange_report, sim.handle, kind, k)[1]
+            if kind == 1:
+                out[key].append({"removed": int(v[0]), "removed_mass": float(v[1])})
+            else:
+                out[key].append({"inserted": int(v[0]), "inserted_mass": float(v[1]),
+                                 "target": float(v[2]), "failed_attempts": int(v[3]),
+                                 "recycled_mass": float(v[4])})
+    return out
 
 
 def before_chunk(sim) -> None:

@@ -1,0 +1,221 @@
+#!/usr/bin/env python
+"""Driven regions, sinks and sources (issue 20): the properties the issue asks for, and
+what they cost.
+
+    .venv/bin/python bench/sources.py             # everything (a few minutes)
+    .venv/bin/python bench/sources.py --quick     # small scenes, no Cundall numbers
+
+Measured (each on its own small scene, see the functions below):
+
+* driven_velocity_max_err: max |v - field| over the driven particles, sampled every
+  chunk of a pile lifted and sunk by two regions [m/s] (the field is imposed: 0.0);
+* mass_rate_rel_err: |inserted - rate t| / (rate t) over >= 1000 insertions;
+* max_insertion_overlap: the largest overlap [m] of any two spheres or a sphere and a
+  wall among 600 spheres inserted at rest without gravity (0.0: none, ever);
+* restart_mid_insertion_bit_identical: a run checkpointed while a source inserts and
+  restarted equals the straight run, bit for bit;
+* recycled_mass_rel_err: max over time of |mass in the box + mass owed to the source -
+  initial mass| / initial mass with a sink recycling into a source;
+* energy_closure: the ledger's closure error / the energy that flowed, the largest of a
+  driven pile and a fed and drained box;
+* cundall_shell_regions: particles x steps / s of a 10^5 shell on a rigid core under
+  central gravity with an outward band at the pole and an inward band at the equator
+  (one thread, wall clock);
+* cundall_no_regions: bench/cundall.py --n 100000 with this build (a scene without
+  regions; compare with the main branch's build on the same machine, docs/performance.md).
+
+The last line is one JSON object with these keys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(_HERE))
+import _common  # noqa: E402,F401  (first: one thread before numpy/hidem load)
+
+import numpy as np  # noqa: E402
+
+import hidem  # noqa: E402
+import hidem.checkpoint as hc  # noqa: E402
+from hidem import sources  # noqa: E402
+
+SOFT = hidem.Material(young=1e6, poisson=0.25, density=2500.0, restitution=0.5,
+                      friction=0.5, kn=20.0)
+LO, HI = np.zeros(3), np.array([0.1, 0.1, 0.2])
+TOP = sources.Box((0.005, 0.005, 0.15), (0.095, 0.095, 0.195))
+BOTTOM = sources.Box((0.0, 0.0, 0.0), (0.1, 0.1, 0.02))
+R0, R1 = 1.0e-3, 1.5e-3
+
+
+def box(gravity=(0, 0, -9.81)):
+    sim = hidem.Simulation(law="linear", dt="auto", skin=5e-4, gravity=gravity)
+    sim.add_material(SOFT)
+    sim.add_walls(hidem.box(LO, HI))
+    return sim
+
+
+def flow(e, pe0):
+    return abs(e["driven_work"]) + abs(e["exchange_work"]) + e["damping"] \
+        + abs(e["friction"]) + abs(e["potential"] - pe0) + abs(e["boundary_work"])
+
+
+def driven(quick):
+    """A glass pile in a box, a layer at the bottom lifting at 0.5 m/s and one in the
+    middle driven down at 0.3 m/s."""
+    sim = hidem.Simulation(law="hertz", dt="auto", gravity=(0, 0, -9.81))
+    sim.add_material(hidem.GLASS)
+    lo, hi = np.zeros(3), np.array([0.03, 0.03, 0.06])
+    sim.add_walls(hidem.box(lo, hi))
+    pos, r = hidem.packing.random_box(300, 1.5e-3, lo, hi * [1, 1, 0.6], rng=1)
+    sim.add_particles(pos, r)
+    lift = sim.add_driven_region(sources.Box((0, 0, 0), (0.03, 0.03, 0.008)),
+                                 velocity=(0, 0, 0.5))
+    mid = sim.add_driven_region(sources.Box((0, 0, 0.012), (0.03, 0.03, 0.024)),
+                                velocity=(0, 0, -0.3))
+    sim.run(steps=1, progress=False)
+    pe0 = sim.energies()["potential"]
+    err = 0.0
+    for _ in range(10 if quick else 20):
+        sim.run(duration=1e-3, progress=False)
+        d = sim.driven
+        x, v = sim.positions[d], sim.velocities[d]
+        field = np.where(lift.region.contains(x)[:, None], [0, 0, 0.5], [0, 0, -0.3])
+        err = max(err, float(np.abs(v - field).max(initial=0.0)))
+    e = sim.energies()
+    return err, abs(e["closure_error"]) / flow(e, pe0)
+
+
+def mass_rate():
+    sim = box()
+    pos, r = hidem.packing.random_box(50, R1, LO, HI * [1, 1, 0.1], rng=0)
+    sim.add_particles(pos, r)
+    rate, stop = 0.5, 0.05
+    src = sim.add_source(TOP, rate=rate, radius=R0, radius_max=R1, velocity=(0, 0, -0.5),
+                         seed=3, stop=stop)
+    sim.run(duration=0.06, progress=False)
+    rep = src.report()
+    return abs(rep["inserted_mass"] - rate * stop) / (rate * stop), rep["inserted"]
+
+
+def insertion_overlap():
+    sim = box(gravity=(0, 0, 0))
+    pos, r = hidem.packing.random_box(100, R1, TOP.lo, TOP.hi, rng=1)
+    sim.add_particles(pos, r)
+    sim.add_source(TOP, count=600, radius=R0, radius_max=R1, seed=5, stop=0.02)
+    sim.run(duration=0.03, progress=False)
+    x, rr = sim.positions, sim.radii
+    d = np.linalg.norm(x[:, None] - x[None], axis=2) - (rr[:, None] + rr[None])
+    np.fill_diagonal(d, np.inf)
+    wall = np.minimum((x - rr[:, None] - LO).min(), (HI - x - rr[:, None]).min())
+    return max(0.0, -float(d.min()), -float(wall))
+
+
+def restart_mid_insertion():
+    def make():
+        sim = box()
+        pos, r = hidem.packing.random_box(60, R1, LO, HI * [1, 1, 0.1], rng=0)
+        sim.add_particles(pos, r)
+        sim.add_source(TOP, rate=0.3, radius=R0, radius_max=R1, seed=11,
+                       velocity=(0, 0, -0.5), stop=0.2)
+        sim.add_sink(BOTTOM)
+        return sim
+    a = make()
+    a.run(duration=0.02, progress=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = hc.write(a, Path(tmp) / "mid.bin")
+        a.run(duration=0.02, progress=False)
+        b = hc.restart(path)
+        b.run(duration=0.02, progress=False)
+    same = a.n == b.n and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in
+                              ("positions", "velocities", "angular_velocities", "ids"))
+    return bool(same and a.energies() == b.energies())
+
+
+def recycling():
+    sim = box()
+    pos, r = hidem.packing.random_box(300, R1, LO + [0, 0, 0.03], HI * [1, 1, 0.6], rng=4)
+    sim.add_particles(pos, r)
+    m0 = sim.masses.sum()
+    eps = 1e-12
+    src = sim.add_source(TOP, rate=eps, radius=R0, radius_max=R1, seed=9,
+                         velocity=(0, 0, -0.3))
+    sim.add_sink(BOTTOM, recycle_to=src)
+    err, e_max = 0.0, 0.0
+    sim.run(steps=1, progress=False)
+    pe0 = sim.energies()["potential"]
+    for _ in range(10):
+        sim.run(duration=0.02, progress=False)
+        rs = src.report()
+        owed = rs["target"] - rs["inserted_mass"]
+        err = max(err, abs(sim.masses.sum() + owed - m0 - eps * sim.time) / m0)
+    e = sim.energies()
+    return err, abs(e["closure_error"]) / flow(e, pe0)
+
+
+def shell_scene(n):
+    """The cached 2e5 shell packing (r = 4.8 mm in 1.005-1.024 m about a core of 1 m),
+    its first n spheres, on a rigid core under central gravity, an outward cap at the
+    pole and an inward band along the equator."""
+    cache = _HERE / "results" / "shell_200000_0.npz"
+    if not cache.exists():
+        cache = Path("/work/main/bench/results/shell_200000_0.npz")
+    d = np.load(cache)
+    pos, rad = d["pos"][:n], d["rad"][:n]
+    sim = hidem.Simulation(law="hertz", dt="auto", sort_every=1000)
+    sim.set_central_gravity((0, 0, 0), 9.81)
+    sim.add_material(hidem.Material(young=5e7, poisson=0.25, density=2650.0,
+                                    restitution=0.5, friction=0.5))
+    sim.add_wall(hidem.Sphere((0, 0, 0), 1.0, inside=False))
+    sim.add_particles(pos, rad)
+    sim.add_driven_region(sources.Cap((0, 0, 0), (0, 0, 1), 0.15, 1.03, 0.025),
+                          velocity=sources.Radial(0.01))
+    sim.add_driven_region(sources.Band((0, 0, 0), (0, 0, 1), 0.05, 1.03, 0.025),
+                          velocity=sources.Radial(-0.01))
+    return sim
+
+
+def cundall_shell(n=100000, steps=100):
+    sim = shell_scene(n)
+    sim.run(steps=5, progress=False)
+    r = sim.run(steps=steps, progress=False)
+    return n * steps / r["seconds"]
+
+
+def cundall_no_regions():
+    out = subprocess.run([sys.executable, str(_HERE / "cundall.py"), "--n", "100000",
+                          "--quiet"], capture_output=True, text=True, timeout=1800)
+    return json.loads(out.stdout.strip().splitlines()[-1])["cundall_number"]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="no Cundall numbers")
+    a = p.parse_args(argv)
+    t0 = time.perf_counter()
+    res = {}
+    res["driven_velocity_max_err"], e1 = driven(a.quick)
+    res["mass_rate_rel_err"], res["insertions"] = mass_rate()
+    res["max_insertion_overlap"] = insertion_overlap()
+    res["restart_mid_insertion_bit_identical"] = restart_mid_insertion()
+    res["recycled_mass_rel_err"], e2 = recycling()
+    res["energy_closure"] = max(e1, e2)
+    if not a.quick:
+        res["cundall_shell_regions"] = cundall_shell()
+        res["cundall_no_regions"] = cundall_no_regions()
+    res["seconds"] = time.perf_counter() - t0
+    for k, v in res.items():
+        print(f"{k:40s} {v}")
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
