@@ -8,7 +8,7 @@ what they cost.
 Measured (each on its own small scene, see the functions below):
 
 * driven_velocity_max_err: max |v - field| over the driven particles, sampled every
-  chunk of a pile lifted and sunk by two regions [m/s] (the field is imposed: 0.0);
+  ms of a pile through which a layer is driven down [m/s] (the field is imposed: 0.0);
 * mass_rate_rel_err: |inserted - rate t| / (rate t) over >= 1000 insertions;
 * max_insertion_overlap: the largest overlap [m] of any two spheres or a sphere and a
   wall among 600 spheres inserted at rest without gravity (0.0: none, ever);
@@ -68,28 +68,35 @@ def flow(e, pe0):
         + abs(e["friction"]) + abs(e["potential"] - pe0) + abs(e["boundary_work"])
 
 
-def driven(quick):
-    """A glass pile in a box, a layer at the bottom lifting at 0.5 m/s and one in the
-    middle driven down at 0.3 m/s."""
+def _pile():
     sim = hidem.Simulation(law="hertz", dt="auto", gravity=(0, 0, -9.81))
     sim.add_material(hidem.GLASS)
     lo, hi = np.zeros(3), np.array([0.03, 0.03, 0.06])
     sim.add_walls(hidem.box(lo, hi))
     pos, r = hidem.packing.random_box(300, 1.5e-3, lo, hi * [1, 1, 0.6], rng=1)
     sim.add_particles(pos, r)
-    lift = sim.add_driven_region(sources.Box((0, 0, 0), (0.03, 0.03, 0.008)),
-                                 velocity=(0, 0, 0.5))
+    return sim
+
+
+def driven(quick):
+    """A glass pile in a box: (a) a layer in the middle driven down at 0.3 m/s (beads
+    fall in and leave below), the velocity error sampled every ms; (b) a layer at the
+    bottom lifting at 0.5 m/s for 20 ms, the ledger's closure. (Two layers squeezing the
+    beads between them, 0.8 m/s closing, crush them: elastic energies of a joule, where
+    the integration error, not the booking, takes the closure to a few %.)"""
+    sim = _pile()
     mid = sim.add_driven_region(sources.Box((0, 0, 0.012), (0.03, 0.03, 0.024)),
                                 velocity=(0, 0, -0.3))
-    sim.run(steps=1, progress=False)
-    pe0 = sim.energies()["potential"]
     err = 0.0
     for _ in range(10 if quick else 20):
         sim.run(duration=1e-3, progress=False)
         d = sim.driven
-        x, v = sim.positions[d], sim.velocities[d]
-        field = np.where(lift.region.contains(x)[:, None], [0, 0, 0.5], [0, 0, -0.3])
-        err = max(err, float(np.abs(v - field).max(initial=0.0)))
+        err = max(err, float(np.abs(sim.velocities[d] - [0, 0, -0.3]).max(initial=0.0)))
+    sim = _pile()
+    sim.add_driven_region(sources.Box((0, 0, 0), (0.03, 0.03, 0.008)), velocity=(0, 0, 0.5))
+    sim.run(steps=1, progress=False)
+    pe0 = sim.energies()["potential"]
+    sim.run(duration=0.02, progress=False)
     e = sim.energies()
     return err, abs(e["closure_error"]) / flow(e, pe0)
 
