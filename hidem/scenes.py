@@ -34,6 +34,7 @@ from .simulation import LAWS, Simulation
 from .walls import box, hexagonal_drum
 
 __all__ = [
+    "shell", "ShellInfo", "SHELL_MATERIAL", "shell_angular_momentum", "shell_sink_asymmetry",
     "lottery_drum", "DrumController", "set_drum_spin", "DRUM_BALL",
     "dense_box", "dense_box_cache_file", "settle", "contacts_per_particle", "morton_order",
     "DENSE_MATERIAL", "CACHE_VERSION",
@@ -793,3 +794,186 @@ def dense_box(n: int, radius: float = 1.0e-3, law: str = "hertz", friction: floa
                       "settle_seconds": settle_seconds, "settle_stats": stats,
                       "settled": True, "packing_friction": pmu}
     return sim
+
+
+# ----------------------------------------------------------------------------------
+# the spherical shell (issue 20; HiDEM's Fig. 8)
+# ----------------------------------------------------------------------------------
+
+#: the shell's frictional material (soft, for a large time step at the scene's sizes)
+SHELL_MATERIAL = Material(young=2.0e6, poisson=0.25, density=2650.0, restitution=0.3,
+                          friction=0.5)
+
+
+class ShellInfo(dict):
+    """What ``shell`` built (a dict): core_radius, outer_radius [m] (of the settled shell),
+    g [m/s^2] at the core's surface, mu [m^3/s^2], speed [m/s], the DrivenRegion objects
+    ridge and trench, the Sink and Source of the recycling (None without), tracer_ids
+    (ids of the particles on the initial equator), settle (the settling's report)."""
+
+
+def _settle_central(sim, mu, max_time, tol=1e-6, quench_every=20, check=0.02):
+    """Bring a shell to rest on its core under central gravity (mu [m^3/s^2] about the
+    origin): a kinetic quench, as ``settle`` does under uniform gravity, with the power
+    of the contact forces plus the central pull."""
+    mass = sim.masses
+    d = 2.0 * float(np.median(sim.radii))
+    x0 = sim.positions
+    g0 = mu / float(np.median(np.sum(x0 * x0, axis=1)))
+    scale = float(mass.sum()) * g0 * d
+
+    def quench(s):
+        x, v = s.positions, s.velocities
+        r2 = np.sum(x * x, axis=1)
+        f = s.forces - (mass * mu / (r2 * np.sqrt(r2)))[:, None] * x
+        if float(np.einsum("ij,ij->", v, f)) < 0.0:
+            s.velocities = np.zeros_like(v)
+            if np.any(s.angular_velocities):
+                s.angular_velocities = np.zeros_like(v)
+
+    obs = sim.attach(quench, every=quench_every)
+    t0 = sim.time
+    ratio = float("inf")
+    try:
+        while sim.time - t0 < max_time:
+            sim.run(duration=min(check, max_time - (sim.time - t0)), progress=False)
+            e = sim.energies()
+            ratio = (e["kinetic"] + e["rotational"]) / scale
+            if ratio < tol and sim.time - t0 > 5 * check:
+                break
+    finally:
+        sim.detach(obs)
+    n = sim.n
+    sim.velocities = np.zeros((n, 3))
+    sim.angular_velocities = np.zeros((n, 3))
+    return {"time": sim.time - t0, "ke_ratio": ratio, "converged": ratio < tol}
+
+
+def shell(n: int = 3000, core_radius: float = 0.6, radius=(0.02, 0.03), g: float = 9.81,
+          speed: float = 0.05, ridge_normal=(1.0, 0.0, 0.0), ridge_along=(0.0, 0.0, 1.0),
+          trench_normal=(0.0, 0.0, 1.0), trench_along=(0.0, 1.0, 0.0),
+          half_arc: float = 0.6, width: Optional[float] = None, recycle: bool = True,
+          tracer_width: Optional[float] = None, material: Optional[Material] = None,
+          law: str = "hertz", seed: int = 0, settle_time: float = 1.5, threads: int = 1,
+          regions=1, verbose: bool = False):
+    """HiDEM's thought experiment on plate motion (its Fig. 8): a shell of polydisperse
+    frictional spheres settled on a rigid core (a Sphere wall) under gravity towards
+    the centre, with a ridge (a band along an arc of a great circle, driven outwards)
+    and a trench (a band along an arc of another, driven inwards).
+
+    Parameters
+    ----------
+    n : spheres in the shell
+    core_radius : radius of the rigid core [m]
+    radius : (rmin, rmax) [m], radii uniform in between
+    g : gravity at the core's surface [m/s^2] (mu = g core_radius^2)
+    speed : speed of the driven bands [m/s] (outwards at the ridge, inwards at the trench)
+    ridge_normal, ridge_along : the ridge's great circle (normal of its plane) and the
+        direction its arc is centred on (default: a meridian arc over the north pole)
+    trench_normal, trench_along : the trench's (default: an arc of the equator at +y)
+    half_arc : half the angle of each arc [rad]
+    width : width of the bands [m] (default 4 rmax)
+    recycle : the trench drives material down to a sink just above the core, which
+        recycles its mass to a source in the ridge's band: the mass of the shell
+        is conserved and the material circulates (the default: with driven bands alone
+        the material driven down has nowhere to go but against the rigid core, where
+        the infinitely massive driven spheres crush it). False: the bands alone, the
+        trench stopping 4 rmax above the core.
+    tracer_width : the particles with |z| < tracer_width / 2 at the start (the initial
+        equator) are the tracers (default 2 rmax)
+    material, law, seed, threads, regions : the spheres' material (SHELL_MATERIAL), the
+        contact law, the packing's seed, the run's threads and internal division
+    settle_time : longest settling [s] before the bands are switched on
+
+    Returns (sim, info): the Simulation, settled, with its regions, and a ShellInfo.
+    """
+    from . import sources as src   # noqa: PLC0415
+    n = _count("n", n)
+    rc = _pos_float("core_radius", core_radius)
+    try:
+        rmin, rmax = (float(x) for x in radius)
+    except (TypeError, ValueError):
+        raise ValueError(f"radius = {radius!r} must be (rmin, rmax) [m]") from None
+    if not (0 < rmin <= rmax < 0.2 * rc):
+        raise ValueError(f"radius = {radius!r}: need 0 < rmin <= rmax < 0.2 core_radius")
+    g = _pos_float("g", g)
+    speed = _pos_float("speed", speed)
+    w = 4 * rmax if width is None else _pos_float("width", width)
+    tw = 2 * rmax if tracer_width is None else _pos_float("tracer_width", tracer_width)
+    mat = SHELL_MATERIAL if material is None else material
+    mu = g * rc * rc
+    # a loose shell (solid fraction about 0.2) to settle
+    vol = n * 4 / 3 * math.pi * (0.5 * (rmin + rmax)) ** 3 / 0.2
+    r_out0 = (rc ** 3 + 3 * vol / (4 * math.pi)) ** (1 / 3)
+    pos, rad = packing.random_shell(n, ("uniform", rmin, rmax), (0, 0, 0), rc, r_out0,
+                                    rng=seed)
+    sim = Simulation(law=_law(law), dt="auto", regions=regions, threads=threads)
+    sim.add_material(mat)
+    sim.set_central_gravity((0.0, 0.0, 0.0), mu)
+    sim.add_wall(_walls_sphere(rc))
+    sim.add_particles(pos, rad)
+    rep = _settle_central(sim, mu, settle_time)
+    if verbose:
+        print(f"    shell settled: {rep}", file=sys.stderr)
+    x = sim.positions
+    rr = np.linalg.norm(x, axis=1) + sim.radii
+    r_top = float(np.percentile(rr, 99.5)) + rmax    # every surface sphere inside
+    info = ShellInfo(core_radius=rc, outer_radius=float(rr.max()), g=g, mu=mu, speed=speed,
+                     settle=rep, width=w, half_arc=half_arc)
+    ridge = src.Band((0, 0, 0), ridge_normal, w, r_top, r_top - rc, along=ridge_along,
+                     half_arc=half_arc)
+    bottom = rc + 3 * rmax          # the trench drives down to here
+    trench = src.Band((0, 0, 0), trench_normal, w, r_top, r_top - bottom,
+                      along=trench_along, half_arc=half_arc)
+    info["tracer_ids"] = sim.ids[np.abs(x[:, 2]) < 0.5 * tw].copy()
+    info["ridge"] = sim.add_driven_region(ridge, velocity=src.Radial(speed), edge=0.0)
+    info["trench"] = sim.add_driven_region(trench, velocity=src.Radial(-speed), edge=0.0)
+    info["sink"] = info["source"] = None
+    if recycle:
+        # the source is the ridge's band itself: the recycled mass comes back where
+        # there is room in it (mostly near the surface, where the ridge has driven the
+        # material out), and is driven outwards at once
+        source_region = ridge
+        sink_region = src.Band((0, 0, 0), trench_normal, w, bottom, bottom - rc,
+                               along=trench_along, half_arc=half_arc)
+        info["source"] = sim.add_source(source_region, rate=1e-12, radius=rmin,
+                                        radius_max=rmax, seed=seed + 1, material=0)
+        info["sink"] = sim.add_sink(sink_region, recycle_to=info["source"])
+    return sim, info
+
+
+def _walls_sphere(rc):
+    from .walls import Sphere   # noqa: PLC0415
+    return Sphere((0.0, 0.0, 0.0), rc, inside=False)
+
+
+def shell_angular_momentum(sim) -> np.ndarray:
+    """Angular momentum of the particles about the core's centre (the origin) [kg m^2/s]:
+    sum m x cross v + I omega (3,)."""
+    m = sim.masses
+    x, v = sim.positions, sim.velocities
+    inertia = 0.4 * m * sim.radii ** 2
+    return (m[:, None] * np.cross(x, v)).sum(axis=0) + \
+        (inertia[:, None] * sim.angular_velocities).sum(axis=0)
+
+
+def shell_sink_asymmetry(sim, info) -> float:
+    """The trench's asymmetry: (M+ - M-) / (M+ + M-) of the free spheres going down
+    (radial velocity below -speed / 4) within 3 band widths of the trench's plane, on
+    its + side (along the trench's normal) and its - side, near its arc: 0 when the
+    downgoing material dips symmetrically."""
+    tr = info["trench"].region
+    n = tr.normal / np.linalg.norm(tr.normal)
+    x, v, m = sim.positions, sim.velocities, sim.masses
+    r = np.linalg.norm(x, axis=1)
+    vr = np.einsum("ij,ij->i", x, v) / r
+    h = x @ n
+    q = x - h[:, None] * n
+    al = tr.along - (tr.along @ n) * n
+    al /= np.linalg.norm(al)
+    psi = np.arccos(np.clip((q @ al) / np.maximum(np.linalg.norm(q, axis=1), 1e-300), -1, 1))
+    sel = (vr < -0.25 * info["speed"]) & (np.abs(h) < 3 * tr.width) & \
+        (psi < tr.half_arc) & ~sim.driven
+    mp = float(m[sel & (h > 0)].sum())
+    mm = float(m[sel & (h < 0)].sum())
+    return 0.0 if mp + mm == 0 else (mp - mm) / (mp + mm)

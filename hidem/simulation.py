@@ -862,9 +862,11 @@ class Simulation:
 
     def add_source(self, region, rate=None, count=None, radius=None, radius_max=None,
                    velocity=(0.0, 0.0, 0.0), material: int = 0, seed: int = 0,
-                   start: float = 0.0, stop: float = math.inf, tries: int = 100):
+                   start: Optional[float] = None, stop: float = math.inf,
+                   tries: int = 100):
         """Insert spheres into ``region`` (a hidem.sources region) at ``rate`` [kg/s] or
-        ``count`` spheres evenly over [start, stop] [s]; radii uniform in [radius,
+        ``count`` spheres evenly over [start, stop] [s] (start default: now); radii
+        uniform in [radius,
         radius_max] [m] (default radius_max = radius), ``velocity`` [m/s], ``material``
         index, ``seed`` of the source's own random stream (in the checkpoint), ``tries``
         places per sphere and attempt. A sphere is placed only where it overlaps no

@@ -501,7 +501,7 @@ def add_sink(sim, region: _Region, recycle_to: Optional[Source] = None) -> Sink:
 def add_source(sim, region: _Region, rate: Optional[float] = None,
                count: Optional[int] = None, radius: float = None,
                radius_max: Optional[float] = None, velocity=(0.0, 0.0, 0.0),
-               material: int = 0, seed: int = 0, start: float = 0.0,
+               material: int = 0, seed: int = 0, start: Optional[float] = None,
                stop: float = math.inf, tries: int = 100) -> Source:
     """See Simulation.add_source."""
     if not isinstance(region, _Region):
@@ -519,7 +519,7 @@ def add_source(sim, region: _Region, rate: Optional[float] = None,
     material = chk.index("material", material, len(mats), "material")
     seed = chk.integer("seed", seed, lo=0, hi=None)
     tries = chk.integer("tries", tries, lo=1)
-    start = chk.real("start", start, unit="s")
+    start = sim.time if start is None else chk.real("start", start, unit="s")
     stop = float(stop)
     if not (stop > start):
         raise ValueError(f"stop = {stop!r} s must be > start = {start!r} s")

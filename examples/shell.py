@@ -1,0 +1,140 @@
+#!/usr/bin/env python
+"""HiDEM's thought experiment on plate motion (Sakaguchi & Nishiura 2009, Fig. 8): a
+shell of frictional spheres on a rigid core under central gravity, a ridge driven
+outwards over the north pole and a trench driven inwards on the equator, the material
+the trench takes down recycled into the ridge; a line of tracers on the initial equator.
+
+    .venv/bin/python examples/shell.py [--n 3000] [--time 20] [--out out/shell]
+    .venv/bin/python examples/shell.py --long        # 10^5 spheres, internal division
+
+Writes out/shell/: shell.h5 + shell.xmf (frames of a varying particle count,
+hidem.io.varying; ParaView: open shell.xmf), frame_*.png (seen from outside, tracers
+red, the ridge's spheres blue, the trench's green), history.png (angular momentum of
+the shell about the core and the trench's asymmetry against time), summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import hidem
+from hidem import scenes
+from hidem.io.varying import FrameWriter, write_xdmf
+
+
+def render(sim, info, path, view=(1.0, 0.6, 0.5)):
+    """The hemisphere facing ``view``, orthographic, far spheres first."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    v = np.asarray(view, float) / np.linalg.norm(view)
+    up = np.array([0.0, 0.0, 1.0]) - v[2] * v
+    up /= np.linalg.norm(up)
+    right = np.cross(up, v)
+    x, r = sim.positions, sim.radii
+    depth = x @ v
+    front = depth > 0
+    col = np.tile([0.75, 0.72, 0.65, 1.0], (sim.n, 1))
+    ridge, trench = info["ridge"].region, info["trench"].region
+    col[ridge.contains(x)] = [0.2, 0.35, 0.9, 1.0]
+    col[trench.contains(x)] = [0.1, 0.65, 0.3, 1.0]
+    col[np.isin(sim.ids, info["tracer_ids"])] = [0.9, 0.1, 0.1, 1.0]
+    o = np.argsort(depth[front])
+    px, py = (x[front] @ right)[o], (x[front] @ up)[o]
+    fig = Figure(figsize=(6, 6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes([0, 0, 1, 0.94])
+    R = info["outer_radius"] * 1.05
+    ax.set_xlim(-R, R)
+    ax.set_ylim(-R, R)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    s = (r[front][o] / R * 6 * 72 / 2) ** 2 * np.pi   # marker area [pt^2]
+    ax.scatter(px, py, s=s, c=col[front][o], linewidths=0)
+    fig.suptitle(f"t = {sim.time:.2f} s, {sim.n} spheres")
+    fig.savefig(path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=3000, help="spheres in the shell")
+    ap.add_argument("--time", type=float, default=20.0, help="simulated time [s]")
+    ap.add_argument("--frames", type=int, default=10, help="frames written")
+    ap.add_argument("--speed", type=float, default=0.05, help="band speed [m/s]")
+    ap.add_argument("--out", default="out/shell", help="output folder")
+    ap.add_argument("--long", action="store_true",
+                    help="10^5 spheres on 8 sub-regions, 60 s (hours on one core)")
+    a = ap.parse_args(argv)
+    n, regions, t_end = a.n, 1, a.time
+    if a.long:
+        n, regions, t_end = 100000, (2, 2, 2), 60.0
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    w0 = time.perf_counter()
+    core = 0.6 * (n / 3000) ** 0.5      # the same thickness in layers at any n
+    sim, info = scenes.shell(n=n, core_radius=core, speed=a.speed, regions=regions,
+                             verbose=True)
+    print(f"settled {n} spheres in {time.perf_counter() - w0:.1f} s (dt = {sim.dt:.3g} s)",
+          file=sys.stderr)
+    m0 = sim.masses.sum()
+    tracers = info["tracer_ids"]
+    writer = FrameWriter(out / "shell.h5", extra={
+        "tracer": lambda s: np.isin(s.ids, tracers).astype(np.int8),
+        "driven": lambda s: s.driven.astype(np.int8)})
+    hist = {"time": [], "L": [], "asymmetry": [], "mass": []}
+    t0 = sim.time
+
+    def record(s):
+        hist["time"].append(s.time - t0)
+        hist["L"].append(scenes.shell_angular_momentum(s).tolist())
+        hist["asymmetry"].append(scenes.shell_sink_asymmetry(s, info))
+        rs = info["source"].report() if info["source"] else {"target": 0, "inserted_mass": 0}
+        hist["mass"].append(float(s.masses.sum() + rs["target"] - rs["inserted_mass"]))
+
+    record(sim)
+    writer.write(sim)
+    render(sim, info, out / "frame_000.png")
+    obs = sim.attach(record, interval=t_end / 200)
+    for k in range(1, a.frames + 1):
+        sim.run(duration=t_end / a.frames)
+        writer.write(sim)
+        render(sim, info, out / f"frame_{k:03d}.png")
+    sim.detach(obs)
+    write_xdmf(out / "shell.h5")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    t = np.array(hist["time"])
+    L = np.array(hist["L"])
+    fig = Figure(figsize=(7, 6), dpi=100)
+    FigureCanvasAgg(fig)
+    a1, a2 = fig.add_subplot(211), fig.add_subplot(212)
+    for k, lab in enumerate("xyz"):
+        a1.plot(t, L[:, k], label=f"L{lab}")
+    a1.plot(t, np.linalg.norm(L, axis=1), "k", label="|L|")
+    a1.set_ylabel("angular momentum [kg m^2/s]")
+    a1.legend(fontsize=8)
+    a2.plot(t, hist["asymmetry"])
+    a2.set_ylabel("trench asymmetry (N - S) / (N + S)")
+    a2.set_xlabel("time [s]")
+    fig.savefig(out / "history.png")
+    e = sim.energies()
+    summary = {"n": n, "seconds": time.perf_counter() - w0, "time": sim.time - t0,
+               "dt": sim.dt, "final_n": sim.n,
+               "mass_rel_err": float(np.max(np.abs(np.array(hist["mass"]) - m0)) / m0),
+               "L_final": L[-1].tolist(), "L_max": float(np.linalg.norm(L, axis=1).max()),
+               "asymmetry_final": hist["asymmetry"][-1],
+               "removed": info["sink"].report()["removed"] if info["sink"] else 0,
+               "inserted": info["source"].report()["inserted"] if info["source"] else 0,
+               "closure_error": e["closure_error"]}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
