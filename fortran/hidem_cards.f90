@@ -16,6 +16,9 @@
 !! of its flags by chain_owners, so that the force phase can read the pool block by block
 !! in memory order instead of chain by chain (hidem_forces); pool%owners says whether
 !! they are current, and everything that takes, returns or moves cards clears it.
+!! A scene with bonds (hidem_bonds) gives every card a bond block bond(:, k) of nbond
+!! values beside its history (none otherwise); a card whose block says "intact" is kept
+!! by chain_merge whether or not its pair is a candidate, until the bond breaks.
 module hidem_cards
     use hidem_kinds, only: dp, i4, i8
     implicit none
@@ -26,6 +29,7 @@ module hidem_cards
     public :: chain_merge, chain_release, chain_length, chain_owners, card_owner
     public :: flag_touch, flag_flip, flag_bits
     public :: pool_free_slots, pool_restore, pool_card, pool_full
+    public :: pool_enable_bonds, chain_insert, card_bond
 
     integer(i4), parameter :: flag_touch = 1   !< card%flags bit: the pair overlaps
     integer(i4), parameter :: flag_flip = 2    !< card%flags bit: scratch of hidem_sort
@@ -50,11 +54,13 @@ module hidem_cards
     type :: card_block_type
         type(card_type), pointer :: cards(:) => null()
         real(dp), pointer, contiguous :: hist(:, :) => null()   !< (nhist, block size)
+        real(dp), pointer, contiguous :: bond(:, :) => null()   !< (nbond, block size)
     end type card_block_type
 
     type :: card_pool_type
         integer :: shift = 12                      !< log2 of the block size
         integer :: nhist = 0                       !< history values per card
+        integer :: nbond = 0                       !< bond values per card (0: no bonds)
         integer :: nblocks = 0
         integer(i8) :: nused = 0                   !< cards out of the pool
         logical :: owners = .false.                !< every card in use names its owner
@@ -83,6 +89,7 @@ contains
             do b = 1, pool%nblocks
                 deallocate(pool%blocks(b)%cards)
                 if (associated(pool%blocks(b)%hist)) deallocate(pool%blocks(b)%hist)
+                if (associated(pool%blocks(b)%bond)) deallocate(pool%blocks(b)%bond)
             end do
             deallocate(pool%blocks)
         end if
@@ -117,6 +124,14 @@ contains
             deallocate(pool%blocks(b)%cards)
             return
         end if
+        if (pool%nbond > 0) then
+            allocate(pool%blocks(b)%bond(pool%nbond, bs), stat=stat)
+            if (stat /= 0) then
+                deallocate(pool%blocks(b)%cards, pool%blocks(b)%hist)
+                return
+            end if
+            pool%blocks(b)%bond = 0.0_dp
+        end if
         pool%nblocks = b
         do k = bs, 1, -1
             pool%blocks(b)%cards(k)%slot = (b - 1) * bs + k
@@ -149,6 +164,11 @@ contains
             b = ishft(c%slot - 1, -pool%shift) + 1
             k = iand(c%slot - 1, ishft(1, pool%shift) - 1) + 1
             pool%blocks(b)%hist(:, k) = 0.0_dp
+        end if
+        if (pool%nbond > 0) then
+            b = ishft(c%slot - 1, -pool%shift) + 1
+            k = iand(c%slot - 1, ishft(1, pool%shift) - 1) + 1
+            pool%blocks(b)%bond(:, k) = 0.0_dp
         end if
         pool%nused = pool%nused + 1
     end subroutine pool_get
@@ -232,14 +252,15 @@ contains
     pure function card_bytes(pool) result(b)
         type(card_pool_type), intent(in) :: pool
         integer(i8) :: b
-        b = 24_i8 + 8_i8 * pool%nhist
+        b = 24_i8 + 8_i8 * (pool%nhist + pool%nbond)
     end function card_bytes
 
     !> Bytes held by the pool's blocks.
     pure function pool_bytes(pool) result(b)
         type(card_pool_type), intent(in) :: pool
         integer(i8) :: b
-        b = int(pool%nblocks, i8) * ishft(1_i8, pool%shift) * (24_i8 + 8_i8 * max(pool%nhist, 1))
+        b = int(pool%nblocks, i8) * ishft(1_i8, pool%shift) * (24_i8 + 8_i8 * max(pool%nhist, 1) &
+            + 8_i8 * pool%nbond)
     end function pool_bytes
 
     !> Merge the chain starting at head with the new candidates cand(1:ncand), which must
@@ -273,7 +294,11 @@ contains
                 ck = none
             end if
             if (cj == none .and. ck == none) exit
-            if (cj < ck) then
+            if (cj < ck .and. card_bond(pool, c)) then
+                ! a bonded pair stays however far it stretches, until the bond breaks
+                prev => c
+                c => c%next
+            else if (cj < ck) then
                 ! the pair left the candidate range: unlink, return the card
                 nxt => c%next
                 if (associated(prev)) then
@@ -308,6 +333,73 @@ contains
             end if
         end do
     end subroutine chain_merge
+
+    !> Give every card (those there are and those to come) a bond block of nbond values,
+    !! zero (no bond). stat /= 0: no memory (the pool is as it was).
+    subroutine pool_enable_bonds(pool, nbond, stat)
+        type(card_pool_type), intent(inout) :: pool
+        integer, intent(in) :: nbond
+        integer, intent(out) :: stat
+        integer :: b, q
+        stat = 0
+        if (pool%nbond == nbond) return
+        do b = 1, pool%nblocks
+            allocate(pool%blocks(b)%bond(nbond, ishft(1, pool%shift)), stat=stat)
+            if (stat /= 0) then
+                do q = 1, b - 1
+                    deallocate(pool%blocks(q)%bond)
+                end do
+                return
+            end if
+            pool%blocks(b)%bond = 0.0_dp
+        end do
+        pool%nbond = nbond
+    end subroutine pool_enable_bonds
+
+    !> Whether card c carries an intact bond (its block's first value is nonzero).
+    function card_bond(pool, c) result(yes)
+        type(card_pool_type), intent(in) :: pool
+        type(card_type), intent(in) :: c
+        logical :: yes
+        yes = .false.
+        if (pool%nbond == 0) return
+        yes = pool%blocks(ishft(c%slot - 1, -pool%shift) + 1)%bond(1, &
+            iand(c%slot - 1, ishft(1, pool%shift) - 1) + 1) /= 0.0_dp
+    end function card_bond
+
+    !> The card of partner j in the chain at head (inserted in partner order, with buffer
+    !! index jl, when there is none). stat /= 0: no memory.
+    subroutine chain_insert(pool, head, j, jl, c, stat)
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(inout) :: head
+        integer(i4), intent(in) :: j, jl
+        type(card_type), pointer, intent(out) :: c
+        integer, intent(out) :: stat
+        type(card_type), pointer :: prev, fresh
+        stat = 0
+        prev => null()
+        c => head%p
+        do while (associated(c))
+            if (c%j == j) return
+            if (c%j > j) exit
+            prev => c
+            c => c%next
+        end do
+        call pool_get(pool, fresh, stat)
+        if (stat /= 0) then
+            c => null()
+            return
+        end if
+        fresh%j = j
+        fresh%jl = jl
+        fresh%next => c
+        if (associated(prev)) then
+            prev%next => fresh
+        else
+            head%p => fresh
+        end if
+        c => fresh
+    end subroutine chain_insert
 
     !> Return every card of a chain to the pool.
     subroutine chain_release(pool, head)

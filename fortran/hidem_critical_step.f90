@@ -7,6 +7,7 @@ module hidem_critical_step
     use hidem_cells, only: cells_type, cells_build, cells_free, cells_candidates
     use hidem_walls, only: wall_gap
     use hidem_state, only: sim_type
+    use hidem_bonding, only: sim_bonds_critical_dt
     implicit none
     private
 
@@ -166,6 +167,7 @@ contains
                 end if
             end if
         end if
+        if (sim%bonds%on) dtc = min(dtc, sim_bonds_critical_dt(sim))
     contains
         subroutine pair_overlap(ii, jj)
             integer, intent(in) :: ii, jj

@@ -15,7 +15,9 @@ module hidem_diagnostics
     use hidem_division, only: division_type, division_plan, division_free, division_bytes, &
         buffer_bytes, max_halo, message_bytes, message_entry_bytes
     use hidem_state, only: sim_type, n_energies, e_kinetic, e_rotational, e_elastic, &
-        e_potential, e_damping, e_friction, e_boundary, e_external, e_reference, e_closure
+        e_potential, e_damping, e_friction, e_boundary, e_external, e_reference, e_closure, &
+        e_bond, e_bond_released
+    use hidem_bonds, only: bonds_energy
     implicit none
     private
 
@@ -29,7 +31,7 @@ contains
         type(sim_type), intent(in) :: sim
         real(dp) :: e, ee(n_energies)
         call sim_energies(sim, ee)
-        e = ee(e_kinetic) + ee(e_rotational) + ee(e_elastic) + ee(e_potential)
+        e = ee(e_kinetic) + ee(e_rotational) + ee(e_elastic) + ee(e_potential) + ee(e_bond)
     end function sim_energy_now
 
     !> The energy ledger [J] (indices e_*): kinetic and rotational energy of the free
@@ -61,8 +63,12 @@ contains
         e(e_boundary) = sim%acc(e_boundary)
         e(e_external) = sim%acc(e_external)
         e(e_reference) = sim%acc(e_reference)
+        if (sim%bonds%on .and. allocated(sim%heads)) &
+            e(e_bond) = bonds_energy(sim%pool, sim%heads, sim%p%n, sim%p%pos)
+        e(e_bond_released) = sim%acc(e_bond_released)
         e(e_closure) = e(e_kinetic) + e(e_rotational) + e(e_elastic) + e(e_potential) &
-            - (e(e_reference) + e(e_boundary) + e(e_external) - e(e_damping) - e(e_friction))
+            + e(e_bond) - (e(e_reference) + e(e_boundary) + e(e_external) - e(e_damping) &
+            - e(e_friction) - e(e_bond_released))
     end subroutine sim_energies
 
     !> Memory held [bytes]: 1 particle attributes, 2 card pool, 3 chain heads,

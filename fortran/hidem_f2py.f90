@@ -432,7 +432,7 @@ subroutine hd_energies(h, e, ierr, errmsg)
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
-    real(c_double), intent(out) :: e(10)
+    real(c_double), intent(out) :: e(12)
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
@@ -848,3 +848,98 @@ subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_bounds
+
+! ---- bonded particles (hidem_bonds, hidem_bonding) ----
+
+!> Ask for m bonds between user indices ij(2, m) (1-based) with props(5, m): normal and
+!! shear stiffness per area [Pa/m], tensile and shear strength [Pa], disc radius [m];
+!! every pair's surface gap must be <= gapmax [m]. Attached at the next run.
+subroutine hd_bond_pairs(h, m, ij, props, gapmax, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_bonding, only: sim_bond_pairs
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    integer(c_int), intent(in) :: ij(2, m)
+    real(c_double), intent(in) :: props(5, m), gapmax
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_bond_pairs(sim, m, ij, props, gapmax, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_bond_pairs
+
+!> Bond counts: 1 intact (attached), 2 waiting for the next run, 3 broken so far.
+subroutine hd_bond_counts(h, cnt, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_bonding, only: sim_bond_counts
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int64_t), intent(out) :: cnt(3)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    cnt = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_bond_counts(sim, cnt)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_bond_counts
+
+!> The m intact bonds: user indices ij(2, m) (1-based, smaller first), blocks st(15, m)
+!! (hidem_bonds' layout).
+subroutine hd_bond_list(h, m, ij, st, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_bonding, only: sim_bond_list
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    integer(c_int), intent(out) :: ij(2, m)
+    real(c_double), intent(out) :: st(15, m)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    ij = 0
+    st = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_bond_list(sim, m, ij, st)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_bond_list
+
+!> The first m broken-bond events: time [s], particle ids ij(2, m), mode (1 tension,
+!! 2 shear).
+subroutine hd_bond_events(h, m, t, ij, mode, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_bonding, only: sim_bond_events
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    real(c_double), intent(out) :: t(m)
+    integer(c_int), intent(out) :: ij(2, m), mode(m)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    t = 0
+    ij = 0
+    mode = 0
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_bond_events(sim, m, t, ij, mode)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_bond_events

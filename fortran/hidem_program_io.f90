@@ -172,7 +172,7 @@ contains
             end do
             if (ios == 0) write(u, iostat=ios, iomsg=msg) i1(1:m)
         end do
-        if (ios == 0) write(u, iostat=ios, iomsg=msg) e
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) e(1:10)
         do w = 1, sim%nwall
             if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%walls(w)%angle, &
                 sim%walls(w)%shift, sim%walls(w)%force

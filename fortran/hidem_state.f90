@@ -7,6 +7,7 @@ module hidem_state
     use hidem_cards, only: card_ptr_type, card_pool_type, pool_free
     use hidem_walls, only: wall_type
     use hidem_contact, only: contact_model_type
+    use hidem_bonds, only: bonds_type
     use hidem_integrator, only: body_force_type
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_free
@@ -15,13 +16,15 @@ module hidem_state
 
     public :: sim_type, hidem_malloc_policy, n_iset, n_rset, e_kinetic, e_rotational
     public :: e_elastic, e_potential, e_damping, e_friction, e_boundary, e_external
-    public :: e_reference, e_closure, n_energies, sim_reset, update_masses, release_cards
+    public :: e_reference, e_closure, e_bond, e_bond_released, n_energies, sim_reset, update_masses, release_cards
     public :: invalidate_cards, sim_settings_pack, sim_settings_unpack
 
     !> Indices of the energy ledger [J].
     integer, parameter :: e_kinetic = 1, e_rotational = 2, e_elastic = 3, e_potential = 4
     integer, parameter :: e_damping = 5, e_friction = 6, e_boundary = 7, e_external = 8
-    integer, parameter :: e_reference = 9, e_closure = 10, n_energies = 10
+    integer, parameter :: e_reference = 9, e_closure = 10
+    !> bond elastic energy, energy released by broken bonds (hidem_bonds)
+    integer, parameter :: e_bond = 11, e_bond_released = 12, n_energies = 12
     !> Sizes of the packed settings (sim_settings_pack)
     integer, parameter :: n_iset = 16, n_rset = 32
 
@@ -66,6 +69,7 @@ module hidem_state
         integer(i8) :: cells_peak = 0         !< bytes of the largest transient cells
         real(dp) :: box_lo(3) = 0.0_dp, box_hi(3) = 0.0_dp !< particle bounding box at the last rebuild [m]
         integer(i4), allocatable :: cand(:), candl(:)
+        type(bonds_type) :: bonds                !< bonded particles (hidem_bonds)
     end type sim_type
 
     interface
@@ -85,6 +89,7 @@ contains
         if (allocated(sim%walls)) deallocate(sim%walls)
         if (allocated(sim%mats)) deallocate(sim%mats)
         if (allocated(sim%pairs)) deallocate(sim%pairs)
+        sim%bonds = bonds_type()
         sim%nwall = 0
         sim%nmat = 0
         sim%p%n = 0
@@ -136,7 +141,7 @@ contains
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
     !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
-    !! pair kernel), 14 cards,
+    !! pair kernel, 13 bonds), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23 potential energy
@@ -162,6 +167,7 @@ contains
         if (sim%energy_guard) f = ibset(f, 8)
         f = ior(f, ishft(int(sim%rotation_mode + 1, i8), 9))
         if (.not. sim%model%batch) f = ibset(f, 11)
+        if (sim%bonds%on) f = ibset(f, 13)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
@@ -173,7 +179,7 @@ contains
         rset(6:8) = sim%bf%g
         rset(9:11) = sim%bf%center
         rset(12) = sim%bf%mu
-        rset(13:22) = sim%acc
+        rset(13:22) = sim%acc(1:10)
         rset(23) = sim%pe0
         rset(24:26) = sim%box_lo
         rset(27:29) = sim%box_hi
@@ -206,6 +212,7 @@ contains
         sim%energy_guard = btest(iset(13), 8)
         sim%rotation_mode = int(iand(ishft(iset(13), -9), 3_i8)) - 1
         sim%model%batch = .not. btest(iset(13), 11)
+        sim%bonds%on = btest(iset(13), 13)
         sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1
@@ -218,7 +225,7 @@ contains
         sim%bf%g = rset(6:8)
         sim%bf%center = rset(9:11)
         sim%bf%mu = rset(12)
-        sim%acc = rset(13:22)
+        sim%acc(1:10) = rset(13:22)
         sim%pe0 = rset(23)
         sim%box_lo = rset(24:26)
         sim%box_hi = rset(27:29)

@@ -18,9 +18,11 @@ module hidem_step
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     !$ use omp_lib, only: omp_get_num_procs, omp_get_thread_num
     use hidem_state, only: sim_type, release_cards, e_damping, e_friction, e_boundary, &
-        e_external, e_reference
+        e_external, e_reference, e_bond_released
     use hidem_critical_step, only: sim_critical_dt
     use hidem_diagnostics, only: sim_energy_now
+    use hidem_bonds, only: bonds_forces
+    use hidem_bonding, only: sim_bonds_attach, sim_bonds_check_run
     implicit none
     private
 
@@ -97,14 +99,18 @@ contains
             case (1)
                 sim%rotation = .true.
             case default
-                sim%rotation = has_t .or. has_r
+                sim%rotation = has_t .or. has_r .or. sim%bonds%on
             end select
             sim%prepared = .true.
         end if
+        call sim_bonds_check_run(sim, err)
+        if (err%code /= 0) return
         if (.not. sim%cards_valid) then
             call sim_rebuild(sim, err)
             if (err%code /= 0) return
         end if
+        call sim_bonds_attach(sim, err)
+        if (err%code /= 0) return
         if (.not. sim%forces_valid) then
             ! at the start the initial overlap tolerance applies; after the script changed
             ! the state of a run in progress, the guard's limit
@@ -174,7 +180,8 @@ contains
         ! compacted in walk order (hidem_sort); skipped when it fails for memory
         may_sort = .true.
         if (present(sort)) may_sort = sort
-        if (may_sort .and. sim%sort_every > 0 .and. sim%step - sim%last_sort >= sim%sort_every) then
+        if (may_sort .and. sim%sort_every > 0 .and. sim%step - sim%last_sort >= sim%sort_every &
+                .and. .not. sim%bonds%on) then
             call spatial_sort(sim%p, sim%heads, sim%pool, &
                 2.0_dp * sum(sim%p%radius(1:sim%p%n)) / sim%p%n, stat)
             sim%last_sort = sim%step
@@ -288,6 +295,7 @@ contains
         integer :: r, w, nown, stat, nw, nreg, mh, nth, base
         integer(i4) :: dummy(1)
         real(dp), allocatable :: wf(:, :), wt(:, :), rwf(:, :, :), rwt(:, :, :)
+        real(dp) :: erel
         character(len=600) :: m
 
         call tally_reset(t)
@@ -381,6 +389,12 @@ contains
                     end if
                 end do
             end if
+        end if
+        if (sim%bonds%on .and. sim%p%n > 0) then
+            call bonds_forces(sim%bonds, sim%pool, sim%heads, sim%p%n, sim%p%pos, sim%p%vel, &
+                sim%p%omega, sim%p%radius, sim%p%id, sim%p%force, sim%p%torque, sim%rotation, &
+                sim%dt, sim%time + sim%dt, incr, erel)
+            if (incr) sim%acc(e_bond_released) = sim%acc(e_bond_released) + erel
         end if
         do w = 1, sim%nwall
             sim%walls(w)%force = wf(:, w)

@@ -28,6 +28,7 @@ if _ilu.find_spec(__name__ + "._core") is None:
 from . import walls
 from .errors import HidemError, HidemInstabilityError
 from .materials import (ALUMINA, ALUMINIUM_ALLOY, GLASS, SAND, STEEL, Material)
+from .bonds import BondMaterial
 from .simulation import AUTO_DT_FRACTION, LAWS, Observer, Simulation
 from .walls import Cylinder, Plane, Polygon, Sphere, box, hexagonal_drum
 
@@ -39,7 +40,7 @@ except ImportError:  # pragma: no cover
 __version__ = "0.1.0"
 
 __all__ = [
-    "Simulation", "Observer", "Material", "HidemError", "HidemInstabilityError",
+    "Simulation", "Observer", "Material", "BondMaterial", "HidemError", "HidemInstabilityError",
     "Plane", "Polygon", "Cylinder", "Sphere", "box", "hexagonal_drum", "walls", "packing",
     "GLASS", "STEEL", "ALUMINIUM_ALLOY", "ALUMINA", "SAND", "LAWS", "AUTO_DT_FRACTION",
 ]

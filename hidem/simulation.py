@@ -31,8 +31,7 @@ AUTO_DT_FRACTION = 0.2
 #: most sub-regions of the internal division in all
 MAX_REGIONS = chk.MAX_REGIONS
 
-_ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
-                "boundary_work", "external_work", "reference", "closure_error")
+from .io.frames import ENERGY_KEYS as _ENERGY_KEYS  # noqa: E402  (the one list of names)
 _COUNT_KEYS = ("particles", "step", "rebuilds", "cards", "pair_contacts", "wall_contacts",
                "cards_added", "cards_removed", "pool_blocks", "walls", "regions",
                "history_per_card")
@@ -1154,9 +1153,11 @@ class Simulation:
         """The energy ledger [J]: kinetic, rotational, elastic (stored in contacts),
         potential (body forces), damping and friction (dissipated so far),
         boundary_work (done by moving walls and prescribed particles), external_work
-        (put in by the script between chunks), reference (the total at the start), and
-        closure_error = (kinetic + rotational + elastic + potential) - (reference +
-        boundary_work + external_work - damping - friction)."""
+        (put in by the script between chunks), reference (the total at the start),
+        bond_elastic (stored in intact bonds), bond_released (held by bonds when they
+        broke), and closure_error = (kinetic + rotational + elastic + potential +
+        bond_elastic) - (reference + boundary_work + external_work - damping - friction
+        - bond_released)."""
         e = call_core(_core.hd_energies, self.handle)
         return dict(zip(_ENERGY_KEYS, (float(x) for x in e)))
 
@@ -1186,6 +1187,29 @@ class Simulation:
         own = ij[:, 0] - 1
         part = np.where(ij[:, 1] > 0, ij[:, 1] - 1, ij[:, 1])
         return np.column_stack([own, part]), hist[:, :m].T.copy()
+
+    def bond(self, pairs=None, within: Optional[float] = None, material=None) -> int:
+        """Bond pairs of particles (parallel bonds, hidem.bonds.bond: pairs (m, 2) or
+        every pair within a surface gap [m], material a hidem.BondMaterial); returns the
+        number of bonds made."""
+        from . import bonds as _bonds
+        return _bonds.bond(self, pairs=pairs, within=within, material=material)
+
+    def bonds(self) -> dict:
+        """The intact bonds and their state (hidem.bonds.bonds)."""
+        from . import bonds as _bonds
+        return _bonds.bonds(self)
+
+    def broken_bonds(self) -> dict:
+        """The broken-bond events: time [s], particle ids, mode (hidem.bonds)."""
+        from . import bonds as _bonds
+        return _bonds.broken_bonds(self)
+
+    def fragments(self) -> dict:
+        """Connected components of the intact bonds: label per particle, size and mass
+        [kg] per fragment (hidem.bonds.fragments)."""
+        from . import bonds as _bonds
+        return _bonds.fragments(self)
 
     def contacts(self) -> dict:
         """Touching contacts now: i, j (particle indices; a wall w as j = -(w+1)),

@@ -1,0 +1,317 @@
+!> Bonded particles: Potyondy & Cundall (2004) parallel bonds that live on contact cards.
+!!
+!! A bond is a cement disc of radius rb between two spheres, with normal and shear
+!! stiffness per unit area kn, ks [Pa/m], carrying a force (normal fn, shear fs) and a
+!! moment (twisting mt, bending mb) beside the ordinary contact law (which acts only when
+!! the spheres overlap). It lives on the card of its pair (hidem_cards: the card's bond
+!! block, nbond_state values, present only in a scene that has bonds), so a bonded pair
+!! stays a candidate however far it stretches; once broken, the block is zeroed and the
+!! card is an ordinary candidate card again.
+!!
+!! Per bond (Potyondy & Cundall 2004, eqs. 5-11; A = pi rb^2, I = pi rb^4 / 4, J = 2 I):
+!!   fn = kn A (d - d0)                                  (total form, d0 taken at bonding)
+!!   fs <- rot(fs) + ks A vt dt,   mt <- mt + ks J (dth . n),   mb <- rot(mb) + kn I dthb
+!! with n the unit vector owner -> partner, vt the tangential relative velocity of the
+!! contact point (the point at the middle of the gap), dth = (w_j - w_i) dt, dthb its part
+!! normal to n, and rot() turning a vector into the plane normal to the new n, its length
+!! kept. fn > 0 is tension. The largest stresses on the disc's rim,
+!!   sigma = fn / A + |mb| rb / I,    tau = |fs| / A + |mt| rb / J,
+!! break it in tension (sigma >= sigma_c: a compressed bond without bending never does)
+!! or in shear (tau >= tau_c). The energy it held then is booked as released.
+!! Every quantity is computed so that it is exactly negated (or kept) when the owner and
+!! the partner change places (a difference of two terms each of one particle): the
+!! result does not depend on which particle of a pair is first, bit for bit.
+module hidem_bonds
+    use hidem_kinds, only: dp, i4, i8, i1, pi
+    use hidem_cards, only: card_type, card_ptr_type, card_pool_type
+    implicit none
+    private
+
+    public :: bonds_type, nbond_state, bonds_forces, bonds_energy, bonds_critical_dt
+    public :: bonds_count, bond_energy_of, bonds_add_event
+    public :: b_on, b_rb, b_d0, b_kn, b_ks, b_sig, b_tau, b_fn, b_fs, b_mt, b_mb
+
+    !> Layout of a card's bond block.
+    integer, parameter :: b_on = 1      !< 1: intact bond (0: none)
+    integer, parameter :: b_rb = 2      !< disc radius [m]
+    integer, parameter :: b_d0 = 3      !< centre distance at bonding [m]
+    integer, parameter :: b_kn = 4      !< normal stiffness per area [Pa/m]
+    integer, parameter :: b_ks = 5      !< shear stiffness per area [Pa/m]
+    integer, parameter :: b_sig = 6     !< tensile strength [Pa]
+    integer, parameter :: b_tau = 7     !< shear strength [Pa]
+    integer, parameter :: b_fn = 8      !< normal force, tension > 0 [N]
+    integer, parameter :: b_fs = 9      !< shear force on the owner, 9:11 [N]
+    integer, parameter :: b_mt = 12     !< twisting moment on the owner along n [N m]
+    integer, parameter :: b_mb = 13     !< bending moment on the owner, 13:15 [N m]
+    integer, parameter :: nbond_state = 15
+
+    !> The bonds of a simulation: whether it has any, the bonds asked for and not yet
+    !! attached to cards (attached when the next run is prepared), the broken-bond events.
+    type :: bonds_type
+        logical :: on = .false.                      !< the cards carry bond blocks
+        integer :: npend = 0                         !< bonds waiting for their cards
+        integer(i4), allocatable :: pend_ij(:, :)    !< (2, npend) user indices, 1-based
+        real(dp), allocatable :: pend_st(:, :)       !< (nbond_state, npend) their blocks
+        integer :: nev = 0                           !< broken-bond events so far
+        real(dp), allocatable :: ev_time(:)          !< time of each [s]
+        integer(i4), allocatable :: ev_ij(:, :)      !< (2, nev) particle ids, smaller first
+        integer(i1), allocatable :: ev_mode(:)       !< 1 tension, 2 shear
+    end type bonds_type
+
+contains
+
+    pure function cross(a, b) result(c)
+        real(dp), intent(in) :: a(3), b(3)
+        real(dp) :: c(3)
+        c(1) = a(2) * b(3) - a(3) * b(2)
+        c(2) = a(3) * b(1) - a(1) * b(3)
+        c(3) = a(1) * b(2) - a(2) * b(1)
+    end function cross
+
+    !> v turned into the plane normal to the unit vector n, its length kept.
+    pure function to_plane(v, n) result(u)
+        real(dp), intent(in) :: v(3), n(3)
+        real(dp) :: u(3), a, b
+        u = v - n * dot_product(n, v)
+        a = norm2(v)
+        b = norm2(u)
+        if (b > 0.0_dp) then
+            u = u * (a / b)
+        else
+            u = 0.0_dp
+        end if
+    end function to_plane
+
+    !> Elastic energy [J] held by one bond block s.
+    pure function bond_energy_of(s) result(e)
+        real(dp), intent(in) :: s(nbond_state)
+        real(dp) :: e, a, ai
+        a = pi * s(b_rb)**2
+        ai = 0.25_dp * pi * s(b_rb)**4
+        e = 0.5_dp * s(b_fn)**2 / (s(b_kn) * a) &
+            + 0.5_dp * sum(s(b_fs:b_fs + 2)**2) / (s(b_ks) * a) &
+            + 0.5_dp * s(b_mt)**2 / (s(b_ks) * 2.0_dp * ai) &
+            + 0.5_dp * sum(s(b_mb:b_mb + 2)**2) / (s(b_kn) * ai)
+    end function bond_energy_of
+
+    !> Record a broken bond (ids of the pair, smaller first; mode 1 tension, 2 shear).
+    subroutine bonds_add_event(bd, t, idi, idj, mode)
+        type(bonds_type), intent(inout) :: bd
+        real(dp), intent(in) :: t
+        integer(i4), intent(in) :: idi, idj
+        integer, intent(in) :: mode
+        real(dp), allocatable :: tt(:)
+        integer(i4), allocatable :: ij(:, :)
+        integer(i1), allocatable :: mm(:)
+        integer :: cap
+        if (.not. allocated(bd%ev_time)) then
+            allocate(bd%ev_time(64), bd%ev_ij(2, 64), bd%ev_mode(64))
+        else if (bd%nev == size(bd%ev_time)) then
+            cap = 2 * size(bd%ev_time)
+            allocate(tt(cap), ij(2, cap), mm(cap))
+            tt(1:bd%nev) = bd%ev_time(1:bd%nev)
+            ij(:, 1:bd%nev) = bd%ev_ij(:, 1:bd%nev)
+            mm(1:bd%nev) = bd%ev_mode(1:bd%nev)
+            call move_alloc(tt, bd%ev_time)
+            call move_alloc(ij, bd%ev_ij)
+            call move_alloc(mm, bd%ev_mode)
+        end if
+        bd%nev = bd%nev + 1
+        bd%ev_time(bd%nev) = t
+        bd%ev_ij(:, bd%nev) = [min(idi, idj), max(idi, idj)]
+        bd%ev_mode(bd%nev) = int(mode, i1)
+    end subroutine bonds_add_event
+
+    !> Add the forces and torques of every intact bond of the chains heads(1:n) to
+    !! force/torque (particle arrays, internal order). incr: advance the shear force and
+    !! the moments by this step's relative motion and break bonds beyond their strength
+    !! (then released [J] is the energy the broken bonds held, each recorded as an event at
+    !! time t [s] with the ids id); false: evaluate only. rotation: torques are wanted.
+    subroutine bonds_forces(bd, pool, heads, n, pos, vel, omega, radius, id, force, torque, &
+            rotation, dt, t, incr, released)
+        type(bonds_type), intent(inout) :: bd
+        type(card_pool_type), intent(inout) :: pool
+        type(card_ptr_type), intent(in) :: heads(:)
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(3, *), vel(3, *), omega(3, *), radius(*)
+        integer(i4), intent(in) :: id(*)
+        real(dp), intent(inout) :: force(3, *), torque(3, *)
+        logical, intent(in) :: rotation, incr
+        real(dp), intent(in) :: dt, t
+        real(dp), intent(out) :: released
+        type(card_type), pointer :: c
+        integer :: i, j, b, k, mask, mode
+        real(dp) :: d(3), dist, nv(3), g, ai, aj, a, ia, fn, fs(3), mt, mb(3), vc(3), vt(3)
+        real(dp) :: dth(3), dtn, f(3), mv(3), sig, tau
+        released = 0.0_dp
+        if (pool%nbond == 0) return
+        mask = ishft(1, pool%shift) - 1
+        do i = 1, n
+            c => heads(i)%p
+            do while (associated(c))
+                if (c%j <= 0) then
+                    c => c%next
+                    cycle
+                end if
+                b = ishft(c%slot - 1, -pool%shift) + 1
+                k = iand(c%slot - 1, mask) + 1
+                associate (s => pool%blocks(b)%bond(:, k))
+                if (s(b_on) == 0.0_dp) then
+                    c => c%next
+                    cycle
+                end if
+                j = c%j
+                d = pos(:, j) - pos(:, i)
+                dist = sqrt(dot_product(d, d))
+                nv = d / dist
+                g = dist - (radius(i) + radius(j))
+                ai = radius(i) + 0.5_dp * g
+                aj = radius(j) + 0.5_dp * g
+                a = pi * s(b_rb)**2
+                ia = 0.25_dp * pi * s(b_rb)**4
+                fn = s(b_kn) * a * (dist - s(b_d0))
+                fs = to_plane(s(b_fs:b_fs + 2), nv)
+                mb = to_plane(s(b_mb:b_mb + 2), nv)
+                mt = s(b_mt)
+                if (incr) then
+                    vc = (vel(:, j) + cross(omega(:, j), (-aj) * nv)) &
+                        - (vel(:, i) + cross(omega(:, i), ai * nv))
+                    vt = vc - nv * dot_product(nv, vc)
+                    fs = fs + s(b_ks) * a * vt * dt
+                    dth = (omega(:, j) - omega(:, i)) * dt
+                    dtn = dot_product(nv, dth)
+                    mt = mt + s(b_ks) * (2.0_dp * ia) * dtn
+                    mb = mb + s(b_kn) * ia * (dth - nv * dtn)
+                    s(b_fn) = fn
+                    s(b_fs:b_fs + 2) = fs
+                    s(b_mt) = mt
+                    s(b_mb:b_mb + 2) = mb
+                    sig = fn / a + norm2(mb) * s(b_rb) / ia
+                    tau = norm2(fs) / a + abs(mt) * s(b_rb) / (2.0_dp * ia)
+                    mode = 0
+                    if (sig >= s(b_sig)) then
+                        mode = 1
+                    else if (tau >= s(b_tau)) then
+                        mode = 2
+                    end if
+                    if (mode /= 0) then
+                        released = released + bond_energy_of(s)
+                        call bonds_add_event(bd, t, id(i), id(j), mode)
+                        s = 0.0_dp
+                        c => c%next
+                        cycle
+                    end if
+                end if
+                f = fn * nv + fs
+                force(:, i) = force(:, i) + f
+                force(:, j) = force(:, j) - f
+                if (rotation) then
+                    mv = mt * nv + mb
+                    torque(:, i) = torque(:, i) + (cross(ai * nv, f) + mv)
+                    torque(:, j) = torque(:, j) + (cross((-aj) * nv, -f) - mv)
+                end if
+                end associate
+                c => c%next
+            end do
+        end do
+    end subroutine bonds_forces
+
+    !> Elastic energy [J] held by the intact bonds of the chains heads(1:n) (the state the
+    !! last force phase stored; the normal part from the positions now).
+    function bonds_energy(pool, heads, n, pos) result(e)
+        type(card_pool_type), intent(in) :: pool
+        type(card_ptr_type), intent(in) :: heads(:)
+        integer, intent(in) :: n
+        real(dp), intent(in) :: pos(3, *)
+        real(dp) :: e, s(nbond_state), d(3)
+        type(card_type), pointer :: c
+        integer :: i, b, k, mask
+        e = 0.0_dp
+        if (pool%nbond == 0) return
+        mask = ishft(1, pool%shift) - 1
+        do i = 1, n
+            c => heads(i)%p
+            do while (associated(c))
+                if (c%j > 0) then
+                    b = ishft(c%slot - 1, -pool%shift) + 1
+                    k = iand(c%slot - 1, mask) + 1
+                    s = pool%blocks(b)%bond(:, k)
+                    if (s(b_on) /= 0.0_dp) then
+                        d = pos(:, c%j) - pos(:, i)
+                        s(b_fn) = s(b_kn) * pi * s(b_rb)**2 * (sqrt(dot_product(d, d)) - s(b_d0))
+                        e = e + bond_energy_of(s)
+                    end if
+                end if
+                c => c%next
+            end do
+        end do
+    end function bonds_energy
+
+    !> Intact bonds on the cards of heads(1:n).
+    function bonds_count(pool, heads, n) result(m)
+        type(card_pool_type), intent(in) :: pool
+        type(card_ptr_type), intent(in) :: heads(:)
+        integer, intent(in) :: n
+        integer(i8) :: m
+        type(card_type), pointer :: c
+        integer :: i, mask
+        m = 0
+        if (pool%nbond == 0) return
+        mask = ishft(1, pool%shift) - 1
+        do i = 1, n
+            c => heads(i)%p
+            do while (associated(c))
+                if (c%j > 0) then
+                    if (pool%blocks(ishft(c%slot - 1, -pool%shift) + 1)%bond(b_on, &
+                        iand(c%slot - 1, mask) + 1) /= 0.0_dp) m = m + 1
+                end if
+                c => c%next
+            end do
+        end do
+    end function bonds_count
+
+    !> Critical time step [s] of the bonds (attached and waiting): velocity Verlet is stable
+    !! for omega dt < 2; a sphere held by bonds on all sides has omega^2 up to about
+    !! 16 k / m with k = max(kn A, 3.5 ks A) the stiffest spring of one bond (3.5: the
+    !! translation and rotation of a sphere under a shear spring, as for the contacts in
+    !! hidem_critical_step), so dtc = (1/2) sqrt(m / k) with m the lighter sphere's mass.
+    !! userinv(u) is the internal index of user index u. Huge without bonds.
+    function bonds_critical_dt(bd, pool, heads, n, mass, userinv) result(dtc)
+        type(bonds_type), intent(in) :: bd
+        type(card_pool_type), intent(in) :: pool
+        type(card_ptr_type), intent(in) :: heads(:)
+        integer, intent(in) :: n
+        real(dp), intent(in) :: mass(*)
+        integer(i4), intent(in) :: userinv(*)
+        real(dp) :: dtc
+        type(card_type), pointer :: c
+        integer :: i, b, k, mask, q
+        dtc = huge(1.0_dp)
+        if (pool%nbond > 0) then
+            mask = ishft(1, pool%shift) - 1
+            do i = 1, n
+                c => heads(i)%p
+                do while (associated(c))
+                    if (c%j > 0) then
+                        b = ishft(c%slot - 1, -pool%shift) + 1
+                        k = iand(c%slot - 1, mask) + 1
+                        if (pool%blocks(b)%bond(b_on, k) /= 0.0_dp) dtc = min(dtc, &
+                            one(pool%blocks(b)%bond(:, k), min(mass(i), mass(c%j))))
+                    end if
+                    c => c%next
+                end do
+            end do
+        end if
+        do q = 1, bd%npend
+            dtc = min(dtc, one(bd%pend_st(:, q), min(mass(userinv(bd%pend_ij(1, q))), &
+                mass(userinv(bd%pend_ij(2, q))))))
+        end do
+    contains
+        pure real(dp) function one(s, m)
+            real(dp), intent(in) :: s(nbond_state), m
+            real(dp) :: kk
+            kk = pi * s(b_rb)**2 * max(s(b_kn), 3.5_dp * s(b_ks))
+            one = 0.5_dp * sqrt(m / kk)
+        end function one
+    end function bonds_critical_dt
+end module hidem_bonds
