@@ -1,0 +1,344 @@
+"""Bonded particles (Potyondy & Cundall 2004 parallel bonds; fortran/hidem_bonds.f90).
+
+Expected values come from the bond law and lattice mechanics, derived in each test:
+Potyondy, D.O. & Cundall, P.A. (2004) A bonded-particle model for rock, Int. J. Rock
+Mech. Min. Sci. 41:1329-1364 (eqs. 5-11: disc of radius lambda R, A = pi (lambda R)^2,
+normal force kn A (d - d0), rim stress fn / A + |M| R / I).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem import BondMaterial, HidemError
+
+R = 1.0e-3          # sphere radius [m]
+RHO = 2600.0        # density [kg/m^3]
+EC = 1.0e9          # cement modulus [Pa]
+GAP = 1.0e-6 * R    # lattice gap: the spheres never touch, only the bonds act
+
+
+def _material():
+    # restitution 1 and no friction: the contact law (never engaged here) dissipates nothing
+    return hidem.Material(young=1e9, poisson=0.25, density=RHO, restitution=1.0,
+                          friction=0.0, kn=1e6)
+
+
+def _sc_lattice(nx, ny, nz, a):
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"),
+                 axis=-1).reshape(-1, 3)
+    return g * a
+
+
+def _new(positions, radii=R, dt=1e-7, fixed=None, velocities=None, **kw):
+    sim = hidem.Simulation(law="linear", dt=dt, skin=0.1 * R, **kw)
+    sim.add_material(_material())
+    sim.add_particles(positions, radii, fixed=fixed, velocities=velocities)
+    return sim
+
+
+def test_sc_bar_young_modulus():
+    """Simple-cubic bar under a small affine axial strain: each chain of bonds along x
+    carries kn A eps a through a section a^2, so E = kn A / a = (pi/4) lambda^2 E_c (2R/a)
+    with kn = E_c / (2R) (the lateral bonds are not strained: Poisson's ratio 0)."""
+    a = 2 * R + GAP
+    x = _sc_lattice(8, 3, 3, a)
+    sim = _new(x)
+    lam = 1.0
+    sim.bond(within=2 * GAP, material=BondMaterial(young=EC, tensile_strength=1e12,
+                                                     shear_strength=1e12, radius_factor=lam))
+    sim.run(steps=1)                      # attach the bonds (at rest: no force)
+    assert sim.bonds()["pairs"].shape[0] == 7 * 3 * 3 + 8 * 2 * 3 + 8 * 3 * 2
+    eps = 1e-5
+    x0 = sim.positions
+    xs = x0.copy()
+    xs[:, 0] = x0[:, 0] * (1 + eps)
+    sim.positions = xs
+    sim.prepare()                         # forces of the strained state
+    f = sim.forces
+    end = np.isclose(x0[:, 0], x0[:, 0].max())
+    stress = -f[end, 0].sum() / (3 * a * 3 * a)
+    e_meas = stress / eps
+    e_lattice = math.pi / 4 * lam ** 2 * EC * (2 * R / a)
+    # 1 %: the issue's tolerance against pi/4 E_c; against the lattice value the only
+    # error is the strain's round-off (eps a ~ 2e-8 m on coordinates ~ 1e-2 m: ~1e-8)
+    assert abs(e_meas / (math.pi / 4 * EC) - 1) < 0.01
+    assert abs(e_meas / e_lattice - 1) < 1e-6
+
+
+def test_sc_bar_tensile_strength():
+    """Quasi-static tension of an SC bar: the end layers move apart at +-v, the others
+    start on the homogeneous velocity field, so every axial bond has the same strain at
+    every step (no wave). The bar's strength is sigma_c A / a^2 = (pi/4) sigma_c (2R/a)^2,
+    reached when the axial bonds break in tension, all in the same step."""
+    nx = 10
+    a = 2 * R + GAP
+    x = _sc_lattice(nx, 2, 2, a)
+    xc = x[:, 0] - x[:, 0].mean()
+    half = xc.max()
+    v = 1e-2                              # end speed [m/s]
+    vel = np.zeros_like(x)
+    vel[:, 0] = v * xc / half
+    fixed = np.abs(xc) > 0.999 * half
+    sig_c = 2e5
+    dt = 1e-7
+    sim = _new(x, fixed=fixed, velocities=vel, dt=dt)
+    sim.bond(within=2 * GAP, material=BondMaterial(young=EC, tensile_strength=sig_c,
+                                                     shear_strength=1e12))
+    right = xc > 0.999 * half
+    area = (2 * a) ** 2
+    peak = 0.0
+    chunk = 5
+    # strain at breakage eps_c = sigma_c / (kn a), kn = E_c / 2R: 2e-4, reached after
+    # eps_c half / (v dt) ~ 1800 steps; a chunk loads (v / half) dt chunk = 5.5e-7 of strain
+    for _ in range(2000):
+        sim.run(steps=chunk, progress=False)
+        if len(sim.broken_bonds()["time"]):
+            break
+        peak = max(peak, -sim.forces[right, 0].sum() / area)
+    sim.run(steps=20, progress=False)
+    brk = sim.broken_bonds()
+    assert len(brk["time"]) == 4 * (nx - 1)          # the axial bonds, the lateral ones hold
+    assert set(brk["mode"]) == {"tension"}
+    assert brk["time"].max() - brk["time"].min() <= 2 * dt
+    expect = math.pi / 4 * sig_c * (2 * R / a) ** 2
+    # 1 % (the issue's tolerance); the sampled peak lies within one chunk's load below the
+    # breaking stress: 5.5e-7 / 2e-4 = 0.3 %, never above it
+    assert abs(peak / expect - 1) < 0.01
+    assert expect * (1 - 0.004) < peak <= expect * (1 + 1e-9)
+
+
+def chain_dispersion(n=16, modes=(1, 3, 7, 12), dt=2e-8, steps=None, gap=1e-3 * R):
+    """Measured and expected angular frequencies of longitudinal modes of a bonded chain
+    of n spheres with fixed ends (shared with bench/bonds.py).
+
+    The chain's interior obeys m u_k'' = k (u_{k+1} - 2 u_k + u_{k-1}), k = kn A, whose
+    standing waves u_k = sin(k q a), q a = pi m / (n - 1), have
+    omega = 2 sqrt(k / m) sin(q a / 2) (the discrete chain's dispersion relation). Started
+    from rest on one mode, velocity Verlet gives u(t_s) = u0 cos(Omega s dt) exactly for
+    a linear system with cos(Omega dt) = 1 - (omega dt)^2 / 2, so the chain's own omega is
+    (2 / dt) sin(Omega dt / 2): the integrator's error is taken out, what is left is the
+    stiffness the core applies."""
+    a = 2 * R + gap
+    x0 = np.zeros((n, 3))
+    x0[:, 0] = np.arange(n) * a
+    m_p = 4.0 / 3.0 * math.pi * R ** 3 * RHO
+    kb = EC / (2 * R) * math.pi * R ** 2
+    out = []
+    for mode in modes:
+        qa = math.pi * mode / (n - 1)
+        shape = np.sin(np.arange(n) * qa)
+        amp = 1e-3 * gap                  # far below the gap: the spheres never touch
+        x = x0.copy()
+        x[:, 0] += amp * shape
+        fixed = np.zeros(n, bool)
+        fixed[[0, -1]] = True
+        sim = _new(x0, fixed=fixed, dt=dt)
+        sim.bond(within=2 * gap, material=BondMaterial(young=EC, tensile_strength=1e12,
+                                                         shear_strength=1e12))
+        sim.run(steps=1, progress=False)  # attach at the rest geometry
+        sim.positions = x
+        sim.velocities = np.zeros((n, 3))
+        w = 2 * math.sqrt(kb / m_p) * math.sin(qa / 2)
+        s = steps or max(1, int(round(0.3 * math.pi / (w * dt))))  # ~0.15 of a period
+        sim.run(steps=s, progress=False)
+        u = sim.positions[:, 0] - x0[:, 0]
+        c = float(u @ shape) / float(amp * (shape @ shape))
+        big_omega = math.acos(c) / (s * dt)
+        w_meas = 2 / dt * math.sin(big_omega * dt / 2)
+        out.append((mode, w_meas, w))
+    return out
+
+
+def test_chain_dispersion():
+    for mode, w_meas, w in chain_dispersion():
+        # 1e-4 (the issue's tolerance): the displacement is read to ~1e-8 of its
+        # amplitude (coordinates 3e-2 m, amplitude 1e-9 m, ulp 3.5e-18 m)
+        assert abs(w_meas / w - 1) < 1e-4, (mode, w_meas, w)
+
+
+def _pair_run(order, kernel="batched", steps=3000, strength=1e12):
+    """Two bonded spheres of different radii with velocities and spins in the given
+    user order; returns their positions, angular velocities and bond state in the
+    original order."""
+    r = np.array([R, 0.7 * R])
+    x = np.array([[0.0, 0.0, 0.0], [R + 0.7 * R + GAP, 0.2 * R, -0.1 * R]])
+    x[1] *= (R + 0.7 * R + GAP) / np.linalg.norm(x[1])
+    v = np.array([[0.01, -0.02, 0.005], [-0.02, 0.01, 0.0]])
+    w = np.array([[30.0, -10.0, 5.0], [-4.0, 20.0, 15.0]])
+    o = np.array(order)
+    sim = _new(x[o], r[o], dt=5e-8, velocities=v[o])
+    sim.kernel = kernel
+    sim.angular_velocities = w[o]
+    sim.bond(pairs=[[0, 1]], material=BondMaterial(
+        young=EC, tensile_strength=strength, shear_strength=strength, stiffness_ratio=2.5,
+        radius_factor=0.8))
+    sim.run(steps=steps, progress=False)
+    inv = np.argsort(o)
+    return (sim.positions[inv], sim.angular_velocities[inv], sim.forces[inv],
+            sim.torques[inv], sim.broken_bonds()["time"], sim.energies())
+
+
+@pytest.mark.parametrize("kernel", ["batched", "scalar"])
+def test_pair_order_bitwise(kernel):
+    """The bond law does not depend on which particle of a pair is first: every force,
+    torque, position and spin equal bit for bit with the order swapped (PFC-style codes
+    that take the contact frame from the first particle fail this)."""
+    a = _pair_run([0, 1], kernel)
+    b = _pair_run([1, 0], kernel)
+    for u, v in zip(a[:4], b[:4]):
+        assert np.array_equal(u, v)
+    # Newton's third law exactly: the bond's forces on the two are opposite bit for bit
+    assert np.array_equal(a[2][0], -a[2][1])
+
+
+def test_pair_breaks_alike_either_order():
+    a = _pair_run([0, 1], steps=4000, strength=3e4)
+    b = _pair_run([1, 0], steps=4000, strength=3e4)
+    assert len(a[4]) == 1 and np.array_equal(a[4], b[4])
+    assert np.array_equal(a[0], b[0])
+    # the energy the bond held went to bond_released; the ledger still closes
+    e = a[5]
+    assert e["bond_released"] > 0 and e["bond_elastic"] == 0.0
+    assert abs(e["closure_error"]) < 1e-3 * e["reference"]
+
+
+def test_kernels_agree():
+    """The bonds are summed apart from the pair law: the batched and the scalar kernel
+    give the same bonded run (the contact law never engages: the gap stays open)."""
+    a = _pair_run([0, 1], "batched")
+    b = _pair_run([0, 1], "scalar")
+    for u, v in zip(a[:4], b[:4]):
+        assert np.array_equal(u, v)
+
+
+def _lattice_energy_error(dt, steps, every):
+    """Largest |ledger closure| / reference energy of an undamped bonded SC lattice
+    (3x3x3, shear stiffness half the normal one, random velocities and spins) over
+    steps of dt [s], sampled every `every` steps."""
+    a = 2 * R + 1e-3 * R
+    x = _sc_lattice(3, 3, 3, a)
+    rng = np.random.default_rng(1)
+    sim = _new(x, dt=dt, velocities=rng.normal(0, 1e-3, x.shape))
+    sim.angular_velocities = rng.normal(0, 1.0, x.shape)
+    sim.bond(within=2e-3 * R, material=BondMaterial(young=EC, tensile_strength=1e12,
+                                                      shear_strength=1e12,
+                                                      stiffness_ratio=2.0))
+    worst = 0.0
+    for _ in range(steps // every):
+        sim.run(steps=every, progress=False)
+        e = sim.energies()
+        worst = max(worst, abs(e["closure_error"]) / e["reference"])
+    assert e["bond_elastic"] > 0.3 * e["reference"]      # the bonds do hold energy
+    return worst
+
+
+def test_energy_conserved_undamped_lattice():
+    """10^4 undamped steps of a bonded lattice (normal, shear, bending and twisting
+    terms all active): the ledger closes to the integrator's own error, which is
+    O(dt^2) for velocity Verlet (it halves dt, the error falls 4x: nothing is created or
+    lost by the bond law, whose incremental shear and moments follow the motion
+    exactly), and has no secular drift."""
+    e1 = _lattice_energy_error(5e-8, 10_000, 500)
+    e2 = _lattice_energy_error(2.5e-8, 20_000, 1000)
+    # (omega_max dt)^2 / 8 ~ 2.5e-4 at dt = 5e-8 (omega_max^2 ~ 16 kn A / m)
+    assert e1 < 5e-4
+    # the dt^2 scaling: 4 within 25 % (the sampled maximum of an oscillating error)
+    assert 3.0 < e1 / e2 < 5.0
+
+
+def test_compressed_bond_does_not_break_in_tension():
+    """Tension-only normal term: a bond squeezed far beyond its tensile strength's
+    strain (but not bent) holds; the same strain in tension breaks it (a known peer bug
+    broke bonds on |fn|)."""
+    gap = 1e-3 * R
+    for sign, broken in ((-1, 0), (+1, 1)):
+        x = np.array([[0.0, 0.0, 0.0], [2 * R + gap, 0.0, 0.0]])
+        sim = _new(x, dt=1e-7)
+        sim.bond(within=2 * gap, material=BondMaterial(young=EC, tensile_strength=1e3,
+                                                         shear_strength=1e12))
+        sim.run(steps=1, progress=False)
+        # strain of 0.4 gap: sigma = kn * 0.4 gap = 1e5 Pa, 100 times sigma_c
+        x[1, 0] += sign * 0.4 * gap
+        sim.positions = x
+        sim.run(steps=1, progress=False)
+        assert len(sim.broken_bonds()["time"]) == broken
+
+
+def test_fragments_of_a_cut_bar():
+    """Two bonded blocks side by side with no bond between them: two fragments of 8
+    particles each, and the fragment labels follow the bonds."""
+    a = 2 * R + GAP
+    x = _sc_lattice(4, 2, 2, a)
+    sim = _new(x)
+    p = hidem.bonds.pairs_within(x, np.full(len(x), R), 2 * GAP)
+    keep = ~((x[p[:, 0], 0] < 1.5 * a) & (x[p[:, 1], 0] > 1.5 * a))
+    sim.bond(pairs=p[keep], material=BondMaterial(young=EC, tensile_strength=1e9,
+                                                  shear_strength=1e9))
+    sim.run(steps=1, progress=False)
+    fr = sim.fragments()
+    assert list(fr["size"]) == [8, 8]
+    left = x[:, 0] < 1.5 * a
+    assert len(set(fr["label"][left])) == 1 and len(set(fr["label"][~left])) == 1
+    assert fr["label"][left][0] != fr["label"][~left][0]
+    assert np.allclose(fr["mass"], 8 * sim.masses[0])
+
+
+def test_pairs_within_matches_brute_force():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 1e-2, (300, 3))
+    r = rng.uniform(2e-4, 6e-4, 300)
+    got = hidem.bonds.pairs_within(x, r, 1e-4)
+    d = np.linalg.norm(x[:, None] - x[None], axis=2) - (r[:, None] + r[None])
+    i, j = np.nonzero(np.triu(d <= 1e-4, 1))
+    assert np.array_equal(got, np.column_stack([i, j]))
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(young=0.0), "young"),
+    (dict(young=float("nan")), "young"),
+    (dict(tensile_strength=-1.0), "tensile_strength"),
+    (dict(shear_strength=0.0), "shear_strength"),
+    (dict(radius_factor=1.5), "radius_factor"),
+    (dict(radius_factor=0.0), "radius_factor"),
+    (dict(stiffness_ratio=0.0), "stiffness_ratio"),
+    (dict(weibull_modulus=-2.0), "weibull_modulus"),
+])
+def test_bad_bond_material(kw, words):
+    args = dict(young=EC, tensile_strength=1e6, shear_strength=1e6)
+    args.update(kw)
+    with pytest.raises(ValueError, match=words):
+        BondMaterial(**args)
+
+
+def test_bad_bond_calls_leave_state_unchanged():
+    gap = 1e-3 * R
+    x = _sc_lattice(3, 1, 1, 2 * R + gap)
+    sim = _new(x)
+    bm = BondMaterial(young=EC, tensile_strength=1e6, shear_strength=1e6)
+    with pytest.raises(ValueError, match="itself"):
+        sim.bond(pairs=[[0, 1], [2, 2]], material=bm)
+    with pytest.raises(ValueError, match="twice"):
+        sim.bond(pairs=[[0, 1], [1, 0]], material=bm)
+    with pytest.raises(ValueError, match="pairs"):
+        sim.bond(pairs=[[0, 5]], material=bm)
+    with pytest.raises(HidemError, match="apart, beyond the gap"):
+        sim.bond(pairs=[[0, 1], [0, 2]], within=2 * gap, material=bm)
+    with pytest.raises(ValueError, match="within"):
+        sim.bond(within=-1.0, material=bm)
+    with pytest.raises(ValueError, match="BondMaterial"):
+        sim.bond(within=gap, material=None)
+    assert sim.bonds()["pending"] == 0
+    assert sim.bond(pairs=[[0, 1]], within=2 * gap, material=bm) == 1
+    sim.run(steps=1, progress=False)
+    with pytest.raises(HidemError, match="bonded already"):
+        sim.bond(pairs=[[1, 0]], material=bm)
+    assert len(sim.bonds()["pairs"]) == 1 and sim.bonds()["pending"] == 0
+    norot = _new(x, rotation=False)
+    with pytest.raises(HidemError, match="rotation"):
+        norot.bond(within=2 * gap, material=bm)
+    div = _new(x, regions=(3, 1, 1))
+    with pytest.raises(HidemError, match="undivided"):
+        div.bond(within=2 * gap, material=bm)
