@@ -22,12 +22,15 @@ module hidem_checkpoint
     use hidem_simulation, only: sim_type, sim_reset, n_energies, sim_settings_pack, &
         sim_settings_unpack, n_iset, n_rset
     use hidem_walls, only: wall_type
+    use hidem_cards, only: pool_enable_bonds
+    use hidem_bonds, only: nbond_state
+    use hidem_state, only: e_bond, e_bond_released
     implicit none
     private
 
     public :: checkpoint_write, checkpoint_read, checkpoint_version
 
-    integer, parameter :: checkpoint_version = 2
+    integer, parameter :: checkpoint_version = 3
     character(len=8), parameter :: magic = 'HIDEMC01', endmark = 'HIDEMEND'
     integer(i8), parameter :: modp = 2147483647_i8
 
@@ -191,6 +194,7 @@ contains
                 call mix(s, d%halo_list)
             end associate
         end if
+        if (btest(iset(13), 13)) call bonds_pack(sim, u, s, ios, msg)
         if (ios == 0) write(u, iostat=ios, iomsg=msg) s%a, s%b, endmark
         call files_close_checked(u, path, ios, msg)
         if (ios /= 0) then
@@ -201,6 +205,59 @@ contains
             if (ios == 0) close(u, status='delete', iostat=ios)
         end if
     end subroutine checkpoint_write
+
+    !> The bonds' section (version 3, when the scene has bonds): sizes (values per card's
+    !! bond block, bonds waiting, broken-bond events), the two bond accounts of the
+    !! ledger, every card's bond block in chain order, the bonds waiting, the events.
+    subroutine bonds_pack(sim, u, s, ios, msg)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: u
+        type(sum_type), intent(inout) :: s
+        integer, intent(inout) :: ios
+        character(len=*), intent(inout) :: msg
+        integer(i4) :: sz(3)
+        real(dp), allocatable :: st(:, :)
+        integer(i4), allocatable :: pij(:, :), evij(:, :), evm(:)
+        real(dp), allocatable :: pst(:, :), evt(:)
+        type(card_type), pointer :: c
+        integer :: i, k, m, nb, mask
+        nb = sim%pool%nbond
+        m = int(sim%pool%nused)
+        sz = [int(nb, i4), int(sim%bonds%npend, i4), int(sim%bonds%nev, i4)]
+        allocate(st(max(nb, 1), max(m, 1)), pij(2, sz(2)), pst(nbond_state, sz(2)), &
+            evt(sz(3)), evij(2, sz(3)), evm(sz(3)))
+        mask = ishft(1, sim%pool%shift) - 1
+        if (nb > 0) then
+            k = 0
+            do i = 1, sim%p%n
+                c => sim%heads(i)%p
+                do while (associated(c))
+                    k = k + 1
+                    st(1:nb, k) = sim%pool%blocks(ishft(c%slot - 1, -sim%pool%shift) + 1)% &
+                        bond(:, iand(c%slot - 1, mask) + 1)
+                    c => c%next
+                end do
+            end do
+        end if
+        if (sz(2) > 0) then
+            pij = sim%bonds%pend_ij(:, 1:sz(2))
+            pst = sim%bonds%pend_st(:, 1:sz(2))
+        end if
+        if (sz(3) > 0) then
+            evt = sim%bonds%ev_time(1:sz(3))
+            evij = sim%bonds%ev_ij(:, 1:sz(3))
+            evm = int(sim%bonds%ev_mode(1:sz(3)), i4)
+        end if
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) sz, &
+            [sim%acc(e_bond), sim%acc(e_bond_released)]
+        if (ios == 0 .and. nb > 0) write(u, iostat=ios, iomsg=msg) st(1:nb, 1:m)
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) pij, pst, evt, evij, evm
+        call mix(s, sz)
+        call mix(s, [sim%acc(e_bond), sim%acc(e_bond_released)])
+        if (nb > 0) call mix(s, st(1:nb, 1:m))
+        call mix(s, pij); call mix(s, pst); call mix(s, evt); call mix(s, evij)
+        call mix(s, evm)
+    end subroutine bonds_pack
 
     subroutine wall_pack(w, u, s, ios, msg)
         type(wall_type), intent(in) :: w
@@ -236,6 +293,11 @@ contains
         character(len=8) :: mg, em
         real(dp), allocatable :: props(:, :), hist(:, :), fpos(:, :), fvel(:, :), fom(:, :)
         real(dp), allocatable :: ffor(:, :), ftor(:, :), fpos0(:, :), frad(:), fmass(:), fin(:)
+        real(dp), allocatable :: bst(:, :), bpst(:, :), bevt(:)
+        integer(i4), allocatable :: bpij(:, :), bevij(:, :), bevm(:)
+        integer(i4) :: bsz(3)
+        integer :: bnb, bnp, bnev
+        real(dp) :: bacc(2)
         integer(i4), allocatable :: fmat(:), fid(:), ffix(:), fuidx(:), ncard(:), cint(:, :)
         integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
         integer(i4), allocatable :: slot(:), free(:)
@@ -260,7 +322,7 @@ contains
             call fail(trim(path) // ' is not a hidem checkpoint')
             return
         end if
-        if (version /= checkpoint_version .and. version /= 1) then
+        if (version < 1 .or. version > checkpoint_version) then
             write(msg, '(a,a,i0,a,i0,a)') trim(path), ': checkpoint version ', version, &
                 ' cannot be read by this hidem (it reads versions 1 to ', &
                 checkpoint_version, ')'
@@ -412,6 +474,39 @@ contains
             call mix(s, [maxbuf, int(nhalo, i4)])
             call mix(s, dstart); call mix(s, dmem); call mix(s, dhstart); call mix(s, dhalo)
         end if
+        ! version 3: the bonds' section (present when the scene has bonds)
+        bnb = 0
+        bnp = 0
+        bnev = 0
+        if (btest(iset(13), 13)) then
+            read(u, iostat=ios) bsz
+            bnb = bsz(1)
+            bnp = bsz(2)
+            bnev = bsz(3)
+            if (ios /= 0 .or. (bnb /= 0 .and. bnb /= nbond_state) .or. bnp < 0 .or. bnev < 0 &
+                .or. 8_i8 * bnb * m + 136_i8 * bnp + 20_i8 * bnev > fsize) then
+                call fail(trim(path) // ' is truncated or corrupt (bonds)')
+                return
+            end if
+            allocate(bst(max(bnb, 1), max(m, 1)), bpij(2, bnp), bpst(nbond_state, bnp), &
+                bevt(bnev), bevij(2, bnev), bevm(bnev), stat=stat)
+            if (stat /= 0) then
+                call fail(trim(path) // ': not enough memory to read it')
+                return
+            end if
+            read(u, iostat=ios) bacc
+            if (ios == 0 .and. bnb > 0) read(u, iostat=ios) bst(1:bnb, 1:m)
+            if (ios == 0) read(u, iostat=ios) bpij, bpst, bevt, bevij, bevm
+            if (ios /= 0) then
+                call fail(trim(path) // ' is truncated (bonds)')
+                return
+            end if
+            call mix(s, bsz)
+            call mix(s, bacc)
+            if (bnb > 0) call mix(s, bst(1:bnb, 1:m))
+            call mix(s, bpij); call mix(s, bpst); call mix(s, bevt); call mix(s, bevij)
+            call mix(s, bevm)
+        end if
         read(u, iostat=ios) sa, sb, em
         close(u)
         if (ios /= 0 .or. em /= endmark) then
@@ -495,6 +590,36 @@ contains
                 last => c
             end do
         end do
+        if (bnb > 0) then
+            call pool_enable_bonds(sim%pool, bnb, stat)
+            if (stat /= 0) then
+                call sim_reset(sim)
+                call raise(err, err_memory, trim(path) // ': not enough memory for its bonds')
+                return
+            end if
+            k = 0
+            do i = 1, n
+                c => sim%heads(i)%p
+                do while (associated(c))
+                    k = k + 1
+                    b = ishft(c%slot - 1, -sim%pool%shift) + 1
+                    sim%pool%blocks(b)%bond(:, iand(c%slot - 1, mask) + 1) = bst(1:bnb, k)
+                    c => c%next
+                end do
+            end do
+        end if
+        if (btest(iset(13), 13)) then
+            sim%acc(e_bond) = bacc(1)
+            sim%acc(e_bond_released) = bacc(2)
+            sim%bonds%npend = bnp
+            call move_alloc(bpij, sim%bonds%pend_ij)
+            call move_alloc(bpst, sim%bonds%pend_st)
+            sim%bonds%nev = bnev
+            call move_alloc(bevt, sim%bonds%ev_time)
+            call move_alloc(bevij, sim%bonds%ev_ij)
+            allocate(sim%bonds%ev_mode(bnev))
+            sim%bonds%ev_mode = int(bevm, i1)
+        end if
         if (iset(15) /= 0) then
             sim%div%halo = dgeo(1)
             sim%div%maxbuf = maxbuf

@@ -43,9 +43,11 @@ __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
            "write_restart_input", "reopen_output"]
 
 #: version of the binary layout (the core's ``checkpoint_version``)
-CHECKPOINT_VERSION = 2
-#: the versions ``read`` and the core accept (1: without the card pool's layout)
-READABLE_VERSIONS = (1, 2)
+CHECKPOINT_VERSION = 3
+#: the versions ``read`` and the core accept (1: without the card pool's layout; 3: with
+#: the bonds' section when the scene has bonds, iset[12] bit 13)
+READABLE_VERSIONS = (1, 2, 3)
+_BOND_BIT = 13
 #: version of the HDF5 layout written by ``to_hdf5`` (root attribute
 #: ``hidem_checkpoint_hdf5_version``)
 HDF5_VERSION = 1
@@ -410,6 +412,18 @@ def read(path: PathLike) -> dict:
             # a structural check on top of the checksum
             raise HidemError(f"{path} is corrupt (division buffer size {maxbuf}, the "
                              f"lists need {int(span.max())}): refused")
+    out["bonds"] = None
+    if (int(iset[12]) >> _BOND_BIT) & 1:
+        nb, npend, nev = (int(x) for x in r.take("<i4", 3, "bonds"))
+        if nb not in (0, 15) or npend < 0 or nev < 0:
+            raise HidemError(f"{path} is corrupt (bonds): refused")
+        out["bonds"] = {"accounts": r.take("<f8", 2, "bonds"),
+                        "state": r.take("<f8", nb * m, "bonds").reshape(m, nb),
+                        "pending_pairs": r.take("<i4", 2 * npend, "bonds").reshape(npend, 2),
+                        "pending_state": r.take("<f8", 15 * npend, "bonds").reshape(npend, 15),
+                        "event_time": r.take("<f8", nev, "bonds"),
+                        "event_ids": r.take("<i4", 2 * nev, "bonds").reshape(nev, 2),
+                        "event_mode": r.take("<i4", nev, "bonds")}
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
         raise HidemError(f"{path} is truncated (no end marker): refused")
     sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
@@ -487,6 +501,20 @@ def _encode(d: dict) -> bytes:
         body.append(put(dv["hstart"], "<i4", (nreg + 1,), "division/hstart"))
         body.append(put(dv["halo_list"], "<i4", (len(dv["halo_list"]),),
                         "division/halo_list"))
+    bd = d.get("bonds")
+    if (bd is not None) != bool((int(iset[12]) >> _BOND_BIT) & 1):
+        raise ValueError("the bonds are present exactly when iset[12] has bit 13 set")
+    if bd is not None:
+        nb = bd["state"].shape[1] if np.ndim(bd["state"]) == 2 else 0
+        npend, nev = len(bd["pending_pairs"]), len(bd["event_time"])
+        body.append(put([nb, npend, nev], "<i4", (3,), "bonds/sizes"))
+        body.append(put(bd["accounts"], "<f8", (2,), "bonds/accounts"))
+        body.append(put(bd["state"], "<f8", (m, nb), "bonds/state"))
+        body.append(put(bd["pending_pairs"], "<i4", (npend, 2), "bonds/pending_pairs"))
+        body.append(put(bd["pending_state"], "<f8", (npend, 15), "bonds/pending_state"))
+        body.append(put(bd["event_time"], "<f8", (nev,), "bonds/event_time"))
+        body.append(put(bd["event_ids"], "<i4", (nev, 2), "bonds/event_ids"))
+        body.append(put(bd["event_mode"], "<i4", (nev,), "bonds/event_mode"))
     a, b = _fletcher(mixed)
     head = [MAGIC, np.array([version], "<i4").tobytes()]
     tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]
@@ -612,6 +640,14 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                 dg.attrs["maxbuf"] = dv["maxbuf"]
                 for key in ("start", "members", "hstart", "halo_list"):
                     dg.create_dataset(key, data=dv[key])
+            if d.get("bonds") is not None:
+                bg = f.create_group("bonds")
+                for key, val in d["bonds"].items():
+                    bg.create_dataset(key, data=val)
+                bg.attrs["note"] = ("bond blocks of the cards in chain order (columns: "
+                                    "hidem.bonds.BOND_STATE), bonds waiting for their "
+                                    "cards, broken-bond events, accounts [J]: bond "
+                                    "elastic, released")
 
     return _atomic(h5_path, produce)
 
@@ -665,6 +701,9 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
             d["pool"] = {"blocks": int(pg.attrs["blocks"]),
                          "block_size": int(pg.attrs["block_size"]),
                          "slot": pg["slot"][()], "free": pg["free"][()]}
+        d["bonds"] = None
+        if "bonds" in f:
+            d["bonds"] = {key: f["bonds"][key][()] for key in f["bonds"]}
         d["division"] = None
         if "division" in f:
             dg = f["division"]

@@ -342,3 +342,53 @@ def test_bad_bond_calls_leave_state_unchanged():
     div = _new(x, regions=(3, 1, 1))
     with pytest.raises(HidemError, match="undivided"):
         div.bond(within=2 * gap, material=bm)
+
+
+def _pulled_bar(weibull=4.0, sig_c=2e5):
+    """An SC bar pulled apart at its ends, strengths with Weibull scatter."""
+    nx = 8
+    a = 2 * R + GAP
+    x = _sc_lattice(nx, 2, 2, a)
+    xc = x[:, 0] - x[:, 0].mean()
+    half = xc.max()
+    vel = np.zeros_like(x)
+    vel[:, 0] = 1e-2 * xc / half
+    rng = np.random.default_rng(5)
+    vel[:, 1:] = rng.normal(0, 1e-4, (len(x), 2))     # some shear and bending too
+    fixed = np.abs(xc) > 0.999 * half
+    vel[fixed, 1:] = 0.0
+    sim = _new(x, fixed=fixed, velocities=vel, dt=1e-7)
+    sim.bond(within=2 * GAP, material=BondMaterial(
+        young=EC, tensile_strength=sig_c, shear_strength=2 * sig_c, weibull_modulus=weibull,
+        seed=7))
+    return sim
+
+
+def _state(sim):
+    b = sim.bonds()
+    return (sim.positions, sim.velocities, sim.angular_velocities, b["pairs"],
+            b["shear_force_x"], b["bending_moment_y"], sim.broken_bonds()["time"],
+            sim.broken_bonds()["ids"], np.array(list(sim.energies().values())))
+
+
+def test_restart_partly_broken_block_bit_for_bit(tmp_path):
+    """A checkpoint of a block with some bonds broken continues bit for bit: the bond
+    blocks (reference geometry, strengths, forces, moments), the events and the bond
+    accounts of the ledger travel in the checkpoint's bonds section."""
+    from hidem import checkpoint
+    sim = _pulled_bar()
+    sim.run(steps=1500, progress=False)
+    nb0 = len(sim.broken_bonds()["time"])
+    assert 0 < nb0 < len(sim.bonds()["pairs"]) + nb0     # partly broken
+    path = tmp_path / "bonded.chk"
+    checkpoint.write(sim, path)
+    d = checkpoint.read(path)
+    assert d["version"] == 3 and d["bonds"] is not None
+    sim.run(steps=800, progress=False)
+    assert len(sim.broken_bonds()["time"]) > nb0          # more broke after the checkpoint
+    back = hidem.Simulation.restart(path)
+    back.run(steps=800, progress=False)
+    for u, v in zip(_state(sim), _state(back)):
+        assert np.array_equal(u, v)
+    # the Python encoder writes the same bytes the core wrote
+    assert checkpoint._encode(d) == path.read_bytes()
