@@ -18,6 +18,7 @@ module hidem_bonding
 
     public :: sim_bond_pairs, sim_bonds_attach, sim_bond_list, sim_bond_events
     public :: sim_bonds_check_run, sim_bond_counts, sim_bonds_critical_dt
+    public :: sim_bonds_read_file
 
 contains
 
@@ -195,6 +196,46 @@ contains
         if (sim%bonds%on .and. sim%div%nreg > 1) call raise(err, err_state, &
             'a scene with bonds runs undivided in this version: set regions = 1')
     end subroutine sim_bonds_check_run
+
+    !> Ask for the bonds of a bond file (written by hidem.io.program.write_program_input;
+    !! docs/formats.md): magic 'HIDEMB01', version (int32 1), m (int32), gapmax (float64
+    !! [m]), ij (2, m int32, 1-based user indices), props (5, m float64, as
+    !! sim_bond_pairs). Checked as sim_bond_pairs checks them.
+    subroutine sim_bonds_read_file(sim, path, err)
+        type(sim_type), intent(inout) :: sim
+        character(len=*), intent(in) :: path
+        type(error_type), intent(inout) :: err
+        character(len=8) :: mg
+        integer(i4) :: version, m
+        integer(i8) :: fsize
+        real(dp) :: gapmax
+        integer(i4), allocatable :: ij(:, :)
+        real(dp), allocatable :: props(:, :)
+        integer :: u, ios
+        open(newunit=u, file=path, access='stream', form='unformatted', status='old', &
+            action='read', iostat=ios)
+        if (ios /= 0) then
+            call raise(err, err_input, 'cannot open the bond file ' // path)
+            return
+        end if
+        inquire(unit=u, size=fsize)
+        read(u, iostat=ios) mg, version, m, gapmax
+        if (ios /= 0 .or. mg /= 'HIDEMB01' .or. version /= 1 .or. m < 0 &
+                .or. 24_i8 + 48_i8 * m /= fsize) then
+            close(u)
+            call raise(err, err_input, path // ' is not a hidem bond file of version 1 ' &
+                // '(or is truncated)')
+            return
+        end if
+        allocate(ij(2, m), props(5, m))
+        read(u, iostat=ios) ij, props
+        close(u)
+        if (ios /= 0) then
+            call raise(err, err_input, path // ' is truncated')
+            return
+        end if
+        call sim_bond_pairs(sim, int(m), ij, props, gapmax, err)
+    end subroutine sim_bonds_read_file
 
     !> The bonds' critical time step [s] (hidem_bonds' bonds_critical_dt).
     function sim_bonds_critical_dt(sim) result(dtc)

@@ -12,6 +12,7 @@ program hidem_main
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type
     use hidem_materials, only: law_linear, law_hertz
+    use hidem_bonding, only: sim_bonds_read_file
     use hidem_simulation, only: sim_type, hidem_malloc_policy, sim_set_materials, sim_set_law, &
         sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_set_regions, &
         sim_energies, n_energies, e_closure, sim_set_settings, sim_set_body_forces, &
@@ -62,6 +63,10 @@ program hidem_main
         'checkpoint_every, checkpoint_file, restart_file, threads, kernel'
     character(len=*), parameter :: material_keys = 'young, poisson, density, ' // &
         'restitution, friction, rolling_friction, kn, kt_ratio'
+    ! &bonds (optional, after the walls): the file of bonds (hidem_bonding)
+    character(len=512) :: bond_file = ''
+    namelist /bonds/ bond_file
+    character(len=*), parameter :: bonds_keys = 'bond_file'
     character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
         'half_length, inside, nv, vertices, wall_material, velocity, angular_velocity, center'
 
@@ -151,6 +156,8 @@ program hidem_main
         call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)
         call check()
     end do
+    read(u, nml=bonds, iostat=ios, iomsg=msg)
+    if (ios > 0) call bad_group('bonds', 1, bonds_keys)
     close(u)
 
     call sim_set_settings(sim, dt, skin, max_overlap, initial_overlap, check_dt, err)
@@ -162,6 +169,8 @@ program hidem_main
     call sim_set_threads(sim, threads, err)
     call check()
     call sim_set_kernel(sim, trim(kernel) == 'batched')
+    if (len_trim(bond_file) > 0) call sim_bonds_read_file(sim, trim(bond_file), err)
+    call check()
     call sim_prepare(sim, err)
     call check()
     if (output_every > 0) call snapshot()

@@ -123,9 +123,9 @@ contains
         if (err%code == 0) call sim_end_particles(sim)
     end subroutine load_particle_file
 
-    !> Write a snapshot: magic, version (int32 = 1), step (int64), time (float64),
+    !> Write a snapshot: magic, version (int32 = 2), step (int64), time (float64),
     !! n (int32), nwall (int32), pos, vel, omega (3,n float64), radius (n float64),
-    !! id (n int32), energies (10 float64), then per wall: angle (float64), translation
+    !! id (n int32), energies (n_energies = 12 float64; version 1 had 10), then per wall: angle (float64), translation
     !! (3 float64), force (3 float64). Written to path.tmp then renamed.
     subroutine write_snapshot(sim, path, err)
         type(sim_type), intent(in) :: sim
@@ -146,7 +146,7 @@ contains
                 // trim(msg))
             return
         end if
-        write(u, iostat=ios, iomsg=msg) snapshot_magic, 1_i4, int(sim%step, i8), sim%time, &
+        write(u, iostat=ios, iomsg=msg) snapshot_magic, 2_i4, int(sim%step, i8), sim%time, &
             int(sim%p%n, i4), int(sim%nwall, i4)
         ! in the order of the particle file (the core keeps its own order: p%uidx maps),
         ! piece by piece through the inverse map: 4 bytes a particle, not a copy of a field
@@ -172,7 +172,7 @@ contains
             end do
             if (ios == 0) write(u, iostat=ios, iomsg=msg) i1(1:m)
         end do
-        if (ios == 0) write(u, iostat=ios, iomsg=msg) e(1:10)
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) e
         do w = 1, sim%nwall
             if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%walls(w)%angle, &
                 sim%walls(w)%shift, sim%walls(w)%force

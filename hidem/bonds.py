@@ -179,6 +179,10 @@ def bond(sim, pairs=None, within: Optional[float] = None,
     ij = np.ascontiguousarray((p + 1).T.astype(np.int32))
     gapmax = float(within) if within is not None else float(np.finfo(np.float64).max)
     call_core(_core.hd_bond_pairs, sim.handle, ij, np.ascontiguousarray(props.T), gapmax)
+    # kept for hidem.io.program.write_program_input (the program's bond file)
+    if not hasattr(sim, "_bond_requests"):
+        sim._bond_requests = []
+    sim._bond_requests.append((p.astype(np.int64), props))
     return int(len(p))
 
 

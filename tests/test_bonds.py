@@ -392,3 +392,26 @@ def test_restart_partly_broken_block_bit_for_bit(tmp_path):
         assert np.array_equal(u, v)
     # the Python encoder writes the same bytes the core wrote
     assert checkpoint._encode(d) == path.read_bytes()
+
+
+def test_program_runs_a_bonded_scene_bit_identical(tmp_path):
+    """The standalone program (its &bonds group and bond file) and the Python layer run
+    the same bonded scene, breakage included, to the same bits."""
+    from hidem.io.program import read_program_input, read_snapshot, run_program, \
+        write_program_input
+    sim = _pulled_bar()
+    nml = write_program_input(sim, tmp_path, steps=2500)
+    assert read_program_input(nml)["bonds"]["bond_file"] == "bonds.bin"
+    sim.run(steps=2500, progress=False)
+    assert len(sim.broken_bonds()["time"]) > 0
+    res = run_program(nml, timeout=120)
+    assert res.returncode == 0, res.stderr
+    snap = read_snapshot(res.final)
+    for k in ("position", "velocity", "angular_velocity"):
+        assert np.array_equal(snap[k], getattr(sim, {"position": "positions",
+                                                      "velocity": "velocities",
+                                                      "angular_velocity":
+                                                      "angular_velocities"}[k])), k
+    e = sim.energies()
+    assert snap["energies"]["bond_released"] == e["bond_released"] > 0
+    assert snap["energies"]["bond_elastic"] == e["bond_elastic"]

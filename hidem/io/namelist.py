@@ -70,6 +70,9 @@ SCHEMA = {
         "angular_velocity": ("f", (3,), 0.0),
         "center": ("f", (3,), 0.0),
     },
+    "bonds": {
+        "bond_file": ("s", (), ""),
+    },
 }
 
 #: the most vertices of a polygon wall (the program's vertices(3, 64))
@@ -126,6 +129,7 @@ RULES = {
         "angular_velocity": {},
         "center": {},
     },
+    "bonds": {},
 }
 
 

@@ -35,11 +35,13 @@ from .namelist import NamelistError, apply_schema, check_rules, format_group, pa
 __all__ = ["program_path", "write_program_input", "read_program_input", "run_program",
            "ProgramResult", "read_snapshot", "snapshot_paths", "snapshots_to_hdf5",
            "write_particle_file", "read_particle_file", "PARTICLE_MAGIC",
-           "SNAPSHOT_MAGIC", "SNAPSHOT_VERSION"]
+           "SNAPSHOT_MAGIC", "SNAPSHOT_VERSION", "write_bond_file"]
 
 PARTICLE_MAGIC = b"HIDEMP01"
 SNAPSHOT_MAGIC = b"HIDEMS01"
-SNAPSHOT_VERSION = 1
+SNAPSHOT_VERSION = 2
+#: energies a snapshot holds, by version (2: the bond accounts added)
+_SNAPSHOT_ENERGIES = {1: 10, 2: len(ENERGY_KEYS)}
 _MAXV = 64  # the program's vertex limit of a polygon wall (maxv in hidem_main.f90)
 
 PathLike = Union[str, os.PathLike]
@@ -269,8 +271,37 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
         text.append(f"! wall {iw}: {ws['kind']}\n")
         text.append(format_group("wall", _wall_items(ws, walls[iw] if iw < len(walls)
                                                      else None)))
+    req = getattr(sim, "_bond_requests", None)
+    if req:
+        if sim.step > 0:
+            raise ValueError("a bonded scene goes to the program mid-run through a "
+                             "checkpoint (checkpoint.write, then restart_file): its bonds' "
+                             "state is not in the program's input")
+        write_bond_file(directory / "bonds.bin", np.concatenate([r[0] for r in req]),
+                        np.concatenate([r[1] for r in req]))
+        text.append("! the bonds asked for with Simulation.bond\n")
+        text.append(format_group("bonds", [("bond_file", "bonds.bin")]))
     (directory / name).write_text("".join(text))
     return directory / name
+
+
+def write_bond_file(path: PathLike, pairs, props) -> Path:
+    """Write the program's bond file (docs/formats.md): pairs (m, 2) 0-based particle
+    indices, props (m, 5) kn, ks [Pa/m], tensile and shear strength [Pa], disc radius
+    [m] (hidem.bonds.BondMaterial.props). The gap was checked when the bonds were asked
+    for, so the file's gap limit is the largest float."""
+    p = np.asarray(pairs, dtype=np.int64)
+    q = np.asarray(props, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or q.shape != (len(p), 5):
+        raise ValueError(f"pairs must be (m, 2) and props (m, 5), got {p.shape}, {q.shape}")
+    path = Path(path)
+    with open(path, "wb") as f:
+        f.write(b"HIDEMB01")
+        f.write(np.array([1, len(p)], "<i4").tobytes())
+        f.write(np.array([np.finfo(np.float64).max], "<f8").tobytes())
+        f.write(np.ascontiguousarray(p + 1, dtype="<i4").tobytes())
+        f.write(np.ascontiguousarray(q, dtype="<f8").tobytes())
+    return path
 
 
 def _wall_items(ws: dict, wall) -> list:
@@ -347,9 +378,13 @@ def read_program_input(nml: PathLike) -> dict:
             nv = int(w["nv"])
             w["vertices"] = np.ascontiguousarray(w["vertices"][:, :nv].T)
             walls.append(w)
+        bonds = None
+        if any(g[0] == "bonds" for g in groups[pos:]):
+            bonds = apply_schema("bonds", take("bonds"))
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
-    return {"run": run, "materials": mats, "walls": walls, "path": nml, "restart": False}
+    return {"run": run, "materials": mats, "walls": walls, "bonds": bonds, "path": nml,
+            "restart": False}
 
 
 # ---- running ---------------------------------------------------------------------------
@@ -471,16 +506,17 @@ def read_snapshot(path: PathLike) -> dict:
     if len(data) < _HEADER or data[:8] != SNAPSHOT_MAGIC:
         raise HidemError(f"{path} is not a hidem snapshot (magic {SNAPSHOT_MAGIC.decode()})")
     version = int(np.frombuffer(data, "<i4", 1, 8)[0])
-    if version != SNAPSHOT_VERSION:
+    if version not in _SNAPSHOT_ENERGIES:
         raise HidemError(f"{path}: snapshot version {version} is not supported (this "
-                         f"reader knows version {SNAPSHOT_VERSION})")
+                         f"reader knows versions 1 to {SNAPSHOT_VERSION})")
+    ne = _SNAPSHOT_ENERGIES[version]
     step = int(np.frombuffer(data, "<i8", 1, 12)[0])
     t = float(np.frombuffer(data, "<f8", 1, 20)[0])
     n = int(np.frombuffer(data, "<i4", 1, 28)[0])
     nwall = int(np.frombuffer(data, "<i4", 1, 32)[0])
     if n < 0 or nwall < 0:
         raise HidemError(f"{path}: negative counts (n = {n}, nwall = {nwall})")
-    need = _HEADER + n * (9 * 8 + 8 + 4) + 10 * 8 + nwall * 7 * 8
+    need = _HEADER + n * (9 * 8 + 8 + 4) + ne * 8 + nwall * 7 * 8
     if len(data) != need:
         raise HidemError(f"{path} has {len(data)} bytes; a snapshot of {n} particles and "
                          f"{nwall} walls has {need} ({'truncated' if len(data) < need else 'trailing data'})")
@@ -494,8 +530,8 @@ def read_snapshot(path: PathLike) -> dict:
     off += 8 * n
     fr["id"] = np.frombuffer(data, "<i4", n, off).astype(np.int32)
     off += 4 * n
-    e = np.frombuffer(data, "<f8", 10, off)
-    off += 80
+    e = np.frombuffer(data, "<f8", ne, off)
+    off += 8 * ne
     fr["energies"] = dict(zip(ENERGY_KEYS, (float(x) for x in e)))
     walls = []
     for _ in range(nwall):
