@@ -9,7 +9,7 @@ module hidem_bonding
     use hidem_kinds, only: dp, i4, i8, i1
     use hidem_errors, only: error_type, raise, err_input, err_memory, err_state
     use hidem_cards, only: card_type, pool_enable_bonds, chain_insert, card_bond
-    use hidem_bonds, only: nbond_state, b_on, b_rb, b_d0, b_kn, b_ks, b_sig, b_tau, &
+    use hidem_bonds, only: nbond_state, b_on, b_rb, b_d0, b_kn, b_ks, b_sig, b_tau, b_fs, b_mb, &
         bonds_energy, bonds_count, bonds_critical_dt
     use hidem_state, only: sim_type, e_external
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
@@ -259,7 +259,8 @@ contains
     end subroutine sim_bond_counts
 
     !> The intact bonds (attached) as user indices ij(2, m) (1-based, smaller first) and
-    !! their blocks st(nbond_state, m); m must be the count (sim_bond_counts(1)).
+    !! their blocks st(nbond_state, m), force and moments on the first particle of the pair;
+    !! m must be the count (sim_bond_counts(1)).
     subroutine sim_bond_list(sim, m, ij, st)
         type(sim_type), intent(in) :: sim
         integer, intent(in) :: m
@@ -284,6 +285,12 @@ contains
                         uj = sim%p%uidx(c%j)
                         ij(:, k) = [min(ui, uj), max(ui, uj)]
                         st(:, k) = sim%pool%blocks(bb)%bond(:, kk)
+                        ! the vectors as seen from the pair's first particle (the card
+                        ! holds them from its owner's side)
+                        if (ui > uj) then
+                            st(b_fs:b_fs + 2, k) = -st(b_fs:b_fs + 2, k)
+                            st(b_mb:b_mb + 2, k) = -st(b_mb:b_mb + 2, k)
+                        end if
                     end if
                 end if
                 c => c%next

@@ -415,3 +415,67 @@ def test_program_runs_a_bonded_scene_bit_identical(tmp_path):
     e = sim.energies()
     assert snap["energies"]["bond_released"] == e["bond_released"] > 0
     assert snap["energies"]["bond_elastic"] == e["bond_elastic"]
+
+
+def fcc_moduli(ratio, cells=3, eps=1e-5, steps=10):
+    """Young's modulus [Pa] and Poisson's ratio of a bonded FCC block along [100],
+    measured and from lattice theory, for ks / kn = ratio (shared with bench/bonds.py).
+
+    Measured: every sphere's motion is prescribed to the affine field v = (eps / T) x e_x
+    for T = steps dt (exact for FCC, each sphere a centre of symmetry), and the stress
+    sigma = (1 / V_p) sum over the 6 bond directions of the mean of F (x) d over that
+    direction's bonds (F the bond's force on the first sphere, d the vector to the
+    second, V_p = d^3 / sqrt(2) the volume per sphere) gives C11 = s_xx / eps and
+    C12 = s_yy / eps.
+    Theory (the bond as two springs kn' = kn A, ks' = ks A on each of the 12 neighbours):
+    C_ijkl = (d^2 / 2 V_p) sum_n [kn' n_i n_j n_k n_l + ks' (d_ik n_j n_l - n_i n_j n_k n_l)]
+    gives C11 = sqrt(2) (kn' + ks') / d, C12 = (kn' - ks') / (sqrt(2) d), and for a cubic
+    crystal E_100 = (C11 - C12)(C11 + 2 C12) / (C11 + C12), nu = C12 / (C11 + C12)."""
+    d = 2 * R + 1e-3 * R
+    ac = math.sqrt(2) * d
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    g = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = ((g[:, None, :] + base[None]) * ac).reshape(-1, 3)
+    dt = 1e-8
+    vel = np.zeros_like(x)
+    vel[:, 0] = eps / (steps * dt) * (x[:, 0] - x[:, 0].mean())
+    sim = _new(x, dt=dt, fixed=True, velocities=vel)
+    sim.bond(within=2e-3 * R, material=BondMaterial(young=EC, tensile_strength=1e12,
+                                                      shear_strength=1e12,
+                                                      stiffness_ratio=1.0 / ratio))
+    sim.run(steps=steps, progress=False)
+    b = sim.bonds()
+    p = sim.positions
+    dv = p[b["pairs"][:, 1]] - p[b["pairs"][:, 0]]
+    n = dv / np.linalg.norm(dv, axis=1)[:, None]
+    fs = np.column_stack([b["shear_force_x"], b["shear_force_y"], b["shear_force_z"]])
+    f = b["normal_force"][:, None] * n + fs
+    key = np.round(np.abs(n) * 2).astype(int) @ [9, 3, 1] * 10 + \
+        np.round(np.sign(n[:, 0] * n[:, 1] + n[:, 1] * n[:, 2] + n[:, 0] * n[:, 2])).astype(int)
+    vp = d ** 3 / math.sqrt(2)
+    sig = np.zeros((3, 3))
+    classes = np.unique(key)
+    assert len(classes) == 6
+    for c in classes:
+        sel = key == c
+        sig += np.einsum("ki,kj->ij", f[sel], dv[sel]) / sel.sum()
+    sig /= vp
+    c11, c12 = sig[0, 0] / eps, sig[1, 1] / eps
+    e_meas = (c11 - c12) * (c11 + 2 * c12) / (c11 + c12)
+    nu_meas = c12 / (c11 + c12)
+    kn = EC / (2 * R) * math.pi * R ** 2
+    ks = ratio * kn
+    t11 = math.sqrt(2) * (kn + ks) / d
+    t12 = (kn - ks) / (math.sqrt(2) * d)
+    e_th = (t11 - t12) * (t11 + 2 * t12) / (t11 + t12)
+    nu_th = t12 / (t11 + t12)
+    return e_meas, nu_meas, e_th, nu_th
+
+
+@pytest.mark.parametrize("ratio", [0.25, 0.5])
+def test_fcc_young_and_poisson(ratio):
+    e_m, nu_m, e_t, nu_t = fcc_moduli(ratio)
+    # 1 % (the issue's tolerance); the measured strain is the affine one to O(eps), so
+    # the error is ~eps = 1e-5 (the bonds' geometric non-linearity)
+    assert abs(e_m / e_t - 1) < 0.01, (e_m, e_t)
+    assert abs(nu_m - nu_t) < 0.01, (nu_m, nu_t)
