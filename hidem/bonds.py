@@ -26,6 +26,7 @@ from . import _core
 from .errors import HidemError, call_core
 
 __all__ = ["BondMaterial", "bond", "bonds", "broken_bonds", "fragments", "pairs_within",
+           "write_network",
            "BOND_STATE"]
 
 #: the columns of a bond's state (hidem_bonds.f90, b_on ... b_mb)
@@ -238,3 +239,26 @@ def fragments(sim, masses: Optional[np.ndarray] = None) -> dict:
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     return {"label": rank[inv], "size": size[order], "mass": mass[order]}
+
+
+def write_network(sim, path) -> "Path":
+    """Write the intact-bond network now as one XDMF file (with its HDF5 heavy data,
+    through meshio) for ParaView: points = the particles' centres [m], line cells = the
+    intact bonds; point data fragment (the label of ``fragments``) and radius [m], cell
+    data normal_force [N] (tension > 0) and shear_force [N] (magnitude). Call it from an
+    observer with one path per frame for a series. Returns the path."""
+    from pathlib import Path
+    import meshio
+    path = chk.path_arg("path", path)
+    b = bonds(sim)
+    fr = fragments(sim)
+    cells = [("line", b["pairs"].astype(np.int64).reshape(-1, 2))]
+    shear = np.sqrt(b["shear_force_x"] ** 2 + b["shear_force_y"] ** 2
+                    + b["shear_force_z"] ** 2)
+    mesh = meshio.Mesh(sim.positions, cells,
+                       point_data={"fragment": fr["label"].astype(np.int64),
+                                   "radius": sim.radii},
+                       cell_data={"normal_force": [b["normal_force"]],
+                                  "shear_force": [shear]})
+    mesh.write(str(path), file_format="xdmf")
+    return Path(path)

@@ -31,7 +31,7 @@ AUTO_DT_FRACTION = 0.2
 #: most sub-regions of the internal division in all
 MAX_REGIONS = chk.MAX_REGIONS
 
-from .io.frames import ENERGY_KEYS as _ENERGY_KEYS  # noqa: E402  (the one list of names)
+from ._ledger import ENERGY_KEYS as _ENERGY_KEYS  # noqa: E402  (the one list of names)
 _COUNT_KEYS = ("particles", "step", "rebuilds", "cards", "pair_contacts", "wall_contacts",
                "cards_added", "cards_removed", "pool_blocks", "walls", "regions",
                "history_per_card")

@@ -479,3 +479,22 @@ def test_fcc_young_and_poisson(ratio):
     # the error is ~eps = 1e-5 (the bonds' geometric non-linearity)
     assert abs(e_m / e_t - 1) < 0.01, (e_m, e_t)
     assert abs(nu_m - nu_t) < 0.01, (nu_m, nu_t)
+
+
+def test_bond_network_xdmf(tmp_path):
+    """The intact-bond network as XDMF lines: one line per intact bond, joining the
+    bonded centres, with the fragment labels of the particles."""
+    import meshio
+    a = 2 * R + GAP
+    x = _sc_lattice(4, 2, 1, a)
+    sim = _new(x)
+    sim.bond(pairs=[[0, 2], [2, 4], [1, 3]], material=BondMaterial(
+        young=EC, tensile_strength=1e9, shear_strength=1e9))
+    sim.run(steps=1, progress=False)
+    path = hidem.bonds.write_network(sim, tmp_path / "net.xdmf")
+    m = meshio.read(path)
+    lines = m.cells_dict["line"]
+    assert sorted(map(tuple, np.sort(lines, axis=1))) == [(0, 2), (1, 3), (2, 4)]
+    assert np.allclose(m.points, sim.positions)
+    lab = m.point_data["fragment"]
+    assert lab[0] == lab[2] == lab[4] and lab[1] == lab[3] and lab[0] != lab[1]

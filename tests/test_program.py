@@ -380,8 +380,8 @@ def test_bad_snapshots_are_refused(tmp_path):
     bad.write_bytes(b"HIDEMP01" + data[8:])
     with pytest.raises(HidemError, match=r"not a hidem snapshot"):
         read_snapshot(bad)
-    bad.write_bytes(data[:8] + struct.pack("<i", 2) + data[12:])
-    with pytest.raises(HidemError, match=r"version 2 is not supported"):
+    bad.write_bytes(data[:8] + struct.pack("<i", 3) + data[12:])
+    with pytest.raises(HidemError, match=r"version 3 is not supported"):
         read_snapshot(bad)
 
 

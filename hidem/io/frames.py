@@ -46,9 +46,7 @@ FIELD_UNITS = {"position": "m", "velocity": "m s-1", "angular_velocity": "rad s-
                "force": "N", "torque": "N m"}
 FIELDS = tuple(FIELD_UNITS)
 #: the energy ledger, in the core's order (hidem_simulation.f90, e_kinetic ... e_closure)
-ENERGY_KEYS = ("kinetic", "rotational", "elastic", "potential", "damping", "friction",
-               "boundary_work", "external_work", "reference", "closure_error",
-               "bond_elastic", "bond_released")
+from .._ledger import ENERGY_KEYS  # noqa: E402  (the one list of names)
 WALL_KINDS = ("plane", "polygon", "cylinder", "sphere")
 
 
