@@ -8,6 +8,7 @@ module hidem_critical_step
     use hidem_walls, only: wall_gap
     use hidem_state, only: sim_type
     use hidem_integrator, only: stable_step_factor
+    use hidem_bonding, only: sim_bonds_critical_dt
     implicit none
     private
 
@@ -170,6 +171,7 @@ contains
         end if
         ! the scheme's limit over Verlet's (hidem_integrator)
         if (dtc < huge(1.0_dp)) dtc = stable_step_factor(sim%integ%scheme) * dtc
+        if (sim%bonds%on) dtc = min(dtc, sim_bonds_critical_dt(sim))
     contains
         subroutine pair_overlap(ii, jj)
             integer, intent(in) :: ii, jj

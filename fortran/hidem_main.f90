@@ -12,6 +12,7 @@ program hidem_main
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type
     use hidem_materials, only: law_linear, law_hertz
+    use hidem_bonding, only: sim_bonds_read_file
     use hidem_simulation, only: sim_type, hidem_malloc_policy, sim_set_materials, sim_set_law, &
         sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_set_regions, &
         sim_energies, n_energies, e_closure, sim_set_settings, sim_set_body_forces, &
@@ -72,6 +73,10 @@ program hidem_main
         'checkpoint_every, checkpoint_file, restart_file, threads, kernel, integrator'
     character(len=*), parameter :: material_keys = 'young, poisson, density, ' // &
         'restitution, friction, rolling_friction, kn, kt_ratio'
+    ! &bonds (optional, after the walls): the file of bonds (hidem_bonding)
+    character(len=512) :: bond_file = ''
+    namelist /bonds/ bond_file
+    character(len=*), parameter :: bonds_keys = 'bond_file'
     character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
         'half_length, inside, nv, vertices, wall_material, velocity, angular_velocity, center'
     character(len=*), parameter :: driven_keys = 'shape, lo, hi, origin, axis, radius, ' // &
@@ -164,6 +169,11 @@ program hidem_main
         call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)
         call check()
     end do
+    ! the optional groups after the walls, each looked for from the top of the file
+    rewind(u)
+    read(u, nml=bonds, iostat=ios, iomsg=msg)
+    if (ios > 0) call bad_group('bonds', 1, bonds_keys)
+    rewind(u)
     call read_driven()
     close(u)
 
@@ -178,6 +188,8 @@ program hidem_main
     call sim_set_kernel(sim, trim(kernel) == 'batched')
     call integrator_select(sim%integ, merge(scheme_symplectic_euler, scheme_verlet, &
         trim(integrator) == 'symplectic_euler'), err)
+    call check()
+    if (len_trim(bond_file) > 0) call sim_bonds_read_file(sim, trim(bond_file), err)
     call check()
     call sim_prepare(sim, err)
     call check()

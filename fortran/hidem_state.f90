@@ -7,6 +7,7 @@ module hidem_state
     use hidem_cards, only: card_ptr_type, card_pool_type, pool_free
     use hidem_walls, only: wall_type
     use hidem_contact, only: contact_model_type
+    use hidem_bonds, only: bonds_type
     use hidem_integrator, only: body_force_type, integrator_type
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_free
@@ -16,7 +17,8 @@ module hidem_state
 
     public :: sim_type, hidem_malloc_policy, n_iset, n_rset, e_kinetic, e_rotational
     public :: e_elastic, e_potential, e_damping, e_friction, e_boundary, e_external
-    public :: e_reference, e_closure, e_driven, e_exchange, n_energies, sim_reset, update_masses, release_cards
+    public :: e_reference, e_closure, e_driven, e_exchange, e_bond, e_bond_released
+    public :: n_energies, sim_reset, update_masses, release_cards
     public :: invalidate_cards, sim_settings_pack, sim_settings_unpack
 
     !> Indices of the energy ledger [J].
@@ -25,7 +27,9 @@ module hidem_state
     integer, parameter :: e_reference = 9, e_closure = 10
     !> work done by the driven regions, energy brought by inserted particles less that
     !! taken by removed ones (hidem_sources) [J]
-    integer, parameter :: e_driven = 11, e_exchange = 12, n_energies = 12
+    integer, parameter :: e_driven = 11, e_exchange = 12
+    !> bond elastic energy, energy released by broken bonds (hidem_bonds) [J]
+    integer, parameter :: e_bond = 13, e_bond_released = 14, n_energies = 14
     !> Sizes of the packed settings (sim_settings_pack)
     integer, parameter :: n_iset = 16, n_rset = 32
 
@@ -72,6 +76,7 @@ module hidem_state
         real(dp) :: box_lo(3) = 0.0_dp, box_hi(3) = 0.0_dp !< particle bounding box at the last rebuild [m]
         integer(i4), allocatable :: cand(:), candl(:)
         type(sources_type) :: src             !< driven regions (hidem_sources)
+        type(bonds_type) :: bonds                !< bonded particles (hidem_bonds)
     end type sim_type
 
     interface
@@ -92,6 +97,7 @@ contains
         if (allocated(sim%walls)) deallocate(sim%walls)
         if (allocated(sim%mats)) deallocate(sim%mats)
         if (allocated(sim%pairs)) deallocate(sim%pairs)
+        sim%bonds = bonds_type()
         sim%nwall = 0
         sim%nmat = 0
         sim%p%n = 0
@@ -143,8 +149,8 @@ contains
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
     !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
-    !! pair kernel, 12 driven regions: their checkpoint section follows, 15:16 the
-    !! integration scheme id, hidem_integrator), 14 cards,
+    !! pair kernel, 12 driven regions: their checkpoint section follows, 13 bonds: their
+    !! section follows, 15:16 the integration scheme id, hidem_integrator), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts 1:10 (the entries
@@ -173,6 +179,7 @@ contains
         if (.not. sim%model%batch) f = ibset(f, 11)
         f = ior(f, ishft(int(sim%integ%scheme, i8), 15))
         if (sim%src%nd + sim%src%nsink + sim%src%nsrc > 0) f = ibset(f, 12)
+        if (sim%bonds%on) f = ibset(f, 13)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
@@ -218,6 +225,7 @@ contains
         sim%rotation_mode = int(iand(ishft(iset(13), -9), 3_i8)) - 1
         sim%model%batch = .not. btest(iset(13), 11)
         sim%integ%scheme = int(iand(ishft(iset(13), -15), 3_i8))
+        sim%bonds%on = btest(iset(13), 13)
         sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1

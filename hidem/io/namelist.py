@@ -93,6 +93,9 @@ SCHEMA = {
         "field_center": ("f", (3,), 0.0),
         "edge": ("f", (), 0.0),
     },
+    "bonds": {
+        "bond_file": ("s", (), ""),
+    },
 }
 
 #: the most vertices of a polygon wall (the program's vertices(3, 64))
@@ -170,6 +173,7 @@ RULES = {
         "field_center": {},
         "edge": {"lo": 0.0},
     },
+    "bonds": {},
 }
 
 
