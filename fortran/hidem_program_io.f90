@@ -172,9 +172,8 @@ contains
             end do
             if (ios == 0) write(u, iostat=ios, iomsg=msg) i1(1:m)
         end do
-        ! the ledger's first ten entries (snapshot version 1; the entries after e_closure,
-        ! e.g. the driven regions' work, are in the checkpoint)
-        if (ios == 0) write(u, iostat=ios, iomsg=msg) e(1:10)
+        ! the whole ledger (snapshot version 2; version 1 had the first ten entries)
+        if (ios == 0) write(u, iostat=ios, iomsg=msg) e
         do w = 1, sim%nwall
             if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%walls(w)%angle, &
                 sim%walls(w)%shift, sim%walls(w)%force
