@@ -49,6 +49,7 @@ core_sources = files(
   'fortran/hidem_cards.f90',
   'fortran/hidem_cells.f90',
   'fortran/hidem_walls.f90',
+  'fortran/hidem_periodic.f90',
   'fortran/hidem_contact_normal.f90',
   'fortran/hidem_contact_tangential.f90',
   'fortran/hidem_contact_rolling.f90',

@@ -27,7 +27,7 @@ module hidem_checkpoint
 
     public :: checkpoint_write, checkpoint_read, checkpoint_version
 
-    integer, parameter :: checkpoint_version = 2
+    integer, parameter :: checkpoint_version = 3
     character(len=8), parameter :: magic = 'HIDEMC01', endmark = 'HIDEMEND'
     integer(i8), parameter :: modp = 2147483647_i8
 
@@ -94,7 +94,8 @@ contains
         real(dp) :: rset(n_rset)
         real(dp), allocatable :: props(:, :), hist(:, :)
         integer(i4), allocatable :: ncard(:), cint(:, :), slot(:), free(:)
-        integer(i4) :: layout(2)
+        integer(i4) :: layout(2), pw(6)
+        real(dp) :: pr(9)
         type(card_type), pointer :: c
 
         n = sim%p%n
@@ -191,6 +192,27 @@ contains
                 call mix(s, d%halo_list)
             end associate
         end if
+        ! version 3, periodic boundaries (flag bit 14): the box, the shear, the image
+        ! counts and the halo's shift codes
+        if (btest(iset(13), 14)) then
+            associate (q => sim%per)
+                pw = [merge(1_i4, 0_i4, q%axis), merge(1_i4, 0_i4, q%le), 0_i4, 0_i4]
+                if (allocated(q%img)) pw(5) = int(size(q%img, 2), i4)
+                if (allocated(sim%div%hshift)) pw(6) = int(size(sim%div%hshift), i4)
+                pr = [q%lo, q%hi, q%rate, q%offset, q%drift]
+                if (ios == 0) write(u, iostat=ios, iomsg=msg) pw, pr
+                call mix(s, pw)
+                call mix(s, pr)
+                if (pw(5) > 0) then
+                    if (ios == 0) write(u, iostat=ios, iomsg=msg) q%img
+                    call mix(s, q%img)
+                end if
+                if (pw(6) > 0) then
+                    if (ios == 0) write(u, iostat=ios, iomsg=msg) sim%div%hshift
+                    call mix(s, int(sim%div%hshift, i4))
+                end if
+            end associate
+        end if
         if (ios == 0) write(u, iostat=ios, iomsg=msg) s%a, s%b, endmark
         call files_close_checked(u, path, ios, msg)
         if (ios /= 0) then
@@ -240,7 +262,10 @@ contains
         integer(i4), allocatable :: dstart(:), dmem(:), dhstart(:), dhalo(:)
         integer(i4), allocatable :: slot(:), free(:)
         integer(i1), allocatable :: seen(:)
-        integer(i4) :: layout(2)
+        integer(i4) :: layout(2), pw(6)
+        real(dp) :: pr(9)
+        integer(i4), allocatable :: pimg(:, :)
+        integer(i1), allocatable :: pshift(:)
         integer(i8) :: nslots
         logical :: pool_bad
         real(dp) :: dgeo(1)
@@ -260,7 +285,7 @@ contains
             call fail(trim(path) // ' is not a hidem checkpoint')
             return
         end if
-        if (version /= checkpoint_version .and. version /= 1) then
+        if (version < 1 .or. version > checkpoint_version) then
             write(msg, '(a,a,i0,a,i0,a)') trim(path), ': checkpoint version ', version, &
                 ' cannot be read by this hidem (it reads versions 1 to ', &
                 checkpoint_version, ')'
@@ -398,7 +423,7 @@ contains
         if (iset(15) /= 0) then
             read(u, iostat=ios) dgeo, maxbuf, nhalo
             if (ios /= 0 .or. nhalo < 0 .or. 4_i8 * nhalo > fsize .or. maxbuf < 0 &
-                .or. maxbuf > n) then
+                .or. maxbuf > n + nhalo) then
                 call fail(trim(path) // ' is truncated (division)')
                 return
             end if
@@ -411,6 +436,31 @@ contains
             call mix(s, dgeo)
             call mix(s, [maxbuf, int(nhalo, i4)])
             call mix(s, dstart); call mix(s, dmem); call mix(s, dhstart); call mix(s, dhalo)
+        end if
+        if (version >= 3 .and. btest(iset(13), 14)) then
+            read(u, iostat=ios) pw, pr
+            if (ios /= 0 .or. pw(5) < 0 .or. pw(6) < 0 .or. 12_i8 * pw(5) + pw(6) > fsize &
+                    .or. (pw(6) > 0 .and. iset(15) == 0)) then
+                call fail(trim(path) // ' is truncated or corrupt (periodic)')
+                return
+            end if
+            if (iset(15) /= 0) then
+                if (pw(6) /= nhalo) then
+                    call fail(trim(path) // ' is corrupt (periodic halo)')
+                    return
+                end if
+            end if
+            allocate(pimg(3, pw(5)), pshift(pw(6)))
+            if (pw(5) > 0) read(u, iostat=ios) pimg
+            if (ios == 0 .and. pw(6) > 0) read(u, iostat=ios) pshift
+            if (ios /= 0) then
+                call fail(trim(path) // ' is truncated (periodic)')
+                return
+            end if
+            call mix(s, pw)
+            call mix(s, pr)
+            if (pw(5) > 0) call mix(s, pimg)
+            if (pw(6) > 0) call mix(s, int(pshift, i4))
         end if
         read(u, iostat=ios) sa, sb, em
         close(u)
@@ -502,6 +552,19 @@ contains
             call move_alloc(dmem, sim%div%members)
             call move_alloc(dhstart, sim%div%hstart)
             call move_alloc(dhalo, sim%div%halo_list)
+        end if
+        if (allocated(pshift)) then
+            sim%per%on = .true.
+            sim%per%axis = pw(1:3) /= 0
+            sim%per%le = pw(4) /= 0
+            sim%per%lo = pr(1:3)
+            sim%per%hi = pr(4:6)
+            sim%per%length = sim%per%hi - sim%per%lo
+            sim%per%rate = pr(7)
+            sim%per%offset = pr(8)
+            sim%per%drift = pr(9)
+            if (pw(5) > 0) call move_alloc(pimg, sim%per%img)
+            if (pw(6) > 0) call move_alloc(pshift, sim%div%hshift)
         end if
     contains
         subroutine fail(text)

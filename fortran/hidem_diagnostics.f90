@@ -10,6 +10,7 @@ module hidem_diagnostics
     use hidem_walls, only: wall_gap
     use hidem_contact, only: contact_force
     use hidem_walls, only: wall_contact
+    use hidem_periodic, only: periodic_min_image
     use hidem_forces, only: buffer_elastic_energy, pair_kinematics, wall_kinematics
     use hidem_integrator, only: potential_energy
     use hidem_division, only: division_type, division_plan, division_free, division_bytes, &
@@ -54,7 +55,7 @@ contains
         if (sim%cards_valid .and. sim%prepared .and. sim%p%n > 0) then
             e(e_elastic) = buffer_elastic_energy(sim%model, sim%pairs, sim%nmat, sim%pool, &
                 sim%heads, sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%radius, &
-                sim%p%mat)
+                sim%p%mat, sim%per)
         end if
         e(e_damping) = sim%acc(e_damping)
         e(e_friction) = sim%acc(e_friction)
@@ -140,7 +141,7 @@ contains
         type(card_type), pointer :: c
         integer :: i, j, b, kk, mask
         real(dp) :: d(3), dist2, rsum, delta, nrm(3), ai, aj, vrel(3), wrel(3), fn, ft(3)
-        real(dp) :: ed, ef, h(6), x(3), uw(3), mr(3), reff, meff
+        real(dp) :: ed, ef, h(6), x(3), uw(3), mr(3), reff, meff, vj(3), dvj(3)
         logical :: hit
         mc = 0
         ij = 0
@@ -160,13 +161,18 @@ contains
                 if (c%j > 0) then
                     j = c%j
                     d = sim%p%pos(:, i) - sim%p%pos(:, j)
+                    vj = sim%p%vel(:, j)
+                    if (sim%per%on) then
+                        call periodic_min_image(sim%per, d, dvj)
+                        vj = vj + dvj
+                    end if
                     dist2 = d(1)**2 + d(2)**2 + d(3)**2
                     rsum = sim%p%radius(i) + sim%p%radius(j)
                     if (dist2 < rsum * rsum .and. dist2 > 0.0_dp) then
                         ! the force loop's kinematics and m* (prescribed partners included)
                         call pair_kinematics(d, dist2, sim%p%radius(i), sim%p%radius(j), &
                             sim%p%mass(i), sim%p%mass(j), sim%p%fixed(i), sim%p%fixed(j), &
-                            sim%p%vel(:, i), sim%p%vel(:, j), sim%p%omega(:, i), &
+                            sim%p%vel(:, i), vj, sim%p%omega(:, i), &
                             sim%p%omega(:, j), delta, nrm, reff, meff, ai, aj, vrel, wrel)
                         call contact_force(sim%model, sim%pairs(sim%p%mat(j), sim%p%mat(i)), &
                             delta, nrm, vrel, wrel, reff, meff, sim%dt, .false., h, fn, ft, &

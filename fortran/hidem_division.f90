@@ -27,10 +27,11 @@
 !! the card pool whose cards its particles own, so that its force phase reads the pool in
 !! memory order as the undivided one does (hidem_forces).
 module hidem_division
-    use hidem_kinds, only: dp, i4, i8
+    use hidem_kinds, only: dp, i4, i8, i1
     use hidem_particles, only: particles_type
     use hidem_sort, only: sort_reals
     use hidem_cards, only: card_pool_type, card_ptr_type, chain_owners, card_owner
+    use hidem_periodic, only: periodic_type, periodic_images, periodic_shift, no_shift
     implicit none
     private
 
@@ -51,6 +52,8 @@ module hidem_division
         integer(i4), allocatable :: members(:)   !< particle indices grouped by region
         integer(i4), allocatable :: hstart(:)    !< (nreg+1) offsets into halo_list
         integer(i4), allocatable :: halo_list(:) !< halo particles of each region
+        integer(i1), allocatable :: hshift(:)    !< periodic runs only: the image shift code
+                                                 !< of each halo entry (hidem_periodic)
         integer :: maxbuf = 0                    !< largest owned + halo count
         integer(i4), allocatable :: sstart(:)    !< (nreg+1): region r's runs of cards are
                                                  !< seg(:, sstart(r)+1:sstart(r+1))
@@ -81,20 +84,27 @@ contains
     !! halos (halo: reach [m]). The cuts are the
     !! quantiles of a deterministic sample of at most max_sample particles, so planning
     !! needs no memory proportional to n beyond the member and halo lists it keeps.
-    subroutine division_plan(div, n, pos, halo, stat)
+    !! With per (periodic axes on), the periodic images of the particles near the box's
+    !! faces join the halos of the regions within reach of them, their shift codes in
+    !! hshift (an image can be in its own particle's region).
+    subroutine division_plan(div, n, pos, halo, stat, per)
         type(division_type), intent(inout) :: div
         integer, intent(in) :: n
         real(dp), intent(in) :: pos(:, :)
         real(dp), intent(in) :: halo
         integer, intent(out) :: stat
+        type(periodic_type), intent(in), optional :: per
         integer, parameter :: max_sample = 32768
         integer :: i, r, nreg, ix, iy, jx, jy, jz, pass, k, a, b, ns, stride, own
-        integer :: xlo, xhi, ylo, yhi, zlo, zhi
-        real(dp) :: d(3), blo(3), bhi(3)
+        integer :: xlo, xhi, ylo, yhi, zlo, zhi, nimg, im, icode(26)
+        real(dp) :: d(3), blo(3), bhi(3), x(3), ximg(3, 26)
+        logical :: periodic
         integer(i4), allocatable :: cnt(:), idx(:)
         real(dp), allocatable :: key(:)
 
         stat = 0
+        periodic = .false.
+        if (present(per)) periodic = per%on
         nreg = div%nx * div%ny * div%nz
         div%nreg = nreg
         call division_free(div)
@@ -143,30 +153,23 @@ contains
                     div%hstart(r + 1) = div%hstart(r) + cnt(r)
                 end do
                 allocate(div%halo_list(max(div%hstart(nreg + 1), 1)), stat=stat)
+                if (stat == 0 .and. periodic) &
+                    allocate(div%hshift(max(div%hstart(nreg + 1), 1)), stat=stat)
                 if (stat /= 0) return
                 cnt = 0
             end if
             do i = 1, n
                 own = region_of(pos(:, i))
-                xlo = find_bin(div%xcut, div%nx, pos(1, i) - halo)
-                xhi = find_bin(div%xcut, div%nx, pos(1, i) + halo)
-                do jx = xlo, xhi
-                    ylo = find_bin(div%ycut(:, jx), div%ny, pos(2, i) - halo)
-                    yhi = find_bin(div%ycut(:, jx), div%ny, pos(2, i) + halo)
-                    do jy = ylo, yhi
-                        zlo = find_bin(div%zcut(:, jy, jx), div%nz, pos(3, i) - halo)
-                        zhi = find_bin(div%zcut(:, jy, jx), div%nz, pos(3, i) + halo)
-                        do jz = zlo, zhi
-                            r = region_index(div, jx, jy, jz)
-                            if (r == own) cycle
-                            blo = [div%xcut(jx - 1), div%ycut(jy - 1, jx), div%zcut(jz - 1, jy, jx)]
-                            bhi = [div%xcut(jx), div%ycut(jy, jx), div%zcut(jz, jy, jx)]
-                            d = max(blo - pos(:, i), 0.0_dp, pos(:, i) - bhi)
-                            if (d(1)**2 + d(2)**2 + d(3)**2 >= halo * halo) cycle
-                            cnt(r) = cnt(r) + 1
-                            if (pass == 2) div%halo_list(div%hstart(r) + cnt(r)) = i
-                        end do
-                    end do
+                nimg = 0
+                if (periodic) call periodic_images(per, pos(:, i), halo, nimg, icode, ximg)
+                ! the particle itself (im = 0), then its periodic images
+                do im = 0, nimg
+                    if (im == 0) then
+                        x = pos(:, i)
+                    else
+                        x = ximg(:, im)
+                    end if
+                    call halo_of(x, im == 0)
                 end do
             end do
         end do
@@ -176,6 +179,41 @@ contains
                 + div%hstart(r + 1) - div%hstart(r))
         end do
     contains
+        !> Enter the copy at x (itself: not in its own region) in the halos within reach.
+        subroutine halo_of(x, itself)
+            real(dp), intent(in) :: x(3)
+            logical, intent(in) :: itself
+            xlo = find_bin(div%xcut, div%nx, x(1) - halo)
+            xhi = find_bin(div%xcut, div%nx, x(1) + halo)
+            do jx = xlo, xhi
+                ylo = find_bin(div%ycut(:, jx), div%ny, x(2) - halo)
+                yhi = find_bin(div%ycut(:, jx), div%ny, x(2) + halo)
+                do jy = ylo, yhi
+                    zlo = find_bin(div%zcut(:, jy, jx), div%nz, x(3) - halo)
+                    zhi = find_bin(div%zcut(:, jy, jx), div%nz, x(3) + halo)
+                    do jz = zlo, zhi
+                        r = region_index(div, jx, jy, jz)
+                        if (itself .and. r == own) cycle
+                        blo = [div%xcut(jx - 1), div%ycut(jy - 1, jx), div%zcut(jz - 1, jy, jx)]
+                        bhi = [div%xcut(jx), div%ycut(jy, jx), div%zcut(jz, jy, jx)]
+                        d = max(blo - x, 0.0_dp, x - bhi)
+                        if (d(1)**2 + d(2)**2 + d(3)**2 >= halo * halo) cycle
+                        cnt(r) = cnt(r) + 1
+                        if (pass == 2) then
+                            div%halo_list(div%hstart(r) + cnt(r)) = i
+                            if (periodic) then
+                                if (itself) then
+                                    div%hshift(div%hstart(r) + cnt(r)) = int(no_shift, i1)
+                                else
+                                    div%hshift(div%hstart(r) + cnt(r)) = int(icode(im), i1)
+                                end if
+                            end if
+                        end if
+                    end do
+                end do
+            end do
+        end subroutine halo_of
+
         integer function region_of(x)
             real(dp), intent(in) :: x(3)
             integer :: bx, by, bz
@@ -253,6 +291,7 @@ contains
         if (allocated(div%members)) deallocate(div%members)
         if (allocated(div%hstart)) deallocate(div%hstart)
         if (allocated(div%halo_list)) deallocate(div%halo_list)
+        if (allocated(div%hshift)) deallocate(div%hshift)
         if (allocated(div%xcut)) deallocate(div%xcut, div%ycut, div%zcut)
         if (allocated(div%sstart)) deallocate(div%sstart)
         if (allocated(div%seg)) deallocate(div%seg)
@@ -366,12 +405,15 @@ contains
     end subroutine buffer_reserve
 
     !> Rebuild scratch: copy region r's particles, then its halo (positions, radii).
-    subroutine buffer_gather(div, r, p, buf)
+    !! With per, a periodic image's position is shifted (hshift).
+    subroutine buffer_gather(div, r, p, buf, per)
         type(division_type), intent(in) :: div
         integer, intent(in) :: r
         type(particles_type), intent(in) :: p
         type(buffer_type), intent(inout) :: buf
+        type(periodic_type), intent(in), optional :: per
         integer :: k, l, g
+        real(dp) :: dx(3), dv(3)
         buf%nown = div%start(r + 1) - div%start(r)
         buf%nb = buf%nown + div%hstart(r + 1) - div%hstart(r)
         do l = 1, buf%nown
@@ -385,16 +427,28 @@ contains
             buf%pos(:, l) = p%pos(:, g)
             buf%radius(l) = p%radius(g)
         end do
+        if (present(per)) then
+            if (per%on) then
+                do k = 1, buf%nb - buf%nown
+                    call periodic_shift(per, int(div%hshift(div%hstart(r) + k)), dx, dv)
+                    buf%pos(:, buf%nown + k) = buf%pos(:, buf%nown + k) + dx
+                end do
+            end if
+        end if
     end subroutine buffer_gather
 
     !> Halo in: copy region r's halo particles into the slots p%n + base + 1, + 2, ...
     !! (a thread's own slots: base = thread * max_halo; particles_reserve makes them).
-    subroutine halo_gather(div, r, p, rotation, base)
+    !! With per, periodic images are shifted by the box vector (and, Lees-Edwards,
+    !! move with the velocity offset of their shift).
+    subroutine halo_gather(div, r, p, rotation, base, per)
         type(division_type), intent(in) :: div
         integer, intent(in) :: r, base
         type(particles_type), intent(inout) :: p
         logical, intent(in) :: rotation
-        integer :: k, g, s
+        type(periodic_type), intent(in), optional :: per
+        integer :: k, g, s, c
+        real(dp) :: dx(3), dv(3)
         do k = 1, div%hstart(r + 1) - div%hstart(r)
             g = div%halo_list(div%hstart(r) + k)
             s = p%n + base + k
@@ -407,6 +461,16 @@ contains
             p%fixed(s) = p%fixed(g)
             p%force(:, s) = 0.0_dp
             if (rotation) p%torque(:, s) = 0.0_dp
+        end do
+        if (.not. present(per)) return
+        if (.not. per%on) return
+        do k = 1, div%hstart(r + 1) - div%hstart(r)
+            c = div%hshift(div%hstart(r) + k)
+            if (c == no_shift) cycle
+            s = p%n + base + k
+            call periodic_shift(per, c, dx, dv)
+            p%pos(:, s) = p%pos(:, s) + dx
+            p%vel(:, s) = p%vel(:, s) + dv
         end do
     end subroutine halo_gather
 

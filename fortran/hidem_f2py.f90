@@ -848,3 +848,102 @@ subroutine hd_get_bounds(h, lo, hi, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_bounds
+
+! ---- periodic boundaries and Lees-Edwards shear (hidem_periodic) ----
+
+!> Periodic boundaries: axis(3) (0/1 per axis), box lo(3), hi(3) [m].
+subroutine hd_set_periodic(h, axis, lo, hi, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_periodic
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, axis(3)
+    real(c_double), intent(in) :: lo(3), hi(3)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_periodic(sim, axis /= 0, lo, hi, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_periodic
+
+!> Lees-Edwards shear rate [1/s] (flow along x, gradient along y; 0 = off).
+subroutine hd_set_shear(h, rate, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_set_shear
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    real(c_double), intent(in) :: rate
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_shear(sim, rate, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_shear
+
+!> Periodic image counts img(3, n) in the user's order, and the Lees-Edwards image
+!! offset [m] (x displacement of the image across the upper y face).
+subroutine hd_get_images(h, n, img, offset, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_get_images
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, n
+    integer(c_int), intent(out) :: img(3, n)
+    real(c_double), intent(out) :: offset
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    img = 0
+    offset = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. n /= sim%p%n) call raise(err, err_input, 'wrong particle count')
+    if (err%code == 0) then
+        call sim_get_images(sim, n, img)
+        offset = sim%per%offset
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_images
+
+!> The periodic settings: axis(3) (0/1), box lo(3), hi(3) [m] (zeros on other axes),
+!! Lees-Edwards shear rate [1/s] and image offset [m].
+subroutine hd_get_periodic(h, axis, lo, hi, rate, offset, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int), intent(out) :: axis(3)
+    real(c_double), intent(out) :: lo(3), hi(3), rate, offset
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    axis = 0
+    lo = 0.0_c_double
+    hi = 0.0_c_double
+    rate = 0.0_c_double
+    offset = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        axis = merge(1, 0, sim%per%axis)
+        lo = sim%per%lo
+        hi = sim%per%hi
+        rate = sim%per%rate
+        offset = sim%per%offset
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_get_periodic

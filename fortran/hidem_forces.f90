@@ -14,6 +14,7 @@ module hidem_forces
         chain_owners, card_owner
     use hidem_contact, only: contact_model_type, contact_force, contact_energy
     use hidem_walls, only: wall_type, wall_contact, wall_velocity_at
+    use hidem_periodic, only: periodic_type, periodic_min_image
     use hidem_contact_batch, only: nbatch, contact_batch_type, batch_put_pair, batch_forces
     implicit none
     private
@@ -622,7 +623,7 @@ contains
 
     !> Elastic energy stored in the contacts of the owned particles gidx(1:nown) [J].
     function buffer_elastic_energy(model, pairs, nmat, pool, heads, walls, nown, ident, gidx, &
-            pos, radius, mat) result(u)
+            pos, radius, mat, per) result(u)
         type(contact_model_type), intent(in) :: model
         integer, intent(in) :: nmat
         type(pair_type), intent(in) :: pairs(0:nmat, 1:nmat)
@@ -634,12 +635,15 @@ contains
         integer(i4), intent(in) :: gidx(*)
         real(dp), intent(in) :: pos(3, *), radius(*)
         integer(i4), intent(in) :: mat(*)
+        type(periodic_type), intent(in), optional :: per
         real(dp) :: u
         type(card_type), pointer :: c
         integer :: li, lj, gi, w, b, k, mask
-        real(dp) :: delta, nrm(3), cp(3), rsum
-        logical :: hit
+        real(dp) :: delta, nrm(3), cp(3), rsum, d(3), dv(3)
+        logical :: hit, periodic
         u = 0.0_dp
+        periodic = .false.
+        if (present(per)) periodic = per%on
         mask = ishft(1, pool%shift) - 1
         do li = 1, nown
             if (ident) then
@@ -654,7 +658,10 @@ contains
                 if (c%j > 0) then
                     lj = c%j
                     rsum = radius(gi) + radius(lj)
-                    delta = rsum - norm2(pos(:, gi) - pos(:, lj))
+                    d = pos(:, gi) - pos(:, lj)
+                    ! a pair across a periodic face: its nearest image
+                    if (periodic) call periodic_min_image(per, d, dv)
+                    delta = rsum - norm2(d)
                     if (delta > 0.0_dp) u = u + contact_energy(model, pairs(mat(lj), mat(gi)), &
                         delta, radius(gi) * radius(lj) / rsum, pool%blocks(b)%hist(:, k))
                 else

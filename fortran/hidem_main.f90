@@ -7,7 +7,7 @@
 !! command line (message on stderr). Every value is checked by the rules of
 !! hidem.io.namelist.RULES, in the same words, before anything runs.
 program hidem_main
-    use, intrinsic :: iso_fortran_env, only: error_unit, output_unit
+    use, intrinsic :: iso_fortran_env, only: error_unit, output_unit, iostat_end
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type
@@ -15,7 +15,7 @@ program hidem_main
     use hidem_simulation, only: sim_type, hidem_malloc_policy, sim_set_materials, sim_set_law, &
         sim_add_wall, sim_set_wall_motion, sim_prepare, sim_advance, sim_set_regions, &
         sim_energies, n_energies, e_closure, sim_set_settings, sim_set_body_forces, &
-        sim_set_threads, sim_set_kernel
+        sim_set_threads, sim_set_kernel, sim_set_periodic, sim_set_shear
     use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
     implicit none
@@ -55,6 +55,11 @@ program hidem_main
     logical :: inside
     namelist /wall/ kind, point, normal, wall_radius, half_length, inside, nv, vertices, &
         wall_material, velocity, angular_velocity, center
+    ! &periodic (optional, anywhere in the input): periodic axes, the box, Lees-Edwards
+    logical :: axes(3) = .false.
+    real(dp) :: box_lo(3) = 0.0_dp, box_hi(3) = 0.0_dp, shear_rate = 0.0_dp
+    namelist /periodic/ axes, box_lo, box_hi, shear_rate
+    character(len=*), parameter :: periodic_keys = 'axes, box_lo, box_hi, shear_rate'
     ! the keys of each group, listed when a group cannot be read (a typo in a key)
     character(len=*), parameter :: run_keys = 'dt, nsteps, output_every, skin, law, ' // &
         'gravity, central, central_center, central_mu, regions, max_overlap, ' // &
@@ -151,7 +156,20 @@ program hidem_main
         call sim_set_wall_motion(sim, iw, velocity, angular_velocity, center, err)
         call check()
     end do
+    ! &periodic, when the input has one
+    rewind(u)
+    read(u, nml=periodic, iostat=ios, iomsg=msg)
+    if (ios /= 0 .and. ios /= iostat_end) call bad_group('periodic', 1, periodic_keys)
     close(u)
+    if (ios == 0) then
+        call need_finite('periodic', 'box_lo', box_lo)
+        call need_finite('periodic', 'box_hi', box_hi)
+        call need_finite('periodic', 'shear_rate', [shear_rate])
+        call sim_set_periodic(sim, axes, box_lo, box_hi, err)
+        call check()
+        call sim_set_shear(sim, shear_rate, err)
+        call check()
+    end if
 
     call sim_set_settings(sim, dt, skin, max_overlap, initial_overlap, check_dt, err)
     call check()
@@ -473,7 +491,7 @@ contains
         case ('nsteps', 'output_every', 'regions', 'nmaterials', 'nwalls', &
               'checkpoint_every', 'threads', 'nv', 'wall_material')
             words = 'an integer'
-        case ('central', 'check_dt', 'inside')
+        case ('central', 'check_dt', 'inside', 'axes')
             words = 'a logical (.true./.false.)'
         case ('law', 'kernel', 'particle_file', 'output_prefix', 'checkpoint_file', &
               'restart_file', 'kind')

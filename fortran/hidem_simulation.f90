@@ -21,6 +21,7 @@ module hidem_simulation
     use hidem_diagnostics, only: sim_energy_now, sim_energies, sim_memory, sim_card_count, &
         sim_cards, sim_contacts, sim_check_overlaps, sim_memory_estimate
     use hidem_step, only: sim_prepare, sim_rebuild, sim_forces, sim_advance
+    use hidem_periodic, only: periodic_set, periodic_set_shear
     implicit none
     private
 
@@ -36,6 +37,7 @@ module hidem_simulation
     public :: sim_settings_unpack, n_iset, n_rset, e_kinetic, e_rotational, e_elastic
     public :: e_potential, e_damping, e_friction, e_boundary, e_external, e_reference
     public :: e_closure
+    public :: sim_set_periodic, sim_set_shear, sim_get_images
 
 contains
 
@@ -664,4 +666,37 @@ contains
         end if
         sim%threads = nthreads
     end subroutine sim_set_threads
+
+    !> Periodic boundaries (hidem_periodic) on the axes axis, box [lo, hi] [m]; the
+    !! candidates are rebuilt at the next step. Refused (nothing changed) for a bad box.
+    subroutine sim_set_periodic(sim, axis, lo, hi, err)
+        type(sim_type), intent(inout) :: sim
+        logical, intent(in) :: axis(3)
+        real(dp), intent(in) :: lo(3), hi(3)
+        type(error_type), intent(inout) :: err
+        call periodic_set(sim%per, axis, lo, hi, err)
+        if (err%code == 0) call invalidate_cards(sim)
+    end subroutine sim_set_periodic
+
+    !> Lees-Edwards shear rate [1/s] (flow along x, gradient along y; 0: off).
+    subroutine sim_set_shear(sim, rate, err)
+        type(sim_type), intent(inout) :: sim
+        real(dp), intent(in) :: rate
+        type(error_type), intent(inout) :: err
+        call periodic_set_shear(sim%per, rate, err)
+        if (err%code == 0) call invalidate_cards(sim)
+    end subroutine sim_set_shear
+
+    !> The periodic image counts img(3, n) in the user's order (zero where none).
+    subroutine sim_get_images(sim, n, img)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: n
+        integer(i4), intent(out) :: img(3, n)
+        integer :: u
+        img = 0
+        if (.not. allocated(sim%per%img)) return
+        do u = 1, min(n, size(sim%per%img, 2))
+            img(:, u) = sim%per%img(:, u)
+        end do
+    end subroutine sim_get_images
 end module hidem_simulation

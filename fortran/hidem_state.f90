@@ -10,6 +10,7 @@ module hidem_state
     use hidem_integrator, only: body_force_type
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_free
+    use hidem_periodic, only: periodic_type
     implicit none
     private
 
@@ -39,6 +40,7 @@ module hidem_state
         type(division_type) :: div
         type(buffer_type) :: buf
         type(boundary_message_type) :: msg
+        type(periodic_type) :: per            !< periodic boundaries (hidem_periodic)
         real(dp) :: dt = 0.0_dp               !< time step [s]
         real(dp) :: skin = 0.0_dp             !< Verlet skin [m]
         real(dp) :: time = 0.0_dp             !< simulated time [s]
@@ -136,7 +138,7 @@ contains
     !! 9 step, 10 rebuilds, 11 cards added, 12 cards removed, 13 flag bits (0 check_dt,
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
     !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
-    !! pair kernel), 14 cards,
+    !! pair kernel, 14 periodic: the checkpoint's periodic section follows), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts, 23 potential energy
@@ -162,12 +164,13 @@ contains
         if (sim%energy_guard) f = ibset(f, 8)
         f = ior(f, ishft(int(sim%rotation_mode + 1, i8), 9))
         if (.not. sim%model%batch) f = ibset(f, 11)
+        if (sim%per%on) f = ibset(f, 14)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
         iset(9:13) = [sim%step, sim%nrebuild, sim%cards_added, sim%cards_removed, f]
         iset(14) = sim%pool%nused
-        if (sim%div%nreg > 1 .and. allocated(sim%div%members)) iset(15) = 1
+        if ((sim%div%nreg > 1 .or. sim%per%on) .and. allocated(sim%div%members)) iset(15) = 1
         iset(16) = sim%last_sort
         rset(1:5) = [sim%time, sim%dt, sim%skin, sim%max_overlap, sim%initial_overlap]
         rset(6:8) = sim%bf%g
@@ -206,6 +209,7 @@ contains
         sim%energy_guard = btest(iset(13), 8)
         sim%rotation_mode = int(iand(ishft(iset(13), -9), 3_i8)) - 1
         sim%model%batch = .not. btest(iset(13), 11)
+        sim%per%on = btest(iset(13), 14)
         sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1

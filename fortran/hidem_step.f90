@@ -20,6 +20,8 @@ module hidem_step
     use hidem_state, only: sim_type, release_cards, e_damping, e_friction, e_boundary, &
         e_external, e_reference
     use hidem_critical_step, only: sim_critical_dt
+    use hidem_periodic, only: periodic_check, periodic_wrap, periodic_advance, &
+        periodic_image_work
     use hidem_diagnostics, only: sim_energy_now
     implicit none
     private
@@ -101,6 +103,11 @@ contains
             end select
             sim%prepared = .true.
         end if
+        if (sim%per%on .and. sim%p%n > 0) then
+            call periodic_check(sim%per, maxval(sim%p%radius(1:sim%p%n)), sim%skin, &
+                sim%walls, sim%nwall, err)
+            if (err%code /= 0) return
+        end if
         if (.not. sim%cards_valid) then
             call sim_rebuild(sim, err)
             if (err%code /= 0) return
@@ -158,7 +165,7 @@ contains
         logical :: may_sort
         integer :: i, r, li, w, ncand, nrem, nadd, stat, k, k0
         integer(i4) :: dummy(1)
-        real(dp) :: rmax
+        real(dp) :: rmax, de
 
         if (.not. allocated(sim%cand)) allocate(sim%cand(64), sim%candl(64))
         ! invalid until the last chain is merged: a rebuild stopped for memory is redone
@@ -170,6 +177,16 @@ contains
             sim%cards_valid = .true.
             return
         end if
+        ! periodic axes: positions back into the box (the images are listed anew below)
+        if (sim%per%on) then
+            call periodic_wrap(sim%per, sim%p%n, sim%p%pos, sim%p%vel, sim%p%mass, &
+                sim%p%uidx, sim%bf%g, de, stat)
+            if (stat /= 0) then
+                call raise(err, err_memory, 'cannot allocate the periodic image counts')
+                return
+            end if
+            sim%acc(e_boundary) = sim%acc(e_boundary) + de
+        end if
         ! spatial sort: particles in row order of cells about a diameter wide, cards
         ! compacted in walk order (hidem_sort); skipped when it fails for memory
         may_sort = .true.
@@ -179,7 +196,7 @@ contains
                 2.0_dp * sum(sim%p%radius(1:sim%p%n)) / sim%p%n, stat)
             sim%last_sort = sim%step
         end if
-        if (sim%div%nreg <= 1) then
+        if (sim%div%nreg <= 1 .and. .not. sim%per%on) then
             call cells_build(cells, sim%p%n, sim%p%pos, sim%p%radius, sim%skin, stat)
             if (stat /= 0) then
                 call raise(err, err_memory, 'cannot allocate the cells of the candidate rebuild')
@@ -197,7 +214,8 @@ contains
             call cells_free(cells)
         else
             rmax = maxval(sim%p%radius(1:sim%p%n))
-            call division_plan(sim%div, sim%p%n, sim%p%pos, 2.0_dp * rmax + sim%skin, stat)
+            call division_plan(sim%div, sim%p%n, sim%p%pos, 2.0_dp * rmax + sim%skin, stat, &
+                sim%per)
             if (stat == 0) call buffer_reserve(sim%buf, sim%div%maxbuf, stat)
             if (stat == 0) call particles_reserve(sim%p, sim%p%n + max_halo(sim%div), stat)
             if (stat /= 0) then
@@ -205,7 +223,7 @@ contains
                 return
             end if
             do r = 1, sim%div%nreg
-                call buffer_gather(sim%div, r, sim%p, sim%buf)
+                call buffer_gather(sim%div, r, sim%p, sim%buf, sim%per)
                 if (sim%buf%nown == 0) cycle
                 call cells_build(cells, sim%buf%nb, sim%buf%pos, sim%buf%radius, sim%skin, stat)
                 if (stat /= 0) exit
@@ -303,7 +321,7 @@ contains
         wf = 0.0_dp
         wt = 0.0_dp
         if (sim%p%n > 0) then
-            if (sim%div%nreg <= 1) then
+            if (sim%div%nreg <= 1 .and. .not. sim%per%on) then
                 call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, sim%heads, &
                     sim%walls, sim%p%n, .true., dummy, sim%p%pos, sim%p%vel, sim%p%omega, &
                     sim%p%radius, sim%p%mass, sim%p%mat, sim%p%force, sim%p%torque, &
@@ -345,7 +363,7 @@ contains
                     end if
                     base = 0
                     !$ base = omp_get_thread_num() * mh
-                    call halo_gather(sim%div, r, sim%p, sim%rotation, base)
+                    call halo_gather(sim%div, r, sim%p, sim%rotation, base, sim%per)
                     if (sim%div%segs) then
                         call buffer_forces(sim%model, sim%pairs, sim%nmat, sim%pool, &
                             sim%heads, sim%walls, nown, .false., &
@@ -366,6 +384,8 @@ contains
                 end do
                 !$omp end parallel do
                 call message_deliver(sim%msg, sim%p, sim%rotation)
+                if (incr .and. sim%per%le) sim%acc(e_boundary) = sim%acc(e_boundary) &
+                    + periodic_image_work(sim%per, sim%msg%n, sim%div%hshift, sim%msg%f, sim%dt)
                 do r = 1, nreg
                     wf = wf + rwf(:, :, r)
                     wt = wt + rwt(:, :, r)
@@ -443,6 +463,10 @@ contains
         character(len=40) :: when
         dmax = sqrt(dmax2)
         need = 2.0_dp * dmax > sim%skin
+        if (sim%per%le) then
+            call periodic_advance(sim%per, sim%dt)
+            need = need .or. 2.0_dp * dmax + sim%per%drift > sim%skin
+        end if
         if (sim%nwall > 0) then
             lo = sim%box_lo
             hi = sim%box_hi

@@ -43,9 +43,10 @@ __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
            "write_restart_input", "reopen_output"]
 
 #: version of the binary layout (the core's ``checkpoint_version``)
-CHECKPOINT_VERSION = 2
-#: the versions ``read`` and the core accept (1: without the card pool's layout)
-READABLE_VERSIONS = (1, 2)
+CHECKPOINT_VERSION = 3
+#: the versions ``read`` and the core accept (1: without the card pool's layout, 2:
+#: without the periodic section)
+READABLE_VERSIONS = (1, 2, 3)
 #: version of the HDF5 layout written by ``to_hdf5`` (root attribute
 #: ``hidem_checkpoint_hdf5_version``)
 HDF5_VERSION = 1
@@ -410,6 +411,22 @@ def read(path: PathLike) -> dict:
             # a structural check on top of the checksum
             raise HidemError(f"{path} is corrupt (division buffer size {maxbuf}, the "
                              f"lists need {int(span.max())}): refused")
+    out["periodic"] = None
+    if version >= 3 and int(iset[12]) & (1 << 14):
+        pw = r.take("<i4", 6, "periodic")
+        pr = r.take("<f8", 9, "periodic")
+        if pw[4] < 0 or pw[5] < 0:
+            raise HidemError(f"{path} is corrupt (periodic): refused")
+        out["periodic"] = {"axis": pw[:3].astype(bool), "lees_edwards": bool(pw[3]),
+                           "lo": pr[0:3].copy(), "hi": pr[3:6].copy(),
+                           "shear_rate": float(pr[6]), "offset": float(pr[7]),
+                           "drift": float(pr[8]),
+                           "images": r.take("<i4", 3 * int(pw[4]), "periodic")
+                           .reshape(int(pw[4]), 3)}
+        # the halo's shift codes are bytes in the file, in the checksum as 32-bit words
+        codes = r.take("i1", int(pw[5]), "periodic", mix=False).astype("<i4")
+        r.mixed.append(codes.tobytes())
+        out["periodic"]["halo_shift"] = codes
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
         raise HidemError(f"{path} is truncated (no end marker): refused")
     sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
@@ -487,6 +504,21 @@ def _encode(d: dict) -> bytes:
         body.append(put(dv["hstart"], "<i4", (nreg + 1,), "division/hstart"))
         body.append(put(dv["halo_list"], "<i4", (len(dv["halo_list"]),),
                         "division/halo_list"))
+    per = d.get("periodic")
+    if version >= 3 and (int(iset[12]) & (1 << 14)):
+        if per is None:
+            raise ValueError("the periodic section is missing though iset[12] bit 14 is set")
+        img = np.asarray(per["images"]).reshape(-1, 3)
+        codes = np.asarray(per["halo_shift"])
+        body.append(put(list(np.asarray(per["axis"], dtype=int)) +
+                        [int(per["lees_edwards"]), len(img), len(codes)], "<i4", (6,),
+                        "periodic/sizes"))
+        body.append(put(list(per["lo"]) + list(per["hi"]) +
+                        [per["shear_rate"], per["offset"], per["drift"]], "<f8", (9,),
+                        "periodic/box"))
+        body.append(put(img, "<i4", img.shape, "periodic/images"))
+        mixed.append(np.ascontiguousarray(codes, dtype="<i4").tobytes())
+        body.append(np.ascontiguousarray(codes, dtype="i1").tobytes())
     a, b = _fletcher(mixed)
     head = [MAGIC, np.array([version], "<i4").tobytes()]
     tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]

@@ -20,6 +20,7 @@ from . import _checks as chk
 from . import _core
 from .errors import HidemError, HidemInstabilityError, call_core
 from .materials import Material
+from .periodic import PeriodicMixin, check_periodic
 from .walls import Wall
 
 __all__ = ["Simulation", "Observer", "LAWS", "AUTO_DT_FRACTION"]
@@ -190,7 +191,7 @@ def _check_distinct_centres(pos: np.ndarray) -> None:
                          f"their contact has no direction; move one of them")
 
 
-class Simulation:
+class Simulation(PeriodicMixin):
     """One DEM simulation of spheres.
 
     Parameters
@@ -226,6 +227,10 @@ class Simulation:
         integrator's pass over the particles (in blocks of 8192). The result is the same
         for any count: the regions' and the blocks' sums are taken in their order.
         Default 1.
+    periodic : 3 booleans, optional
+        Periodic axes (x, y, z) of the box ``box`` (hidem.periodic; docs/periodic.md).
+    box : (lo, hi), optional
+        The periodic cell [m], required with ``periodic``.
     sort_every : int
         Steps between spatial sorts (0: never). At a candidate rebuild after so many
         steps the core puts the particles in row order of cells about a diameter wide
@@ -245,7 +250,7 @@ class Simulation:
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
                  check_dt: bool = True, memory_limit: Optional[int] = None,
                  rotation: Optional[bool] = None, sort_every: int = 1000,
-                 threads: int = 1):
+                 threads: int = 1, periodic=None, box=None):
         if not isinstance(law, str) or law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
         # every argument is checked before the core is touched
@@ -261,6 +266,7 @@ class Simulation:
             chk.integer("memory_limit", memory_limit, lo=1, hi=None, unit="bytes")
         chk.integer("sort_every", sort_every, lo=0, unit="steps")
         chk.integer("threads", threads, lo=1)
+        check_periodic(periodic, box)
         self._h = call_core(_core.hd_create)
         self._closed = False
         self._law = law
@@ -297,6 +303,8 @@ class Simulation:
         call_core(_core.hd_set_sort, self.handle, int(sort_every))
         self.sort_every = int(sort_every)
         self.threads = threads
+        if periodic is not None:
+            self.set_periodic(periodic, box)
 
     # ---- lifetime -------------------------------------------------------------------
     def close(self) -> None:

@@ -70,6 +70,12 @@ SCHEMA = {
         "angular_velocity": ("f", (3,), 0.0),
         "center": ("f", (3,), 0.0),
     },
+    "periodic": {
+        "axes": ("l", (3,), False),
+        "box_lo": ("f", (3,), 0.0),
+        "box_hi": ("f", (3,), 0.0),
+        "shear_rate": ("f", (), 0.0),
+    },
 }
 
 #: the most vertices of a polygon wall (the program's vertices(3, 64))
@@ -125,6 +131,11 @@ RULES = {
         "velocity": {},
         "angular_velocity": {},
         "center": {},
+    },
+    "periodic": {
+        "box_lo": {},
+        "box_hi": {},
+        "shear_rate": {},
     },
 }
 

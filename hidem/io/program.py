@@ -269,6 +269,13 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
         text.append(f"! wall {iw}: {ws['kind']}\n")
         text.append(format_group("wall", _wall_items(ws, walls[iw] if iw < len(walls)
                                                      else None)))
+    if any(sim.periodic):
+        lo, hi = sim.box
+        text.append("! periodic boundaries (hidem.periodic)\n")
+        text.append(format_group("periodic", [
+            ("axes", [bool(a) for a in sim.periodic]),
+            ("box_lo", [float(x) for x in lo]), ("box_hi", [float(x) for x in hi]),
+            ("shear_rate", float(sim.shear_rate))]))
     (directory / name).write_text("".join(text))
     return directory / name
 
@@ -347,9 +354,14 @@ def read_program_input(nml: PathLike) -> dict:
             nv = int(w["nv"])
             w["vertices"] = np.ascontiguousarray(w["vertices"][:, :nv].T)
             walls.append(w)
+        per = [g for g in groups if g[0] == "periodic"]
+        periodic = apply_schema("periodic", per[0][1]) if per else None
+        if periodic is not None:
+            check_rules("periodic", periodic)
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
-    return {"run": run, "materials": mats, "walls": walls, "path": nml, "restart": False}
+    return {"run": run, "materials": mats, "walls": walls, "path": nml, "restart": False,
+            "periodic": periodic}
 
 
 # ---- running ---------------------------------------------------------------------------

@@ -1,0 +1,283 @@
+"""Periodic boundaries (fortran/hidem_periodic.f90, hidem/periodic.py).
+
+A periodic image is a halo copy shifted by the box vector; its forces go back to the
+owner through the division's boundary message. What is held here: a pair across a face
+gives the force bits of the same pair in the interior (when the shift is exact in binary,
+so that both see the same relative vector), its tangential history crosses with it, no
+pair is counted twice even with the thinnest box allowed, positions stay in the box with
+image counts for unwrapped motion, the division / threads / kernels / restart / program
+give the results they give without periodic faces, and bad input is refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem import checkpoint as ckpt
+from hidem.io.program import read_snapshot, run_program, write_program_input
+
+MAT = hidem.Material(young=1e7, restitution=0.6, friction=0.5, kn=2e3)
+
+# a pair in a unit box; every coordinate below and every sum with the box length is a
+# short binary fraction, so the shifts by the box vector are exact
+R = 0.0625
+D = np.array([0.109375, 0.03125, -0.015625])       # b - a: overlap 0.16 R
+VA, VB = np.array([0.25, -0.125, 0.5]), np.array([-0.5, 0.25, 0.125])
+WA, WB = np.array([1.0, 2.0, -3.0]), np.array([-2.0, 0.5, 1.0])
+PLACES = {
+    "interior": (np.array([0.4375, 0.5, 0.5]), np.zeros(3)),
+    "x face": (np.array([0.9375, 0.5, 0.5]), np.array([-1.0, 0, 0])),
+    "y face": (np.array([0.5, 0.984375, 0.5]), np.array([0, -1.0, 0])),
+    "z face": (np.array([0.5, 0.5, 0.0078125]), np.array([0, 0, 1.0])),
+    "xy edge": (np.array([0.9375, 0.984375, 0.5]), np.array([-1.0, -1.0, 0])),
+}
+
+
+def pair_sim(place, periodic=True, regions=1, kernel="batched"):
+    a, shift = PLACES[place]
+    sim = hidem.Simulation(law="hertz", dt=2e-5, skin=0.015625, sort_every=0,
+                           initial_overlap=0.2, regions=regions,
+                           periodic=(True, True, True) if periodic else None,
+                           box=((0, 0, 0), (1, 1, 1)) if periodic else None)
+    sim.kernel = kernel
+    sim.add_material(MAT)
+    sim.add_particles(np.array([a, a + D + shift]), np.array([R, R]),
+                      velocities=np.array([VA, VB]), angular_velocities=np.array([WA, WB]))
+    return sim
+
+
+@pytest.mark.parametrize("kernel", ["batched", "scalar"])
+@pytest.mark.parametrize("place", ["x face", "y face", "z face", "xy edge"])
+def test_pair_across_a_face_has_the_force_bits_of_the_interior_pair(place, kernel):
+    ref = pair_sim("interior", periodic=False, kernel=kernel)
+    ref.run(steps=0, progress=False)
+    inner = pair_sim("interior", kernel=kernel)
+    inner.run(steps=0, progress=False)
+    sim = pair_sim(place, kernel=kernel)
+    sim.run(steps=0, progress=False)
+    assert np.all(ref.forces != 0)
+    for other in (inner, sim):
+        np.testing.assert_array_equal(other.forces, ref.forces)
+        np.testing.assert_array_equal(other.torques, ref.torques)
+    assert sim.counts()["pair_contacts"] == 1
+
+
+@pytest.mark.parametrize("place", ["x face", "xy edge"])
+def test_history_crosses_the_face_with_the_pair(place):
+    """Over 150 steps of one contact (it slides and rolls) the pair across the face follows the
+    interior pair: the positions start with other roundings (another binade), so they
+    agree to round-off (1e-12 m on a 6 cm sphere), and the tangential spring (the card's
+    history) agrees too: a history lost at the face would differ by its whole size."""
+    ref = pair_sim("interior")
+    sim = pair_sim(place)
+    for s in (ref, sim):
+        s.run(steps=150, progress=False)
+    assert ref.counts()["pair_contacts"] == 1 == sim.counts()["pair_contacts"]
+    shift = PLACES[place][1]
+    _, hr = ref.cards()
+    _, hs = sim.cards()
+    assert np.max(np.abs(hr[0, :3])) > 1e-5          # the spring is loaded
+    np.testing.assert_allclose(hs[0, :3], hr[0, :3], rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(sim.forces, ref.forces, rtol=1e-9)
+    ds = sim.unwrapped_positions[1] - sim.unwrapped_positions[0]
+    dr = ref.positions[1] - ref.positions[0]
+    np.testing.assert_allclose(ds - shift, dr, rtol=0, atol=1e-12)
+
+
+def brute_touching(pos, r, length):
+    """Touching pairs (i < j) by the nearest periodic image, O(n^2)."""
+    d = pos[:, None, :] - pos[None, :, :]
+    d -= np.round(d / length) * length
+    dist = np.sqrt((d ** 2).sum(-1))
+    i, j = np.nonzero(np.triu(dist < r[:, None] + r[None, :], 1))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def dense_gas(n, length, rng, regions=1, threads=1, r=0.005, skin=0.001, speed=1.0,
+              kernel="batched", law="hertz"):
+    sim = hidem.Simulation(law=law, dt=1e-5, skin=skin, regions=regions, threads=threads,
+                           periodic=(True, True, True), box=((0, 0, 0), length))
+    sim.kernel = kernel
+    sim.add_material(MAT)
+    lo, hi = np.full(3, r), np.asarray(length) - r
+    pos, rad = hidem.packing.random_box(n, ("uniform", 0.8 * r, r), lo, hi, rng=rng)
+    sim.add_particles(pos, rad, velocities=rng.normal(0, speed, (n, 3)))
+    return sim
+
+
+@pytest.mark.parametrize("regions", [1, 2, (2, 2, 1)])
+def test_no_duplicate_pairs_in_the_thinnest_box(regions, rng):
+    """x is exactly 2 (2 r_max + skin) across (one or two cells of the transient grid),
+    y and z a little more: the touching contacts the force phase counts, and those the
+    contacts report, are exactly the pairs touching by the nearest image, once each."""
+    r, skin = 0.01, 0.002
+    lx = 2 * (2 * r + skin)
+    box = np.array([lx, 0.16, 0.16])
+    sim = dense_gas(30, box, rng, regions=regions, r=r, skin=skin, speed=2.0)
+    touched = set()
+    for _ in range(20):
+        sim.run(steps=25, progress=False)
+        pos, rad = sim.positions, sim.radii
+        ref = brute_touching(pos, rad, box)
+        touched |= ref
+        c = sim.contacts()
+        got = [tuple(sorted(p)) for p in zip(c["i"].tolist(), c["j"].tolist()) if p[1] >= 0]
+        assert len(got) == len(set(got))
+        assert set(got) == ref
+        ij, _ = sim.cards()
+        pairs = [tuple(sorted(p)) for p in ij.tolist()]
+        assert len(pairs) == len(set(pairs))
+    assert len(touched) >= 5 and sim.counts()["rebuilds"] > 3
+    # Newton's third law through the boundary message
+    f = sim.forces
+    assert np.max(np.abs(f.sum(axis=0))) <= 1e-12 * np.max(np.abs(f))
+
+
+def test_box_thinner_than_two_reaches_is_refused_with_the_figure():
+    r, skin = 0.01, 0.002
+    need = 2 * (2 * r + skin)
+    sim = hidem.Simulation(dt=1e-5, skin=skin, periodic=(False, True, False),
+                           box=((0, 0, 0), (1, need * 0.99, 1)))
+    sim.add_material(MAT)
+    sim.add_particles([[0.5, 0.01, 0.5], [0.3, 0.01, 0.5]], [r, r])
+    pos = sim.positions
+    with pytest.raises(hidem.HidemError, match=r"periodic box along y is .* thinner than "
+                       r"2 \(2 r_max \+ skin\) =  ?4\.40000E-02 m"):
+        sim.run(steps=1, progress=False)
+    assert sim.step == 0
+    np.testing.assert_array_equal(sim.positions, pos)
+
+
+def test_positions_wrap_and_images_count_the_crossings():
+    """Free particles crossing the faces many times: inside the box (to within the skin:
+    they are wrapped at the rebuilds), and position + images L is the straight line."""
+    L = np.array([0.2, 0.3, 0.25])
+    sim = hidem.Simulation(dt=1e-4, skin=0.004, periodic=(True, False, True),
+                           box=((0, -1, 0), (L[0], 1, L[2])))
+    sim.add_material(MAT)
+    x0 = np.array([[0.05, 0.0, 0.05], [0.15, 0.5, 0.21]])
+    v = np.array([[3.0, 0.5, -2.0], [-1.5, 0.0, 4.0]])
+    sim.add_particles(x0, [0.01, 0.01], velocities=v)
+    sim.run(steps=2000, progress=False)
+    t = sim.time
+    pos = sim.positions
+    assert np.all(pos[:, [0, 2]] >= -0.004) and np.all(pos[:, [0, 2]] < L[[0, 2]] + 0.004)
+    img = sim.images
+    # the box lengths crossed along the straight line (a particle that crossed since the
+    # last rebuild is wrapped at the next one: one fewer then)
+    crossed = np.floor((x0 + v * t) / np.array([L[0], 1.0, L[2]])).astype(int)
+    crossed[:, 1] = 0
+    assert np.all((img == crossed) | (img == crossed - np.sign(crossed)))
+    assert np.abs(img).sum() >= 8
+    np.testing.assert_allclose(sim.unwrapped_positions, x0 + v * t, rtol=0, atol=1e-9)
+
+
+def test_division_threads_and_kernels_agree_with_the_undivided_run(rng, dem):
+    """A dense periodic gas: the divided runs (2 and 8 regions, 1 and 2 threads) and the
+    scalar kernel follow the undivided batched run to round-off over 300 steps (the sums
+    of a particle's forces are taken in another order: ~1e-16 relative, grown far less
+    than 1e-12 m over this horizon), with the same cards; threads change nothing."""
+    seed = int(rng.integers(1 << 30))
+    runs = {}
+    for key, kw in {"ref": {}, "r2": {"regions": (2, 1, 1)},
+                    "r8": {"regions": 8}, "r8t2": {"regions": 8, "threads": 2},
+                    "scalar": {"kernel": "scalar"}}.items():
+        sim = dense_gas(300, (0.12, 0.12, 0.12), np.random.default_rng(seed), **kw)
+        sim.run(steps=300, progress=False)
+        runs[key] = sim
+    ref = runs["ref"]
+    assert ref.counts()["pair_contacts"] > 0
+    pa, ha = dem.sorted_cards(ref)
+    for key in ("r2", "r8", "scalar"):
+        np.testing.assert_allclose(runs[key].positions, ref.positions, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(runs[key].velocities, ref.velocities, rtol=0, atol=1e-9)
+        pb, hb = dem.sorted_cards(runs[key])
+        np.testing.assert_array_equal(pa, pb)
+        np.testing.assert_allclose(ha, hb, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(runs["r8t2"].positions, runs["r8"].positions)
+    np.testing.assert_array_equal(runs["r8t2"].velocities, runs["r8"].velocities)
+
+
+def test_energy_ledger_closes_across_the_faces(rng):
+    """The elastic energy of the pairs across faces is in the ledger: the closure error
+    is the integration error of the dashpot's account, first order in dt (the same size,
+    8e-5 J here, as the same gas in a walled box), so halving dt halves it; a term
+    missing at the faces would not shrink with dt."""
+    seed = int(rng.integers(1 << 30))
+    err = []
+    for dt in (1e-5, 5e-6):
+        sim = dense_gas(200, (0.1, 0.1, 0.1), np.random.default_rng(seed), speed=0.5)
+        sim.dt = dt
+        sim.run(duration=0.01, progress=False)
+        e = sim.energies()
+        err.append(abs(e["closure_error"]))
+        assert err[-1] < 2e-3 * e["reference"]
+    assert err[1] < 0.6 * err[0]
+
+
+def test_restart_continues_bit_for_bit(tmp_path, rng):
+    sim = dense_gas(200, (0.1, 0.1, 0.1), rng, regions=(2, 1, 1))
+    sim.run(steps=300, progress=False)
+    path = tmp_path / "per.ckpt"
+    sim.checkpoint(path)
+    d = ckpt.read(path)
+    assert d["version"] == 3 and d["periodic"] is not None
+    assert list(d["periodic"]["axis"]) == [True, True, True]
+    assert len(d["periodic"]["halo_shift"]) == len(d["division"]["halo_list"])
+    # the Python encoder writes the same bytes
+    assert ckpt._encode(d) == path.read_bytes()
+    sim.run(steps=300, progress=False)
+    back = hidem.Simulation.restart(path)
+    assert back.periodic == (True, True, True)
+    back.run(steps=300, progress=False)
+    for name in ("positions", "velocities", "angular_velocities", "forces", "images"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(sim, name))
+
+
+def test_python_and_program_agree_bit_for_bit(tmp_path, rng):
+    sim = dense_gas(150, (0.1, 0.08, 0.1), rng, regions=(2, 1, 1))
+    sim.shear_rate = 0.0
+    nml = write_program_input(sim, tmp_path, steps=400)
+    assert "&periodic" in nml.read_text()
+    sim.run(steps=400, progress=False)
+    res = run_program(nml, timeout=120)
+    snap = read_snapshot(res.final)
+    np.testing.assert_array_equal(snap["position"], sim.positions)
+    np.testing.assert_array_equal(snap["velocity"], sim.velocities)
+    np.testing.assert_array_equal(snap["angular_velocity"], sim.angular_velocities)
+
+
+# ---- bad input ----------------------------------------------------------------------
+
+def test_bad_input_is_refused_before_anything_changes():
+    with pytest.raises(ValueError, match="needs box"):
+        hidem.Simulation(periodic=(True, False, False))
+    with pytest.raises(ValueError, match="lo < hi"):
+        hidem.Simulation(periodic=(True, False, False), box=((0, 0, 0), (-1, 1, 1)))
+    with pytest.raises(ValueError, match="3 booleans"):
+        hidem.Simulation(periodic=(True, False), box=((0, 0, 0), (1, 1, 1)))
+    with pytest.raises(ValueError, match="periodic is None"):
+        hidem.Simulation(box=((0, 0, 0), (1, 1, 1)))
+    sim = hidem.Simulation(periodic=(True, False, True), box=((0, 0, 0), (1, 1, 1)))
+    with pytest.raises(hidem.HidemError, match="needs x and y periodic"):
+        sim.shear_rate = 1.0
+    assert sim.shear_rate == 0.0
+    with pytest.raises(ValueError, match="lo < hi"):
+        sim.set_periodic((True, True, True), ((0, 0, 0), (1, 0, 1)))
+    assert sim.periodic == (True, False, True)
+    np.testing.assert_array_equal(sim.box[1], [1, 0, 1])
+
+
+def test_a_wall_cutting_a_periodic_face_is_refused():
+    sim = hidem.Simulation(dt=1e-5, skin=0.002, periodic=(True, False, False),
+                           box=((0, 0, 0), (1, 1, 1)))
+    sim.add_material(MAT)
+    sim.add_particles([[0.5, 0.5, 0.5]], [0.01])
+    sim.add_wall(hidem.Plane((0, 0, 0), (0, 0, 1)))        # parallel to x: allowed
+    sim.run(steps=1, progress=False)
+    sim.add_wall(hidem.Plane((0.5, 0, 0), (1, 0, 1)))
+    with pytest.raises(hidem.HidemError, match="wall 1 cuts the periodic faces along x"):
+        sim.run(steps=1, progress=False)
+    assert sim.step == 1
