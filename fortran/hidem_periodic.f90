@@ -141,7 +141,7 @@ contains
         do k = 1, 3
             if (.not. per%axis(k)) cycle
             if (per%length(k) < need) then
-                write(m, '(a,a,a,es12.5,a,es12.5,a,es12.5,a,es12.5,a)') 'periodic box along ', &
+                write(m, '(a,a,a,es12.5,a,a,es12.5,a,es12.5,a,es12.5,a)') 'periodic box along ', &
                     names(k), ' is ', per%length(k), ' m across, thinner than 2 (2 r_max + ', &
                     'skin) = ', need, ' m (r_max = ', rmax, ' m, skin = ', skin, &
                     ' m): enlarge the box or reduce the skin'
