@@ -281,3 +281,135 @@ def test_a_wall_cutting_a_periodic_face_is_refused():
     with pytest.raises(hidem.HidemError, match="wall 1 cuts the periodic faces along x"):
         sim.run(steps=1, progress=False)
     assert sim.step == 1
+
+
+# ---- Lees-Edwards shear ------------------------------------------------------------
+
+def periodic_gas(n, r, length, rng):
+    """n spheres (radii uniform in [0.8 r, r]) placed uniformly in the periodic cube
+    [0, length)^3, none overlapping another's nearest image (random sequential addition;
+    a packing kept off the faces would leave a thin layer of low density there)."""
+    rad = rng.uniform(0.8 * r, r, n)
+    pos = np.empty((0, 3))
+    while len(pos) < n:
+        x = rng.uniform(0, length, 3)
+        d = pos - x
+        d -= np.round(d / length) * length
+        if len(pos) == 0 or np.min((d ** 2).sum(1)) > (2 * r) ** 2:
+            pos = np.vstack([pos, x])
+    return pos, rad
+
+
+def sheared_gas(n=300, r=0.003, rate=10.0, length=0.1, seed=5, e=0.9, mu=0.3):
+    """A dilute frictional gas (solid fraction 0.03) in a periodic cube under
+    Lees-Edwards shear at ``rate`` [1/s], started on the linear profile."""
+    rng = np.random.default_rng(seed)
+    sim = hidem.Simulation(law="hertz", dt="auto", skin=0.001, periodic=(True, True, True),
+                           box=((0, 0, 0), (length,) * 3))
+    sim.add_material(hidem.Material(young=1e7, restitution=e, friction=mu, kn=2e3))
+    pos, rad = periodic_gas(n, r, length, rng)
+    v = rng.normal(0, 0.02, (n, 3))
+    v[:, 0] += rate * (pos[:, 1] - length / 2)
+    sim.add_particles(pos, rad, velocities=v)
+    sim.shear_rate = rate
+    return sim
+
+
+def shear_profile(sim, duration, every=0.001, nb=10):
+    """Time-averaged mean x velocity [m/s] and mean y [m] of the particles in nb slabs
+    across y."""
+    L = sim.box[1][1] - sim.box[0][1]
+    su, sy, cnt = np.zeros(nb), np.zeros(nb), np.zeros(nb)
+    for _ in range(int(round(duration / every))):
+        sim.run(duration=every, progress=False)
+        p = sim.positions
+        # a particle out of the box by < skin/2 (wrapped, and its velocity remapped, at
+        # the next rebuild) counts in the slab beside the face it crossed
+        y = p[:, 1]
+        b = np.clip(np.floor(y / L * nb).astype(int), 0, nb - 1)
+        np.add.at(su, b, sim.velocities[:, 0])
+        np.add.at(sy, b, y)
+        np.add.at(cnt, b, 1)
+    return su / cnt, sy / cnt
+
+
+def test_lees_edwards_gas_has_the_linear_profile_without_a_jump():
+    """After a strain of 1 the time-averaged profile over a strain of 4 is u = rate y:
+    the fitted slope and every slab, the two beside the sliding face included (a wrong
+    velocity remap at the face shows as a jump there), within 2 % of rate L. The slab
+    means carry the gas's slow fluctuations: over seeds 5-7 (300 or 600 spheres) the
+    slope error was -1.4 % to +0.1 % and the largest slab deviation 0.8 % to 1.9 %, so
+    2 % is the bound a correct code keeps (a missing velocity offset or remap gives
+    jumps of order 100 %); the ledger closes with the images' work as boundary work."""
+    rate, L = 10.0, 0.1
+    sim = sheared_gas(n=600, rate=rate, length=L, seed=6)
+    sim.run(duration=0.1, progress=False)
+    u, y = shear_profile(sim, 0.4, every=0.002)
+    slope, icpt = np.polyfit(y, u, 1)
+    assert abs(slope - rate) < 0.02 * rate
+    resid = u - (rate * y + np.mean(u - rate * y))
+    assert np.max(np.abs(resid)) < 0.02 * rate * L
+    # through the sliding face: bottom slab + rate L against the top slab
+    jump = (u[0] + rate * L - u[-1]) - rate * (y[0] + L - y[-1])
+    assert abs(jump) < 0.02 * rate * L
+    e = sim.energies()
+    assert e["boundary_work"] > 0
+    assert abs(e["closure_error"]) < 1e-2 * e["boundary_work"]
+
+
+def test_lees_edwards_pair_across_the_sliding_face_is_the_interior_pair():
+    """A pair across the y face under shear: the image above moves rate L faster and is
+    displaced by the offset rate L t; it collides as the interior pair whose lower
+    sphere has that velocity and displacement (force bits equal at the start, round-off
+    over the contact)."""
+    rate = 0.5
+
+    def make(le):
+        a, shift = PLACES["y face" if le else "interior"]
+        sim = hidem.Simulation(law="hertz", dt=2e-5, skin=0.015625, sort_every=0,
+                               initial_overlap=0.2, periodic=(True, True, True),
+                               box=((0, 0, 0), (1, 1, 1)))
+        sim.add_material(MAT)
+        b = a + D + (shift if le else 0.0)
+        vb = VB - np.array([rate, 0, 0]) if le else VB
+        sim.add_particles(np.array([a, b]), np.array([R, R]), velocities=np.array([VA, vb]),
+                          angular_velocities=np.array([WA, WB]))
+        sim.shear_rate = rate if le else 0.0
+        return sim
+
+    ref, sim = make(False), make(True)
+    for s in (ref, sim):
+        s.run(steps=0, progress=False)
+    np.testing.assert_array_equal(sim.forces, ref.forces)
+    for s in (ref, sim):
+        s.run(steps=150, progress=False)
+    assert sim.counts()["pair_contacts"] == 1
+    np.testing.assert_allclose(sim.forces, ref.forces, rtol=1e-9)
+    d = sim.positions[1] - sim.positions[0] + np.array([sim.shear_offset, 1.0, 0.0])
+    np.testing.assert_allclose(d, ref.positions[1] - ref.positions[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sim.shear_offset, rate * 1.0 * sim.time, rtol=1e-12)
+
+
+def test_lees_edwards_restart_continues_bit_for_bit(tmp_path):
+    sim = sheared_gas(n=150)
+    sim.run(duration=0.02, progress=False)
+    path = tmp_path / "le.ckpt"
+    sim.checkpoint(path)
+    sim.run(duration=0.02, progress=False)
+    back = hidem.Simulation.restart(path)
+    assert back.shear_rate == 10.0
+    back.run(duration=0.02, progress=False)
+    for name in ("positions", "velocities", "angular_velocities", "images"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(sim, name))
+    assert back.shear_offset == sim.shear_offset
+
+
+def test_lees_edwards_python_and_program_agree_bit_for_bit(tmp_path):
+    sim = sheared_gas(n=150)
+    nml = write_program_input(sim, tmp_path, steps=1500)
+    assert "shear_rate = 10.0" in nml.read_text()
+    sim.run(steps=1500, progress=False)
+    assert sim.counts()["rebuilds"] > 5
+    snap = read_snapshot(run_program(nml, timeout=120).final)
+    np.testing.assert_array_equal(snap["position"], sim.positions)
+    np.testing.assert_array_equal(snap["velocity"], sim.velocities)

@@ -33,8 +33,12 @@ def _scene_input(folder: Path) -> Path:
 
 def _override(nml: Path, group: str, text: str) -> None:
     """Add ``text`` (assignments) at the end of the first &group (the last value of a
-    key wins, for the program as for the Python reader)."""
+    key wins, for the program as for the Python reader). An optional group the scene
+    has not (&periodic) is added empty first."""
     src = nml.read_text()
+    if group not in ("run", "material", "wall") and \
+            not re.search(rf"^&{group}\b", src, flags=re.M):
+        src += f"&{group}\n/\n"
     m = re.search(rf"^&{group}\b.*?^/", src, flags=re.M | re.S)
     assert m, group
     nml.write_text(src[:m.end() - 1] + text + "\n" + src[m.end() - 1:])
