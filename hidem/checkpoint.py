@@ -644,6 +644,14 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                 dg.attrs["maxbuf"] = dv["maxbuf"]
                 for key in ("start", "members", "hstart", "halo_list"):
                     dg.create_dataset(key, data=dv[key])
+            if d.get("periodic") is not None:
+                pg = f.create_group("periodic")
+                per = d["periodic"]
+                for key in ("lees_edwards", "shear_rate", "offset", "drift"):
+                    pg.attrs[key] = per[key]
+                pg.attrs["units"] = "lo, hi, offset, drift: m; shear_rate: 1/s"
+                for key in ("axis", "lo", "hi", "images", "halo_shift"):
+                    pg.create_dataset(key, data=per[key])
 
     return _atomic(h5_path, produce)
 
@@ -703,6 +711,14 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
             d["division"] = {"halo": float(dg.attrs["halo"]), "maxbuf": int(dg.attrs["maxbuf"]),
                              **{key: dg[key][()] for key in
                                 ("start", "members", "hstart", "halo_list")}}
+        d["periodic"] = None
+        if "periodic" in f:
+            pg = f["periodic"]
+            d["periodic"] = {key: pg[key][()] for key in
+                             ("axis", "lo", "hi", "images", "halo_shift")}
+            d["periodic"].update({"lees_edwards": bool(pg.attrs["lees_edwards"]),
+                                  **{key: float(pg.attrs[key]) for key in
+                                     ("shear_rate", "offset", "drift")}})
     return write_raw(d, checkpoint_path)
 
 

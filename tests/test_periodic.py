@@ -96,9 +96,10 @@ def brute_touching(pos, r, length):
 
 
 def dense_gas(n, length, rng, regions=1, threads=1, r=0.005, skin=0.001, speed=1.0,
-              kernel="batched", law="hertz"):
+              kernel="batched", law="hertz", sort_every=1000):
     sim = hidem.Simulation(law=law, dt=1e-5, skin=skin, regions=regions, threads=threads,
-                           periodic=(True, True, True), box=((0, 0, 0), length))
+                           periodic=(True, True, True), box=((0, 0, 0), length),
+                           sort_every=sort_every)
     sim.kernel = kernel
     sim.add_material(MAT)
     lo, hi = np.full(3, r), np.asarray(length) - r
@@ -176,21 +177,23 @@ def test_positions_wrap_and_images_count_the_crossings():
 
 def test_division_threads_and_kernels_agree_with_the_undivided_run(rng, dem):
     """A dense periodic gas: the divided runs (2 and 8 regions, 1 and 2 threads) and the
-    scalar kernel follow the undivided batched run to round-off over 300 steps (the sums
+    scalar kernel, and a spatial sort every 40 steps, follow the undivided batched run to
+    round-off over 300 steps (the sums
     of a particle's forces are taken in another order: ~1e-16 relative, grown far less
     than 1e-12 m over this horizon), with the same cards; threads change nothing."""
     seed = int(rng.integers(1 << 30))
     runs = {}
     for key, kw in {"ref": {}, "r2": {"regions": (2, 1, 1)},
                     "r8": {"regions": 8}, "r8t2": {"regions": 8, "threads": 2},
-                    "scalar": {"kernel": "scalar"}}.items():
+                    "scalar": {"kernel": "scalar"},
+                    "sort": {"regions": 8, "sort_every": 40}}.items():
         sim = dense_gas(300, (0.12, 0.12, 0.12), np.random.default_rng(seed), **kw)
         sim.run(steps=300, progress=False)
         runs[key] = sim
     ref = runs["ref"]
     assert ref.counts()["pair_contacts"] > 0
     pa, ha = dem.sorted_cards(ref)
-    for key in ("r2", "r8", "scalar"):
+    for key in ("r2", "r8", "scalar", "sort"):
         np.testing.assert_allclose(runs[key].positions, ref.positions, rtol=0, atol=1e-12)
         np.testing.assert_allclose(runs[key].velocities, ref.velocities, rtol=0, atol=1e-9)
         pb, hb = dem.sorted_cards(runs[key])
@@ -413,3 +416,13 @@ def test_lees_edwards_python_and_program_agree_bit_for_bit(tmp_path):
     snap = read_snapshot(run_program(nml, timeout=120).final)
     np.testing.assert_array_equal(snap["position"], sim.positions)
     np.testing.assert_array_equal(snap["velocity"], sim.velocities)
+
+
+def test_hdf5_copy_of_a_periodic_checkpoint_round_trips(tmp_path):
+    sim = sheared_gas(n=100)
+    sim.run(duration=0.01, progress=False)
+    path = tmp_path / "a.ckpt"
+    sim.checkpoint(path)
+    ckpt.to_hdf5(path, tmp_path / "a.h5")
+    ckpt.from_hdf5(tmp_path / "a.h5", tmp_path / "b.ckpt")
+    assert (tmp_path / "b.ckpt").read_bytes() == path.read_bytes()
