@@ -184,7 +184,7 @@ end subroutine hd_append_particles
 subroutine hd_get_vector(h, field, n, values, ierr, errmsg)
     use, intrinsic :: iso_c_binding, only: c_int, c_double
     use hidem_handles, only: handle_get
-    use hidem_simulation, only: sim_type
+    use hidem_simulation, only: sim_type, sim_periodic_view
     use hidem_errors, only: error_type, raise, err_input
     implicit none
     integer(c_int), intent(in) :: h, field, n
@@ -211,6 +211,8 @@ subroutine hd_get_vector(h, field, n, values, ierr, errmsg)
         case default
             call raise(err, err_input, 'unknown field')
         end select
+        ! periodic runs: positions inside the box (hidem_periodic)
+        if (sim%per%on) call sim_periodic_view(sim, field, n, values)
     end if
     ierr = err%code
     errmsg = err%msg

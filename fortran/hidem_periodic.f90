@@ -32,6 +32,7 @@ module hidem_periodic
     public :: periodic_type, periodic_set, periodic_set_shear, periodic_check
     public :: periodic_wrap, periodic_images, periodic_shift, periodic_advance
     public :: periodic_image_work, periodic_grow, no_shift, periodic_min_image
+    public :: periodic_view
 
     integer, parameter :: no_shift = 13
 
@@ -208,9 +209,8 @@ contains
         integer(i4), intent(in) :: uidx(*)
         real(dp), intent(out) :: de
         integer, intent(out) :: stat
-        integer :: i, k, ax, u
-        integer, parameter :: order(3) = [2, 1, 3]
-        real(dp) :: q, v0, x0(3)
+        integer :: i, u, q(3)
+        real(dp) :: v0, x0(3)
         de = 0.0_dp
         call periodic_grow(per, n, stat)
         if (stat /= 0) return
@@ -220,31 +220,48 @@ contains
             per%drift = 0.0_dp
         end if
         do i = 1, n
-            u = uidx(i)
             x0 = pos(:, i)
-            do k = 1, 3
-                ax = order(k)
-                if (.not. per%axis(ax)) cycle
-                if (pos(ax, i) >= per%lo(ax) .and. pos(ax, i) < per%hi(ax)) cycle
-                q = floor((pos(ax, i) - per%lo(ax)) / per%length(ax))
-                pos(ax, i) = pos(ax, i) - q * per%length(ax)
-                ! rounding can leave it on hi
-                if (pos(ax, i) >= per%hi(ax)) then
-                    pos(ax, i) = pos(ax, i) - per%length(ax)
-                    q = q + 1.0_dp
-                end if
-                if (pos(ax, i) < per%lo(ax)) pos(ax, i) = per%lo(ax)
-                per%img(ax, u) = per%img(ax, u) + int(q, i4)
-                if (ax == 2 .and. per%le) then
-                    pos(1, i) = pos(1, i) - q * per%offset
-                    v0 = vel(1, i)
-                    vel(1, i) = vel(1, i) - q * per%rate * per%length(2)
-                    de = de + 0.5_dp * mass(i) * (vel(1, i)**2 - v0**2)
-                end if
-            end do
-            if (any(pos(:, i) /= x0)) de = de - mass(i) * dot_product(g, pos(:, i) - x0)
+            v0 = vel(1, i)
+            call periodic_view(per, pos(:, i), vel(:, i), q)
+            if (all(q == 0)) cycle
+            u = uidx(i)
+            per%img(:, u) = per%img(:, u) + q
+            if (per%le) de = de + 0.5_dp * mass(i) * (vel(1, i)**2 - v0**2)
+            de = de - mass(i) * dot_product(g, pos(:, i) - x0)
         end do
     end subroutine periodic_wrap
+
+    !> A particle at x [m] with velocity v [m/s] as the next wrap leaves it: x inside the
+    !! box, q(3) the box lengths taken off, v(1) remapped across the y faces (Lees-Edwards).
+    !! periodic_wrap applies it; a reader of the state between rebuilds sees it (so the
+    !! positions a user reads are inside the box).
+    pure subroutine periodic_view(per, x, v, q)
+        type(periodic_type), intent(in) :: per
+        real(dp), intent(inout) :: x(3), v(3)
+        integer, intent(out) :: q(3)
+        integer :: k, ax
+        integer, parameter :: order(3) = [2, 1, 3]
+        real(dp) :: r
+        q = 0
+        do k = 1, 3
+            ax = order(k)
+            if (.not. per%axis(ax)) cycle
+            if (x(ax) >= per%lo(ax) .and. x(ax) < per%hi(ax)) cycle
+            r = floor((x(ax) - per%lo(ax)) / per%length(ax))
+            x(ax) = x(ax) - r * per%length(ax)
+            ! rounding can leave it on hi
+            if (x(ax) >= per%hi(ax)) then
+                x(ax) = x(ax) - per%length(ax)
+                r = r + 1.0_dp
+            end if
+            if (x(ax) < per%lo(ax)) x(ax) = per%lo(ax)
+            q(ax) = int(r)
+            if (ax == 2 .and. per%le) then
+                x(1) = x(1) - r * per%offset
+                v(1) = v(1) - r * per%rate * per%length(2)
+            end if
+        end do
+    end subroutine periodic_view
 
     !> The displacement dx [m] and velocity offset dv [m/s] of the image of shift code c.
     pure subroutine periodic_shift(per, c, dx, dv)

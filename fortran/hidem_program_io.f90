@@ -9,6 +9,7 @@ module hidem_program_io
     use, intrinsic :: iso_c_binding, only: c_char, c_int, c_null_char
     use hidem_checkpoint, only: checkpoint_write
     use hidem_files, only: files_clear_errno, files_close_checked
+    use hidem_periodic, only: periodic_view
     implicit none
     private
 
@@ -155,9 +156,9 @@ contains
         do i = 1, n
             inv(sim%p%uidx(i)) = i
         end do
-        call put3(sim%p%pos)
-        call put3(sim%p%vel)
-        call put3(sim%p%omega)
+        call put3(sim%p%pos, 1)
+        call put3(sim%p%vel, 2)
+        call put3(sim%p%omega, 0)
         do a = 1, n, piece
             m = min(piece, n - a + 1)
             do i = 1, m
@@ -190,14 +191,28 @@ contains
             call remove_file(trim(path) // '.tmp')
         end if
     contains
-        subroutine put3(x)
+        !> Field (1 positions, 2 velocities, 0 other) in the file's order; periodic runs
+        !! show positions and velocities as the next wrap leaves them (as the Python
+        !! layer reads them, hidem_periodic).
+        subroutine put3(x, field)
             real(dp), intent(in) :: x(:, :)
-            integer :: aa, mm, q
+            integer, intent(in) :: field
+            integer :: aa, mm, q, iw(3)
+            real(dp) :: xw(3), vw(3)
             do aa = 1, n, piece
                 mm = min(piece, n - aa + 1)
                 do q = 1, mm
                     v3(:, q) = x(:, inv(aa + q - 1))
                 end do
+                if (sim%per%on .and. field > 0) then
+                    do q = 1, mm
+                        xw = sim%p%pos(:, inv(aa + q - 1))
+                        vw = sim%p%vel(:, inv(aa + q - 1))
+                        call periodic_view(sim%per, xw, vw, iw)
+                        if (field == 1) v3(:, q) = xw
+                        if (field == 2) v3(:, q) = vw
+                    end do
+                end if
                 if (ios == 0) write(u, iostat=ios, iomsg=msg) v3(:, 1:mm)
             end do
         end subroutine put3

@@ -21,7 +21,7 @@ module hidem_simulation
     use hidem_diagnostics, only: sim_energy_now, sim_energies, sim_memory, sim_card_count, &
         sim_cards, sim_contacts, sim_check_overlaps, sim_memory_estimate
     use hidem_step, only: sim_prepare, sim_rebuild, sim_forces, sim_advance
-    use hidem_periodic, only: periodic_set, periodic_set_shear
+    use hidem_periodic, only: periodic_set, periodic_set_shear, periodic_view
     implicit none
     private
 
@@ -37,7 +37,7 @@ module hidem_simulation
     public :: sim_settings_unpack, n_iset, n_rset, e_kinetic, e_rotational, e_elastic
     public :: e_potential, e_damping, e_friction, e_boundary, e_external, e_reference
     public :: e_closure
-    public :: sim_set_periodic, sim_set_shear, sim_get_images
+    public :: sim_set_periodic, sim_set_shear, sim_get_images, sim_periodic_view
 
 contains
 
@@ -693,10 +693,45 @@ contains
         integer, intent(in) :: n
         integer(i4), intent(out) :: img(3, n)
         integer :: u
+        integer :: i, q(3)
+        real(dp) :: x(3), v(3)
         img = 0
-        if (.not. allocated(sim%per%img)) return
-        do u = 1, min(n, size(sim%per%img, 2))
-            img(:, u) = sim%per%img(:, u)
+        if (.not. sim%per%on) return
+        if (allocated(sim%per%img)) then
+            do u = 1, min(n, size(sim%per%img, 2))
+                img(:, u) = sim%per%img(:, u)
+            end do
+        end if
+        ! the wraps the next rebuild makes (sim_periodic_view shows them already)
+        do i = 1, min(n, sim%p%n)
+            x = sim%p%pos(:, i)
+            v = sim%p%vel(:, i)
+            call periodic_view(sim%per, x, v, q)
+            img(:, sim%p%uidx(i)) = img(:, sim%p%uidx(i)) + q
         end do
     end subroutine sim_get_images
+
+    !> Periodic runs: positions (field 1) or velocities (field 2) values(3, n), read in the
+    !! user's order, as the next wrap leaves them (inside the box; Lees-Edwards: the x
+    !! velocity of a particle past a y face remapped); between rebuilds a particle may be
+    !! past a face by less than skin / 2 in the core.
+    subroutine sim_periodic_view(sim, field, n, values)
+        type(sim_type), intent(in) :: sim
+        integer, intent(in) :: field, n
+        real(dp), intent(inout) :: values(3, n)
+        integer :: i, u, q(3)
+        real(dp) :: x(3), v(3)
+        if (.not. sim%per%on .or. (field /= 1 .and. field /= 2)) return
+        do i = 1, min(n, sim%p%n)
+            u = sim%p%uidx(i)
+            x = sim%p%pos(:, i)
+            v = sim%p%vel(:, i)
+            call periodic_view(sim%per, x, v, q)
+            if (field == 1) then
+                values(:, u) = x
+            else
+                values(:, u) = v
+            end if
+        end do
+    end subroutine sim_periodic_view
 end module hidem_simulation

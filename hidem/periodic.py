@@ -63,9 +63,8 @@ class PeriodicMixin:
 
     def set_periodic(self, periodic, box=None) -> None:
         """Make the axes ``periodic`` (3 booleans; None: none) periodic in the box
-        ``(lo, hi)`` [m]. Positions are wrapped into the box at every candidate rebuild
-        (between rebuilds a particle may be outside by less than the skin); ``images``
-        counts the wraps. The box must be at least 2 (2 r_max + skin) across each
+        ``(lo, hi)`` [m]. Positions are wrapped into the box at every candidate rebuild,
+        and read inside it at any time; ``images`` counts the wraps. The box must be at least 2 (2 r_max + skin) across each
         periodic axis (checked when a run starts). Refused (ValueError, nothing changed)
         for a bad box."""
         spec = check_periodic(periodic, box)

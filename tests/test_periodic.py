@@ -152,8 +152,10 @@ def test_box_thinner_than_two_reaches_is_refused_with_the_figure():
 
 
 def test_positions_wrap_and_images_count_the_crossings():
-    """Free particles crossing the faces many times: inside the box (to within the skin:
-    they are wrapped at the rebuilds), and position + images L is the straight line."""
+    """Free particles crossing the faces many times: the positions read are inside the
+    box (the core wraps at its rebuilds; what is read between two is shown as the next
+    wrap will leave it), the image counts are the box lengths crossed, and position +
+    images L is the straight line."""
     L = np.array([0.2, 0.3, 0.25])
     sim = hidem.Simulation(dt=1e-4, skin=0.004, periodic=(True, False, True),
                            box=((0, -1, 0), (L[0], 1, L[2])))
@@ -164,15 +166,19 @@ def test_positions_wrap_and_images_count_the_crossings():
     sim.run(steps=2000, progress=False)
     t = sim.time
     pos = sim.positions
-    assert np.all(pos[:, [0, 2]] >= -0.004) and np.all(pos[:, [0, 2]] < L[[0, 2]] + 0.004)
+    assert np.all(pos[:, [0, 2]] >= 0) and np.all(pos[:, [0, 2]] < L[[0, 2]])
     img = sim.images
-    # the box lengths crossed along the straight line (a particle that crossed since the
-    # last rebuild is wrapped at the next one: one fewer then)
     crossed = np.floor((x0 + v * t) / np.array([L[0], 1.0, L[2]])).astype(int)
     crossed[:, 1] = 0
-    assert np.all((img == crossed) | (img == crossed - np.sign(crossed)))
+    np.testing.assert_array_equal(img, crossed)
     assert np.abs(img).sum() >= 8
-    np.testing.assert_allclose(sim.unwrapped_positions, x0 + v * t, rtol=0, atol=1e-9)
+    # every step's view, between the rebuilds too
+    for _ in range(30):
+        sim.run(steps=7, progress=False)
+        p = sim.positions
+        assert np.all(p[:, [0, 2]] >= 0) and np.all(p[:, [0, 2]] < L[[0, 2]])
+        np.testing.assert_allclose(sim.unwrapped_positions, x0 + v * sim.time, rtol=0,
+                                   atol=1e-9)
 
 
 def test_division_threads_and_kernels_agree_with_the_undivided_run(rng, dem):
