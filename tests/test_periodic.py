@@ -432,3 +432,34 @@ def test_hdf5_copy_of_a_periodic_checkpoint_round_trips(tmp_path):
     ckpt.to_hdf5(path, tmp_path / "a.h5")
     ckpt.from_hdf5(tmp_path / "a.h5", tmp_path / "b.ckpt")
     assert (tmp_path / "b.ckpt").read_bytes() == path.read_bytes()
+
+
+def test_a_prescribed_plate_slides_through_the_periodic_face():
+    """A rough plate of prescribed spheres sliding along x through the periodic x face
+    drags a frictional layer resting on it (gravity -y): the plate keeps its velocity
+    and its spacing as it wraps, and every sphere of the layer, periodic as it is, moves
+    alike whether its contacts cross the face or not."""
+    L = 0.08
+    sim = hidem.Simulation(dt=1e-5, skin=0.0005, gravity=(0, -9.81, 0),
+                           periodic=(True, False, True), box=((0, -1, 0), (L, 1, L)))
+    sim.add_material(hidem.Material(young=1e7, restitution=0.5, friction=0.5, kn=2e3))
+    g = np.arange(8) * 0.01 + 0.005
+    px, pz = np.meshgrid(g, g)
+    plate = np.column_stack([px.ravel(), np.zeros(64), pz.ravel()])
+    vplate = np.array([0.5, 0.0, 0.0])
+    sim.add_particles(plate, 0.005, velocities=np.tile(vplate, (64, 1)), fixed=True)
+    layer = plate + np.array([0.0025, 0.0098, 0.0025])
+    sim.add_particles(layer, 0.004)
+    sim.run(duration=0.2, progress=False)      # the plate crosses the box once and more
+    pos, vel = sim.positions, sim.velocities
+    assert np.all(vel[:64] == vplate)
+    assert np.all(sim.images[:64, 0] >= 1)
+    d = np.sort(pos[:64, 0].reshape(8, 8), axis=1)
+    gaps = np.diff(np.concatenate([d, d[:, :1] + L], axis=1), axis=1)
+    np.testing.assert_allclose(gaps, 0.01, rtol=0, atol=1e-12)
+    # dragged (the tangential springs make it overshoot the plate's speed at first)
+    assert vel[64:, 0].mean() > 0.1
+    # every sphere of the layer sits alike on the periodic plate: the same motion to
+    # round-off, those that crossed the face (or sit across it) included
+    assert np.ptp(vel[64:], axis=0).max() < 1e-9
+    assert np.ptp(pos[64:, 1]) < 1e-9 and np.all(pos[64:, 1] > 0.004)
