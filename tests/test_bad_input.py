@@ -48,9 +48,17 @@ def _id_three(sim):
     return sim
 
 
+def _thin_periodic(sim):
+    """Periodic along x in a box far thinner than 2 (2 r_max + skin)."""
+    lo, hi = sim.positions.min(axis=0), sim.positions.max(axis=0)
+    sim.set_periodic((True, False, False), (lo - 1e-4, [lo[0] + 2e-3, hi[1], hi[2]]))
+    return sim
+
+
 #: what a case needs done before the state is taken (its premise, not its change)
 PREMISES = {"same-centre": _loose, "same-centre-as-old": _loose,
-            "positions-setter-same-centre": _loose, "ids-default-clash": _id_three}
+            "positions-setter-same-centre": _loose, "ids-default-clash": _id_three,
+            "periodic-box-too-thin": _thin_periodic}
 
 
 def _file(tmp):
@@ -262,6 +270,23 @@ CASES = [
         _file(t) / "c.bin", 10), r"a_file is a file, not a folder"),
     ("restart-a-folder", lambda s, t: hidem.Simulation.restart(t),
      r"cannot restart: .* is a folder, not a checkpoint file"),
+    # periodic boundaries and Lees-Edwards shear (docs/periodic.md)
+    ("ctor-periodic-without-box", lambda s, t: S(periodic=(True, False, False)),
+     r"periodic = \(True, False, False\) needs box=\(lo, hi\)"),
+    ("ctor-box-without-periodic", lambda s, t: S(box=((0, 0, 0), (1, 1, 1))),
+     r"box = .* is given but periodic is None"),
+    ("ctor-periodic-lo-above-hi", lambda s, t: S(periodic=(True,) * 3,
+                                                 box=((0, 0, 0), (1, -1, 1))),
+     r"box along y: lo = 0 m, hi = -1 m must have lo < hi"),
+    ("ctor-periodic-two-flags", lambda s, t: S(periodic=(True, False),
+                                               box=((0, 0, 0), (1, 1, 1))),
+     r"periodic = .* must be 3 booleans"),
+    ("shear-without-periodic", lambda s, t: setattr(s, "shear_rate", 1.0),
+     r"needs x and y periodic; the periodic axes are none"),
+    ("shear-nan", lambda s, t: setattr(s, "shear_rate", float("nan")),
+     r"shear_rate = nan must be finite"),
+    ("periodic-box-too-thin", lambda s, t: s.run(steps=1),
+     r"periodic box along x is .* thinner than 2 \(2 r_max \+ skin\)"),
 ]
 
 
