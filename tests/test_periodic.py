@@ -463,3 +463,20 @@ def test_a_prescribed_plate_slides_through_the_periodic_face():
     # round-off, those that crossed the face (or sit across it) included
     assert np.ptp(vel[64:], axis=0).max() < 1e-9
     assert np.ptp(pos[64:, 1]) < 1e-9 and np.all(pos[64:, 1] > 0.004)
+
+
+def test_lees_edwards_divided_on_two_threads_follows_the_undivided_run(dem):
+    """8 regions on 2 threads under shear: the images of the sliding faces are in the
+    regions' halos as the other images are; positions to round-off (1e-12 m over 1500
+    steps, 40 rebuilds), the same cards."""
+    ref = sheared_gas(n=300, seed=3)
+    sim = sheared_gas(n=300, seed=3)
+    sim.regions = (2, 2, 2)
+    sim.threads = 2
+    for s in (ref, sim):
+        s.run(steps=1500, progress=False)
+    assert sim.counts()["regions"] == 8 and ref.counts()["rebuilds"] > 30
+    np.testing.assert_allclose(sim.positions, ref.positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sim.velocities, ref.velocities, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(dem.sorted_cards(sim)[0], dem.sorted_cards(ref)[0])
+    assert sim.shear_offset == ref.shear_offset
