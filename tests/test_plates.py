@@ -64,4 +64,4 @@ def test_unstable_servo_gain_is_refused_with_the_range(rng):
         NormalStressServo(plate, 2e3, L * L, k, every, damping=0.9 * lo)
     NormalStressServo(plate, 2e3, L * L, k, every, damping=1.1 * lo)
     with pytest.raises(ValueError, match="must be prescribed"):
-        Plate(sim, [0, 500])
+        Plate(sim, [0, 250])
