@@ -12,6 +12,7 @@ module hidem_state
     use hidem_division, only: division_type, buffer_type, boundary_message_type, &
         division_free
     use hidem_sources, only: sources_type, sources_free
+    use hidem_periodic, only: periodic_type
     implicit none
     private
 
@@ -48,6 +49,7 @@ module hidem_state
         type(division_type) :: div
         type(buffer_type) :: buf
         type(boundary_message_type) :: msg
+        type(periodic_type) :: per            !< periodic boundaries (hidem_periodic)
         real(dp) :: dt = 0.0_dp               !< time step [s]
         real(dp) :: skin = 0.0_dp             !< Verlet skin [m]
         real(dp) :: time = 0.0_dp             !< simulated time [s]
@@ -150,7 +152,8 @@ contains
     !! 1 ledger set, 2 rotation, 3 cards valid, 4 forces valid, 5 central gravity,
     !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
     !! pair kernel, 12 driven regions: their checkpoint section follows, 13 bonds: their
-    !! section follows, 15:16 the integration scheme id, hidem_integrator), 14 cards,
+    !! section follows, 14 periodic: its section follows, 15:16 the integration scheme
+    !! id, hidem_integrator), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts 1:10 (the entries
@@ -180,12 +183,13 @@ contains
         f = ior(f, ishft(int(sim%integ%scheme, i8), 15))
         if (sim%src%nd + sim%src%nsink + sim%src%nsrc > 0) f = ibset(f, 12)
         if (sim%bonds%on) f = ibset(f, 13)
+        if (sim%per%on) f = ibset(f, 14)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]
         iset(9:13) = [sim%step, sim%nrebuild, sim%cards_added, sim%cards_removed, f]
         iset(14) = sim%pool%nused
-        if (sim%div%nreg > 1 .and. allocated(sim%div%members)) iset(15) = 1
+        if ((sim%div%nreg > 1 .or. sim%per%on) .and. allocated(sim%div%members)) iset(15) = 1
         iset(16) = sim%last_sort
         rset(1:5) = [sim%time, sim%dt, sim%skin, sim%max_overlap, sim%initial_overlap]
         rset(6:8) = sim%bf%g
@@ -226,6 +230,7 @@ contains
         sim%model%batch = .not. btest(iset(13), 11)
         sim%integ%scheme = int(iand(ishft(iset(13), -15), 3_i8))
         sim%bonds%on = btest(iset(13), 13)
+        sim%per%on = btest(iset(13), 14)
         sim%last_sort = iset(16)
         sim%model%nhist = int(iset(5))
         sim%model%it = 1

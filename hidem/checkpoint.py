@@ -45,9 +45,10 @@ __all__ = ["CHECKPOINT_VERSION", "HDF5_VERSION", "MAGIC", "END_MARKER", "write",
 
 #: version of the binary layout (the core's ``checkpoint_version``)
 CHECKPOINT_VERSION = 3
-#: the versions ``read`` and the core accept (1: without the card pool's layout; 3: with
-#: the features' sections: the driven regions when bit 12 of iset[12] is set, then the
-#: bonds' section when bit 13 is set)
+#: the versions ``read`` and the core accept (1: without the card pool's layout; 2:
+#: without the features' sections; 3: with them, in this order: the driven regions when
+#: bit 12 of iset[12] is set, the bonds' section when bit 13 is set, the periodic
+#: section when bit 14 is set)
 READABLE_VERSIONS = (1, 2, 3)
 #: the flag bit (of iset[12], 0-based) of the driven regions' section (issue 20)
 _SOURCES_BIT = 12
@@ -448,6 +449,22 @@ def read(path: PathLike) -> dict:
                         "event_time": r.take("<f8", nev, "bonds"),
                         "event_ids": r.take("<i4", 2 * nev, "bonds").reshape(nev, 2),
                         "event_mode": r.take("<i4", nev, "bonds")}
+    out["periodic"] = None
+    if version >= 3 and int(iset[12]) & (1 << 14):
+        pw = r.take("<i4", 6, "periodic")
+        pr = r.take("<f8", 9, "periodic")
+        if pw[4] < 0 or pw[5] < 0:
+            raise HidemError(f"{path} is corrupt (periodic): refused")
+        out["periodic"] = {"axis": pw[:3].astype(bool), "lees_edwards": bool(pw[3]),
+                           "lo": pr[0:3].copy(), "hi": pr[3:6].copy(),
+                           "shear_rate": float(pr[6]), "offset": float(pr[7]),
+                           "drift": float(pr[8]),
+                           "images": r.take("<i4", 3 * int(pw[4]), "periodic")
+                           .reshape(int(pw[4]), 3)}
+        # the halo's shift codes are bytes in the file, in the checksum as 32-bit words
+        codes = r.take("i1", int(pw[5]), "periodic", mix=False).astype("<i4")
+        r.mixed.append(codes.tobytes())
+        out["periodic"]["halo_shift"] = codes
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
         raise HidemError(f"{path} is truncated (no end marker): refused")
     sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
@@ -547,6 +564,21 @@ def _encode(d: dict) -> bytes:
         body.append(put(bd["event_time"], "<f8", (nev,), "bonds/event_time"))
         body.append(put(bd["event_ids"], "<i4", (nev, 2), "bonds/event_ids"))
         body.append(put(bd["event_mode"], "<i4", (nev,), "bonds/event_mode"))
+    per = d.get("periodic")
+    if version >= 3 and (int(iset[12]) & (1 << 14)):
+        if per is None:
+            raise ValueError("the periodic section is missing though iset[12] bit 14 is set")
+        img = np.asarray(per["images"]).reshape(-1, 3)
+        codes = np.asarray(per["halo_shift"])
+        body.append(put(list(np.asarray(per["axis"], dtype=int)) +
+                        [int(per["lees_edwards"]), len(img), len(codes)], "<i4", (6,),
+                        "periodic/sizes"))
+        body.append(put(list(per["lo"]) + list(per["hi"]) +
+                        [per["shear_rate"], per["offset"], per["drift"]], "<f8", (9,),
+                        "periodic/box"))
+        body.append(put(img, "<i4", img.shape, "periodic/images"))
+        mixed.append(np.ascontiguousarray(codes, dtype="<i4").tobytes())
+        body.append(np.ascontiguousarray(codes, dtype="i1").tobytes())
     a, b = _fletcher(mixed)
     head = [MAGIC, np.array([version], "<i4").tobytes()]
     tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]
@@ -690,6 +722,14 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                                     "hidem.bonds.BOND_STATE), bonds waiting for their "
                                     "cards, broken-bond events, accounts [J]: bond "
                                     "elastic, released")
+            if d.get("periodic") is not None:
+                pg = f.create_group("periodic")
+                per = d["periodic"]
+                for key in ("lees_edwards", "shear_rate", "offset", "drift"):
+                    pg.attrs[key] = per[key]
+                pg.attrs["units"] = "lo, hi, offset, drift: m; shear_rate: 1/s"
+                for key in ("axis", "lo", "hi", "images", "halo_shift"):
+                    pg.create_dataset(key, data=per[key])
 
     return _atomic(h5_path, produce)
 
@@ -756,6 +796,14 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
         if "sources" in f:
             d["sources"] = {"ints": f["sources"]["ints"][()],
                             "reals": f["sources"]["reals"][()]}
+        d["periodic"] = None
+        if "periodic" in f:
+            pg = f["periodic"]
+            d["periodic"] = {key: pg[key][()] for key in
+                             ("axis", "lo", "hi", "images", "halo_shift")}
+            d["periodic"].update({"lees_edwards": bool(pg.attrs["lees_edwards"]),
+                                  **{key: float(pg.attrs[key]) for key in
+                                     ("shear_rate", "offset", "drift")}})
     return write_raw(d, checkpoint_path)
 
 

@@ -96,6 +96,12 @@ SCHEMA = {
     "bonds": {
         "bond_file": ("s", (), ""),
     },
+    "periodic": {
+        "axes": ("l", (3,), False),
+        "box_lo": ("f", (3,), 0.0),
+        "box_hi": ("f", (3,), 0.0),
+        "shear_rate": ("f", (), 0.0),
+    },
 }
 
 #: the most vertices of a polygon wall (the program's vertices(3, 64))
@@ -174,6 +180,11 @@ RULES = {
         "edge": {"lo": 0.0},
     },
     "bonds": {},
+    "periodic": {
+        "box_lo": {},
+        "box_hi": {},
+        "shear_rate": {},
+    },
 }
 
 

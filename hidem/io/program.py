@@ -286,6 +286,13 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
                         np.concatenate([r[1] for r in req]))
         text.append("! the bonds asked for with Simulation.bond\n")
         text.append(format_group("bonds", [("bond_file", "bonds.bin")]))
+    if any(sim.periodic):
+        lo, hi = sim.box
+        text.append("! periodic boundaries (hidem.periodic)\n")
+        text.append(format_group("periodic", [
+            ("axes", [bool(a) for a in sim.periodic]),
+            ("box_lo", [float(x) for x in lo]), ("box_hi", [float(x) for x in hi]),
+            ("shear_rate", float(sim.shear_rate))]))
     (directory / name).write_text("".join(text))
     return directory / name
 
@@ -392,11 +399,14 @@ def read_program_input(nml: PathLike) -> dict:
         bonds = None
         if any(g[0] == "bonds" for g in groups[pos:]):
             bonds = apply_schema("bonds", take("bonds"))
+        per = [g for g in groups if g[0] == "periodic"]
+        periodic = apply_schema("periodic", per[0][1]) if per else None
+        if periodic is not None:
+            check_rules("periodic", periodic)
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
     return {"run": run, "materials": mats, "walls": walls, "driven": driven, "bonds": bonds,
-            "path": nml,
-            "restart": False}
+            "periodic": periodic, "path": nml, "restart": False}
 
 
 # ---- running ---------------------------------------------------------------------------
