@@ -1262,6 +1262,7 @@ def _plot(rows, s, thresholds, cost, path) -> None:
     import matplotlib  # noqa: PLC0415
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.ticker  # noqa: PLC0415
     fig, axes = plt.subplots(3, 3, figsize=(17, 14))
     xlabel = ("wall s per simulated s, 10^5 dense spheres, one core\n(measured at "
               "dt=\"auto\", scaled by 1/dt)" if cost else "wall time of the run [s]")
@@ -1403,6 +1404,9 @@ def _plot(rows, s, thresholds, cost, path) -> None:
             ax.axis("off")
     for ax in axes.flat[k:]:
         ax.axis("off")
+    for ax in axes.flat[:k]:
+        # a span of less than two decades gets labelled minor ticks, which overlap
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     fig.suptitle("hidem work-precision by scheme (solid: velocity Verlet, dashed: "
                  "symplectic Euler; star: dt=\"auto\"; dotted: 1e-3)\n" + s["reading"],
                  fontsize=10, wrap=True)
