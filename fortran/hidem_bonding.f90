@@ -159,6 +159,14 @@ contains
         integer :: q, a, b, stat, bb, kk, mask
         real(dp) :: e0
         if (sim%bonds%npend == 0) return
+        if (maxval(sim%bonds%pend_ij(:, 1:sim%bonds%npend)) > sim%p%n) then
+            ! the particles were replaced since the bonds were asked for
+            sim%bonds%npend = 0
+            deallocate(sim%bonds%pend_ij, sim%bonds%pend_st)
+            call raise(err, err_state, 'bonds were asked for particles that were replaced ' &
+                // 'since (set the particles first, then bond them): the bonds are dropped')
+            return
+        end if
         call pool_enable_bonds(sim%pool, nbond_state, stat)
         if (stat /= 0) then
             call raise(err, err_memory, 'cannot allocate the bond blocks of the cards')
