@@ -203,6 +203,10 @@ contains
         type(error_type), intent(inout) :: err
         if (sim%bonds%on .and. sim%div%nreg > 1) call raise(err, err_state, &
             'a scene with bonds runs undivided in this version: set regions = 1')
+        ! periodic images are halo entries, whose indices a kept bonded card cannot follow
+        if (err%code == 0 .and. sim%bonds%on .and. sim%per%on) call raise(err, err_state, &
+            'a scene with bonds cannot be periodic in this version: bonds across a ' // &
+            'periodic face are not carried by the images')
     end subroutine sim_bonds_check_run
 
     !> Ask for the bonds of a bond file (written by hidem.io.program.write_program_input;

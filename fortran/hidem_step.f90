@@ -112,6 +112,12 @@ contains
             call periodic_check(sim%per, maxval(sim%p%radius(1:sim%p%n)), sim%skin, &
                 sim%walls, sim%nwall, err)
             if (err%code /= 0) return
+            ! the image counts are kept per particle: a changing count is not followed yet
+            if (sim%src%nsink + sim%src%nsrc > 0) then
+                call raise(err, err_state, 'sinks and sources cannot be used in a ' // &
+                    'periodic scene in this version (driven regions can)')
+                return
+            end if
         end if
         if (.not. sim%cards_valid) then
             call sim_rebuild(sim, err)
