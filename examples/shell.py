@@ -63,7 +63,7 @@ def render(sim, info, path, view=(1.0, 0.6, 0.5)):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=3000, help="spheres in the shell")
-    ap.add_argument("--time", type=float, default=20.0, help="simulated time [s]")
+    ap.add_argument("--time", type=float, default=10.0, help="simulated time [s]")
     ap.add_argument("--frames", type=int, default=10, help="frames written")
     ap.add_argument("--speed", type=float, default=0.05, help="band speed [m/s]")
     ap.add_argument("--out", default="out/shell", help="output folder")
