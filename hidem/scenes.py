@@ -835,8 +835,11 @@ def _settle_central(sim, mu, max_time, tol=1e-6, quench_every=20, check=0.02):
     t0 = sim.time
     ratio = float("inf")
     try:
-        while sim.time - t0 < max_time:
-            sim.run(duration=min(check, max_time - (sim.time - t0)), progress=False)
+        while True:
+            left = max_time - (sim.time - t0)
+            if left < 0.5 * sim.dt:
+                break
+            sim.run(steps=max(1, int(round(min(check, left) / sim.dt))), progress=False)
             e = sim.energies()
             ratio = (e["kinetic"] + e["rotational"]) / scale
             if ratio < tol and sim.time - t0 > 5 * check:

@@ -26,8 +26,10 @@ def test_shell_scene_keeps_its_mass_and_circulates(small_shell, tmp_path):
     sim, info = small_shell
     assert sim.n == 800
     x = sim.positions
-    # settled on the core: no centre inside it, all within the shell
-    assert (np.linalg.norm(x, axis=1) - sim.radii >= info["core_radius"] * (1 - 1e-3)).all()
+    # settled on the core: resting on it, with the contacts' overlap under the weight
+    # of the layers above (E = 2 MPa: a few % of a radius; the guard stops at 50 %)
+    gap = np.linalg.norm(x, axis=1) - sim.radii - info["core_radius"]
+    assert (gap >= -0.1 * sim.radii).all() and (gap < 0.02 * sim.radii).any()
     # the tracers: the spheres on the initial equator
     tr = np.isin(sim.ids, info["tracer_ids"])
     assert tr.sum() > 10 and np.abs(x[tr, 2]).max() < 2 * 0.03
