@@ -88,7 +88,8 @@ def compare(sim, snap) -> dict:
     assert snap["step"] == sim.step
     d["time"] = abs(sim.time - snap["time"])
     e = sim.energies()
-    d["energies"] = max(abs(e[k] - snap["energies"][k]) for k in e)
+    # the snapshot holds the ledger's first ten entries (the features' ones: checkpoint)
+    d["energies"] = max(abs(e[k] - snap["energies"][k]) for k in snap["energies"])
     wf = [np.max(np.abs(sim.wall_state(i)["force"] - w["force"])) for i, w in
           enumerate(snap["walls"])]
     wt = [np.max(np.abs(sim.wall_state(i)["translation"] - w["translation"])) for i, w in
