@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from typing import Callable, Optional
 
+import numpy as np
+
 __all__ = ["serve", "scene_controls", "register_scene_controls", "drum_controls",
            "register_cli", "available"]
 
@@ -108,6 +110,10 @@ def drum_controls(view, controller=None) -> None:
     axis = info.get("axis", (1.0, 0.0, 0.0))
     omega0 = float(sum(a * b for a, b in zip(sim.wall_state(w0)["angular_velocity"], axis)))
     state = {"controller": controller}
+    # look along the drum's axis (a little from above and aside): the hexagon and the
+    # balls tumbling in it
+    a = np.asarray(axis, dtype=float)
+    view.camera_direction = a / np.linalg.norm(a) + np.array([0.0, -0.3, 0.25])
 
     def take_over(s):
         ctrl = state["controller"]

@@ -162,10 +162,10 @@ class LiveView:
         lo, hi = fr.scene_box(pos, sim.radii if sim.n else np.zeros(0), walls)
         centre = 0.5 * (lo + hi)
         size = max(float(np.linalg.norm(hi - lo)), 1e-9)
-        d = np.array([0.35, -1.0, 0.45])
+        d = np.asarray(getattr(self, "camera_direction", (0.35, -1.0, 0.45)), dtype=float)
         d /= np.linalg.norm(d)
         self.server.initial_camera.look_at = tuple(centre)
-        self.server.initial_camera.position = tuple(centre + 1.3 * size * d)
+        self.server.initial_camera.position = tuple(centre + 1.1 * size * d)
 
     # ---- the page's controls ----------------------------------------------------------
     def _build_gui(self) -> None:
@@ -181,6 +181,10 @@ class LiveView:
             lambda e: self.request("resume" if self._paused else "pause"))
         self.step_button.on_click(lambda e: self.request("step"))
         self.stop_button.on_click(lambda e: self.request("stop"))
+        from . import scene_controls  # noqa: PLC0415
+        hook = scene_controls.get((getattr(sim, "scene_info", None) or {}).get("name"))
+        if hook is not None:             # the scene's own controls come next
+            hook(self)
         with g.add_folder("Colour"):
             opts = [fr.COLOUR_FIELDS[k] for k in fr.COLOUR_FIELDS] + list(self.fields)
             self._label_to_field = dict(zip(opts, list(fr.COLOUR_FIELDS) + list(self.fields)))
@@ -189,7 +193,7 @@ class LiveView:
             self.legend = g.add_markdown("")
         self.colour_menu.on_update(
             lambda e: self.request("colour", self._label_to_field[self.colour_menu.value]))
-        with g.add_folder("Gravity"):
+        with g.add_folder("Gravity", expand_by_default=False):
             self.gravity_in = g.add_vector3("g [m/s^2]", tuple(float(x) for x in sim.gravity),
                                             step=0.01)
             b = g.add_button("Apply gravity")
@@ -217,10 +221,6 @@ class LiveView:
             self.output_note = g.add_markdown("")
         b1.on_click(lambda e: self.request("checkpoint"))
         self.record_box.on_update(lambda e: self.request("record", bool(self.record_box.value)))
-        from . import scene_controls  # noqa: PLC0415
-        hook = scene_controls.get((getattr(sim, "scene_info", None) or {}).get("name"))
-        if hook is not None:
-            hook(self)
 
     # ---- requests (any thread) ---------------------------------------------------------
     def request(self, name: str, value=None) -> None:
