@@ -13,7 +13,8 @@
    PAUSED, then "Resume" until it says running (6 clicks) while the run goes on: the time
    from the click sent over the websocket to the page's status showing it (the median).
 3. frames_dropped_when_slow: with frames every ``--every`` / 10 steps, a page that
-   waits ``--slow`` s before each websocket read against one that reads at once; the run goes on at its speed (rate with the slow page / rate with the fast one is
+   waits before each websocket read (``--slow`` s, or 3 frame intervals of the fast
+   page's stretch if that is longer) against one that reads at once; the run goes on at its speed (rate with the slow page / rate with the fast one is
    printed) and the frames it cannot take are dropped (the view's count) instead of
    queued; true when frames were dropped and the slow page received fewer frames than
    the fast one in the same time.
@@ -78,7 +79,8 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=100)
     ap.add_argument("--steps", type=int, default=300, help="steps per round")
     ap.add_argument("--rounds", type=int, default=5, help="rounds of each kind")
-    ap.add_argument("--slow", type=float, default=1.0, help="s the slow page waits per read")
+    ap.add_argument("--slow", type=float, default=1.0,
+                    help="s the slow page waits per read (at least 3 frame intervals)")
     a = ap.parse_args(argv)
 
     enc, enc_cpu, enc_min = encode_bench()
@@ -143,14 +145,16 @@ def main(argv=None) -> int:
     view.wait_for_page(30)
     rate_fast, drop_fast = stretch(seconds)
     fast_frames = json.loads(p_fast.communicate()[0].splitlines()[-1])["frames"]
-    p_slow = page(view.url, seconds + 5, "--slow", str(a.slow))
+    # slower than the run: at least 3 frame intervals of the fast stretch per read
+    slow = max(a.slow, 3.0 * seconds / max(fast_frames, 1))
+    p_slow = page(view.url, seconds + 5, "--slow", f"{slow:.3g}")
     time.sleep(2.0)
     rate_slow, drop_slow = stretch(seconds)
     slow_frames = json.loads(p_slow.communicate()[0].splitlines()[-1])["frames"]
     ratio = rate_slow / rate_fast
     dropped_when_slow = bool(drop_slow > 0 and slow_frames < fast_frames)
     print(f"frames every {view.every} steps; fast page: {rate_fast:.1f} steps/s, "
-          f"{fast_frames} frames received, {drop_fast} dropped; slow page ({a.slow} s per "
+          f"{fast_frames} frames received, {drop_fast} dropped; slow page ({slow:.3g} s per "
           f"read): {rate_slow:.1f} steps/s ({ratio:.2f} of it), {slow_frames} frames "
           f"received, {drop_slow} dropped", flush=True)
     view.close()
@@ -162,7 +166,7 @@ def main(argv=None) -> int:
         "roundtrip_ms_1e5": roundtrip, "roundtrips_ms": trips,
         "frames_dropped_when_slow": dropped_when_slow, "slow_page_rate_ratio": ratio,
         "frames_received_fast": fast_frames, "frames_received_slow": slow_frames,
-        "frames_dropped_slow": drop_slow, "rounds_s": rounds,
+        "frames_dropped_slow": drop_slow, "slow_page_s_per_read": slow, "rounds_s": rounds,
         "cpus": os.cpu_count()})
     return 0
 
