@@ -21,7 +21,12 @@
 4. encode_ms_1e6: ``hidem.view.frames.encode_particles`` (positions -> float32, speed
    colours -> uint8) on 10^6 particles, the median of 21 (wall) and its CPU time.
 
-The last line is one JSON object: overhead, encode_ms_1e6, encode_cpu_ms_1e6,
+The overhead's rounds are also accounted from inside: observer_fraction (the view's time
+in the run's thread over the rounds' wall time) and sender_cpu_fraction (the sender
+thread's CPU time over it), which the drift of a shared machine does not blur.
+
+The last line is one JSON object: overhead, observer_fraction, sender_cpu_fraction,
+encode_ms_1e6, encode_cpu_ms_1e6,
 roundtrip_ms_1e5, frames_dropped_when_slow, slow_page_rate_ratio, and the raw rounds.
 """
 
@@ -95,6 +100,7 @@ def main(argv=None) -> int:
         raise SystemExit("the probe page did not connect")
     sim.run(steps=a.every, progress=False)          # the first frame made, sent
     rounds = {"without": [], "with": []}
+    obs0, snd0 = view.stats["observer_s"], view.stats["sender_cpu_s"]
     for k in range(2 * a.rounds):
         kind = "with" if k % 2 else "without"
         (view.attach if kind == "with" else view.detach)()
@@ -105,6 +111,13 @@ def main(argv=None) -> int:
     med = {k: float(np.median(v)) for k, v in rounds.items()}
     overhead = med["with"] / med["without"] - 1.0
     sent_fast = view.stats["frames_sent"]
+    # the view's own time within the "with" rounds: the observer in the run's thread,
+    # the sender's CPU (a core the run does not have when the machine is full)
+    t_with = sum(rounds["with"])
+    observer_fraction = (view.stats["observer_s"] - obs0) / t_with
+    sender_fraction = (view.stats["sender_cpu_s"] - snd0) / t_with
+    print(f"view's own time in the rounds with it: observer {observer_fraction:.2%} of the "
+          f"run's wall time, sender CPU {sender_fraction:.2%}", flush=True)
     print(f"overhead {overhead:+.2%} (medians {med['with']:.3f} s with, "
           f"{med['without']:.3f} s without; {sent_fast} frames sent)", flush=True)
 
@@ -161,7 +174,9 @@ def main(argv=None) -> int:
     sim.close()
     print("(the machine may be shared: the medians of alternating rounds are the figure)")
     _common.print_json_last({
-        "n": a.n, "every": a.every, "overhead": overhead, "encode_ms_1e6": enc,
+        "n": a.n, "every": a.every, "overhead": overhead,
+        "observer_fraction": observer_fraction, "sender_cpu_fraction": sender_fraction,
+        "encode_ms_1e6": enc,
         "encode_cpu_ms_1e6": enc_cpu, "encode_fastest_ms_1e6": enc_min,
         "roundtrip_ms_1e5": roundtrip, "roundtrips_ms": trips,
         "frames_dropped_when_slow": dropped_when_slow, "slow_page_rate_ratio": ratio,

@@ -52,7 +52,8 @@ class LiveView:
     Made by ``hidem.view.serve`` (see there for the arguments). Attributes: ``url``,
     ``port``, ``host``, ``every`` [steps], ``max_points``, ``stats`` (frames_sent,
     frames_dropped (of them frames_dropped_page: a page had not taken the last one yet),
-    frames_skipped_no_page, dt (the last dt_fraction applied: fraction, critical_dt [s],
+    frames_skipped_no_page, observer_s (wall time in the run's thread, pauses excluded),
+    sender_cpu_s (CPU time of the sender thread), dt (the last dt_fraction applied: fraction, critical_dt [s],
     dt [s]), commands, errors, latency_ms: request to applied, roundtrip_ms: request to
     the frame that shows it handed to the page).
     ``request(name, value)`` is what the page's controls call; a script may call it too.
@@ -87,7 +88,8 @@ class LiveView:
         self.host = host
         self.verbose = bool(verbose)
         self.stats = {"frames_sent": 0, "frames_dropped": 0, "frames_dropped_page": 0,
-                      "frames_skipped_no_page": 0, "dt": None,
+                      "frames_skipped_no_page": 0, "dt": None, "observer_s": 0.0,
+                      "sender_cpu_s": 0.0,
                       "commands": 0, "errors": [], "latency_ms": [], "roundtrip_ms": []}
         self._colour = colour
         self._requests: queue.Queue = queue.Queue()
@@ -341,6 +343,7 @@ class LiveView:
             self._single = False
             self._paused = True
         self._paused_here = self._paused
+        self.stats["observer_s"] += _time.perf_counter() - now
         while self._paused and not self._stop_requested and not self._closed:
             with self._cv:
                 if self._requests.empty():
@@ -455,6 +458,7 @@ class LiveView:
                 if self._closed:
                     return
                 frame, self._mailbox = self._mailbox, None
+            c0 = _time.thread_time()
             try:
                 self._send(frame, lut)
                 self.stats["frames_sent"] += 1
@@ -464,6 +468,7 @@ class LiveView:
                 if not self._closed:
                     self.stats["errors"].append(f"frame at step {frame['step']}: {e}")
             finally:
+                self.stats["sender_cpu_s"] += _time.thread_time() - c0
                 with self._cv:
                     self._busy = False
                     self._cv.notify_all()
