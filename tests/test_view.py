@@ -218,12 +218,12 @@ def test_page_pause_single_step_and_resume(drum_view):
     res = sim.run(steps=10**7, progress=False)
     th.join()
     s1, s2 = seen["held"]
-    # held at the view's first call (step 20, before the recorder attached after it has
-    # seen step 20): no step while paused, exactly one for "Single step" (held again at
-    # step 21, the recorder has seen 20), then on until "Stop the run"
-    assert s1 == s2 == 19, seen
-    assert seen["stepped"] == 20, seen
-    assert seen["resumed"] > 20 and res["steps"] < 10**7
+    # held at the view's first call (step 1, before the recorder attached after it has
+    # seen any step): no step while paused, exactly one for "Single step" (held again at
+    # step 2, the recorder has seen 1), then on until "Stop the run"
+    assert s1 == s2 == 0, seen
+    assert seen["stepped"] == 1, seen
+    assert seen["resumed"] > 1 and res["steps"] < 10**7
     assert view.stats["commands"] >= 4
 
 
@@ -242,7 +242,7 @@ def test_requests_change_the_run_at_the_next_chunk(drum_view, tmp_path):
     view.request("record", True)
     view.fields["bad"] = lambda s: np.zeros(3)       # a scene field of the wrong length
     view.request("colour", "bad")
-    sim.run(steps=125, progress=False)             # the requests taken at step 20
+    sim.run(steps=125, progress=False)             # the requests taken at step 1
     view.request("record", False)
     sim.run(steps=20, progress=False)
     page.close()
@@ -255,16 +255,17 @@ def test_requests_change_the_run_at_the_next_chunk(drum_view, tmp_path):
     assert any("colour field 'bad' failed" in e for e in view.stats["errors"])
     assert view._colour == "speed" and sim.step == 145
     chk = sorted(tmp_path.glob("view_step*.chk"))
-    assert len(chk) == 1 and chk[0].name == "view_step20.chk"
+    assert len(chk) == 1 and chk[0].name == "view_step1.chk"
     back = hidem.Simulation.restart(chk[0])
-    assert back.step == 20 and back.n == sim.n
+    assert back.step == 1 and back.n == sim.n
     back.close()
     rec = sorted(tmp_path.glob("view_record_step*.h5"))
     assert len(rec) == 1
     from hidem.io.hdf5 import trajectory_info
     info = trajectory_info(rec[0])
-    # frame 0 at step 20, then every 20 steps to 120, then stopped (no frame at 140)
-    assert info["frames"] == 6 and info["particles"] == sim.n
+    # frame 0 at step 1, then every 20 steps from 20 to 120, then stopped (the view,
+    # called before the recorder, ends it by step 140 at the latest: no frame at 140)
+    assert info["frames"] == 7 and info["particles"] == sim.n
 
 
 @needs_viser

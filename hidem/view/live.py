@@ -129,7 +129,9 @@ class LiveView:
         self.url = f"http://{shown}:{self.port}"
         self._build_gui()
         self._aim_camera()
-        self._observer = sim.attach(self._observe, every=self.every)
+        # first called after one step: the step rate it measures sets the interval that
+        # takes a click within POLL_SECONDS (else the first click could wait ``every``)
+        self._observer = sim.attach(self._observe, every=1)
         self._sender = threading.Thread(target=self._send_loop, name="hidem-view-sender",
                                         daemon=True)
         self._sender.start()
@@ -357,7 +359,7 @@ class LiveView:
         if self._single:
             self._observer.every = 1
         else:
-            poll = self.every
+            poll = 1                     # no rate yet: measure it over the next step
             if self._rate:
                 poll = max(1, min(self.every, int(self._rate * POLL_SECONDS)))
             self._observer.every = poll
@@ -539,14 +541,15 @@ class LiveView:
             self.sim.detach(self._observer)
 
     def attach(self) -> None:
-        """Feed and steer the run again after ``detach`` (from the next multiple of
-        ``every``, also within a run)."""
+        """Feed and steer the run again after ``detach`` (from the next step on, also
+        within a run)."""
         if self._closed:
             raise ValueError("this view is closed")
         if self._observer not in self.sim._observers:
-            self._observer = self.sim.attach(self._observe, every=self.every)
-            self._observer.next_step = (self.sim.step // self.every + 1) * self.every
+            self._observer = self.sim.attach(self._observe, every=1)
+            self._observer.next_step = self.sim.step + 1
             self._last_call = None
+            self._rate = None
 
     # ---- the end -------------------------------------------------------------------
     def close(self) -> None:
