@@ -136,8 +136,19 @@ def test_watch_and_steer_the_drum_in_the_browser(browser, tmp_path):
         held = steps[-1] if steps else 0
         _button(d, "Resume").click()
         _wait(lambda: steps and steps[-1] > held + 100, what="steps after Resume")
-        _button(d, "Pause").click()
-        _wait(lambda: "PAUSED" in status(), what="PAUSED after Pause")
+        for attempt in range(3):
+            # on a loaded machine the page re-renders the button as its label changes
+            # (Resume -> Pause) and can lose a click made meanwhile: the Python side
+            # says whether it came, and only then is the page's PAUSED awaited
+            _button(d, "Pause").click()
+            try:
+                _wait(lambda: view.paused, timeout=10, what="the pause to reach the run")
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
+        _wait(lambda: "PAUSED" in status(),
+              what=f"PAUSED on the page after Pause (view.stats {view.stats})")
         s1 = steps[-1]
         time.sleep(1.0)
         assert steps[-1] == s1, "steps were taken while paused"
