@@ -305,10 +305,12 @@ def test_a_slow_page_gets_fewer_frames_and_the_run_is_not_held(drum_view):
         slow.close()
     st = view.stats
     # queued for a page that takes a websocket message per 0.5 s, the frames due would
-    # hold the run for 0.5 s each; they were dropped instead (while the page had not
-    # taken the last one), and the run went on at its own speed
+    # hold the run for 0.5 s each; frames were dropped instead and the run went on at
+    # its own speed. (Which rule dropped them depends on the machine: these frames of
+    # 150 balls are small enough for the sockets' buffers to take many before the page
+    # is seen behind; bench/view.py shows the page rule with frames of 1e5 points.)
     assert res["steps"] == 4000
-    assert st["frames_dropped_page"] > 0
+    assert st["frames_dropped"] > 0
     assert wall < 0.5 * (st["frames_sent"] + st["frames_dropped"])
 
 
