@@ -106,9 +106,17 @@ def test_watch_and_steer_the_drum_in_the_browser(browser, tmp_path):
     sim.skin = sim.scene_info["ball_radius"]
     view = hv.serve(sim, every=20, port=free_port(), verbose=False, out=tmp_path)
     steps = []
-    sim.attach(lambda s: steps.append(s.step), every=10)
+    closed = {}
+
+    def record(s):
+        steps.append(s.step)
+        # the run's own end, 2000 steps after the page was closed (a run long enough
+        # for the page's part whatever the machine's speed)
+        if "at" in closed and s.step >= closed["at"] + 2000:
+            s.stop()
+    sim.attach(record, every=10)
     view.request("pause")                      # held at the first chunk until Resume
-    total = 15000
+    total = 10**8
     result = {}
 
     def run():
@@ -166,12 +174,12 @@ def test_watch_and_steer_the_drum_in_the_browser(browser, tmp_path):
         _button(d, "Resume").click()
         _wait(lambda: steps[-1] > s1 + 50, what="steps after the second Resume")
         d.quit()
-        at_close = steps[-1]
+        closed["at"] = steps[-1]
         th.join(timeout=300)
         assert not th.is_alive(), "the run did not finish after the page was closed"
         assert "error" not in result, result.get("error")
-        assert at_close < total and result["res"]["steps"] == total
-        assert sim.step == total
+        # it went on for its 2000 steps after the page was gone, and returned
+        assert sim.step >= closed["at"] + 2000 and result["res"]["steps"] == sim.step
     finally:
         if th.is_alive():
             view.request("stop")
