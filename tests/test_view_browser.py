@@ -82,8 +82,12 @@ def _wait(cond, timeout=30.0, what="condition"):
 
 
 def _button(d, label):
+    """The button labelled ``label``, once the page shows it (the Pause/Resume label
+    follows the run's state with the next frame)."""
     from selenium.webdriver.common.by import By
-    return d.find_element(By.XPATH, f"//button[normalize-space(.)='{label}']")
+    xp = f"//button[normalize-space(.)='{label}']"
+    return _wait(lambda: (d.find_elements(By.XPATH, xp) or [None])[0],
+                 what=f"a button {label!r} on the page")
 
 
 def _coloured_pixels(png: bytes, box) -> int:
