@@ -13,14 +13,20 @@
    PAUSED, then "Resume" until it says running (6 clicks) while the run goes on: the time
    from the click sent over the websocket to the page's status showing it (the median).
 3. frames_dropped_when_slow: with frames every ``--every`` / 10 steps, a page that
-   waits ``--slow`` s before each websocket read against one that reads at once; the run goes on at its speed (rate with the slow page / rate with the fast one is
+   waits before each websocket read (``--slow`` s, or 3 frame intervals of the fast
+   page's stretch if that is longer) against one that reads at once; the run goes on at its speed (rate with the slow page / rate with the fast one is
    printed) and the frames it cannot take are dropped (the view's count) instead of
    queued; true when frames were dropped and the slow page received fewer frames than
    the fast one in the same time.
 4. encode_ms_1e6: ``hidem.view.frames.encode_particles`` (positions -> float32, speed
    colours -> uint8) on 10^6 particles, the median of 21 (wall) and its CPU time.
 
-The last line is one JSON object: overhead, encode_ms_1e6, encode_cpu_ms_1e6,
+The overhead's rounds are also accounted from inside: observer_fraction (the view's time
+in the run's thread over the rounds' wall time) and sender_cpu_fraction (the sender
+thread's CPU time over it), which the drift of a shared machine does not blur.
+
+The last line is one JSON object: overhead, observer_fraction, sender_cpu_fraction,
+encode_ms_1e6, encode_cpu_ms_1e6,
 roundtrip_ms_1e5, frames_dropped_when_slow, slow_page_rate_ratio, and the raw rounds.
 """
 
@@ -78,7 +84,8 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=100)
     ap.add_argument("--steps", type=int, default=300, help="steps per round")
     ap.add_argument("--rounds", type=int, default=5, help="rounds of each kind")
-    ap.add_argument("--slow", type=float, default=1.0, help="s the slow page waits per read")
+    ap.add_argument("--slow", type=float, default=1.0,
+                    help="s the slow page waits per read (at least 3 frame intervals)")
     a = ap.parse_args(argv)
 
     enc, enc_cpu, enc_min = encode_bench()
@@ -93,6 +100,7 @@ def main(argv=None) -> int:
         raise SystemExit("the probe page did not connect")
     sim.run(steps=a.every, progress=False)          # the first frame made, sent
     rounds = {"without": [], "with": []}
+    obs0, snd0 = view.stats["observer_s"], view.stats["sender_cpu_s"]
     for k in range(2 * a.rounds):
         kind = "with" if k % 2 else "without"
         (view.attach if kind == "with" else view.detach)()
@@ -103,6 +111,13 @@ def main(argv=None) -> int:
     med = {k: float(np.median(v)) for k, v in rounds.items()}
     overhead = med["with"] / med["without"] - 1.0
     sent_fast = view.stats["frames_sent"]
+    # the view's own time within the "with" rounds: the observer in the run's thread,
+    # the sender's CPU (a core the run does not have when the machine is full)
+    t_with = sum(rounds["with"])
+    observer_fraction = (view.stats["observer_s"] - obs0) / t_with
+    sender_fraction = (view.stats["sender_cpu_s"] - snd0) / t_with
+    print(f"view's own time in the rounds with it: observer {observer_fraction:.2%} of the "
+          f"run's wall time, sender CPU {sender_fraction:.2%}", flush=True)
     print(f"overhead {overhead:+.2%} (medians {med['with']:.3f} s with, "
           f"{med['without']:.3f} s without; {sent_fast} frames sent)", flush=True)
 
@@ -143,26 +158,30 @@ def main(argv=None) -> int:
     view.wait_for_page(30)
     rate_fast, drop_fast = stretch(seconds)
     fast_frames = json.loads(p_fast.communicate()[0].splitlines()[-1])["frames"]
-    p_slow = page(view.url, seconds + 5, "--slow", str(a.slow))
+    # slower than the run: at least 3 frame intervals of the fast stretch per read
+    slow = max(a.slow, 3.0 * seconds / max(fast_frames, 1))
+    p_slow = page(view.url, seconds + 5, "--slow", f"{slow:.3g}")
     time.sleep(2.0)
     rate_slow, drop_slow = stretch(seconds)
     slow_frames = json.loads(p_slow.communicate()[0].splitlines()[-1])["frames"]
     ratio = rate_slow / rate_fast
     dropped_when_slow = bool(drop_slow > 0 and slow_frames < fast_frames)
     print(f"frames every {view.every} steps; fast page: {rate_fast:.1f} steps/s, "
-          f"{fast_frames} frames received, {drop_fast} dropped; slow page ({a.slow} s per "
+          f"{fast_frames} frames received, {drop_fast} dropped; slow page ({slow:.3g} s per "
           f"read): {rate_slow:.1f} steps/s ({ratio:.2f} of it), {slow_frames} frames "
           f"received, {drop_slow} dropped", flush=True)
     view.close()
     sim.close()
     print("(the machine may be shared: the medians of alternating rounds are the figure)")
     _common.print_json_last({
-        "n": a.n, "every": a.every, "overhead": overhead, "encode_ms_1e6": enc,
+        "n": a.n, "every": a.every, "overhead": overhead,
+        "observer_fraction": observer_fraction, "sender_cpu_fraction": sender_fraction,
+        "encode_ms_1e6": enc,
         "encode_cpu_ms_1e6": enc_cpu, "encode_fastest_ms_1e6": enc_min,
         "roundtrip_ms_1e5": roundtrip, "roundtrips_ms": trips,
         "frames_dropped_when_slow": dropped_when_slow, "slow_page_rate_ratio": ratio,
         "frames_received_fast": fast_frames, "frames_received_slow": slow_frames,
-        "frames_dropped_slow": drop_slow, "rounds_s": rounds,
+        "frames_dropped_slow": drop_slow, "slow_page_s_per_read": slow, "rounds_s": rounds,
         "cpus": os.cpu_count()})
     return 0
 

@@ -82,8 +82,12 @@ def _wait(cond, timeout=30.0, what="condition"):
 
 
 def _button(d, label):
+    """The button labelled ``label``, once the page shows it (the Pause/Resume label
+    follows the run's state with the next frame)."""
     from selenium.webdriver.common.by import By
-    return d.find_element(By.XPATH, f"//button[normalize-space(.)='{label}']")
+    xp = f"//button[normalize-space(.)='{label}']"
+    return _wait(lambda: (d.find_elements(By.XPATH, xp) or [None])[0],
+                 what=f"a button {label!r} on the page")
 
 
 def _coloured_pixels(png: bytes, box) -> int:
@@ -106,9 +110,17 @@ def test_watch_and_steer_the_drum_in_the_browser(browser, tmp_path):
     sim.skin = sim.scene_info["ball_radius"]
     view = hv.serve(sim, every=20, port=free_port(), verbose=False, out=tmp_path)
     steps = []
-    sim.attach(lambda s: steps.append(s.step), every=10)
+    closed = {}
+
+    def record(s):
+        steps.append(s.step)
+        # the run's own end, 2000 steps after the page was closed (a run long enough
+        # for the page's part whatever the machine's speed)
+        if "at" in closed and s.step >= closed["at"] + 2000:
+            s.stop()
+    sim.attach(record, every=10)
     view.request("pause")                      # held at the first chunk until Resume
-    total = 15000
+    total = 10**8
     result = {}
 
     def run():
@@ -136,8 +148,19 @@ def test_watch_and_steer_the_drum_in_the_browser(browser, tmp_path):
         held = steps[-1] if steps else 0
         _button(d, "Resume").click()
         _wait(lambda: steps and steps[-1] > held + 100, what="steps after Resume")
-        _button(d, "Pause").click()
-        _wait(lambda: "PAUSED" in status(), what="PAUSED after Pause")
+        for attempt in range(3):
+            # on a loaded machine the page re-renders the button as its label changes
+            # (Resume -> Pause) and can lose a click made meanwhile: the Python side
+            # says whether it came, and only then is the page's PAUSED awaited
+            _button(d, "Pause").click()
+            try:
+                _wait(lambda: view.paused, timeout=10, what="the pause to reach the run")
+                break
+            except AssertionError:
+                if attempt == 2:
+                    raise
+        _wait(lambda: "PAUSED" in status(),
+              what=f"PAUSED on the page after Pause (view.stats {view.stats})")
         s1 = steps[-1]
         time.sleep(1.0)
         assert steps[-1] == s1, "steps were taken while paused"
@@ -155,12 +178,12 @@ def test_watch_and_steer_the_drum_in_the_browser(browser, tmp_path):
         _button(d, "Resume").click()
         _wait(lambda: steps[-1] > s1 + 50, what="steps after the second Resume")
         d.quit()
-        at_close = steps[-1]
+        closed["at"] = steps[-1]
         th.join(timeout=300)
         assert not th.is_alive(), "the run did not finish after the page was closed"
         assert "error" not in result, result.get("error")
-        assert at_close < total and result["res"]["steps"] == total
-        assert sim.step == total
+        # it went on for its 2000 steps after the page was gone, and returned
+        assert sim.step >= closed["at"] + 2000 and result["res"]["steps"] == sim.step
     finally:
         if th.is_alive():
             view.request("stop")

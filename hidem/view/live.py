@@ -52,7 +52,8 @@ class LiveView:
     Made by ``hidem.view.serve`` (see there for the arguments). Attributes: ``url``,
     ``port``, ``host``, ``every`` [steps], ``max_points``, ``stats`` (frames_sent,
     frames_dropped (of them frames_dropped_page: a page had not taken the last one yet),
-    frames_skipped_no_page, dt (the last dt_fraction applied: fraction, critical_dt [s],
+    frames_skipped_no_page, observer_s (wall time in the run's thread, pauses excluded),
+    sender_cpu_s (CPU time of the sender thread), dt (the last dt_fraction applied: fraction, critical_dt [s],
     dt [s]), commands, errors, latency_ms: request to applied, roundtrip_ms: request to
     the frame that shows it handed to the page).
     ``request(name, value)`` is what the page's controls call; a script may call it too.
@@ -87,7 +88,8 @@ class LiveView:
         self.host = host
         self.verbose = bool(verbose)
         self.stats = {"frames_sent": 0, "frames_dropped": 0, "frames_dropped_page": 0,
-                      "frames_skipped_no_page": 0, "dt": None,
+                      "frames_skipped_no_page": 0, "dt": None, "observer_s": 0.0,
+                      "sender_cpu_s": 0.0,
                       "commands": 0, "errors": [], "latency_ms": [], "roundtrip_ms": []}
         self._colour = colour
         self._requests: queue.Queue = queue.Queue()
@@ -127,7 +129,9 @@ class LiveView:
         self.url = f"http://{shown}:{self.port}"
         self._build_gui()
         self._aim_camera()
-        self._observer = sim.attach(self._observe, every=self.every)
+        # first called after one step: the step rate it measures sets the interval that
+        # takes a click within POLL_SECONDS (else the first click could wait ``every``)
+        self._observer = sim.attach(self._observe, every=1)
         self._sender = threading.Thread(target=self._send_loop, name="hidem-view-sender",
                                         daemon=True)
         self._sender.start()
@@ -162,10 +166,10 @@ class LiveView:
         lo, hi = fr.scene_box(pos, sim.radii if sim.n else np.zeros(0), walls)
         centre = 0.5 * (lo + hi)
         size = max(float(np.linalg.norm(hi - lo)), 1e-9)
-        d = np.array([0.35, -1.0, 0.45])
+        d = np.asarray(getattr(self, "camera_direction", (0.35, -1.0, 0.45)), dtype=float)
         d /= np.linalg.norm(d)
         self.server.initial_camera.look_at = tuple(centre)
-        self.server.initial_camera.position = tuple(centre + 1.3 * size * d)
+        self.server.initial_camera.position = tuple(centre + 1.1 * size * d)
 
     # ---- the page's controls ----------------------------------------------------------
     def _build_gui(self) -> None:
@@ -181,6 +185,10 @@ class LiveView:
             lambda e: self.request("resume" if self._paused else "pause"))
         self.step_button.on_click(lambda e: self.request("step"))
         self.stop_button.on_click(lambda e: self.request("stop"))
+        from . import scene_controls  # noqa: PLC0415
+        hook = scene_controls.get((getattr(sim, "scene_info", None) or {}).get("name"))
+        if hook is not None:             # the scene's own controls come next
+            hook(self)
         with g.add_folder("Colour"):
             opts = [fr.COLOUR_FIELDS[k] for k in fr.COLOUR_FIELDS] + list(self.fields)
             self._label_to_field = dict(zip(opts, list(fr.COLOUR_FIELDS) + list(self.fields)))
@@ -189,7 +197,7 @@ class LiveView:
             self.legend = g.add_markdown("")
         self.colour_menu.on_update(
             lambda e: self.request("colour", self._label_to_field[self.colour_menu.value]))
-        with g.add_folder("Gravity"):
+        with g.add_folder("Gravity", expand_by_default=False):
             self.gravity_in = g.add_vector3("g [m/s^2]", tuple(float(x) for x in sim.gravity),
                                             step=0.01)
             b = g.add_button("Apply gravity")
@@ -217,10 +225,6 @@ class LiveView:
             self.output_note = g.add_markdown("")
         b1.on_click(lambda e: self.request("checkpoint"))
         self.record_box.on_update(lambda e: self.request("record", bool(self.record_box.value)))
-        from . import scene_controls  # noqa: PLC0415
-        hook = scene_controls.get((getattr(sim, "scene_info", None) or {}).get("name"))
-        if hook is not None:
-            hook(self)
 
     # ---- requests (any thread) ---------------------------------------------------------
     def request(self, name: str, value=None) -> None:
@@ -341,6 +345,7 @@ class LiveView:
             self._single = False
             self._paused = True
         self._paused_here = self._paused
+        self.stats["observer_s"] += _time.perf_counter() - now
         while self._paused and not self._stop_requested and not self._closed:
             with self._cv:
                 if self._requests.empty():
@@ -354,7 +359,7 @@ class LiveView:
         if self._single:
             self._observer.every = 1
         else:
-            poll = self.every
+            poll = 1                     # no rate yet: measure it over the next step
             if self._rate:
                 poll = max(1, min(self.every, int(self._rate * POLL_SECONDS)))
             self._observer.every = poll
@@ -455,6 +460,7 @@ class LiveView:
                 if self._closed:
                     return
                 frame, self._mailbox = self._mailbox, None
+            c0 = _time.thread_time()
             try:
                 self._send(frame, lut)
                 self.stats["frames_sent"] += 1
@@ -464,6 +470,7 @@ class LiveView:
                 if not self._closed:
                     self.stats["errors"].append(f"frame at step {frame['step']}: {e}")
             finally:
+                self.stats["sender_cpu_s"] += _time.thread_time() - c0
                 with self._cv:
                     self._busy = False
                     self._cv.notify_all()
@@ -534,14 +541,15 @@ class LiveView:
             self.sim.detach(self._observer)
 
     def attach(self) -> None:
-        """Feed and steer the run again after ``detach`` (from the next multiple of
-        ``every``, also within a run)."""
+        """Feed and steer the run again after ``detach`` (from the next step on, also
+        within a run)."""
         if self._closed:
             raise ValueError("this view is closed")
         if self._observer not in self.sim._observers:
-            self._observer = self.sim.attach(self._observe, every=self.every)
-            self._observer.next_step = (self.sim.step // self.every + 1) * self.every
+            self._observer = self.sim.attach(self._observe, every=1)
+            self._observer.next_step = self.sim.step + 1
             self._last_call = None
+            self._rate = None
 
     # ---- the end -------------------------------------------------------------------
     def close(self) -> None:
