@@ -71,6 +71,7 @@ core_sources = files(
   'fortran/hidem_handles.f90',
   'fortran/hidem_checkpoint.f90',
   'fortran/hidem_program_io.f90',
+  'fortran/hidem_frames.f90',
 )
 
 # OpenMP runs the sub-regions of the internal division on several threads (the sums
@@ -99,9 +100,10 @@ hidem_core = static_library('hidem_core', core_sources,
   install: false,
 )
 # the allocator policy (hidem_malloc.c, plain C: large freed arrays go back to the system)
-# and errno for the file checks (hidem_errno.c)
+# errno for the file checks (hidem_errno.c) and the atomic flag that ends a chunk early
+# (hidem_yield.c)
 hidem_malloc = static_library('hidem_malloc', 'fortran/hidem_malloc.c',
-  'fortran/hidem_errno.c', pic: true, install: false)
+  'fortran/hidem_errno.c', 'fortran/hidem_yield.c', pic: true, install: false)
 core_objects = []
 if get_option('prelink')
   # no -fopenmp here (it would pull libgomp into the object); the final links add it

@@ -19,13 +19,16 @@
    queued; true when frames were dropped and the slow page received fewer frames than
    the fast one in the same time.
 4. encode_ms_1e6: ``hidem.view.frames.encode_particles`` (positions -> float32, speed
-   colours -> uint8) on 10^6 particles, the median of 21 (wall) and its CPU time.
+   colours -> uint8, the core's one-pass gather) on 10^6 particles, the median of 21
+   (wall) and its CPU time.
 
 The overhead's rounds are also accounted from inside: observer_fraction (the view's time
 in the run's thread over the rounds' wall time) and sender_cpu_fraction (the sender
-thread's CPU time over it), which the drift of a shared machine does not blur.
+thread's CPU time over it), which the drift of a shared machine does not blur, and
+overhead_cpu: the same ratio of the process's CPU time (all its threads: the run, the
+sender, the web server), the view's cost when no second core is free for it.
 
-The last line is one JSON object: overhead, observer_fraction, sender_cpu_fraction,
+The last line is one JSON object: overhead, overhead_cpu, observer_fraction, sender_cpu_fraction,
 encode_ms_1e6, encode_cpu_ms_1e6,
 roundtrip_ms_1e5, frames_dropped_when_slow, slow_page_rate_ratio, and the raw rounds.
 """
@@ -69,10 +72,11 @@ def encode_bench(n: int = 10**6, repeats: int = 21) -> tuple:
     dec = fr.Decimation.make(n, n)
     cl = fr.RadiusClasses.make(np.full(n, 1e-3))
     lut = fr.colour_lut()
+    order = fr.frame_order(dec, cl)          # kept by the view per set of particles
     wall, cpu = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        fr.encode_particles(pos, vel, "speed", dec, cl, lut)
+        fr.encode_particles(pos, vel, "speed", dec, cl, lut, order=order)
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu)), 1e3 * min(wall)
@@ -100,16 +104,22 @@ def main(argv=None) -> int:
         raise SystemExit("the probe page did not connect")
     sim.run(steps=a.every, progress=False)          # the first frame made, sent
     rounds = {"without": [], "with": []}
+    cpu_rounds = {"without": [], "with": []}
     obs0, snd0 = view.stats["observer_s"], view.stats["sender_cpu_s"]
     for k in range(2 * a.rounds):
         kind = "with" if k % 2 else "without"
         (view.attach if kind == "with" else view.detach)()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sim.run(steps=a.steps, progress=False)
         rounds[kind].append(time.perf_counter() - t)
+        cpu_rounds[kind].append(time.process_time() - c)
         print(f"  round {k}: {kind:7s} {rounds[kind][-1]:.3f} s", flush=True)
     med = {k: float(np.median(v)) for k, v in rounds.items()}
     overhead = med["with"] / med["without"] - 1.0
+    # the process's CPU time (all its threads: the run, the sender, the web server):
+    # what the view costs when the machine's other core is not free
+    cmed = {k: float(np.median(v)) for k, v in cpu_rounds.items()}
+    overhead_cpu = cmed["with"] / cmed["without"] - 1.0
     sent_fast = view.stats["frames_sent"]
     # the view's own time within the "with" rounds: the observer in the run's thread,
     # the sender's CPU (a core the run does not have when the machine is full)
@@ -118,6 +128,8 @@ def main(argv=None) -> int:
     sender_fraction = (view.stats["sender_cpu_s"] - snd0) / t_with
     print(f"view's own time in the rounds with it: observer {observer_fraction:.2%} of the "
           f"run's wall time, sender CPU {sender_fraction:.2%}", flush=True)
+    print(f"CPU overhead {overhead_cpu:+.2%} (medians {cmed['with']:.3f} s with, "
+          f"{cmed['without']:.3f} s without)", flush=True)
     print(f"overhead {overhead:+.2%} (medians {med['with']:.3f} s with, "
           f"{med['without']:.3f} s without; {sent_fast} frames sent)", flush=True)
 
@@ -174,7 +186,7 @@ def main(argv=None) -> int:
     sim.close()
     print("(the machine may be shared: the medians of alternating rounds are the figure)")
     _common.print_json_last({
-        "n": a.n, "every": a.every, "overhead": overhead,
+        "n": a.n, "every": a.every, "overhead": overhead, "overhead_cpu": overhead_cpu,
         "observer_fraction": observer_fraction, "sender_cpu_fraction": sender_fraction,
         "encode_ms_1e6": enc,
         "encode_cpu_ms_1e6": enc_cpu, "encode_fastest_ms_1e6": enc_min,
@@ -182,6 +194,7 @@ def main(argv=None) -> int:
         "frames_dropped_when_slow": dropped_when_slow, "slow_page_rate_ratio": ratio,
         "frames_received_fast": fast_frames, "frames_received_slow": slow_frames,
         "frames_dropped_slow": drop_slow, "slow_page_s_per_read": slow, "rounds_s": rounds,
+        "rounds_cpu_s": cpu_rounds,
         "cpus": os.cpu_count()})
     return 0
 

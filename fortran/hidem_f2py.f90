@@ -406,8 +406,9 @@ subroutine hd_prepare(h, ierr, errmsg)
     errmsg = err%msg
 end subroutine hd_prepare
 
-!> Advance nsteps time steps.
-subroutine hd_advance(h, nsteps, ierr, errmsg)
+!> Advance nsteps time steps; done: the steps taken (fewer when hd_yield asked, or at
+!! an error).
+subroutine hd_advance(h, nsteps, done, ierr, errmsg)
     !f2py threadsafe
     use, intrinsic :: iso_c_binding, only: c_int, c_int64_t
     use hidem_handles, only: handle_get
@@ -416,12 +417,14 @@ subroutine hd_advance(h, nsteps, ierr, errmsg)
     implicit none
     integer(c_int), intent(in) :: h
     integer(c_int64_t), intent(in) :: nsteps
+    integer(c_int64_t), intent(out) :: done
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
+    done = 0
     call handle_get(h, sim, err)
-    if (err%code == 0) call sim_advance(sim, nsteps, err)
+    if (err%code == 0) call sim_advance(sim, nsteps, err, done)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_advance
@@ -1238,3 +1241,58 @@ subroutine hd_get_periodic(h, axis, lo, hi, rate, offset, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_periodic
+
+! ---- the live view (hidem.view.frames) ------------------------------------------------
+
+!> One frame of the live view: pts(:, k) the position [m] of particle order(k) (1-based)
+!! in single precision, rgb(:, k) the colour of its field (nf = 3: the vector's length,
+!! nf = 1: the value) from the table lut; auto = 1: the limits are the selection's finite
+!! range (returned in lohi), else lohi's. No handle: it reads only its arguments, and it
+!! runs with the GIL released.
+subroutine hd_frame_encode(n, pos, nf, field, m, order, lut, auto, lohi, pts, rgb, ierr, &
+                           errmsg)
+    !f2py threadsafe
+    use, intrinsic :: iso_c_binding, only: c_int, c_double, c_float
+    use hidem_frames, only: frame_encode
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: n, nf, m, auto
+    real(c_double), intent(in) :: pos(3, n), field(nf, n)
+    integer(c_int), intent(in) :: order(m)
+    integer(1), intent(in) :: lut(3, 256)   ! f2py maps kind 1, not c_int8_t
+    real(c_double), intent(inout) :: lohi(2)
+    real(c_float), intent(out) :: pts(3, m)
+    integer(1), intent(out) :: rgb(3, m)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(error_type) :: err
+    pts = 0.0
+    rgb = 0_1
+    if (nf /= 1 .and. nf /= 3) call raise(err, err_input, 'the field has 1 or 3 rows')
+    if (err%code == 0 .and. m > 0) then
+        if (minval(order) < 1 .or. maxval(order) > n) &
+            call raise(err, err_input, 'a particle index outside 1..n')
+    end if
+    if (err%code == 0) call frame_encode(pos, field, order, lut, auto /= 0, lohi, pts, rgb)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_frame_encode
+
+!> Ask the hd_advance under way on h (or the next one) to return after its present
+!! step (Simulation.yield_chunk); called from another thread while it runs.
+subroutine hd_yield(h, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type, sim_yield
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_yield(sim)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_yield

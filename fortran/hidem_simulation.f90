@@ -20,7 +20,7 @@ module hidem_simulation
     use hidem_critical_step, only: sim_critical_dt
     use hidem_diagnostics, only: sim_energy_now, sim_energies, sim_memory, sim_card_count, &
         sim_cards, sim_contacts, sim_check_overlaps, sim_memory_estimate
-    use hidem_step, only: sim_prepare, sim_rebuild, sim_forces, sim_advance
+    use hidem_step, only: sim_prepare, sim_rebuild, sim_forces, sim_advance, sim_yield
     use hidem_periodic, only: periodic_set, periodic_set_shear, periodic_view
     implicit none
     private
@@ -30,7 +30,7 @@ module hidem_simulation
     public :: sim_type, sim_reset, sim_set_materials, sim_set_law, sim_set_particles
     public :: hidem_malloc_policy, sim_begin_particles, sim_put_particles
     public :: sim_end_particles, sim_add_wall, sim_set_wall_motion, sim_prepare
-    public :: sim_advance, sim_energies, sim_critical_dt, sim_rebuild, sim_forces
+    public :: sim_advance, sim_yield, sim_energies, sim_critical_dt, sim_rebuild, sim_forces
     public :: sim_set_regions, sim_memory, sim_energy_now, n_energies, sim_card_count
     public :: sim_cards, sim_contacts, sim_append_particles, sim_set_vectors
     public :: sim_check_overlaps, sim_memory_estimate, sim_settings_pack

@@ -1,6 +1,7 @@
 !> One simulation's state (sim_type: particles, materials, cards, walls, body forces,
 !! division, clock, ledger, settings) and the transitions that keep its flags consistent.
 module hidem_state
+    use, intrinsic :: iso_c_binding, only: c_int
     use hidem_kinds, only: dp, i4, i8, pi
     use hidem_materials, only: material_type, pair_type
     use hidem_particles, only: particles_type
@@ -67,6 +68,8 @@ module hidem_state
         real(dp) :: max_overlap = 0.5_dp      !< guard: overlap / min radius that stops a run
         real(dp) :: initial_overlap = 0.01_dp !< allowed overlap / min radius at the start
         logical :: energy_guard = .true.      !< stop when kinetic energy exceeds the input
+        integer(c_int) :: yield_now = 0       !< 1: end sim_advance after the step under way
+                                              !! (set from another thread, hidem_yield.c)
         real(dp) :: pe0 = 0.0_dp              !< potential energy when the ledger started [J]
         integer(i8) :: sort_every = 1000      !< steps between spatial sorts (0: never)
         integer(i8) :: last_sort = -huge(1_i8) !< step of the last spatial sort

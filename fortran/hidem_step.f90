@@ -1,6 +1,7 @@
 !> The time step in its phases: prepare, first half kick, candidate check and rebuild,
 !! forces (pairs, walls, body forces; by regions), second half kick, the guards.
 module hidem_step
+    use, intrinsic :: iso_c_binding, only: c_int
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type, raise, err_input, err_unstable, err_memory, &
         err_state
@@ -29,7 +30,19 @@ module hidem_step
     implicit none
     private
 
-    public :: sim_prepare, sim_rebuild, sim_forces, sim_advance
+    public :: sim_prepare, sim_rebuild, sim_forces, sim_advance, sim_yield
+
+    ! the atomic flag that ends a chunk early (hidem_yield.c)
+    interface
+        integer(c_int) function hidem_yield_take(flag) bind(c, name='hidem_yield_take')
+            import :: c_int
+            integer(c_int), intent(inout) :: flag
+        end function hidem_yield_take
+        subroutine hidem_yield_set(flag) bind(c, name='hidem_yield_set')
+            import :: c_int
+            integer(c_int), intent(inout) :: flag
+        end subroutine hidem_yield_set
+    end interface
 
 contains
 
@@ -585,17 +598,21 @@ contains
     !! step_forces, step_close. Each step's second half kick is done in the same pass over
     !! the particles as the next step's first (the last step's alone, so the velocities
     !! are at a whole step when it returns): the same numbers, bit for bit, as nsteps
-    !! calls with nsteps = 1.
-    subroutine sim_advance(sim, nsteps, err)
+    !! calls with nsteps = 1. A request from sim_yield (another thread) ends it after the
+    !! step under way, exactly as if fewer steps had been asked; done: the steps taken.
+    subroutine sim_advance(sim, nsteps, err, done)
         type(sim_type), intent(inout) :: sim
         integer(i8), intent(in) :: nsteps
         type(error_type), intent(inout) :: err
+        integer(i8), intent(out), optional :: done
         integer(i8) :: s
         real(dp) :: dmax2
+        logical :: last
         if (nsteps < 0) then
             call raise(err, err_input, 'the number of steps must be >= 0')
             return
         end if
+        if (present(done)) done = 0
         call sim_prepare(sim, err)
         if (err%code /= 0) return
         if (nsteps == 0) return   ! the first half kick belongs to a step
@@ -607,8 +624,19 @@ contains
             if (err%code /= 0) return
             if (sim%src%nd + sim%src%nsink > 0) call sim_drive(sim, .true., err)
             if (err%code /= 0) return
-            call step_close(sim, s < nsteps, dmax2, err)
+            last = s == nsteps
+            if (.not. last) last = hidem_yield_take(sim%yield_now) /= 0
+            call step_close(sim, .not. last, dmax2, err)
+            if (present(done)) done = s
             if (err%code /= 0) return
+            if (last) exit
         end do
     end subroutine sim_advance
+
+    !> Ask the sim_advance under way (or the next one) to end after its present step;
+    !! safe from another thread while it runs.
+    subroutine sim_yield(sim)
+        type(sim_type), intent(inout) :: sim
+        call hidem_yield_set(sim%yield_now)
+    end subroutine sim_yield
 end module hidem_step

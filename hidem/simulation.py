@@ -285,6 +285,7 @@ class Simulation(PeriodicMixin):
         self._materials: list[Material] = []
         self._walls: list[Wall] = []
         self._observers: list[Observer] = []
+        self._yielded: set = set()         # observers asked for by yield_chunk (ids)
         self._driven: list = []          # hidem.sources.DrivenRegion, in core order
         self._sinks: list = []           # hidem.sources.Sink
         self._sources: list = []         # hidem.sources.Source
@@ -1030,6 +1031,17 @@ class Simulation(PeriodicMixin):
         """Ask the running ``run`` to return after the current chunk."""
         self._stop = True
 
+    def yield_chunk(self, observer: Observer) -> None:
+        """Ask the running ``run`` to end its present chunk after the step under way and
+        call ``observer`` then (besides its own steps); without a run, at the end of the
+        next one's first step. Safe from another thread while the core steps (the live
+        view calls it when a page clicks). The steps are the same, bit for bit, as
+        without it: a chunk ended early is a shorter chunk."""
+        if observer not in self._observers:
+            raise ValueError("yield_chunk: the observer is not attached (see attach)")
+        self._yielded.add(id(observer))
+        call_core(_core.hd_yield, self.handle)
+
     def prepare(self) -> None:
         """Validate the whole setup and compute the forces of the present state, without
         stepping. ``run`` does this itself; call it to see errors early."""
@@ -1132,19 +1144,19 @@ class Simulation(PeriodicMixin):
                     if self._driven:
                         _sources.before_chunk(self)
                     try:
-                        call_core(_core.hd_advance, self.handle, nxt - cur)
+                        cur += int(call_core(_core.hd_advance, self.handle, nxt - cur))
                     except HidemInstabilityError as e:
                         self._failed = str(e)
                         raise
-                    cur = nxt
                     if bar is not None:
                         el = _time.perf_counter() - t0
                         bar.update(cur - start_step - bar.n)
                         cundall = n * (cur - start_step) / max(el, 1e-9)
                         bar.set_postfix_str(f"t={self.time:.4g} s, Cundall={cundall:.3g}",
                                             refresh=False)
+                    asked, self._yielded = self._yielded, set()
                     for obs in list(self._observers):
-                        if obs.next_step == cur:
+                        if obs.next_step == cur or id(obs) in asked:
                             obs.fn(self)
                             obs.next_step = self._next_due(obs, cur)
         finally:

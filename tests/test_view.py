@@ -88,6 +88,50 @@ def test_colours_map_the_field_range_onto_the_table():
     assert np.array_equal(mats[0], mats[2]) and not np.array_equal(mats[0], mats[1])
 
 
+def _reference_frame(pos, field, dec, classes, lut, limits=None):
+    """The frame computed plainly in NumPy (float64), class by class, for comparing."""
+    shown = np.arange(dec.shown) if classes.index is None else None
+    sel = [shown] if classes.index is None else classes.index
+    keep = np.arange(len(pos)) if dec.keep is None else dec.keep
+    idx = np.concatenate([keep[i] for i in sel])
+    f = np.asarray(field, float)
+    s = np.sqrt(f[:, 0] ** 2 + f[:, 1] ** 2 + f[:, 2] ** 2) if f.ndim == 2 else f
+    s = s[idx]
+    fin = np.isfinite(s)
+    lo, hi = (s[fin].min(), s[fin].max()) if limits is None else limits
+    q = np.where(fin, np.clip((s - lo) * (255.0 / (hi - lo)), 0.0, 255.0), 0.0)
+    return pos[idx].astype(np.float32), q, lut[q.astype(int)], (lo, hi)
+
+
+@pytest.mark.parametrize("kind", ["speed", "scalar", "fixed limits"])
+def test_core_encoding_matches_a_plain_numpy_frame(kind):
+    """The core's one-pass gather (hd_frame_encode) against the frame computed plainly:
+    the same particles in the same class order, float32 positions equal, the same
+    colour entry except where the scaled value sits within 1e-9 of an entry's edge
+    (where a fused multiply-add may round the other way), non-finite values the lowest
+    entry."""
+    rng = np.random.default_rng(3)
+    n = 5000
+    pos = rng.random((n, 3))
+    field = rng.standard_normal((n, 3)) if kind != "scalar" else rng.random(n) * 7.0
+    field[17] = np.nan
+    lut = fr.colour_lut("viridis")
+    dec = fr.Decimation.make(n, 1200)
+    cl = fr.RadiusClasses.make(dec.take(rng.uniform(1e-3, 4e-3, n)))
+    limits = (0.5, 2.0) if kind == "fixed limits" else None
+    clouds, lim = fr.encode_particles(pos, field, "speed" if kind != "scalar" else "id",
+                                      dec, cl, lut, limits=limits)
+    pts, q, rgb, ref_lim = _reference_frame(pos, field, dec, cl, lut, limits)
+    assert np.allclose(lim, ref_lim, rtol=0, atol=0)
+    got_pts = np.concatenate([c[0] for c in clouds])
+    got_rgb = np.concatenate([c[1] for c in clouds])
+    assert got_pts.dtype == np.float32 and got_rgb.dtype == np.uint8
+    assert np.array_equal(got_pts, pts)
+    edge = np.abs(q - np.round(q)) < 1e-9
+    assert np.array_equal(got_rgb[~edge], rgb[~edge])
+    assert [len(c[0]) for c in clouds] == [len(i) for i in cl.index]
+
+
 def test_radius_classes_split_sizes_and_keep_every_particle_once():
     r = np.array([1e-3, 2e-3, 1e-3, 2e-3, 1.001e-3])
     cl = fr.RadiusClasses.make(r)
@@ -346,3 +390,48 @@ def test_the_hidem_view_command(capsys, tmp_path):
     assert "run ended at t = 0.002" in capsys.readouterr().out
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))
+
+
+# ---- ending a chunk early (Simulation.yield_chunk, what a click does) ------------------
+
+def test_yield_chunk_ends_the_chunk_at_once_and_leaves_the_bits_unchanged():
+    """Another thread asks the run to yield many times: the observer is called at steps
+    that are not its own (the chunk ended early), and positions and velocities after
+    400 steps are bit for bit those of the same run without it (a shorter chunk is the
+    same steps: sim_advance's contract)."""
+    from hidem import scenes
+    a, b = scenes.dense_box(2000), scenes.dense_box(2000)
+    a.run(steps=400, progress=False)
+    seen = []
+    obs = b.attach(lambda s: seen.append(s.step), every=10**6)
+    done = threading.Event()
+
+    def nag():
+        while not done.is_set():
+            b.yield_chunk(obs)
+            time.sleep(0.002)
+    th = threading.Thread(target=nag)
+    th.start()
+    try:
+        b.run(steps=400, progress=False, chunk=400)
+    finally:
+        done.set()
+        th.join()
+    assert seen and all(0 < s < 400 for s in seen[:-1]), seen
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.velocities, b.velocities)
+    assert a.step == b.step == 400
+
+
+def test_yield_chunk_before_a_run_is_taken_after_its_first_step():
+    from hidem import scenes
+    sim = scenes.dense_box(500)
+    seen = []
+    obs = sim.attach(lambda s: seen.append(s.step), every=1000)
+    sim.yield_chunk(obs)
+    sim.run(steps=20, progress=False)
+    assert seen == [1], seen
+    other = sim.attach(lambda s: None, every=5)
+    sim.detach(other)
+    with pytest.raises(ValueError, match="not attached"):
+        sim.yield_chunk(other)

@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 
 __all__ = ["COLOUR_FIELDS", "Decimation", "RadiusClasses", "colour_lut", "colours",
-           "encode_points", "encode_particles", "wall_mesh", "walls_mesh", "scene_box"]
+           "encode_points", "encode_particles", "frame_order", "FrameOrder", "wall_mesh", "walls_mesh", "scene_box"]
 
 #: the built-in colour fields: name -> what the page calls it
 COLOUR_FIELDS = {"speed": "speed [m/s]", "material": "material", "id": "id",
@@ -139,6 +139,37 @@ def colours(values: np.ndarray, lut: np.ndarray, categorical: bool = False,
     return np.take(lut, q.astype(np.uint8), axis=0), (lo, hi)
 
 
+@dataclass
+class FrameOrder:
+    """The particles a frame sends, class after class: ``index`` 0-based into all n
+    (``index[bounds[c]:bounds[c + 1]]`` are those of radius class c), ``core`` the same
+    1-based for the core, so that one gather pass writes every point cloud
+    contiguously."""
+
+    index: np.ndarray
+    core: np.ndarray
+    bounds: np.ndarray
+
+
+def frame_order(dec: Decimation, classes: RadiusClasses) -> FrameOrder:
+    """The ``FrameOrder`` of a decimation and its radius classes: computed once per set
+    of particles (the view keeps it)."""
+    if classes.index is None:
+        sel = [np.arange(dec.shown, dtype=np.intp)]
+    else:
+        sel = classes.index
+    local = np.concatenate(sel) if len(sel) > 1 else sel[0]
+    order = local if dec.keep is None else dec.keep[local]
+    bounds = np.concatenate([[0], np.cumsum([len(i) for i in sel])]).astype(np.intp)
+    return FrameOrder(order.astype(np.intp), (order + 1).astype(np.int32), bounds)
+
+
+def _clouds(pts: np.ndarray, rgb: np.ndarray, classes: RadiusClasses,
+            bounds: np.ndarray) -> list:
+    return [(pts[bounds[c]:bounds[c + 1]], rgb[bounds[c]:bounds[c + 1]], 2.0 * float(r))
+            for c, r in enumerate(classes.radius)]
+
+
 def encode_points(positions: np.ndarray, rgb: np.ndarray, dec: Decimation,
                   classes: RadiusClasses) -> list:
     """The point clouds of one frame: a list of (points (m, 3) float32, rgb (m, 3) uint8,
@@ -151,21 +182,33 @@ def encode_points(positions: np.ndarray, rgb: np.ndarray, dec: Decimation,
 
 
 def encode_particles(positions: np.ndarray, field: np.ndarray, colour: str,
-                     dec: Decimation, classes: RadiusClasses, lut: np.ndarray) -> tuple:
+                     dec: Decimation, classes: RadiusClasses, lut: np.ndarray,
+                     order: Optional[FrameOrder] = None, limits: Optional[tuple] = None) -> tuple:
     """A frame's particles as sent: (point clouds (see ``encode_points``), (lo, hi) of
-    the colour scale). ``positions`` (n, 3) [m] of all particles; ``field`` the colour
-    field of those shown: (m, 3) vectors for speed [m/s] and force [N] (their length is
-    shown), (m,) values otherwise; ``colour`` its name."""
-    f = field
-    if colour in ("speed", "force"):
-        # the length in float32 from contiguous columns (einsum over (m, 3) is slower)
-        v = f.astype(np.float32)
-        v *= v
-        f = v[:, 0] + v[:, 1]
-        f += v[:, 2]
-        np.sqrt(f, out=f)
-    rgb, lim = colours(f, lut, categorical=(colour == "material"))
-    return encode_points(positions, rgb, dec, classes), lim
+    the colour scale). ``positions`` (n, 3) [m] and ``field`` of all n particles:
+    (n, 3) vectors for speed [m/s] and force [N] (their length is shown), (n,) values
+    otherwise; ``colour`` its name; ``order`` the ``frame_order(dec, classes)`` kept by
+    the caller (computed here when None); ``limits`` a fixed colour scale (default the
+    finite range of the particles shown).
+
+    Continuous fields go through the core's one-pass gather (``hd_frame_encode``, with
+    the GIL released, so the run's thread and the web server are not held up);
+    ``material`` (categorical) is mapped here."""
+    from .. import _core                # noqa: PLC0415  (the compiled core, no web library)
+    from ..errors import call_core      # noqa: PLC0415
+    fo = frame_order(dec, classes) if order is None else order
+    pos = np.asarray(positions, dtype=np.float64)
+    if colour == "material":
+        pts = pos[fo.index].astype(np.float32)
+        rgb, lim = colours(np.asarray(field)[fo.index], lut, categorical=True)
+        return _clouds(pts, rgb, classes, fo.bounds), lim
+    f = np.asarray(field, dtype=np.float64)
+    f = f.reshape(1, -1) if f.ndim == 1 else f.T
+    lohi = np.array([0.0, 1.0] if limits is None else limits, dtype=np.float64)
+    ptsT, rgbT = call_core(_core.hd_frame_encode, pos.T, f, fo.core,
+                           lut.view(np.int8).T, int(limits is None), lohi)
+    rgb = rgbT.T.view(np.uint8)
+    return _clouds(ptsT.T, rgb, classes, fo.bounds), (float(lohi[0]), float(lohi[1]))
 
 
 # ---- walls ------------------------------------------------------------------------

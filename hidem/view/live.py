@@ -33,9 +33,6 @@ __all__ = ["LiveView", "LOOPBACK", "detach_now"]
 #: host names that reach this machine only
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
-#: the observer is called at least this often [s of wall time], so a click reaches the
-#: run within about this long (its step interval is adapted to the measured step rate)
-POLL_SECONDS = 0.05
 
 
 def detach_now(sim: Simulation, observer) -> None:
@@ -109,6 +106,7 @@ class LiveView:
         self._dec = None
         self._classes = None
         self._static = {}
+        self._order = None
         self._box = None
         self._pending_roundtrips: list = []
         self._cv = threading.Condition()
@@ -129,8 +127,8 @@ class LiveView:
         self.url = f"http://{shown}:{self.port}"
         self._build_gui()
         self._aim_camera()
-        # first called after one step: the step rate it measures sets the interval that
-        # takes a click within POLL_SECONDS (else the first click could wait ``every``)
+        # first called after one step (the first frame), then every ``every`` steps; a
+        # click ends the chunk under way at once (Simulation.yield_chunk)
         self._observer = sim.attach(self._observe, every=1)
         self._sender = threading.Thread(target=self._send_loop, name="hidem-view-sender",
                                         daemon=True)
@@ -241,6 +239,19 @@ class LiveView:
         with self._cv:
             self._requests.put((name, value, _time.perf_counter()))
             self._cv.notify_all()
+        self._nudge()
+
+    def _nudge(self) -> None:
+        """End the run's chunk under way after its present step, so that a request is
+        taken at once rather than at the next frame (not while held by a pause: the
+        held observer takes it)."""
+        obs = self._observer
+        if self._paused_here or self._closed or obs not in self.sim._observers:
+            return
+        try:
+            self.sim.yield_chunk(obs)
+        except Exception:           # a closed simulation: the request waits, as before
+            pass
 
     def at_next_chunk(self, fn: Callable) -> None:
         """Call ``fn(sim)`` at the next chunk, in the run's thread (for scene controls)."""
@@ -354,15 +365,9 @@ class LiveView:
             self._maybe_frame(sim, _time.perf_counter())
             if self._single:
                 break
-        # the next call: one step for a single step, else within POLL_SECONDS of wall
-        # time (at most ``every`` steps), so that a click is taken within that long
-        if self._single:
-            self._observer.every = 1
-        else:
-            poll = 1                     # no rate yet: measure it over the next step
-            if self._rate:
-                poll = max(1, min(self.every, int(self._rate * POLL_SECONDS)))
-            self._observer.every = poll
+        # the next call: one step for a single step, else the next frame's (a click in
+        # between ends the chunk at once: _nudge)
+        self._observer.every = 1 if self._single else self.every
         if self._paused_here:
             self._last_call = (sim.step, _time.perf_counter())   # a pause is not a rate
 
@@ -418,8 +423,8 @@ class LiveView:
             r = sim.radii
             self._dec = fr.Decimation.make(sim.n, self.max_points)
             self._classes = fr.RadiusClasses.make(self._dec.take(r))
-            self._static = {"material": self._dec.take(sim.material_indices),
-                            "id": self._dec.take(sim.ids)}
+            self._order = fr.frame_order(self._dec, self._classes)
+            self._static = {"material": sim.material_indices, "id": sim.ids}
             self._box = None
             self._radii = r
         pos = sim.positions
@@ -428,9 +433,9 @@ class LiveView:
             self._box = fr.scene_box(pos, self._radii, walls)
         c = self._colour
         if c == "speed":
-            field = self._dec.take(sim.velocities)
+            field = sim.velocities
         elif c == "force":
-            field = self._dec.take(sim.forces)
+            field = sim.forces
         elif c in self._static:
             field = self._static[c]
         else:
@@ -438,10 +443,11 @@ class LiveView:
             if vals.shape != (sim.n,):
                 raise ValueError(f"colour field {c!r} gave {vals.shape[0]} values for "
                                  f"{sim.n} particles")
-            field = self._dec.take(vals)
+            field = vals
         return {"step": sim.step, "time": sim.time, "n": sim.n, "positions": pos,
                 "colour": c, "field": field, "walls": walls, "energies": sim.energies(),
                 "cundall": self._cundall, "dec": self._dec, "classes": self._classes,
+                "order": self._order,
                 "box": self._box, "paused": self._paused,
                 "roundtrips": self._take_roundtrips()}
 
@@ -478,7 +484,7 @@ class LiveView:
     def _send(self, frame: dict, lut: np.ndarray) -> None:
         clouds, frame["limits"] = fr.encode_particles(
             frame["positions"], frame["field"], frame["colour"], frame["dec"],
-            frame["classes"], lut)
+            frame["classes"], lut, order=frame["order"])
         verts, faces = fr.walls_mesh(frame["walls"], *frame["box"])
         scene = self.server.scene
         with self.server.atomic():
