@@ -365,9 +365,11 @@ class LiveView:
             self._maybe_frame(sim, _time.perf_counter())
             if self._single:
                 break
-        # the next call: one step for a single step, else the next frame's (a click in
-        # between ends the chunk at once: _nudge)
-        self._observer.every = 1 if self._single else self.every
+        # the next call: one step for a single step, or while a frame a click asked for
+        # waits for the sender or the page; else the next frame's (a click in between
+        # ends the chunk at once: _nudge)
+        waiting = self._force_frame and bool(self.server.get_clients())
+        self._observer.every = 1 if (self._single or waiting) else self.every
         if self._paused_here:
             self._last_call = (sim.step, _time.perf_counter())   # a pause is not a rate
 
