@@ -372,6 +372,7 @@ class LiveView:
         self._observer.every = 1 if (self._single or waiting) else self.every
         if self._paused_here:
             self._last_call = (sim.step, _time.perf_counter())   # a pause is not a rate
+        self._paused_here = False          # running again: a click must end the chunk
 
     def _page_busy(self) -> bool:
         """Whether a connected page has not yet taken the last frame sent (viser's
