@@ -177,12 +177,29 @@ class ShearCell:
         self.shearing = True
         self.shear_start = (self.sim.time, self.thickness())
 
-    def consolidate(self, max_time: float, tol: float = 0.01, settled: int = 5) -> dict:
-        """Run with the servo until the measured normal stress has been within ``tol``
-        (relative) of the target for ``settled`` servo intervals in a row, at most
-        ``max_time`` [s]; returns time [s], relative error and whether it settled."""
+    def consolidate(self, max_time: float, approach_speed: float = 1.0, tol: float = 0.01,
+                    settled: int = 5) -> dict:
+        """Close the top plate in at ``approach_speed`` [m/s] (in steps that move it a
+        tenth of a mean diameter, so it never ploughs into the layer between two looks at
+        its force) until the layer pushes back with half the target force twice in a
+        row, then run with the servo until the measured normal stress has been within
+        ``tol`` (relative) of the target for ``settled`` servo intervals in a row, at
+        most ``max_time`` [s] in all; returns time [s], relative error, whether it
+        settled."""
+        t0, ok, err = self.sim.time, 0, 1.0
+        if not self._observers:
+            chunk = max(1, int(0.1 * self.mean_diameter / (approach_speed * self.sim.dt)))
+            hits = 0
+            while hits < 2 and self.sim.time - t0 < max_time:
+                v = self.top.velocity
+                v[1] = -approach_speed
+                self.top.velocity = v
+                self.sim.run(steps=chunk, progress=False)
+                hits = hits + 1 if self.top.force[1] >= 0.5 * self.stress * self.area else 0
+            v = self.top.velocity
+            v[1] = 0.0
+            self.top.velocity = v
         self.attach()
-        t0, ok = self.sim.time, 0
         while self.sim.time - t0 < max_time:
             self.sim.run(steps=self.servo.every, progress=False)
             err = abs(self.normal_stress() - self.stress) / self.stress
@@ -354,20 +371,18 @@ def gouge(length: int = 24, width: int = 6, height: int = 12, radius: float = 1.
     area = lx * lz
     k, every = _servo_figures(sim, mat, r, p, area, h, free_mass)
     v = _shear_velocity(inertial_number, shear_velocity, p, mat.density, d, h)
-    cell = ShearCell(sim, "gouge", ib, it, p, area, k, every, v,
-                     approach_speed=chk.real("approach_speed", approach_speed, lo=0,
-                                             lo_open=True, unit="m/s"),
-                     mean_diameter=d)
-    cell.consolidation = cell.consolidate(chk.real("consolidate_time", consolidate_time,
-                                                   lo=0, lo_open=True, unit="s"))
+    cell = ShearCell(sim, "gouge", ib, it, p, area, k, every, v, mean_diameter=d)
+    cell.consolidation = cell.consolidate(
+        chk.real("consolidate_time", consolidate_time, lo=0, lo_open=True, unit="s"),
+        chk.real("approach_speed", approach_speed, lo=0, lo_open=True, unit="m/s"))
     return cell
 
 
 def direct_shear(length: int = 20, width: int = 6, height: int = 12, radius: float = 1.0e-3,
                  spread: float = 0.2, stress: float = 1.0e4, speed: Optional[float] = None,
                  inertial_number: float = 0.01, material: Optional[Material] = None,
-                 law: str = "hertz", seed: int = 0, consolidate_time: float = 0.5,
-                 approach_speed: float = 1.0, regions=1, threads: int = 1) -> ShearCell:
+                 law: str = "hertz", seed: int = 0, consolidate_time: float = 0.6,
+                 approach_speed: float = 0.3, regions=1, threads: int = 1) -> ShearCell:
     """A split shear box (not periodic), consolidated under the servo on its lid.
 
     The box is ``length`` x ``width`` mean diameters in x (shear) and z (neutral), the
@@ -378,7 +393,9 @@ def direct_shear(length: int = 20, width: int = 6, height: int = 12, radius: flo
     along x at ``speed`` [m/s] (default from ``inertial_number`` as in ``gouge``), and a
     rough lid of prescribed spheres inside the frame that moves with it while the servo
     holds ``stress`` [Pa] on it. The faces z = 0 and z = width are smooth planes
-    (frictionless). The other parameters as in ``gouge``. Returns a ShearCell whose
+    (frictionless). ``approach_speed`` is lower than the gouge's: a lid that rams the
+    loose grains faster jams one between its outer spheres and a wall. The other
+    parameters as in ``gouge``. Returns a ShearCell whose
     ``frame`` lists the upper frame's walls (their x force counts in the shear force)."""
     from .walls import Plane, Polygon
     nx = chk.integer("length", length, lo=4)
@@ -421,21 +438,24 @@ def direct_shear(length: int = 20, width: int = 6, height: int = 12, radius: flo
                    flange(-0.3 * lx, 0.0)])
     frame = list(range(first, sim.n_walls))
     ib = sim.add_particles(_plate_layer(nx, nz, d, 0.0, 0.0, 0.0, jitter, rng), r, fixed=True)
-    # the lid: one sphere fewer each way, a radius clear of the walls
-    it = sim.add_particles(_plate_layer(nx - 1, nz - 1, d, r, r, y_lid, jitter, rng), r,
-                           fixed=True)
+    # the lid: one sphere fewer each way, spread so that its outer spheres are half a
+    # radius clear of the walls (a gap no grain of radius >= 0.45 r enters)
+    lid = _plate_layer(nx - 1, nz - 1, 1.0, 0.0, 0.0, y_lid, jitter, rng)
+    for k, n_k, span in ((0, nx - 1, lx), (2, nz - 1, lz)):
+        step = (span - 3 * r) / (n_k - 1)
+        lid[:, k] = 1.5 * r + (lid[:, k] - 0.5) * step
+    it = sim.add_particles(lid, r, fixed=True)
     sim.add_particles(pos, rad)
     sim.run(steps=0, progress=False)
     free_mass = float(sim.masses[~sim.fixed].sum())
     area = lx * lz
     k, every = _servo_figures(sim, mat, r, p, area, h, free_mass)
     v = _shear_velocity(inertial_number, speed, p, mat.density, d, h)
-    cell = ShearCell(sim, "direct_shear", ib, it, p, area, k, every, v,
-                     approach_speed=chk.real("approach_speed", approach_speed, lo=0,
-                                             lo_open=True, unit="m/s"),
-                     frame=frame, mean_diameter=d)
-    cell.consolidation = cell.consolidate(chk.real("consolidate_time", consolidate_time,
-                                                   lo=0, lo_open=True, unit="s"))
+    cell = ShearCell(sim, "direct_shear", ib, it, p, area, k, every, v, frame=frame,
+                     mean_diameter=d)
+    cell.consolidation = cell.consolidate(
+        chk.real("consolidate_time", consolidate_time, lo=0, lo_open=True, unit="s"),
+        chk.real("approach_speed", approach_speed, lo=0, lo_open=True, unit="m/s"))
     return cell
 
 

@@ -7,7 +7,7 @@ Layout: ``/frames/<k:06d>/`` per frame, attributes ``step`` and ``time`` [s], da
 one the nearest periodic image of the partner, so a pair across a periodic face is a
 short line and not one across the box), ``lines`` (m, 2) (indices into ``points``),
 cell data ``normal_force`` (m,) [N] (compression > 0), ``force`` (m, 3) [N] (on the
-first particle), ``pair`` (m, 2) (the particles' indices). A group per frame for the
+first particle), ``particle_i`` and ``particle_j`` (m,) (the pair's particle indices). A group per frame for the
 reason given in hidem/io/varying.py: the number of contacts changes from frame to frame,
 and each DataItem names a whole dataset (no HyperSlab), as the Xdmf3 readers need.
 Contacts with walls are left out (no second centre to draw a line to).
@@ -80,7 +80,8 @@ class NetworkWriter:
             g.create_dataset("lines", data=np.arange(2 * m, dtype=np.int64).reshape(m, 2))
             g.create_dataset("normal_force", data=net["normal_force"])
             g.create_dataset("force", data=net["force"])
-            g.create_dataset("pair", data=np.column_stack([net["i"], net["j"]]))
+            g.create_dataset("particle_i", data=net["i"])
+            g.create_dataset("particle_j", data=net["j"])
         self.count += 1
         return net
 
@@ -113,11 +114,9 @@ def write_network_xdmf(h5path, xmfpath=None) -> Path:
             out.append(f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{2 * m} 3" '
                        f'NumberType="Float" Precision="8" Format="HDF">{base}/points'
                        f'</DataItem></Geometry>')
-            for name in ("normal_force", "force", "pair"):
+            for name in ("normal_force", "force", "particle_i", "particle_j"):
                 ds = g[name]
                 kind = "Vector" if name == "force" else "Scalar"
-                if name == "pair":
-                    kind = "Matrix"
                 dims = " ".join(str(x) for x in ds.shape)
                 nt = "Float" if ds.dtype.kind == "f" else "Int"
                 out.append(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Cell">'
