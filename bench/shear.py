@@ -44,6 +44,7 @@ import numpy as np  # noqa: E402
 
 import hidem  # noqa: E402
 from hidem import scenes  # noqa: E402
+from hidem import scenes_gouge  # noqa: E402
 
 MAT = hidem.Material(young=1e7, restitution=0.6, friction=0.5, kn=2e3)
 
@@ -202,6 +203,7 @@ def main(argv=None) -> int:
                             "direct_shear, mu(I), force distribution, wave probe "
                             "(issue 22 parts 3-4)",
                 "machine": _common.machine_info()})
+    out.update(scenes_gouge.wave_probe_bench())    # travel times during shear (issue 22)
     _common.print_json_last(out)
     return 0
 

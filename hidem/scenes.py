@@ -980,3 +980,12 @@ def shell_sink_asymmetry(sim, info) -> float:
     mp = float(m[sel & (h > 0)].sum())
     mm = float(m[sel & (h < 0)].sum())
     return 0.0 if mp + mm == 0 else (mp - mm) / (mp + mm)
+
+
+# ----------------------------------------------------------------------------------
+# the sheared gouge and the direct-shear box (issue 22): built in hidem/scenes_gouge.py
+# ----------------------------------------------------------------------------------
+
+from .scenes_gouge import ShearCell, direct_shear, gouge, wave_probe  # noqa: E402
+
+__all__ += ["gouge", "direct_shear", "ShearCell", "wave_probe"]

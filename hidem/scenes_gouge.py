@@ -43,7 +43,7 @@ from .plates import NormalStressServo, Plate, layer_stiffness, wave_time
 from .simulation import LAWS, Simulation
 
 __all__ = ["gouge", "direct_shear", "ShearCell", "wave_probe", "run_experiment",
-           "GOUGE_MATERIAL"]
+           "wave_probe_bench", "GOUGE_MATERIAL"]
 
 #: The gouge's grains: a softened rock (E such that the mean overlap at the default
 #: 10 kPa is about 1 % of a diameter, dt="auto" some 10 us at r = 1 mm).
@@ -100,6 +100,10 @@ class ShearCell:
         self.shear_velocity = float(shear_velocity)
         self.frame = [int(w) for w in frame]
         self.record_every = int(record_every or max(1, every // 4))
+        #: the stiffness [N/m] of the layer's contacts (hidem.plates.layer_stiffness): its
+        #: wave_time is the wave probe's transit time scale (a wave runs on the contacts'
+        #: stiffness; the measured quasi-static one, for the servo, is lower)
+        self.wave_stiffness = float(stiffness)
         self.mean_diameter = float(mean_diameter)
         self.shearing = False
         self.shear_start = None         # (time [s], thickness [m]) when shearing began
@@ -200,13 +204,76 @@ class ShearCell:
             v[1] = 0.0
             self.top.velocity = v
         self.attach()
-        while self.sim.time - t0 < max_time:
-            self.sim.run(steps=self.servo.every, progress=False)
-            err = abs(self.normal_stress() - self.stress) / self.stress
-            ok = ok + 1 if err < tol else 0
-            if ok >= settled:
+        out = {}
+        for stage in ("estimate", "measured"):
+            ok = 0
+            while self.sim.time - t0 < max_time:
+                self.sim.run(steps=self.servo.every, progress=False)
+                err = abs(self.normal_stress() - self.stress) / self.stress
+                ok = ok + 1 if err < tol else 0
+                if ok >= settled:
+                    break
+            if stage == "measured" or out:
                 break
-        return {"time": self.sim.time - t0, "rel_err": err, "settled": ok >= settled}
+            # the servo's gain from the layer's measured stiffness (a random packing is
+            # several times softer than layer_stiffness's columns of spheres)
+            out = {"stiffness_estimate": self.servo.stiffness,
+                   "stiffness_measured": self.measure_stiffness()}
+            self.set_servo_stiffness(out["stiffness_measured"])
+        out.update({"time": self.sim.time - t0, "rel_err": err, "settled": ok >= settled})
+        return out
+
+    def measure_stiffness(self, strain: float = 0.005) -> float:
+        """The layer's normal stiffness [N/m] now: the top plate (servo detached) is
+        moved in by ``strain`` mean diameters over one transit time t_w
+        (hidem.plates.wave_time of the servo's stiffness and the grains' mass), held for
+        two, and the change of its mean force over t_w before and after is divided by
+        the move. The servo is attached again afterwards if it was."""
+        was = bool(self._observers)
+        self.detach()
+        sim = self.sim
+        n = max(1, int(wave_time(self.servo.stiffness, self._free_mass()) / sim.dt))
+
+        def mean_force():
+            f = []
+            o = sim.attach(lambda q: f.append(float(self.top.force[1])), every=1)
+            sim.run(steps=n, progress=False)
+            sim.detach(o)
+            return float(np.mean(f))
+        f0 = mean_force()
+        move = strain * self.mean_diameter
+        v = self.top.velocity
+        vn = v[1]
+        v[1] = -move / (n * sim.dt)
+        self.top.velocity = v
+        sim.run(steps=n, progress=False)
+        v[1] = vn
+        self.top.velocity = v
+        sim.run(steps=2 * n, progress=False)
+        k = (mean_force() - f0) / move
+        if was:
+            self.attach()
+        if not k > 0:
+            raise ValueError(f"the layer's measured stiffness {k:g} N/m is not positive: "
+                             f"it does not touch the top plate")
+        return k
+
+    def set_servo_stiffness(self, stiffness: float) -> None:
+        """A new servo (its history kept) for a layer of ``stiffness`` [N/m]: interval two
+        transit times (hidem.plates.wave_time), damping 2 k T (the default)."""
+        was = bool(self._observers)
+        self.detach()
+        every = max(1, int(2 * wave_time(stiffness, self._free_mass()) / self.sim.dt))
+        old = self.servo
+        self.servo = NormalStressServo(self.top, self.stress, self.area, stiffness, every,
+                                       axis=1, sign=1, approach_speed=old.approach_speed)
+        self.servo.history = old.history
+        self.record_every = max(1, every // 4)
+        if was:
+            self.attach()
+
+    def _free_mass(self) -> float:
+        return float(self.sim.masses[~self.sim.fixed].sum())
 
     def shear(self, strain: float, on_probe=None, probe_every: Optional[float] = None,
               probe_kw: Optional[dict] = None, progress=None) -> None:
@@ -244,6 +311,7 @@ class ShearCell:
                 "approach_speed": s.approach_speed, "shear_velocity": self.shear_velocity,
                 "frame": self.frame, "record_every": self.record_every,
                 "mean_diameter": self.mean_diameter, "shearing": self.shearing,
+                "wave_stiffness": self.wave_stiffness,
                 "shear_start": self.shear_start, "servo_history": s.history,
                 "records": self.records, "probes": self.probes,
                 "attached": bool(self._observers)}
@@ -274,6 +342,7 @@ class ShearCell:
                    frame=d["frame"], record_every=d["record_every"],
                    mean_diameter=d["mean_diameter"])
         cell.shearing = d["shearing"]
+        cell.wave_stiffness = d["wave_stiffness"]
         cell.shear_start = None if d["shear_start"] is None else tuple(d["shear_start"])
         cell.servo.history = [tuple(h) for h in d["servo_history"]]
         cell.records = d["records"]
@@ -381,7 +450,7 @@ def gouge(length: int = 24, width: int = 6, height: int = 12, radius: float = 1.
 def direct_shear(length: int = 20, width: int = 6, height: int = 12, radius: float = 1.0e-3,
                  spread: float = 0.2, stress: float = 1.0e4, speed: Optional[float] = None,
                  inertial_number: float = 0.01, material: Optional[Material] = None,
-                 law: str = "hertz", seed: int = 0, consolidate_time: float = 0.6,
+                 law: str = "hertz", seed: int = 0, consolidate_time: float = 1.0,
                  approach_speed: float = 0.3, regions=1, threads: int = 1) -> ShearCell:
     """A split shear box (not periodic), consolidated under the servo on its lid.
 
@@ -470,19 +539,23 @@ def wave_probe(cell: ShearCell, amplitude: float = 0.02, duration: Optional[floa
     plate is a still receiver); in one, the bottom plate moves up at v_p for
     ``duration`` [s]. v_p gives a stress pulse of ``amplitude`` times the normal stress
     in a medium of impedance rho_b c (rho_b the layer's bulk density, c = thickness /
-    t_w, t_w = hidem.plates.wave_time of the layer's stiffness and mass, the layer's
-    transit time); ``duration`` defaults to t_w / 4, ``window`` to 4 t_w. The signal is
+    t_w, t_w = hidem.plates.wave_time of the layer's contact stiffness
+    ``cell.wave_stiffness`` and its mass, the layer's transit time); ``duration``
+    defaults to t_w / 4, ``window`` to 4 t_w. The signal is
     the difference of the top plate's normal force [N] between the two copies, sampled
-    every step: amplitude [N] is its largest value, arrival_time [s] the first time (from
-    the pulse's start) it exceeds ``threshold`` times that, peak_time [s] the time of the
-    largest value. Returns a dict with those, the strain and time at the probe, v_p
-    [m/s], the thickness [m], speed [m/s] = thickness / arrival_time and the signal."""
+    every step: amplitude [N] is its largest value within the first passage (up to
+    2 t_w), arrival_time [s] the first time (from the pulse's start) it exceeds
+    ``threshold`` times that, peak_time [s] the time of that largest value;
+    late_amplitude [N] the largest |difference| after 2 t_w (the two copies of a
+    sheared layer drift apart there: a slip that the pulse triggered or delayed).
+    Returns a dict with those, the strain and time at the probe, v_p [m/s], the
+    thickness [m], speed [m/s] = thickness / arrival_time and the signal."""
     chk.real("amplitude", amplitude, lo=0, lo_open=True)
     chk.real("threshold", threshold, lo=0, hi=1, lo_open=True, hi_open=True)
     sim = cell.sim
     h = cell.thickness()
     free_mass = float(sim.masses[~sim.fixed].sum())
-    tw = wave_time(cell.servo.stiffness, free_mass)
+    tw = wave_time(cell.wave_stiffness, free_mass)
     tp = tw / 4 if duration is None else chk.real("duration", duration, lo=0, lo_open=True,
                                                   unit="s")
     win = 4 * tw if window is None else chk.real("window", window, lo=0, lo_open=True,
@@ -519,7 +592,8 @@ def wave_probe(cell: ShearCell, amplitude: float = 0.02, duration: Optional[floa
                 s.close()
     sig = traces[1] - traces[0]
     t = (np.arange(len(sig)) + 1) * sim.dt
-    k = int(np.argmax(sig))
+    first = t <= 2 * tw            # the first passage; later, a sheared layer's copies
+    k = int(np.argmax(np.where(first, sig, -np.inf)))   # drift apart (a slip triggered)
     amp = float(sig[k])
     above = np.nonzero(sig > threshold * amp)[0] if amp > 0 else np.array([], int)
     arrival = float(t[above[0]]) if len(above) else float("nan")
@@ -528,6 +602,7 @@ def wave_probe(cell: ShearCell, amplitude: float = 0.02, duration: Optional[floa
             "amplitude_rel": amp / (cell.stress * cell.area), "pulse_velocity": vp,
             "pulse_duration": n_p * sim.dt, "transit_estimate": tw,
             "speed": h / arrival if arrival > 0 else float("nan"),
+            "late_amplitude": float(np.max(np.abs(sig[~first]))) if np.any(~first) else 0.0,
             "signal": sig.tolist(), "dt": sim.dt}
 
 
@@ -652,3 +727,26 @@ def run_experiment(cell: ShearCell, out, strain: float = 1.0, frames: int = 10,
                "contacts_last_frame": int(len(forces[-1]))}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def wave_probe_bench(strain: float = 0.5, probes: int = 5, **gouge_kw) -> dict:
+    """bench/shear.py's wave-probe figures: the default gouge (``gouge_kw`` passed on),
+    sheared to ``strain`` with a probe before the shear and ``probes`` more at equal
+    strain intervals. Returns wave_probe_arrivals ([strain, arrival time [s]] pairs),
+    wave_probe_amplitudes ([strain, amplitude / (sigma A)] pairs) and wave_probe_scene
+    (grains, thickness [m], dt [s], the mean tau/sigma after half the strain)."""
+    cell = gouge(**gouge_kw)
+    try:
+        cell.probes.append(wave_probe(cell))
+        cell.shear(strain, probe_every=strain / probes)
+        r = {k: np.asarray(v) for k, v in cell.records.items()}
+        late = r["strain"] >= 0.5 * strain
+        return {"wave_probe_arrivals": [[p["strain"], p["arrival_time"]] for p in cell.probes],
+                "wave_probe_amplitudes": [[p["strain"], p["amplitude_rel"]]
+                                          for p in cell.probes],
+                "wave_probe_scene": {"grains": int((~cell.sim.fixed).sum()),
+                                     "thickness": cell.shear_start[1], "dt": cell.sim.dt,
+                                     "mu_late": float(r["tau"][late].mean()
+                                                      / r["sigma"][late].mean())}}
+    finally:
+        cell.close()

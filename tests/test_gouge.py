@@ -34,10 +34,14 @@ def _same_bits(a: hidem.Simulation, b: hidem.Simulation) -> None:
 
 def test_consolidated_gouge_holds_its_normal_stress(small_gouge):
     """The servo brings the top plate's push within 1 % of sigma A (the consolidation's
-    own criterion, held 5 intervals); without gravity the bottom plate carries the same
-    push (within 2 %: the layer's inertia while it still settles)."""
+    own criterion, held 5 intervals) with its gain from the measured stiffness, which is
+    below the estimate of columns of spheres (a random packing carries the load on fewer
+    paths); without gravity the bottom plate carries the same push (within 2 %: the
+    layer's inertia while it still settles)."""
     c = small_gouge
     assert c.consolidation["settled"], c.consolidation
+    assert 0 < c.consolidation["stiffness_measured"] < c.consolidation["stiffness_estimate"]
+    assert c.servo.stiffness == c.consolidation["stiffness_measured"]
     assert abs(c.normal_stress() - c.stress) < 0.01 * c.stress
     assert -c.bottom.force[1] == pytest.approx(c.top.force[1], rel=0.02)
 
@@ -78,8 +82,9 @@ def _save(cell, path):
 @pytest.mark.slow
 def test_gouge_sheared_dilates_and_its_friction_is_that_of_frictional_spheres(tmp_path):
     """Shearing a consolidated frictional gouge (mu = 0.5, I = 0.01) to a strain of 0.8:
-    the layer dilates (Reynolds; more than 1 % of a grain diameter); after a strain of
-    0.3 the mean tau/sigma lies between 0.25 and 0.55 (GDR MiDi 2004 and da Cruz et al.
+    after a strain of 0.3 the layer has dilated (Reynolds: its mean thickness more than
+    0.03 mean diameters above that at the start, some 0.4 % of its 8 diameters; the
+    thickness fluctuates by about 0.04 diameters with the servo); the mean tau/sigma lies between 0.25 and 0.55 (GDR MiDi 2004 and da Cruz et al.
     2005: mu(I = 0.01) about 0.3-0.45 for frictional spheres; wide, since the cell is
     small and the mean is over a strain of 0.5); the servo holds the mean normal stress
     within 5 %; the bottom plate is dragged by the mean shear force of the top plate
@@ -97,7 +102,8 @@ def test_gouge_sheared_dilates_and_its_friction_is_that_of_frictional_spheres(tm
         mu = r["tau"][late].mean() / r["sigma"][late].mean()
         assert 0.25 < mu < 0.55, mu
         assert abs(r["sigma"][late].mean() - cell.stress) < 0.05 * cell.stress
-        assert cell.thickness() - h0 > 0.01 * cell.mean_diameter
+        dil = r["thickness"][late].mean() - h0
+        assert dil > 0.03 * cell.mean_diameter, dil / cell.mean_diameter
         n = int(late.sum())
         tau_bottom = np.array(fb[-n:]).mean() / cell.area
         assert tau_bottom == pytest.approx(r["tau"][late].mean(), rel=0.1)
@@ -195,7 +201,7 @@ def test_direct_shear_box_shears_under_its_normal_load(tmp_path):
     the frame included: a wide band), the lower frame stays put, the upper frame has
     moved V t; run_experiment writes every output (network XDMF, frames, plots,
     summary with the probes' travel times)."""
-    cell = sg.direct_shear(length=10, width=5, height=8, consolidate_time=0.4)
+    cell = sg.direct_shear(length=10, width=5, height=8, consolidate_time=1.0)
     try:
         assert cell.consolidation["settled"], cell.consolidation
         s = sg.run_experiment(cell, tmp_path / "ds", strain=0.15, frames=2, probes=True)
