@@ -186,10 +186,12 @@ class ShearCell:
         """Close the top plate in at ``approach_speed`` [m/s] (in steps that move it a
         tenth of a mean diameter, so it never ploughs into the layer between two looks at
         its force) until the layer pushes back with half the target force twice in a
-        row, then run with the servo until the measured normal stress has been within
-        ``tol`` (relative) of the target for ``settled`` servo intervals in a row, at
-        most ``max_time`` [s] in all; returns time [s], relative error, whether it
-        settled."""
+        row; then the servo with its gain from the estimated stiffness until the normal
+        stress is within 10 %, the layer's stiffness measured (``measure_stiffness``)
+        and the servo's gain set from it (``set_servo_stiffness``), and the servo until
+        the measured normal stress has been within ``tol`` (relative) of the target for
+        ``settled`` servo intervals in a row; at most ``max_time`` [s] in all. Returns
+        time [s], relative error, whether it settled, the stiffnesses [N/m]."""
         t0, ok, err = self.sim.time, 0, 1.0
         if not self._observers:
             chunk = max(1, int(0.1 * self.mean_diameter / (approach_speed * self.sim.dt)))
@@ -206,12 +208,14 @@ class ShearCell:
         self.attach()
         out = {}
         for stage in ("estimate", "measured"):
+            # with the estimate only until within 10 %: its gain is too low to go on
+            want, times = (0.1, 1) if stage == "estimate" else (tol, settled)
             ok = 0
             while self.sim.time - t0 < max_time:
                 self.sim.run(steps=self.servo.every, progress=False)
                 err = abs(self.normal_stress() - self.stress) / self.stress
-                ok = ok + 1 if err < tol else 0
-                if ok >= settled:
+                ok = ok + 1 if err < want else 0
+                if ok >= times:
                     break
             if stage == "measured" or out:
                 break

@@ -84,9 +84,10 @@ def test_gouge_sheared_dilates_and_its_friction_is_that_of_frictional_spheres(tm
     """Shearing a consolidated frictional gouge (mu = 0.5, I = 0.01) to a strain of 0.8:
     after a strain of 0.3 the layer has dilated (Reynolds: its mean thickness more than
     0.03 mean diameters above that at the start, some 0.4 % of its 8 diameters; the
-    thickness fluctuates by about 0.04 diameters with the servo); the mean tau/sigma lies between 0.25 and 0.55 (GDR MiDi 2004 and da Cruz et al.
-    2005: mu(I = 0.01) about 0.3-0.45 for frictional spheres; wide, since the cell is
-    small and the mean is over a strain of 0.5); the servo holds the mean normal stress
+    thickness fluctuates by about 0.04 diameters with the servo); the mean tau/sigma
+    lies between 0.25 and 0.55 (GDR MiDi 2004 and da Cruz et al. 2005: mu(I = 0.01)
+    about 0.3-0.45 for frictional spheres; wide, since the cell is small and the mean
+    is over a strain of 0.5); the servo holds the mean normal stress
     within 5 %; the bottom plate is dragged by the mean shear force of the top plate
     (momentum balance of the layer: within 10 % of the mean, the layer's own
     acceleration averaging out)."""

@@ -7,9 +7,10 @@ Layout: ``/frames/<k:06d>/`` per frame, attributes ``step`` and ``time`` [s], da
 one the nearest periodic image of the partner, so a pair across a periodic face is a
 short line and not one across the box), ``lines`` (m, 2) (indices into ``points``),
 cell data ``normal_force`` (m,) [N] (compression > 0), ``force`` (m, 3) [N] (on the
-first particle), ``particle_i`` and ``particle_j`` (m,) (the pair's particle indices). A group per frame for the
-reason given in hidem/io/varying.py: the number of contacts changes from frame to frame,
-and each DataItem names a whole dataset (no HyperSlab), as the Xdmf3 readers need.
+first particle), ``particle_i`` and ``particle_j`` (m,) (the pair's particle indices).
+A group per frame for the reason given in hidem/io/varying.py: the number of contacts
+changes from frame to frame, and each DataItem names a whole dataset (no HyperSlab), as
+the Xdmf3 readers need.
 Contacts with walls are left out (no second centre to draw a line to).
 """
 
