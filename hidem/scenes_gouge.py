@@ -188,7 +188,8 @@ class ShearCell:
         its force) until the layer pushes back with half the target force twice in a
         row; then the servo with its gain from the estimated stiffness until the normal
         stress is within 10 %, the layer's stiffness measured (``measure_stiffness``)
-        and the servo's gain set from it (``set_servo_stiffness``), and the servo until
+        and the servo's gain set from it, kept within [1/4, 1] of the estimate
+        (``set_servo_stiffness``), and the servo until
         the measured normal stress has been within ``tol`` (relative) of the target for
         ``settled`` servo intervals in a row; at most ``max_time`` [s] in all. Returns
         time [s], relative error, whether it settled, the stiffnesses [N/m]."""
@@ -220,43 +221,50 @@ class ShearCell:
             if stage == "measured" or out:
                 break
             # the servo's gain from the layer's measured stiffness (a random packing is
-            # several times softer than layer_stiffness's columns of spheres)
-            out = {"stiffness_estimate": self.servo.stiffness,
-                   "stiffness_measured": self.measure_stiffness()}
-            self.set_servo_stiffness(out["stiffness_measured"])
+            # several times softer than layer_stiffness's columns of spheres), kept
+            # within [1/4, 1] of the estimate: then it is stable for a layer as stiff as
+            # the estimate whatever the measurement (a small layer's quasi-static
+            # stiffness, with its rearrangements, can be 10 times below it)
+            est = self.servo.stiffness
+            out = {"stiffness_estimate": est, "stiffness_measured": self.measure_stiffness()}
+            out["stiffness_servo"] = min(max(out["stiffness_measured"], 0.25 * est), est)
+            self.set_servo_stiffness(out["stiffness_servo"])
         out.update({"time": self.sim.time - t0, "rel_err": err, "settled": ok >= settled})
         return out
 
     def measure_stiffness(self, strain: float = 0.005) -> float:
-        """The layer's normal stiffness [N/m] now: the top plate (servo detached) is
-        moved in by ``strain`` mean diameters over one transit time t_w
-        (hidem.plates.wave_time of the servo's stiffness and the grains' mass), held for
-        two, and the change of its mean force over t_w before and after is divided by
-        the move. The servo is attached again afterwards if it was."""
-        was = bool(self._observers)
-        self.detach()
+        """The layer's normal stiffness [N/m] now, measured on two copies of the run made
+        from a checkpoint (the run itself is not disturbed): in both the top plate is
+        held still along the normal, in one it is moved in by ``strain`` mean diameters
+        over one transit time t_w (hidem.plates.wave_time of wave_stiffness and the
+        grains' mass); after two more, the difference of the top plate's mean normal
+        force over a last t_w between the copies, over the move. Comparing copies takes
+        out the layer's own drift (it may still be settling or sheared)."""
         sim = self.sim
-        n = max(1, int(wave_time(self.servo.stiffness, self._free_mass()) / sim.dt))
-
-        def mean_force():
-            f = []
-            o = sim.attach(lambda q: f.append(float(self.top.force[1])), every=1)
-            sim.run(steps=n, progress=False)
-            sim.detach(o)
-            return float(np.mean(f))
-        f0 = mean_force()
+        n = max(1, int(wave_time(self.wave_stiffness, self._free_mass()) / sim.dt))
         move = strain * self.mean_diameter
-        v = self.top.velocity
-        vn = v[1]
-        v[1] = -move / (n * sim.dt)
-        self.top.velocity = v
-        sim.run(steps=n, progress=False)
-        v[1] = vn
-        self.top.velocity = v
-        sim.run(steps=2 * n, progress=False)
-        k = (mean_force() - f0) / move
-        if was:
-            self.attach()
+        mean = []
+        with tempfile.TemporaryDirectory() as tmp:
+            ck = Path(tmp) / "stiffness.ckpt"
+            sim.checkpoint(ck)
+            for moved in (False, True):
+                s = Simulation.restart(ck)
+                try:
+                    top = Plate(s, self.top.indices)
+                    v = top.velocity
+                    v[1] = -move / (n * s.dt) if moved else 0.0
+                    top.velocity = v
+                    s.run(steps=n, progress=False)
+                    v[1] = 0.0
+                    top.velocity = v
+                    s.run(steps=2 * n, progress=False)
+                    f = []
+                    s.attach(lambda q: f.append(float(top.force[1])), every=1)
+                    s.run(steps=n, progress=False)
+                    mean.append(float(np.mean(f)))
+                finally:
+                    s.close()
+        k = (mean[1] - mean[0]) / move
         if not k > 0:
             raise ValueError(f"the layer's measured stiffness {k:g} N/m is not positive: "
                              f"it does not touch the top plate")
