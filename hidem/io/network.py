@@ -131,14 +131,14 @@ def write_network_xdmf(h5path, xmfpath=None) -> Path:
 
 
 def render_network(sim, path, net: dict | None = None, title: str = "",
-                   plane=(0, 1), fmax: float | None = None) -> Path:
+                   plane=(0, 1), fmax: float | None = None, dpi: int = 110) -> Path:
     """A PNG of the force chains now (matplotlib): the spheres as faint discs (the
     prescribed ones grey), every touching pair as a line between its centres, its width
     and colour by the normal force (compression; tension-free contacts are thin and pale)
     [N], projected on the ``plane`` (two axes, default x-y): the strong network (forces
     above the mean) coloured, wider for larger forces, the weak one thin and grey.
     ``fmax`` [N] fixes the top of the colour scale (default: 4 times the mean force
-    now). Returns the path."""
+    now); ``dpi`` the resolution. Returns the path."""
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import EllipseCollection, LineCollection
@@ -150,7 +150,7 @@ def render_network(sim, path, net: dict | None = None, title: str = "",
     lo = (x - r[:, None]).min(axis=0)
     hi = (x + r[:, None]).max(axis=0)
     span = hi - lo
-    fig = Figure(figsize=(8.0, max(2.5, 8.0 * span[b] / span[a]) + 0.8), dpi=110)
+    fig = Figure(figsize=(8.0, max(2.5, 8.0 * span[b] / span[a]) + 0.8), dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.add_axes([0.02, 0.02, 0.86, 0.9])
     cax = fig.add_axes([0.9, 0.1, 0.025, 0.75])
