@@ -302,15 +302,25 @@ class ShearCell:
             self.sim.run(duration=strain * h0 / self.shear_velocity, progress=progress)
             return
         chk.real("probe_every", probe_every, lo=0, lo_open=True)
-        while self.strain() < end * (1 - 1e-12):
-            nxt = min(end, (math.floor(self.strain() / probe_every + 1e-9) + 1) * probe_every)
-            steps = max(1, int(round((nxt - self.strain()) * h0 / self.shear_velocity
-                                     / self.sim.dt)))
-            self.sim.run(steps=steps, progress=progress)
+        t0 = self.shear_start[0]
+        # the multiples of probe_every after the present strain (a thousandth of an
+        # interval's slack: the strain reached lies within a step of its target)
+        k = math.floor(self.strain() / probe_every + 1e-3) + 1
+        while True:
+            target = min(k * probe_every, end)
+            steps = int(round((t0 + target * h0 / self.shear_velocity - self.sim.time)
+                              / self.sim.dt))
+            if steps > 0:
+                self.sim.run(steps=steps, progress=progress)
+            if target < k * probe_every * (1 - 1e-9):
+                break                              # the end, between two probes
             res = wave_probe(self, **(probe_kw or {}))
             self.probes.append(res)
             if on_probe is not None:
                 on_probe(res)
+            if target >= end * (1 - 1e-9):
+                break
+            k += 1
 
     # ---- restart ------------------------------------------------------------------
     def state(self) -> dict:
@@ -561,7 +571,8 @@ def wave_probe(cell: ShearCell, amplitude: float = 0.02, duration: Optional[floa
     late_amplitude [N] the largest |difference| after 2 t_w (the two copies of a
     sheared layer drift apart there: a slip that the pulse triggered or delayed).
     Returns a dict with those, the strain and time at the probe, v_p [m/s], the
-    thickness [m], speed [m/s] = thickness / arrival_time and the signal."""
+    thickness [m], speed [m/s] = thickness / arrival_time and the signal. The copies'
+    checkpoint goes to a temporary folder (in ``workdir`` when given)."""
     chk.real("amplitude", amplitude, lo=0, lo_open=True)
     chk.real("threshold", threshold, lo=0, hi=1, lo_open=True, hi_open=True)
     sim = cell.sim

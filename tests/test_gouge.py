@@ -245,3 +245,21 @@ def test_bad_input_is_refused_before_anything_runs(tmp_path):
         sg.direct_shear(spread=0.7)
     with pytest.raises(ValueError, match="cell.json"):
         sg.ShearCell.restart(tmp_path / "none.ckpt")
+
+
+def test_probes_during_shear_come_once_at_each_multiple(small_gouge, tmp_path):
+    """shear(strain, probe_every=...) probes at each multiple of the interval once (the
+    strain reached within a step of it), the run itself as without probes."""
+    cell = sg.ShearCell.restart(_save(small_gouge, tmp_path / "p.ckpt"))
+    bare = sg.ShearCell.restart(tmp_path / "p.ckpt")
+    try:
+        cell.shear(0.03, probe_every=0.01)
+        bare.shear(0.03)
+        got = [p["strain"] for p in cell.probes]
+        step = cell.shear_velocity * cell.sim.dt / cell.shear_start[1]
+        assert len(got) == 3
+        assert np.all(np.abs(np.array(got) - [0.01, 0.02, 0.03]) <= step)
+        _same_bits(cell.sim, bare.sim)
+    finally:
+        cell.close()
+        bare.close()
