@@ -23,9 +23,12 @@ What it measures (each as in tests/test_periodic.py, larger where it says so):
   periodic_cost = walled / periodic - 1 (its halo share: the images are copied and their
   forces returned every step; periodic_memory gives the division's bytes).
 
-The rough plates, the normal-stress servo, the gouge and direct-shear scenes, mu(I),
-the force distribution and the wave probe are not built yet: their keys are null and
-``not_done`` says so. The last line is one JSON object.
+* mu_of_I, mu_fit, mu_monotonic, phi_falls, mu_rescaling_rel_err, force_tail_slope:
+  the mu(I) study of bench/_rheology.py (--rheology-n spheres, default 1000; homogeneous
+  Lees-Edwards shear at constant sigma_yy; docs/rheology.md), its figure with --mu-plot.
+
+The gouge and direct-shear scenes and the wave probe are not built yet: their keys are
+null and ``not_done`` says so. The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from pathlib import Path
 _HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(_HERE))
 import _common  # noqa: E402  (first: one thread before numpy/hidem load)
+import _rheology  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -182,6 +186,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-cundall", action="store_true")
+    ap.add_argument("--rheology-n", type=int, default=1000,
+                    help="spheres of the mu(I) study (bench/_rheology.py)")
+    ap.add_argument("--mu-plot", default=None,
+                    help="write the mu(I) figure there (docs/mu_of_I.png)")
     a = ap.parse_args(argv)
 
     def say(msg):
@@ -196,11 +204,10 @@ def main(argv=None) -> int:
     say(f"Lees-Edwards: {out}")
     if not a.skip_cundall:
         out.update(cundall(a.n, a.steps, a.repeats, say))
-    out.update({"mu_of_I": None, "mu_monotonic": None, "mu_rescaling_rel_err": None,
-                "force_tail_slope": None, "wave_probe_arrivals": None,
-                "not_done": "rough plates + normal-stress servo, scenes.gouge and "
-                            "direct_shear, mu(I), force distribution, wave probe "
-                            "(issue 22 parts 3-4)",
+    out.update(_rheology.rheology_study(n=a.rheology_n, plot_path=a.mu_plot, say=say))
+    out.update({"wave_probe_arrivals": None,
+                "not_done": "scenes.gouge and direct_shear, wave probe (issue 22 parts "
+                            "3-4)",
                 "machine": _common.machine_info()})
     _common.print_json_last(out)
     return 0

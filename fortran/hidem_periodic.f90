@@ -16,8 +16,9 @@
 !!     user index u (unwrapped position = position + img L on each axis);
 !!   - shift code c = (sx + 1) + 3 (sy + 1) + 9 (sz + 1), sk in {-1, 0, 1}; 13 = none;
 !!   - Lees-Edwards: the image across the y faces (sy = +-1) is displaced along x by
-!!     sy * offset, offset = rate L_y t (taken back into [0, L_x) at each rebuild, when
-!!     the images are listed anew), and moves faster along x by sy * rate L_y; a particle
+!!     sy * offset, offset = rate L_y t (taken back into [-L_x/2, L_x/2] at each
+!!     rebuild, when the images are listed anew: then the x shifts sx in {-1, 0, 1}
+!!     reach every image of a y crossing within the halo), and moves faster along x by sy * rate L_y; a particle
 !!     that leaves through a y face re-enters with its x position and x velocity remapped
 !!     by the same offsets (periodic_wrap, its kinetic energy change booked as boundary
 !!     work, as is the work of the images' forces, periodic_image_work).
@@ -215,8 +216,11 @@ contains
         call periodic_grow(per, n, stat)
         if (stat /= 0) return
         if (per%le) then
-            ! the images are listed anew: the offset back into [0, L_x)
-            per%offset = per%offset - per%length(1) * floor(per%offset / per%length(1))
+            ! the images are listed anew: the offset back into [-L_x/2, L_x/2] (from
+            ! [0, L_x) an image across the lower y face of a particle near the lower x
+            ! face needed sx = 2 once the offset came within the halo of L_x: its
+            ! contacts with particles near the upper x face were missed)
+            per%offset = per%offset - per%length(1) * anint(per%offset / per%length(1))
             per%drift = 0.0_dp
         end if
         do i = 1, n

@@ -107,7 +107,8 @@ class PeriodicMixin:
     @property
     def shear_offset(self) -> float:
         """The Lees-Edwards image offset [m]: x displacement of the image across the upper
-        y face (shear_rate L_y t, taken back into [0, L_x) at each candidate rebuild)."""
+        y face (shear_rate L_y t, taken back into [-L_x/2, L_x/2] at each candidate
+        rebuild)."""
         return float(self._periodic_state()[4])
 
     @property

@@ -1,0 +1,223 @@
+"""The rheology of a periodic cell (hidem/rheology.py): the mean stress tensor against
+its formula on tiny scenes, the pressure servo, the mu(I) fit and the force-tail slope
+on data of known law, and the physics of homogeneous shear at constant sigma_yy (GDR
+MiDi 2004): mu rises and the solid fraction falls with the inertial number.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem import rheology as rh
+
+MAT = hidem.Material(young=1e7, poisson=0.25, density=2500.0, restitution=0.5,
+                     friction=0.5)
+L = 0.1
+
+
+def cell(pos, rad, vel=None, rate=0.0):
+    sim = hidem.Simulation(dt=1e-6, skin=0.002, periodic=(True, True, True),
+                           box=((0, 0, 0), (L, L, L)), initial_overlap=0.2)
+    sim.add_material(MAT)
+    sim.add_particles(np.asarray(pos, float), np.asarray(rad, float), velocities=vel)
+    if rate:
+        sim.shear_rate = rate
+    return sim
+
+
+def hertz_force(r1, r2, delta, mat=MAT):
+    """F = 4/3 E* sqrt(R*) delta^1.5 (Johnson 1985), no damping at rest."""
+    e_star = mat.young / (2.0 * (1.0 - mat.poisson ** 2))
+    r_star = r1 * r2 / (r1 + r2)
+    return 4.0 / 3.0 * e_star * math.sqrt(r_star) * delta ** 1.5
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_contact_stress_of_a_pair_across_a_face_is_f_l_over_v(axis):
+    # a pair at rest overlapping across the face normal to `axis`: the only contact
+    # stress is sigma_aa = F |l| / V (compression positive), F the Hertz force
+    r1, r2, delta = 0.01, 0.012, 2e-4
+    a = np.full(3, 0.05)
+    a[axis] = 0.004
+    b = a.copy()
+    b[axis] = a[axis] - (r1 + r2 - delta) + L          # the image across the lower face
+    sim = cell([a, b], [r1, r2])
+    st = rh.stress_tensor(sim)
+    f = hertz_force(r1, r2, delta)
+    expect = np.zeros((3, 3))
+    expect[axis, axis] = f * (r1 + r2 - delta) / L ** 3
+    # the core's Hertz force agrees with the closed form to rounding (1e-9 relative)
+    assert np.allclose(st["contact"], expect, rtol=1e-9, atol=1e-12 * expect.max())
+    assert np.all(st["kinetic"] == 0)
+    assert len(st["contacts"]["i"]) == 1
+    sim.close()
+
+
+def test_kinetic_stress_is_m_v_v_over_v_of_the_fluctuation():
+    # two equal free spheres moving apart at +-v along x plus a common drift: the drift
+    # is no stress; sigma_xx = 2 m v^2 / V, the rest 0
+    r, v = 0.01, 0.3
+    sim = cell([[0.02, 0.05, 0.05], [0.07, 0.05, 0.05]], [r, r],
+               vel=[[v + 0.1, 0.2, 0], [-v + 0.1, 0.2, 0]])
+    m = sim.masses[0]
+    st = rh.stress_tensor(sim)
+    expect = np.zeros((3, 3))
+    expect[0, 0] = 2 * m * v ** 2 / L ** 3
+    assert np.allclose(st["kinetic"], expect, rtol=1e-12, atol=1e-15)
+    assert np.all(st["contact"] == 0)
+    sim.close()
+
+
+def test_streaming_velocity_of_lees_edwards_shear_is_no_stress():
+    # spheres moving exactly with the shear flow u_x = rate y (plus a constant): no
+    # kinetic stress; one moving against it by w: sigma_xx = m w^2 (1 - 1/n) / V
+    rate, r = 20.0, 0.005
+    y = np.array([0.01, 0.03, 0.05, 0.07, 0.09])
+    pos = np.stack([np.full(5, 0.05), y, np.full(5, 0.05)], 1)
+    vel = np.stack([rate * y - 0.7, np.zeros(5), np.zeros(5)], 1)
+    sim = cell(pos, np.full(5, r), vel=vel, rate=rate)
+    assert np.max(np.abs(rh.stress_tensor(sim)["kinetic"])) < 1e-12 * sim.masses[0] * \
+        (rate * L) ** 2 / L ** 3
+    w = 0.4
+    vel[2, 0] += w
+    sim.velocities = vel
+    k = rh.stress_tensor(sim)["kinetic"]
+    assert k[0, 0] == pytest.approx(sim.masses[0] * w ** 2 * (1 - 1 / 5) / L ** 3,
+                                    rel=1e-12)
+    sim.close()
+
+
+def test_branch_vector_across_the_sliding_face_takes_the_image_offset():
+    # under shear the image across the upper y face is shifted along x by the offset:
+    # after some steps a pair placed across that face is still found at its contact
+    # distance (|l| = r1 + r2 - overlap, within the overlap change of the run)
+    rate, r = 200.0, 0.01
+    a = np.array([0.05, 0.099, 0.05])
+    b = np.array([0.05, 0.099 + 2 * r - 1e-4 - L, 0.05])
+    # b moves with a across the face: its image (velocity + rate L) keeps the pair
+    # together while the image offset grows
+    va = rate * a[1]
+    sim = cell([a, b], [r, r], vel=[[va, 0, 0], [va - rate * L, 0, 0]], rate=rate)
+    sim.run(steps=500, progress=False)
+    # the offset (0.01 m) is 100 times the tolerance: without it |l| would be 2.4 mm off
+    assert sim.shear_offset == pytest.approx(rate * L * sim.time, rel=1e-9)
+    c = sim.contacts()
+    lv = rh.branch_vectors(sim, c["i"], c["j"])
+    assert len(lv) == 1
+    assert np.linalg.norm(lv[0]) == pytest.approx(2 * r - 1e-4, abs=2e-5)
+    sim.close()
+
+
+def test_pair_across_the_sliding_face_and_an_x_face_is_never_missed():
+    # regression (found by the mu(I) study): i sits near the upper x face and the lower
+    # y face, j's image across the lower y face touches it from beyond the x face. j
+    # moves with the shear (rate L) so the pair stays together while the image offset
+    # sweeps 1.2 L_x; with the offset taken into [0, L_x) the image needed an x shift
+    # of 2 for offsets in [0.087, 0.1) m and the contact vanished (the spheres then
+    # passed through each other). Soft and frictionless: the pair separates by ~3e-6 m
+    # (< 1e-5 m, a tenth of the overlap) over the run.
+    soft = hidem.Material(young=1e5, poisson=0.25, density=2500.0, restitution=0.5,
+                          friction=0.0)
+    rate, r = 500.0, 0.01
+    lvec = np.array([0.016, -0.0116, 0.0])
+    lvec *= (2 * r - 1e-4) / np.linalg.norm(lvec)
+    xi = np.array([0.097, 0.005, 0.05])
+    xj = xi + lvec + np.array([-L, L, 0.0])          # j's image across the lower y face
+    sim = hidem.Simulation(dt=1e-6, skin=0.002, periodic=(True,) * 3,
+                           box=((0, 0, 0), (L,) * 3), check_dt=False, initial_overlap=0.2)
+    sim.add_material(soft)
+    sim.add_particles(np.array([xi, xj]), np.array([r, r]),
+                      velocities=np.array([[0.0, 0, 0], [rate * L, 0, 0]]))
+    sim.shear_rate = rate
+    found = []
+    for _ in range(25):
+        sim.run(steps=100, progress=False)
+        c = sim.contacts()
+        lv = rh.branch_vectors(sim, c["i"], c["j"])
+        found.append(len(c["i"]))
+        assert np.linalg.norm(sim.positions[0] - xi) < 1e-5, (sim.step, sim.positions, sim.shear_offset)
+        if len(lv):
+            assert np.linalg.norm(lv[0]) == pytest.approx(2 * r - 1e-4, abs=1e-5)
+    assert found == [1] * 25, found
+    assert rate * L * sim.time > 1.2 * L
+    sim.close()
+
+
+def test_stress_tensor_needs_a_fully_periodic_cell():
+    sim = hidem.Simulation(dt=1e-6, periodic=(True, True, False), box=((0, 0, 0), (L,) * 3))
+    sim.add_material(MAT)
+    sim.add_particles(np.array([[0.05, 0.05, 0.05]]), np.array([0.01]))
+    with pytest.raises(hidem.HidemError, match="x, y and z periodic"):
+        rh.stress_tensor(sim)
+    sim.close()
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"pressure": 0.0}, "pressure"), ({"modulus": -1.0}, "modulus"),
+    ({"gain": 1.5}, "gain"), ({"gain": 0.0}, "gain"), ({"max_strain": 0.1}, "max_strain"),
+    ({"axes": "z"}, "axes"), ({"every": 0}, "every")])
+def test_servo_bad_input_is_refused(kw, match):
+    args = {"pressure": 1e3, "modulus": 1e5}
+    args.update(kw)
+    with pytest.raises(ValueError, match=match):
+        rh.PressureServo(**args)
+
+
+def test_servo_compresses_a_gas_to_the_pressure():
+    # 120 spheres from solid fraction 0.25 to p = E*/1e4: within 5 % (the stop rule of
+    # shear_cell), dense (above 0.5), and the box stays a cube (isotropic servo)
+    p = MAT.young / (2 * (1 - MAT.poisson ** 2)) / 1e4
+    sim = rh.shear_cell(120, p, MAT, diameter=1e-3, seed=3)
+    st = rh.stress_tensor(sim)["total"]
+    assert np.trace(st) / 3 == pytest.approx(p, rel=0.15)   # after 2000 free steps
+    assert rh.solid_fraction(sim) > 0.5
+    lo, hi = sim.box
+    assert np.allclose(hi - lo, (hi - lo)[0], rtol=1e-12)
+    sim.close()
+
+
+def test_fit_recovers_the_law():
+    i = np.array([1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3])
+    mu = rh.mu_of_i(i, 0.38, 0.64, 0.28)
+    fit = rh.fit_mu_of_i(i, mu)
+    assert fit["mu_s"] == pytest.approx(0.38, rel=1e-6)
+    assert fit["mu_2"] == pytest.approx(0.64, rel=1e-6)
+    assert fit["I_0"] == pytest.approx(0.28, rel=1e-5)
+    with pytest.raises(ValueError, match="3 points"):
+        rh.fit_mu_of_i(i[:2], mu[:2])
+
+
+def test_force_tail_slope_of_an_exponential_sample():
+    # f / <f> drawn from exp(-x) (mean 1): ln P = -x, slope -1 for x > 1; 2e5 samples
+    # put ~4e3 in the last bin, so the weighted fit is within 3 % (a few sigma)
+    rng = np.random.default_rng(5)
+    f = rng.exponential(2.0, 200000)
+    t = rh.force_tail_slope(f)
+    assert t["slope"] == pytest.approx(-1.0, rel=0.03)
+    assert t["r2"] > 0.99
+
+
+def test_mu_rises_and_phi_falls_with_the_inertial_number():
+    # 300 Hertz spheres (mu_p = 0.5, kappa = 464) sheared at constant sigma_yy from
+    # I = 0.2 down to 0.01; GDR MiDi / Jop et al. 2006 give mu = 0.39, 0.42, 0.49 at
+    # 0.01, 0.05, 0.2 and phi falling by ~0.03: steps larger than the ~0.01 block error
+    p = MAT.young / (2 * (1 - MAT.poisson ** 2)) / 1e4
+    sim = rh.shear_cell(300, p, MAT, diameter=1e-3, seed=1)
+    pts = []
+    for i, strain, tr in ((0.2, 1.5, 0.8), (0.05, 0.8, 0.3), (0.01, 0.5, 0.2)):
+        pts.append(rh.measure_shear(sim, p, i, strain, tr, samples=40))
+    sim.close()
+    mu = [q["mu"] for q in pts]
+    phi = [q["phi"] for q in pts]
+    assert mu[0] > mu[1] > mu[2], mu
+    assert phi[0] < phi[1] < phi[2], phi
+    # the servo holds the normal stress: within 10 % on average (its noise at n = 300)
+    for q in pts:
+        assert q["sigma_yy_over_P"] == pytest.approx(1.0, abs=0.1), q
+        assert q["I"] == pytest.approx(q["I_target"], rel=0.1)
+    # and mu stays in the range of frictional spheres (0.3 .. 0.7 over these I)
+    assert 0.3 < min(mu) and max(mu) < 0.7
