@@ -54,7 +54,7 @@ FORCE_TAIL_RANGE = (-2.0, -1.0)
 #: the table: target I, shear strain of the point (first TRANSIENT discarded)
 #: and the strain discarded (the first point dilates the isotropic packing: longer)
 POINTS = [(0.3, 2.5, 1.0), (0.1, 2.0, 0.3), (0.03, 1.5, 0.3), (0.01, 1.0, 0.3),
-          (1e-3, 0.4, 0.1)]
+          (3e-3, 0.6, 0.2), (1e-3, 0.8, 0.1)]
 
 
 def material() -> hidem.Material:
@@ -106,7 +106,7 @@ def plot(table, fit, path, tail=None) -> None:
     if tail:
         ax[2].plot(tail["f_over_mean"], tail["ln_density"], "o", color="k")
         xs = np.array(tail["f_over_mean"])
-        ax[2].plot(xs, tail["ln_density"][0] + tail["slope"] * (xs - xs[0]), "k-",
+        ax[2].plot(xs, tail["intercept"] + tail["slope"] * xs, "k-",
                    label=f"slope {tail['slope']:.2f}")
         ax[2].set_xlabel("f / <f>")
         ax[2].set_ylabel("ln P(f / <f>)")

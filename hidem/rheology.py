@@ -220,7 +220,8 @@ def force_tail_slope(forces, bins: int = 12, fmax: float = 4.0) -> dict:
     are divided by their mean, binned on [1, fmax] (``bins`` bins), and a line is fitted
     to ln of the probability density of the non-empty bins (weighted by their counts,
     the inverse variance of ln of a Poisson count). Returns the slope (negative for an
-    exponential tail exp(-beta f/<f>): beta = -slope), the points, and the r^2 of the fit."""
+    exponential tail exp(-beta f/<f>): beta = -slope), the intercept, the points, and the
+    r^2 of the fit."""
     f = np.asarray(forces, dtype=float)
     f = f[f > 0]
     if len(f) < 100:
@@ -239,7 +240,8 @@ def force_tail_slope(forces, bins: int = 12, fmax: float = 4.0) -> dict:
     ww = cnt[ok]
     ybar = np.sum(ww * y) / np.sum(ww)
     r2 = 1.0 - np.sum(ww * (y - pred) ** 2) / max(np.sum(ww * (y - ybar) ** 2), 1e-300)
-    return {"slope": float(p[0]), "r2": float(r2), "f_over_mean": mid[ok].tolist(),
+    return {"slope": float(p[0]), "intercept": float(p[1]), "r2": float(r2),
+            "f_over_mean": mid[ok].tolist(),
             "ln_density": y.tolist(), "count": int(len(x))}
 
 

@@ -221,3 +221,21 @@ def test_mu_rises_and_phi_falls_with_the_inertial_number():
         assert q["I"] == pytest.approx(q["I_target"], rel=0.1)
     # and mu stays in the range of frictional spheres (0.3 .. 0.7 over these I)
     assert 0.3 < min(mu) and max(mu) < 0.7
+
+
+@pytest.mark.slow
+def test_same_inertial_number_at_4_p_and_2_rate_gives_the_same_mu():
+    # the rescaling of GDR MiDi 2004: at fixed I, P x 4 and gamma_dot x 2 leave mu
+    # unchanged in the rigid limit. 1000 spheres, 3 units of strain each (bench/shear.py
+    # measures the same pair). The bound is the 3 %; it is not many sigma: the
+    # 5-block errors of mu were 0.7 % and 1.4 % in bench/shear.py (difference 2.8 %
+    # there), and the stiffness number falls from 464 to 184 between the two.
+    p = MAT.young / (2 * (1 - MAT.poisson ** 2)) / 1e4
+    mus = []
+    for factor in (1.0, 4.0):
+        sim = rh.shear_cell(1000, p * factor, MAT, diameter=1e-3, seed=2)
+        q = rh.measure_shear(sim, p * factor, 0.1, 3.0, 0.5)
+        sim.close()
+        assert q["I"] == pytest.approx(0.1, rel=0.05)
+        mus.append(q["mu"])
+    assert abs(mus[1] - mus[0]) / mus[0] < 0.03, mus
