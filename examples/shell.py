@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -63,22 +64,25 @@ def render(sim, info, path, view=(1.0, 0.6, 0.5)):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=3000, help="spheres in the shell")
-    ap.add_argument("--time", type=float, default=10.0, help="simulated time [s]")
+    ap.add_argument("--time", type=float, default=None,
+                    help="simulated time [s] (default 10, with --long 60)")
     ap.add_argument("--frames", type=int, default=10, help="frames written")
     ap.add_argument("--speed", type=float, default=0.05, help="band speed [m/s]")
     ap.add_argument("--out", default="out/shell", help="output folder")
     ap.add_argument("--long", action="store_true",
                     help="10^5 spheres on 8 sub-regions, 60 s (hours on one core)")
     a = ap.parse_args(argv)
-    n, regions, t_end = a.n, 1, a.time
+    n, regions, t_end = a.n, 1, 10.0 if a.time is None else a.time
     if a.long:
-        n, regions, t_end = 100000, (2, 2, 2), 60.0
+        n, regions, t_end = 100000, (2, 2, 2), 60.0 if a.time is None else a.time
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     w0 = time.perf_counter()
     core = 0.6 * (n / 3000) ** 0.5      # the same thickness in layers at any n
+    # the long run's settled shell is kept in the packing cache (bench/results/)
     sim, info = scenes.shell(n=n, core_radius=core, speed=a.speed, regions=regions,
-                             verbose=True)
+                             verbose=True, cache=a.long)
+    w_settled = time.perf_counter()
     print(f"settled {n} spheres in {time.perf_counter() - w0:.1f} s (dt = {sim.dt:.3g} s)",
           file=sys.stderr)
     m0 = sim.masses.sum()
@@ -100,8 +104,9 @@ def main(argv=None) -> int:
     writer.write(sim)
     render(sim, info, out / "frame_000.png")
     obs = sim.attach(record, interval=t_end / 200)
+    step0, w_run, run_s = sim.step, time.perf_counter(), 0.0
     for k in range(1, a.frames + 1):
-        sim.run(duration=t_end / a.frames)
+        run_s += sim.run(duration=t_end / a.frames)["seconds"]
         writer.write(sim)
         render(sim, info, out / f"frame_{k:03d}.png")
     sim.detach(obs)
@@ -123,7 +128,14 @@ def main(argv=None) -> int:
     a2.set_xlabel("time [s]")
     fig.savefig(out / "history.png")
     e = sim.energies()
-    summary = {"n": n, "seconds": time.perf_counter() - w0, "time": sim.time - t0,
+    steps = sim.step - step0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024   # Linux: KiB
+    summary = {"n": n, "seconds": time.perf_counter() - w0,
+               "settle_seconds": w_settled - w0, "settle": info["settle"],
+               "run_seconds": time.perf_counter() - w_run, "steps": steps,
+               "cundall_number": n * steps / run_s if run_s > 0 else None,
+               "peak_rss_bytes": peak, "bytes_per_particle": peak / n,
+               "regions": regions, "time": sim.time - t0,
                "dt": sim.dt, "final_n": sim.n,
                "mass_rel_err": float(np.max(np.abs(np.array(hist["mass"]) - m0)) / m0),
                "L_final": L[-1].tolist(), "L_max": float(np.linalg.norm(L, axis=1).max()),

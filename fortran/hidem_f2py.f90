@@ -1238,3 +1238,28 @@ subroutine hd_get_periodic(h, axis, lo, hi, rate, offset, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_periodic
+
+! ---- issue 20 (what remained): sources' size distributions ---------------------------
+
+!> Give source k (1-based) a size distribution (hidem_sources_sim sim_set_source_sizes):
+!! dist 1 uniform radius, 2 uniform volume, 3 lognormal (par: median [m], deviation of
+!! ln r), 4 discrete (radii(1:nl) [m], fractions(1:nl) by mass when by_mass /= 0).
+subroutine hd_set_source_sizes(h, k, dist, par, nl, radii, fractions, by_mass, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_sources_sim, only: sim_set_source_sizes
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, k, dist, nl, by_mass
+    real(c_double), intent(in) :: par(2), radii(16), fractions(16)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_source_sizes(sim, k, dist, par, nl, radii, fractions, &
+        by_mass /= 0, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_source_sizes

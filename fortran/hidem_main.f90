@@ -3,12 +3,14 @@
 !!
 !! Usage: hidem-run input.nml
 !! The input holds one &run group, then nmaterials &material groups, then nwalls &wall
-!! groups, then any number of &driven groups (docs/formats.md, docs/sources.md). Exit status 0 on success, 1 on any error, 2 on a wrong
+!! groups, then any number of &driven, &source and &sink groups (docs/formats.md,
+!! docs/sources.md). Exit status 0 on success, 1 on any error, 2 on a wrong
 !! command line (message on stderr). Every value is checked by the rules of
 !! hidem.io.namelist.RULES, in the same words, before anything runs.
 program hidem_main
     use, intrinsic :: iso_fortran_env, only: error_unit, output_unit, iostat_end
-    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
+    use, intrinsic :: ieee_arithmetic, only: ieee_is_finite, ieee_is_nan, ieee_value, &
+        ieee_positive_inf
     use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type
     use hidem_materials, only: law_linear, law_hertz
@@ -20,7 +22,8 @@ program hidem_main
     use hidem_program_io, only: load_particle_file, write_snapshot, write_checkpoint_atomic
     use hidem_checkpoint, only: checkpoint_read
     use hidem_integrator, only: integrator_select, scheme_verlet, scheme_symplectic_euler
-    use hidem_sources_sim, only: sim_add_driven
+    use hidem_sources_sim, only: sim_add_driven, sim_add_source, sim_add_sink, &
+        sim_set_source_sizes
     implicit none
 
     integer, parameter :: maxv = 64
@@ -66,6 +69,24 @@ program hidem_main
     namelist /driven/ shape, lo, hi, origin, axis, radius, half_length, half_angle, &
         outer_radius, depth, width, along, half_arc, field, drive_velocity, speed, &
         field_center, edge
+    ! &source, &sink (issue 20, any number, after the walls; docs/sources.md): the region
+    ! keys of &driven, then what is inserted (sources are numbered from 0 in file order)
+    character(len=16) :: distribution, fractions_by
+    real(dp) :: rate, rmin, rmax, start, stop, median, sigma, radii(16), fractions(16)
+    integer(i8) :: count, seed
+    integer :: source_material, tries, recycle_to, nsrc_read
+    namelist /source/ shape, lo, hi, origin, axis, radius, half_length, half_angle, &
+        outer_radius, depth, width, along, half_arc, rate, count, rmin, rmax, velocity, &
+        source_material, seed, start, stop, tries, distribution, median, sigma, radii, &
+        fractions, fractions_by
+    namelist /sink/ shape, lo, hi, origin, axis, radius, half_length, half_angle, &
+        outer_radius, depth, width, along, half_arc, recycle_to
+    character(len=*), parameter :: region_keys = 'shape, lo, hi, origin, axis, radius, ' // &
+        'half_length, half_angle, outer_radius, depth, width, along, half_arc'
+    character(len=*), parameter :: source_keys = region_keys // ', rate, count, rmin, ' // &
+        'rmax, velocity, source_material, seed, start, stop, tries, distribution, ' // &
+        'median, sigma, radii, fractions, fractions_by'
+    character(len=*), parameter :: sink_keys = region_keys // ', recycle_to'
     ! &periodic (optional, anywhere in the input): periodic axes, the box, Lees-Edwards
     logical :: axes(3) = .false.
     real(dp) :: box_lo(3) = 0.0_dp, box_hi(3) = 0.0_dp, shear_rate = 0.0_dp
@@ -180,6 +201,7 @@ program hidem_main
     if (ios > 0) call bad_group('bonds', 1, bonds_keys)
     rewind(u)
     call read_driven()
+    call read_sources_and_sinks()
     ! &periodic, when the input has one
     rewind(u)
     read(u, nml=periodic, iostat=ios, iomsg=msg)
@@ -509,6 +531,10 @@ contains
             read(buf, nml=material, iostat=ios2, iomsg=msg2)
         case ('driven')
             read(buf, nml=driven, iostat=ios2, iomsg=msg2)
+        case ('source')
+            read(buf, nml=source, iostat=ios2, iomsg=msg2)
+        case ('sink')
+            read(buf, nml=sink, iostat=ios2, iomsg=msg2)
         case default
             read(buf, nml=wall, iostat=ios2, iomsg=msg2)
         end select
@@ -520,12 +546,14 @@ contains
         character(len=:), allocatable :: words
         select case (name)
         case ('nsteps', 'output_every', 'regions', 'nmaterials', 'nwalls', &
-              'checkpoint_every', 'threads', 'nv', 'wall_material')
+              'checkpoint_every', 'threads', 'nv', 'wall_material', 'count', 'seed', &
+              'source_material', 'tries', 'recycle_to')
             words = 'an integer'
         case ('central', 'check_dt', 'inside', 'axes')
             words = 'a logical (.true./.false.)'
         case ('law', 'kernel', 'integrator', 'particle_file', 'output_prefix', &
-              'checkpoint_file', 'restart_file', 'kind', 'shape', 'field')
+              'checkpoint_file', 'restart_file', 'kind', 'shape', 'field', 'distribution', &
+              'fractions_by')
             words = 'a quoted string'
         case default
             words = 'a real number'
@@ -691,6 +719,166 @@ contains
         call need_finite('driven', 'field_center', field_center)
         call need_real('driven', 'edge', edge, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
     end subroutine check_driven
+
+    !> The region keys of the group just read (&driven, &source, &sink): shape code and
+    !! geometry g(13) as the core takes them.
+    subroutine region_geometry(code, g)
+        integer, intent(out) :: code
+        real(dp), intent(out) :: g(13)
+        g = 0
+        select case (trim(shape))
+        case ('box')
+            code = 1
+            g(1:3) = lo
+            g(4:6) = hi
+        case ('cylinder')
+            code = 2
+            g(1:3) = origin
+            g(4:6) = axis
+            g(7:8) = [radius, half_length]
+        case ('cap')
+            code = 3
+            g(1:3) = origin
+            g(4:6) = axis
+            g(7:9) = [half_angle, outer_radius, depth]
+        case default
+            code = 4
+            g(1:3) = origin
+            g(4:6) = axis
+            g(7:9) = [width, outer_radius, depth]
+            g(10:12) = along
+            g(13) = half_arc
+        end select
+    end subroutine region_geometry
+
+    subroutine region_defaults()
+        shape = 'box'; lo = 0; hi = 0; origin = 0; axis = [0.0_dp, 0.0_dp, 1.0_dp]
+        radius = 0; half_length = 0; half_angle = 0; outer_radius = 0; depth = 0; width = 0
+        along = 0; half_arc = 4.0_dp
+    end subroutine region_defaults
+
+    !> Every &source group (in file order), then every &sink group, each looked for from
+    !! the top of the file; checked by the rules of hidem.io.namelist.RULES.
+    subroutine read_sources_and_sinks()
+        real(dp) :: g(13), par(2)
+        integer :: code, kk, dist, nl, j
+        rewind(u)
+        nsrc_read = 0
+        do
+            call region_defaults()
+            rate = 0; count = 0; rmin = 0; rmax = 0; velocity = 0; source_material = 0
+            seed = 0; start = 0; stop = ieee_value(1.0_dp, ieee_positive_inf); tries = 100
+            distribution = 'uniform'
+            median = 0; sigma = 0; radii = 0; fractions = 0; fractions_by = 'mass'
+            read(u, nml=source, iostat=ios, iomsg=msg)
+            if (is_iostat_end(ios)) exit
+            if (ios /= 0) call bad_group('source', nsrc_read + 1, source_keys)
+            nsrc_read = nsrc_read + 1
+            call check_region('source')
+            call need_real('source', 'rate', rate, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+            call need_int('source', 'count', count, 0_i8, huge(1_i8), 'must be >= 0')
+            call need_real('source', 'rmin', rmin, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+            call need_real('source', 'rmax', rmax, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+            call need_finite('source', 'velocity', velocity)
+            call need_int('source', 'source_material', int(source_material, i8), 0_i8, &
+                huge(1_i8), 'must be >= 0')
+            call need_int('source', 'seed', seed, 0_i8, huge(1_i8), 'must be >= 0')
+            call need_finite('source', 'start', [start])
+            call need_int('source', 'tries', int(tries, i8), 1_i8, huge(1_i8), 'must be >= 1')
+            if (trim(distribution) /= 'uniform' .and. trim(distribution) /= 'volume' .and. &
+                    trim(distribution) /= 'lognormal' .and. trim(distribution) /= 'discrete') &
+                call die("&source: distribution = '" // trim(distribution) // "' must be " &
+                    // "one of 'uniform', 'volume', 'lognormal', 'discrete'")
+            call need_real('source', 'median', median, 0.0_dp, .false., huge(1.0_dp), &
+                'must be >= 0')
+            call need_real('source', 'sigma', sigma, 0.0_dp, .false., huge(1.0_dp), &
+                'must be >= 0')
+            do j = 1, 16
+                call need_real('source', 'radii', radii(j), 0.0_dp, .false., huge(1.0_dp), &
+                    'must be >= 0')
+                call need_real('source', 'fractions', fractions(j), 0.0_dp, .false., &
+                    huge(1.0_dp), 'must be >= 0')
+            end do
+            if (trim(fractions_by) /= 'mass' .and. trim(fractions_by) /= 'number') &
+                call die("&source: fractions_by = '" // trim(fractions_by) // "' must be " &
+                    // "one of 'mass', 'number'")
+            if ((rate > 0.0_dp) .eqv. (count > 0)) call die('&source: give exactly one ' &
+                // 'of rate > 0 [kg/s] and count > 0 [particles]')
+            if (rmax == 0.0_dp) rmax = rmin
+            if (ieee_is_nan(stop)) call die('&source: stop = NaN must be > start')
+            dist = 1
+            nl = 0
+            par = [median, sigma]
+            select case (trim(distribution))
+            case ('volume')
+                dist = 2
+            case ('lognormal')
+                dist = 3
+            case ('discrete')
+                dist = 4
+                nl = count_list()
+                rmin = minval(radii(1:max(nl, 1)))
+                rmax = maxval(radii(1:max(nl, 1)))
+            end select
+            call region_geometry(code, g)
+            call sim_add_source(sim, code, g, merge(1, 2, rate > 0.0_dp), &
+                merge(rate, real(count, dp), rate > 0.0_dp), rmin, rmax, velocity, &
+                source_material + 1, seed, start, stop, tries, kk, err)
+            call check()
+            if (dist /= 1) call sim_set_source_sizes(sim, kk, dist, par, nl, radii, &
+                fractions, trim(fractions_by) == 'mass', err)
+            call check()
+        end do
+        rewind(u)
+        k = 0
+        do
+            call region_defaults()
+            recycle_to = -1
+            read(u, nml=sink, iostat=ios, iomsg=msg)
+            if (is_iostat_end(ios)) exit
+            if (ios /= 0) call bad_group('sink', k + 1, sink_keys)
+            k = k + 1
+            call check_region('sink')
+            call need_int('sink', 'recycle_to', int(recycle_to, i8), -1_i8, huge(1_i8), &
+                'must be >= -1')
+            call region_geometry(code, g)
+            call sim_add_sink(sim, code, g, recycle_to + 1, kk, err)
+            call check()
+        end do
+    end subroutine read_sources_and_sinks
+
+    !> The radii of a discrete distribution: the leading positive entries of radii.
+    integer function count_list() result(nl)
+        nl = 0
+        do while (nl < 16)
+            if (radii(nl + 1) <= 0.0_dp) exit
+            nl = nl + 1
+        end do
+    end function count_list
+
+    subroutine check_region(group)
+        character(len=*), intent(in) :: group
+        if (trim(shape) /= 'box' .and. trim(shape) /= 'cylinder' .and. trim(shape) /= 'cap' &
+                .and. trim(shape) /= 'band') &
+            call die('&' // group // ": shape = '" // trim(shape) // "' must be one of " &
+                // "'box', 'cylinder', 'cap', 'band'")
+        call need_finite(group, 'lo', lo)
+        call need_finite(group, 'hi', hi)
+        call need_finite(group, 'origin', origin)
+        call need_finite(group, 'axis', axis)
+        call need_real(group, 'radius', radius, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+        call need_real(group, 'half_length', half_length, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real(group, 'half_angle', half_angle, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real(group, 'outer_radius', outer_radius, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+        call need_real(group, 'depth', depth, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+        call need_real(group, 'width', width, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
+        call need_finite(group, 'along', along)
+        call need_real(group, 'half_arc', half_arc, 0.0_dp, .false., huge(1.0_dp), &
+            'must be >= 0')
+    end subroutine check_region
 
     subroutine need_int(group, key, v, lo, hi, rule)
         character(len=*), intent(in) :: group, key, rule

@@ -35,6 +35,15 @@ module hidem_sources
     public :: driven_depth, driven_field, sources_pack, sources_unpack, sources_sizes
     public :: sources_free, driven_count, sink_type, source_type, check_geometry
     public :: rng_seed, rng_uniform, source_target, source_due, sources_any, region_depth
+    public :: source_next_radius, source_set_sizes
+
+    !> size distributions of a source's particles (source_type%dist)
+    integer, parameter, public :: size_uniform = 1, size_volume = 2, size_lognormal = 3, &
+        size_discrete = 4
+    !> the most radii of a discrete size distribution
+    integer, parameter, public :: max_sizes = 16
+    !> marks the size distributions' block at the end of the checkpoint section
+    integer(i4), parameter :: sizes_tag = 7001_i4
 
     !> region shapes
     integer, parameter, public :: shape_box = 1, shape_cylinder = 2, shape_cap = 3, &
@@ -97,6 +106,14 @@ module hidem_sources
         integer(i8) :: failed = 0              !< attempts that found no room
         real(dp) :: inserted_mass = 0.0_dp, recycled_mass = 0.0_dp   !< [kg]
         real(dp) :: next_r = 0.0_dp            !< radius of the next particle [m]
+        !> size distribution: size_uniform (radius uniform in [rmin, rmax]), size_volume
+        !! (volume uniform in [rmin^3, rmax^3]), size_lognormal (ln r normal, median
+        !! dpar(1) [m], deviation dpar(2), truncated to [rmin, rmax] by drawing again),
+        !! size_discrete (radius lr(k) with probability by number lp(k) - lp(k-1))
+        integer :: dist = size_uniform
+        real(dp) :: dpar(2) = 0.0_dp
+        integer :: nlist = 0
+        real(dp) :: lr(max_sizes) = 0.0_dp, lp(max_sizes) = 0.0_dp
     end type source_type
 
     !> The driven regions, sinks and sources of a simulation, and the particles near them.
@@ -268,6 +285,114 @@ contains
         if (z < 1) z = z + 2147483562_i8
         u = real(z, dp) * 4.656613057391769e-10_dp
     end function rng_uniform
+
+    !> The radius [m] of the source's next particle, drawn from its stream by its size
+    !! distribution (size_uniform: one number, as before distributions existed).
+    function source_next_radius(s) result(r)
+        type(source_type), intent(inout) :: s
+        real(dp) :: r, u1, u2, z
+        integer :: k, t
+        select case (s%dist)
+        case (size_volume)
+            r = (s%rmin**3 + (s%rmax**3 - s%rmin**3) * rng_uniform(s))**(1.0_dp / 3.0_dp)
+        case (size_lognormal)
+            r = s%dpar(1)
+            if (s%dpar(2) > 0.0_dp) then
+                ! Box-Muller; a draw outside [rmin, rmax] is drawn again (at most 1000
+                ! times, then the median: the window holds the median, checked at set-up)
+                do t = 1, 1000
+                    u1 = rng_uniform(s)
+                    u2 = rng_uniform(s)
+                    z = sqrt(-2.0_dp * log(u1)) * cos(2.0_dp * pi * u2)
+                    r = s%dpar(1) * exp(s%dpar(2) * z)
+                    if (r >= s%rmin .and. r <= s%rmax) exit
+                    r = s%dpar(1)
+                end do
+            end if
+        case (size_discrete)
+            u1 = rng_uniform(s)
+            r = s%lr(s%nlist)
+            do k = 1, s%nlist
+                if (u1 <= s%lp(k)) then
+                    r = s%lr(k)
+                    exit
+                end if
+            end do
+        case default
+            r = s%rmin + (s%rmax - s%rmin) * rng_uniform(s)
+        end select
+    end function source_next_radius
+
+    !> Give source s a size distribution (dist as in source_type; par: lognormal median
+    !! [m] and deviation of ln r; radii(1:nl) [m] and fractions(1:nl) of a discrete one,
+    !! by mass when by_mass, else by number), before it inserted anything; the next
+    !! radius is drawn anew from its stream. rmin, rmax become the distribution's
+    !! smallest and largest radius (lognormal: its truncation, given in s%rmin, s%rmax).
+    !! Checked first; refused with s unchanged.
+    subroutine source_set_sizes(s, dist, par, nl, radii, fractions, by_mass, err)
+        type(source_type), intent(inout) :: s
+        integer, intent(in) :: dist, nl
+        real(dp), intent(in) :: par(2), radii(:), fractions(:)
+        logical, intent(in) :: by_mass
+        type(error_type), intent(inout) :: err
+        type(source_type) :: z
+        real(dp) :: w(max_sizes), tot
+        character(len=200) :: m
+        integer :: k
+        m = ''
+        if (s%inserted > 0 .or. s%failed > 0) then
+            m = 'a size distribution is set before the source inserts anything'
+        else if (dist < size_uniform .or. dist > size_discrete) then
+            m = 'the size distribution must be 1 (uniform), 2 (volume), 3 (lognormal) or ' &
+                // '4 (discrete)'
+        else if (dist == size_lognormal) then
+            if (.not. (ieee_is_finite(par(1)) .and. par(1) > 0.0_dp .and. &
+                    ieee_is_finite(par(2)) .and. par(2) >= 0.0_dp)) then
+                m = 'a lognormal needs a median > 0 m and a deviation >= 0, finite'
+            else if (.not. (s%rmin <= par(1) .and. par(1) <= s%rmax)) then
+                m = 'a lognormal''s truncation needs rmin <= median <= rmax'
+            end if
+        else if (dist == size_discrete) then
+            if (nl < 1 .or. nl > max_sizes .or. size(radii) < nl .or. size(fractions) < nl) then
+                write(m, '(a,i0,a,i0)') 'a discrete distribution needs 1 to ', max_sizes, &
+                    ' radii, got ', nl
+            else if (.not. (all(ieee_is_finite(radii(1:nl))) .and. all(radii(1:nl) > 0.0_dp))) &
+                    then
+                m = 'the radii of a discrete distribution must be finite and > 0 m'
+            else if (.not. (all(ieee_is_finite(fractions(1:nl))) .and. &
+                    all(fractions(1:nl) >= 0.0_dp) .and. sum(fractions(1:nl)) > 0.0_dp)) then
+                m = 'the fractions of a discrete distribution must be finite, >= 0 and ' &
+                    // 'not all 0'
+            end if
+        end if
+        if (len_trim(m) > 0) then
+            call raise(err, err_input, 'source: ' // trim(m))
+            return
+        end if
+        z = s
+        z%dist = dist
+        z%dpar = 0.0_dp
+        z%nlist = 0
+        z%lr = 0.0_dp
+        z%lp = 0.0_dp
+        if (dist == size_lognormal) z%dpar = par
+        if (dist == size_discrete) then
+            z%nlist = nl
+            z%lr(1:nl) = radii(1:nl)
+            ! number probabilities: a mass fraction over the particle's mass
+            w(1:nl) = fractions(1:nl)
+            if (by_mass) w(1:nl) = w(1:nl) / radii(1:nl)**3
+            tot = sum(w(1:nl))
+            do k = 1, nl
+                z%lp(k) = sum(w(1:k)) / tot
+            end do
+            z%lp(nl) = 1.0_dp
+            z%rmin = minval(radii(1:nl))
+            z%rmax = maxval(radii(1:nl))
+        end if
+        z%next_r = source_next_radius(z)
+        s = z
+    end subroutine source_set_sizes
 
     !> What source s should have inserted by time t: mass [kg] (mode 1, recycled mass
     !! included) or particles (mode 2).
@@ -579,9 +704,29 @@ contains
     pure subroutine sources_sizes(src, ni, nr)
         type(sources_type), intent(in) :: src
         integer, intent(out) :: ni, nr
+        integer :: k
         ni = 5 + 2 * src%nd + 2 * src%nsink + 6 * src%nsrc
         nr = 3 + n_rpack * src%nd + (n_geo + 2) * src%nsink + (n_geo + 15) * src%nsrc
+        if (.not. any_sizes(src)) return
+        ! the size distributions' block: [tag, (dist, nlist) per source]; [(dpar, lr(1:
+        ! nlist), lp(1:nlist)) per source]
+        ni = ni + 1 + 2 * src%nsrc
+        do k = 1, src%nsrc
+            nr = nr + 2 + 2 * src%srcs(k)%nlist
+        end do
     end subroutine sources_sizes
+
+    !> Whether a source has a size distribution other than uniform radii (then, and only
+    !! then, the checkpoint section ends with their block: older files read unchanged).
+    pure function any_sizes(src) result(yes)
+        type(sources_type), intent(in) :: src
+        logical :: yes
+        integer :: k
+        yes = .false.
+        do k = 1, src%nsrc
+            if (src%srcs(k)%dist /= size_uniform) yes = .true.
+        end do
+    end function any_sizes
 
     !> The checkpoint section: ints = [nd, nsink, nsrc, next id, sink due, (shape, field)
     !! per region, (shape, recycle_to) per sink, (shape, mode, material, tries, stream 1,
@@ -634,6 +779,19 @@ contains
                 o = o + n_geo + 15
             end associate
         end do
+        if (.not. any_sizes(src)) return
+        ints(q + 1) = sizes_tag
+        q = q + 1
+        do k = 1, src%nsrc
+            associate (z => src%srcs(k))
+                ints(q + 1:q + 2) = [int(z%dist, i4), int(z%nlist, i4)]
+                q = q + 2
+                reals(o + 1:o + 2) = z%dpar
+                reals(o + 3:o + 2 + z%nlist) = z%lr(1:z%nlist)
+                reals(o + 3 + z%nlist:o + 2 + 2 * z%nlist) = z%lp(1:z%nlist)
+                o = o + 2 + 2 * z%nlist
+            end associate
+        end do
     end subroutine sources_pack
 
     !> Inverse of sources_pack (stat /= 0: the section is inconsistent).
@@ -643,7 +801,7 @@ contains
         real(dp), intent(in) :: reals(:)
         real(dp), intent(out) :: edrive, eexch
         integer, intent(out) :: stat
-        integer :: k, o, q, nd, nk, ns
+        integer :: k, o, q, nd, nk, ns, nib, nrb, nl
         stat = 1
         edrive = 0.0_dp
         eexch = 0.0_dp
@@ -652,8 +810,21 @@ contains
         nk = ints(2)
         ns = ints(3)
         if (nd < 0 .or. nk < 0 .or. ns < 0) return
-        if (size(ints) /= 5 + 2 * nd + 2 * nk + 6 * ns .or. size(reals) /= 3 + n_rpack * nd &
-            + (n_geo + 2) * nk + (n_geo + 15) * ns) return
+        nib = 5 + 2 * nd + 2 * nk + 6 * ns
+        nrb = 3 + n_rpack * nd + (n_geo + 2) * nk + (n_geo + 15) * ns
+        if (size(ints) < nib .or. size(reals) < nrb) return
+        if (size(ints) > nib) then
+            ! the size distributions' block
+            if (size(ints) /= nib + 1 + 2 * ns .or. ints(nib + 1) /= sizes_tag) return
+            nl = 0
+            do k = 1, ns
+                if (ints(nib + 2 * k + 1) < 0 .or. ints(nib + 2 * k + 1) > max_sizes) return
+                nl = nl + ints(nib + 2 * k + 1)
+            end do
+            if (size(reals) /= nrb + 2 * ns + 2 * nl) return
+        else if (size(reals) /= nrb) then
+            return
+        end if
         call sources_free(src)
         allocate(src%d(nd), src%sinks(nk), src%srcs(ns))
         src%next_id = ints(4)
@@ -701,6 +872,20 @@ contains
                 o = o + 15
             end associate
         end do
+        if (size(ints) > nib) then
+            q = q + 1
+            do k = 1, ns
+                associate (z => src%srcs(k))
+                    z%dist = ints(q + 1)
+                    z%nlist = ints(q + 2)
+                    q = q + 2
+                    z%dpar = reals(o + 1:o + 2)
+                    z%lr(1:z%nlist) = reals(o + 3:o + 2 + z%nlist)
+                    z%lp(1:z%nlist) = reals(o + 3 + z%nlist:o + 2 + 2 * z%nlist)
+                    o = o + 2 + 2 * z%nlist
+                end associate
+            end do
+        end if
         src%nd = nd
         src%nsink = nk
         src%nsrc = ns

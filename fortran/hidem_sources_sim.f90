@@ -6,7 +6,8 @@ module hidem_sources_sim
     use hidem_sources, only: driven_add, driven_set_velocity, driven_update, n_geo, &
         sources_sizes, sources_pack, sources_unpack, sink_type, source_type, &
         check_geometry, rng_seed, rng_uniform, source_due, driven_depth, driven_type, &
-        shape_box, shape_cylinder, shape_cap, shape_band
+        shape_box, shape_cylinder, shape_cap, shape_band, source_next_radius, &
+        source_set_sizes
     use hidem_cards, only: card_type, card_ptr_type, pool_put, chain_release
     use hidem_particles, only: particles_reserve
     use hidem_walls, only: wall_gap
@@ -19,7 +20,7 @@ module hidem_sources_sim
     public :: sim_drive, sim_add_driven, sim_set_driven_velocity, sim_driven_info
     public :: sim_sources_section, sim_sources_restore
     public :: sim_add_sink, sim_add_source, sim_exchange, sim_exchange_due
-    public :: sim_exchange_report
+    public :: sim_exchange_report, sim_set_source_sizes
 
 contains
 
@@ -203,6 +204,24 @@ contains
         sim%src%nsrc = sim%src%nsrc + 1
         k = sim%src%nsrc
     end subroutine sim_add_source
+
+    !> Give source k (1-based) a size distribution (hidem_sources source_set_sizes),
+    !! before it inserted anything.
+    subroutine sim_set_source_sizes(sim, k, dist, par, nl, radii, fractions, by_mass, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: k, dist, nl
+        real(dp), intent(in) :: par(2), radii(:), fractions(:)
+        logical, intent(in) :: by_mass
+        type(error_type), intent(inout) :: err
+        character(len=120) :: m
+        if (k < 1 .or. k > sim%src%nsrc) then
+            write(m, '(a,i0,a,i0,a)') 'source ', k, ' does not exist (there are ', &
+                sim%src%nsrc, ')'
+            call raise(err, err_input, m)
+            return
+        end if
+        call source_set_sizes(sim%src%srcs(k), dist, par, nl, radii, fractions, by_mass, err)
+    end subroutine sim_set_source_sizes
 
     !> The geometry as the core keeps it (axes made unit vectors), as driven_add does.
     function normalised(shape, g) result(h)
@@ -579,7 +598,7 @@ contains
                     z%inserted_mass = z%inserted_mass + mass
                     if (sim%ledger_set) sim%acc(e_exchange) = sim%acc(e_exchange) &
                         + particle_energy(sim, n)
-                    z%next_r = z%rmin + (z%rmax - z%rmin) * rng_uniform(z)
+                    z%next_r = source_next_radius(z)
                 end do
                 deallocate(near)
             end associate

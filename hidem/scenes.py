@@ -34,7 +34,7 @@ from .simulation import LAWS, Simulation
 from .walls import box, hexagonal_drum
 
 __all__ = [
-    "shell", "ShellInfo", "SHELL_MATERIAL", "shell_angular_momentum", "shell_sink_asymmetry",
+    "shell", "shell_cache_file", "ShellInfo", "SHELL_MATERIAL", "shell_angular_momentum", "shell_sink_asymmetry",
     "lottery_drum", "DrumController", "set_drum_spin", "DRUM_BALL",
     "dense_box", "dense_box_cache_file", "settle", "contacts_per_particle", "morton_order",
     "DENSE_MATERIAL", "CACHE_VERSION",
@@ -858,7 +858,7 @@ def shell(n: int = 3000, core_radius: float = 0.6, radius=(0.02, 0.03), g: float
           half_arc: float = 0.6, width: Optional[float] = None, recycle: bool = True,
           tracer_width: Optional[float] = None, material: Optional[Material] = None,
           law: str = "hertz", seed: int = 0, settle_time: float = 1.5, threads: int = 1,
-          regions=1, verbose: bool = False):
+          regions=1, verbose: bool = False, cache=False):
     """HiDEM's thought experiment on plate motion (its Fig. 8): a shell of polydisperse
     frictional spheres settled on a rigid core (a Sphere wall) under gravity towards
     the centre, with a ridge (a band along an arc of a great circle, driven outwards)
@@ -887,6 +887,11 @@ def shell(n: int = 3000, core_radius: float = 0.6, radius=(0.02, 0.03), g: float
     material, law, seed, threads, regions : the spheres' material (SHELL_MATERIAL), the
         contact law, the packing's seed, the run's threads and internal division
     settle_time : longest settling [s] before the bands are switched on
+    cache : False (settle every time), True (the settled shell is kept in the packing
+        cache, ``shell_cache_file``, and read back when it is there) or a folder for it
+
+    A shell read from the cache starts at rest with the settled positions, without the
+    tangential springs of its contacts (as ``dense_box``'s cached beds do), and at time 0.
 
     Returns (sim, info): the Simulation, settled, with its regions, and a ShellInfo.
     """
@@ -908,14 +913,34 @@ def shell(n: int = 3000, core_radius: float = 0.6, radius=(0.02, 0.03), g: float
     # a loose shell (solid fraction about 0.2) to settle
     vol = n * 4 / 3 * math.pi * (0.5 * (rmin + rmax)) ** 3 / 0.2
     r_out0 = (rc ** 3 + 3 * vol / (4 * math.pi)) ** (1 / 3)
-    pos, rad = packing.random_shell(n, ("uniform", rmin, rmax), (0, 0, 0), rc, r_out0,
-                                    rng=seed)
-    sim = Simulation(law=_law(law), dt="auto", regions=regions, threads=threads)
+    fname = None
+    if cache is not False and cache is not None:
+        fname = shell_cache_file(n, rc, (rmin, rmax), g, mat, law, seed, settle_time,
+                                 None if cache is True else cache)
+    hit = _read_shell_cache(fname, n)
+    # the settled overlaps are part of a cached state
+    extra = {"initial_overlap": 0.2} if hit else {}
+    sim = Simulation(law=_law(law), dt="auto", regions=regions, threads=threads, **extra)
     sim.add_material(mat)
     sim.set_central_gravity((0.0, 0.0, 0.0), mu)
     sim.add_wall(_walls_sphere(rc))
-    sim.add_particles(pos, rad)
-    rep = _settle_central(sim, mu, settle_time)
+    if hit:
+        pos, rad, rep = hit
+        sim.add_particles(pos, rad)
+        rep = dict(rep, cached=True)
+    else:
+        pos, rad = packing.random_shell(n, ("uniform", rmin, rmax), (0, 0, 0), rc, r_out0,
+                                        rng=seed)
+        sim.add_particles(pos, rad)
+        w0 = _time.perf_counter()
+        rep = _settle_central(sim, mu, settle_time)
+        rep["seconds"] = _time.perf_counter() - w0
+        if fname is not None:
+            fname.parent.mkdir(parents=True, exist_ok=True)
+            tmp = fname.with_suffix(f".tmp{os.getpid()}.npz")
+            np.savez(tmp, pos=sim.positions, rad=sim.radii, meta=json.dumps(rep))
+            os.replace(tmp, fname)
+        rep["cached"] = False
     if verbose:
         print(f"    shell settled: {rep}", file=sys.stderr)
     x = sim.positions
@@ -943,6 +968,32 @@ def shell(n: int = 3000, core_radius: float = 0.6, radius=(0.02, 0.03), g: float
                                         radius_max=rmax, seed=seed + 1, material=0)
         info["sink"] = sim.add_sink(sink_region, recycle_to=info["source"])
     return sim, info
+
+
+def shell_cache_file(n: int, core_radius: float, radius, g: float, material: Material,
+                     law: str, seed: int, settle_time: float, cache_dir=None) -> Path:
+    """The packing-cache file of a settled ``shell`` with these arguments (radius:
+    (rmin, rmax) [m], g [m/s^2], settle_time [s]); cache_dir: default as ``dense_box``'s."""
+    props = json.dumps({"v": CACHE_VERSION, "n": int(n), "rc": float(core_radius),
+                        "r": [float(x) for x in radius], "g": float(g), "law": law,
+                        "mat": list(material.as_row()), "seed": int(seed),
+                        "settle": float(settle_time)}, sort_keys=True)
+    h = hashlib.sha1(props.encode()).hexdigest()[:10]
+    cdir = Path(cache_dir) if cache_dir is not None else _default_cache_dir()
+    return cdir / f"shell_settled_n{int(n)}_s{int(seed)}_{h}.npz"
+
+
+def _read_shell_cache(fname, n):
+    """(positions, radii, settle report) from a shell cache file, or None."""
+    if fname is None or not fname.exists():
+        return None
+    try:
+        with np.load(fname) as z:
+            pos, rad = np.array(z["pos"]), np.array(z["rad"])
+            rep = json.loads(str(z["meta"]))
+    except Exception:  # a damaged cache file: settle again
+        return None
+    return (pos, rad, rep) if pos.shape == (n, 3) and rad.shape == (n,) else None
 
 
 def _walls_sphere(rc):

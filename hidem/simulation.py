@@ -1060,7 +1060,11 @@ class Simulation(PeriodicMixin):
             self._prepared_once = True
 
     def _push_settings_resolved(self) -> None:
-        dt = self.dt if self.n else (self._dt_spec if self._dt_spec != "auto" else 1.0)
+        # the step fixed so far (also with no particles left, e.g. all taken by a sink);
+        # 1.0 only stands in where there is none, and run refuses to step then
+        dt = self.dt
+        if not math.isfinite(dt):
+            dt = 1.0
         skin = self.skin if self.n else 1.0
         call_core(_core.hd_set_settings, self.handle, float(dt), float(skin),
                   self._max_overlap, self._initial_overlap, int(self._check_dt))
@@ -1078,6 +1082,10 @@ class Simulation(PeriodicMixin):
             chk.integer("chunk", chunk, lo=1, unit="steps")
 
     def _steps_for(self, duration, steps) -> int:
+        if not math.isfinite(self.dt) and (steps is None or steps > 0):
+            raise ValueError("the simulation has no particles and dt='auto' has no step "
+                             "yet (it comes from the particles): add particles first or "
+                             "give dt [s]")
         if steps is not None:
             return int(steps)
         n = round(float(duration) / self.dt)
@@ -1105,6 +1113,8 @@ class Simulation(PeriodicMixin):
         once).
         """
         self._check_run_args(duration, steps, progress, chunk)
+        if not math.isfinite(self.dt):
+            self._steps_for(duration, steps)       # refused before anything is touched
         self.prepare()
         nsteps = self._steps_for(duration, steps)
         start_step = self.step

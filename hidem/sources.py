@@ -30,7 +30,8 @@ from .errors import call_core
 __all__ = ["Box", "Cylinder", "Cap", "Band", "Radial", "DrivenRegion", "SHAPES",
            "FIELDS", "add_driven_region", "driven_mask", "driven_regions",
            "namelist_groups", "before_chunk", "resync", "Sink", "Source", "add_sink",
-           "add_source", "exchange_report"]
+           "add_source", "exchange_report", "SIZES", "MAX_SIZES", "SizeDistribution",
+           "size_distribution", "exchange_namelist_groups"]
 
 #: region shapes and their core codes
 SHAPES = {"box": 1, "cylinder": 2, "cap": 3, "band": 4}
@@ -498,6 +499,126 @@ def add_sink(sim, region: _Region, recycle_to: Optional[Source] = None) -> Sink:
     return sk
 
 
+#: size distributions of a source and their core codes (hidem_sources size_*)
+SIZES = {"uniform": 1, "volume": 2, "lognormal": 3, "discrete": 4}
+#: the most radii of a discrete size distribution (hidem_sources max_sizes)
+MAX_SIZES = 16
+
+
+@dataclass
+class SizeDistribution:
+    """A source's size distribution, as the core draws it from the source's stream:
+    kind "uniform" (radius uniform in [rmin, rmax]), "volume" (volume uniform in
+    [rmin^3, rmax^3]), "lognormal" (ln r normal about ln median with deviation sigma,
+    truncated to [rmin, rmax] by drawing again) or "discrete" (radii [m] with fractions,
+    by mass or by number). rmin, rmax [m]: the smallest and largest radius it gives."""
+
+    kind: str
+    rmin: float
+    rmax: float
+    median: float = 0.0
+    sigma: float = 0.0
+    radii: tuple = ()
+    fractions: tuple = ()
+    by_mass: bool = True
+
+    def number_probabilities(self) -> np.ndarray:
+        """A discrete distribution's probability of each radius by number."""
+        w = np.asarray(self.fractions, dtype=float)
+        if self.by_mass:
+            w = w / np.asarray(self.radii, dtype=float) ** 3
+        return w / w.sum()
+
+    def mean_volume(self) -> float:
+        """The mean particle volume [m^3] it gives (lognormal: of the truncated law,
+        numerically)."""
+        a, b = self.rmin, self.rmax
+        if self.kind == "discrete":
+            r = np.asarray(self.radii, dtype=float)
+            return float(self.number_probabilities() @ (4 / 3 * math.pi * r ** 3))
+        if self.kind == "uniform":
+            return math.pi / 3 * (b ** 4 - a ** 4) / (b - a) if b > a else 4 / 3 * math.pi * a ** 3
+        if self.kind == "volume":
+            return 4 / 3 * math.pi * 0.5 * (a ** 3 + b ** 3)
+        if self.sigma == 0:
+            return 4 / 3 * math.pi * self.median ** 3
+        z = np.linspace(math.log(a / self.median) / self.sigma,
+                        math.log(b / self.median) / self.sigma, 4001)
+        w = np.exp(-0.5 * z * z)
+        r3 = (self.median * np.exp(self.sigma * z)) ** 3
+        trap = getattr(np, "trapezoid", None) or np.trapz
+        return float(4 / 3 * math.pi * trap(w * r3, z) / trap(w, z))
+
+
+def size_distribution(radius, radius_max=None) -> SizeDistribution:
+    """Read a source's ``radius`` argument: a number [m] (with ``radius_max``: radii
+    uniform in [radius, radius_max]), or a tuple ("uniform", rmin, rmax), ("volume",
+    rmin, rmax), ("lognormal", median, sigma[, rmin, rmax]) (default truncation
+    median exp(-/+ 3 sigma), as hidem.packing's) or ("discrete", radii, fractions[,
+    "mass" | "number"]) (fractions by mass by default, as LIGGGHTS' particle
+    distributions take them). ValueError naming the bad value and what is allowed."""
+    if radius is None:
+        raise ValueError("radius [m] is required (radius_max for a size distribution)")
+    if not (isinstance(radius, tuple) and radius and isinstance(radius[0], str)):
+        r0 = chk.real("radius", radius, lo=0, lo_open=True, unit="m")
+        r1 = r0 if radius_max is None else chk.real("radius_max", radius_max, lo=r0,
+                                                    unit="m")
+        return SizeDistribution("uniform", r0, r1)
+    if radius_max is not None:
+        raise ValueError("radius_max goes with a number radius; a size distribution "
+                         f"{radius[0]!r} carries its own bounds")
+    kind = radius[0]
+    if kind not in SIZES:
+        raise ValueError(f"radius = {radius!r}: the size distribution must be one of "
+                         f"{', '.join(repr(k) for k in SIZES)}")
+    if kind in ("uniform", "volume"):
+        if len(radius) != 3:
+            raise ValueError(f"radius = ({kind!r}, rmin, rmax) needs exactly 2 numbers, got "
+                             f"{radius!r}")
+        r0 = chk.real("rmin", radius[1], lo=0, lo_open=True, unit="m")
+        r1 = chk.real("rmax", radius[2], lo=r0, unit="m")
+        return SizeDistribution(kind, r0, r1)
+    if kind == "lognormal":
+        if len(radius) not in (3, 5):
+            raise ValueError("radius = ('lognormal', median, sigma[, rmin, rmax]) needs 2 or "
+                             f"4 numbers, got {radius!r}")
+        med = chk.real("median", radius[1], lo=0, lo_open=True, unit="m")
+        sig = chk.real("sigma", radius[2], lo=0)
+        if len(radius) == 5:
+            r0 = chk.real("rmin", radius[3], lo=0, lo_open=True, unit="m")
+            r1 = chk.real("rmax", radius[4], lo=r0, unit="m")
+            if not r0 <= med <= r1:
+                raise ValueError(f"a lognormal's truncation needs rmin <= median <= rmax, got "
+                                 f"rmin = {r0!r}, median = {med!r}, rmax = {r1!r} m")
+        else:
+            r0, r1 = med * math.exp(-3 * sig), med * math.exp(3 * sig)
+        if sig > 0:
+            cdf = [0.5 * (1 + math.erf(math.log(x / med) / (sig * math.sqrt(2))))
+                   for x in (r0, r1)]
+            if cdf[1] - cdf[0] < 0.01:
+                raise ValueError(f"the lognormal (median {med!r} m, sigma {sig!r}) puts "
+                                 f"{cdf[1] - cdf[0]:.3g} of its draws in [rmin, rmax] = "
+                                 f"[{r0!r}, {r1!r}] m; give a window holding >= 1 %")
+        return SizeDistribution(kind, r0, r1, median=med, sigma=sig)
+    if len(radius) not in (3, 4):
+        raise ValueError("radius = ('discrete', radii, fractions[, 'mass' | 'number']) needs "
+                         f"2 or 3 items, got {radius!r}")
+    rr = np.asarray(chk.real_array("radii", radius[1]), dtype=float).ravel()
+    fr = np.asarray(chk.real_array("fractions", radius[2]), dtype=float).ravel()
+    if not 1 <= len(rr) <= MAX_SIZES or len(fr) != len(rr):
+        raise ValueError(f"a discrete distribution needs 1 to {MAX_SIZES} radii and as many "
+                         f"fractions, got {len(rr)} radii and {len(fr)} fractions")
+    if not (np.isfinite(rr).all() and (rr > 0).all()):
+        raise ValueError(f"radii = {rr.tolist()} must be finite and > 0 m")
+    if not (np.isfinite(fr).all() and (fr >= 0).all() and fr.sum() > 0):
+        raise ValueError(f"fractions = {fr.tolist()} must be finite, >= 0 and not all 0")
+    by = radius[3] if len(radius) == 4 else "mass"
+    if by not in ("mass", "number"):
+        raise ValueError(f"the fractions are by 'mass' or 'number', got {by!r}")
+    return SizeDistribution(kind, float(rr.min()), float(rr.max()), radii=tuple(rr.tolist()),
+                            fractions=tuple(fr.tolist()), by_mass=by == "mass")
+
+
 def add_source(sim, region: _Region, rate: Optional[float] = None,
                count: Optional[int] = None, radius: float = None,
                radius_max: Optional[float] = None, velocity=(0.0, 0.0, 0.0),
@@ -509,11 +630,8 @@ def add_source(sim, region: _Region, rate: Optional[float] = None,
                          f"or Band")
     if (rate is None) == (count is None):
         raise ValueError("give exactly one of rate [kg/s] and count [particles]")
-    if radius is None:
-        raise ValueError("radius [m] is required (radius_max for a size distribution)")
-    r0 = chk.real("radius", radius, lo=0, lo_open=True, unit="m")
-    r1 = r0 if radius_max is None else chk.real("radius_max", radius_max, lo=r0,
-                                                unit="m")
+    sizes = size_distribution(radius, radius_max)
+    r0, r1 = sizes.rmin, sizes.rmax
     vel = _vec("velocity", velocity)
     mats = sim.materials
     material = chk.index("material", material, len(mats), "material")
@@ -563,9 +681,27 @@ def add_source(sim, region: _Region, rate: Optional[float] = None,
     k = call_core(_core.hd_add_source, sim.handle, SHAPES[region.kind], region.geometry(),
                   1 if mode == "rate" else 2, amount, r0, r1, vel, material + 1, seed,
                   start, stop, tries)
+    if sizes.kind != "uniform":
+        _set_sizes(sim, int(k), sizes)
     src = Source(sim, int(k) - 1, region, mode)
+    src.sizes = sizes
+    src.params = {"amount": amount, "velocity": vel.tolist(), "material": material,
+                  "seed": seed, "start": start, "stop": stop, "tries": tries}
     sim._sources.append(src)
     return src
+
+
+def _set_sizes(sim, k: int, sizes: SizeDistribution) -> None:
+    """Hand source k's (1-based) size distribution to the core. A refusal there (none
+    expected after size_distribution's checks) would leave the source added with
+    uniform radii, so the checks above are the complete ones."""
+    radii = np.zeros(MAX_SIZES)
+    fr = np.zeros(MAX_SIZES)
+    radii[:len(sizes.radii)] = sizes.radii
+    fr[:len(sizes.fractions)] = sizes.fractions
+    call_core(_core.hd_set_source_sizes, sim.handle, k, SIZES[sizes.kind],
+              np.array([sizes.median, sizes.sigma]), len(sizes.radii), radii, fr,
+              1 if sizes.by_mass else 0)
 
 
 def exchange_report(sim) -> dict:
@@ -593,6 +729,51 @@ def before_chunk(sim) -> None:
         if callable(d.velocity):
             mode, vel, sp, vc = _field(d.region, d.velocity(sim.time))
             call_core(_core.hd_set_driven_velocity, sim.handle, d.index + 1, mode, vel, sp, vc)
+
+
+def exchange_namelist_groups(sim) -> tuple:
+    """The program's &source and &sink groups ([items], [items]) of sim's sources and
+    sinks, as they were added. Refused (ValueError) when one has already acted (inserted,
+    tried or removed anything) or the Python objects are not there (after a restart):
+    such a state goes to the program through a checkpoint (``restart_file``), which
+    carries each source's stream and accounts."""
+    rep = exchange_report(sim)
+    if len(rep["sources"]) != len(sim._sources) or len(rep["sinks"]) != len(sim._sinks):
+        raise ValueError("the sources and sinks of a restarted simulation go to the "
+                         "program through a checkpoint (checkpoint.write, then "
+                         "restart_file)")
+    for r in rep["sources"]:
+        if r["inserted"] or r["failed_attempts"] or r["recycled_mass"]:
+            raise ValueError("a source that has inserted or tried goes to the program "
+                             "through a checkpoint (checkpoint.write, then restart_file): "
+                             "its stream and accounts are not in the program's input")
+    for r in rep["sinks"]:
+        if r["removed"]:
+            raise ValueError("a sink that has removed particles goes to the program through "
+                             "a checkpoint (checkpoint.write, then restart_file)")
+    srcs, sinks = [], []
+    for src in sim._sources:
+        p, z = src.params, src.sizes
+        items = [("shape", src.region.kind)] + src.region.namelist_items()
+        items.append(("rate", p["amount"]) if src.mode == "rate"
+                     else ("count", int(p["amount"])))
+        items += [("rmin", z.rmin), ("rmax", z.rmax), ("velocity", p["velocity"]),
+                  ("source_material", p["material"]), ("seed", p["seed"]),
+                  ("start", p["start"])]
+        if math.isfinite(p["stop"]):
+            items.append(("stop", p["stop"]))
+        items += [("tries", p["tries"]), ("distribution", z.kind)]
+        if z.kind == "lognormal":
+            items += [("median", z.median), ("sigma", z.sigma)]
+        if z.kind == "discrete":
+            items += [("radii", list(z.radii)), ("fractions", list(z.fractions)),
+                      ("fractions_by", "mass" if z.by_mass else "number")]
+        srcs.append(items)
+    for sk in sim._sinks:
+        items = [("shape", sk.region.kind)] + sk.region.namelist_items()
+        items.append(("recycle_to", -1 if sk.recycle_to is None else sk.recycle_to.index))
+        sinks.append(items)
+    return srcs, sinks
 
 
 def namelist_groups(sim) -> list:

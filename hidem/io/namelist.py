@@ -3,7 +3,8 @@ back (a subset of the Fortran namelist syntax that covers hand-written inputs).
 
 The program's groups and their defaults are those of fortran/hidem_main.f90 (see
 docs/formats.md): ``&run`` once, then ``nmaterials`` ``&material`` groups, then
-``nwalls`` ``&wall`` groups, then any number of ``&driven`` groups (issue 20).
+``nwalls`` ``&wall`` groups, then any number of ``&driven``, ``&source`` and ``&sink``
+groups (issue 20).
 """
 
 from __future__ import annotations
@@ -93,6 +94,56 @@ SCHEMA = {
         "field_center": ("f", (3,), 0.0),
         "edge": ("f", (), 0.0),
     },
+    # issue 20: a source and a sink (hidem.sources, docs/sources.md): the region keys of
+    # &driven, then what goes in or out; any number of each after the walls, the
+    # sources numbered from 0 in file order
+    "source": {
+        "shape": ("s", (), "box"),
+        "lo": ("f", (3,), 0.0),
+        "hi": ("f", (3,), 0.0),
+        "origin": ("f", (3,), 0.0),
+        "axis": ("f", (3,), (0.0, 0.0, 1.0)),
+        "radius": ("f", (), 0.0),
+        "half_length": ("f", (), 0.0),
+        "half_angle": ("f", (), 0.0),
+        "outer_radius": ("f", (), 0.0),
+        "depth": ("f", (), 0.0),
+        "width": ("f", (), 0.0),
+        "along": ("f", (3,), 0.0),
+        "half_arc": ("f", (), 4.0),
+        "rate": ("f", (), 0.0),
+        "count": ("i", (), 0),
+        "rmin": ("f", (), 0.0),
+        "rmax": ("f", (), 0.0),
+        "velocity": ("f", (3,), 0.0),
+        "source_material": ("i", (), 0),
+        "seed": ("i", (), 0),
+        "start": ("f", (), 0.0),
+        "stop": ("f", (), math.inf),
+        "tries": ("i", (), 100),
+        "distribution": ("s", (), "uniform"),
+        "median": ("f", (), 0.0),
+        "sigma": ("f", (), 0.0),
+        "radii": ("f", (16,), 0.0),
+        "fractions": ("f", (16,), 0.0),
+        "fractions_by": ("s", (), "mass"),
+    },
+    "sink": {
+        "shape": ("s", (), "box"),
+        "lo": ("f", (3,), 0.0),
+        "hi": ("f", (3,), 0.0),
+        "origin": ("f", (3,), 0.0),
+        "axis": ("f", (3,), (0.0, 0.0, 1.0)),
+        "radius": ("f", (), 0.0),
+        "half_length": ("f", (), 0.0),
+        "half_angle": ("f", (), 0.0),
+        "outer_radius": ("f", (), 0.0),
+        "depth": ("f", (), 0.0),
+        "width": ("f", (), 0.0),
+        "along": ("f", (3,), 0.0),
+        "half_arc": ("f", (), 4.0),
+        "recycle_to": ("i", (), -1),
+    },
     "bonds": {
         "bond_file": ("s", (), ""),
     },
@@ -179,6 +230,53 @@ RULES = {
         "field_center": {},
         "edge": {"lo": 0.0},
     },
+    # "stop" may be infinite (the default: no end): its rule is the cross rule below
+    "source": {
+        "shape": {"choices": ("box", "cylinder", "cap", "band")},
+        "lo": {},
+        "hi": {},
+        "origin": {},
+        "axis": {},
+        "radius": {"lo": 0.0},
+        "half_length": {"lo": 0.0},
+        "half_angle": {"lo": 0.0},
+        "outer_radius": {"lo": 0.0},
+        "depth": {"lo": 0.0},
+        "width": {"lo": 0.0},
+        "along": {},
+        "half_arc": {"lo": 0.0},
+        "rate": {"lo": 0.0},
+        "count": {"lo": 0},
+        "rmin": {"lo": 0.0, "lo_open": True},
+        "rmax": {"lo": 0.0},
+        "velocity": {},
+        "source_material": {"lo": 0},
+        "seed": {"lo": 0},
+        "start": {},
+        "tries": {"lo": 1},
+        "distribution": {"choices": ("uniform", "volume", "lognormal", "discrete")},
+        "median": {"lo": 0.0},
+        "sigma": {"lo": 0.0},
+        "radii": {"lo": 0.0},
+        "fractions": {"lo": 0.0},
+        "fractions_by": {"choices": ("mass", "number")},
+    },
+    "sink": {
+        "shape": {"choices": ("box", "cylinder", "cap", "band")},
+        "lo": {},
+        "hi": {},
+        "origin": {},
+        "axis": {},
+        "radius": {"lo": 0.0},
+        "half_length": {"lo": 0.0},
+        "half_angle": {"lo": 0.0},
+        "outer_radius": {"lo": 0.0},
+        "depth": {"lo": 0.0},
+        "width": {"lo": 0.0},
+        "along": {},
+        "half_arc": {"lo": 0.0},
+        "recycle_to": {"lo": -1},
+    },
     "bonds": {},
     "periodic": {
         "box_lo": {},
@@ -224,6 +322,12 @@ def check_rules(gname: str, values: dict, restart: bool = False) -> None:
                                                 else x <= rule["hi"]))
             if not ok:
                 raise NamelistError(f"&{gname}: {name} = {x!r} {_words(rule)}")
+    if gname == "source":
+        if (values["rate"] > 0) == (values["count"] > 0):
+            raise NamelistError("&source: give exactly one of rate > 0 [kg/s] and count > 0 "
+                                "[particles]")
+        if math.isnan(values["stop"]):
+            raise NamelistError("&source: stop = NaN must be > start")
     if gname == "run" and not restart:
         if values["initial_overlap"] > values["max_overlap"]:
             raise NamelistError(f"&run: initial_overlap = {values['initial_overlap']!r} "
@@ -237,7 +341,8 @@ def check_rules(gname: str, values: dict, restart: bool = False) -> None:
 #: character lengths of the program's string variables
 STRING_LENGTHS = {"law": 16, "kernel": 16, "integrator": 16, "kind": 16, "shape": 16,
                   "field": 16, "particle_file": 512, "output_prefix": 512,
-                  "checkpoint_file": 512, "restart_file": 512}
+                  "checkpoint_file": 512, "restart_file": 512,
+                  "distribution": 16, "fractions_by": 16}
 
 
 class NamelistError(ValueError):

@@ -165,7 +165,8 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
     """Write the standalone program's input for ``sim``'s present state.
 
     Writes ``directory/name`` (the ``&run``, ``&material`` and ``&wall`` groups as
-    fortran/hidem_main.f90 reads them) and ``directory/particle_file`` (positions,
+    fortran/hidem_main.f90 reads them, and the ``&driven``, ``&source``, ``&sink``,
+    ``&bonds`` and ``&periodic`` groups of the features the scene uses) and ``directory/particle_file`` (positions,
     velocities, angular velocities, radii, materials, fixed flags, ids). Floats are
     written with repr precision, so the program reads back the very same numbers.
 
@@ -276,6 +277,13 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
     for k, items in enumerate(_sources.namelist_groups(sim)):
         text.append(f"! driven region {k}\n")
         text.append(format_group("driven", items))
+    src_groups, sink_groups = _sources.exchange_namelist_groups(sim)
+    for k, items in enumerate(src_groups):
+        text.append(f"! source {k}\n")
+        text.append(format_group("source", items))
+    for k, items in enumerate(sink_groups):
+        text.append(f"! sink {k}\n")
+        text.append(format_group("sink", items))
     req = getattr(sim, "_bond_requests", None)
     if req:
         if sim.step > 0:
@@ -377,8 +385,8 @@ def read_program_input(nml: PathLike) -> dict:
         if run["restart_file"].strip():
             # a restart: the checkpoint holds the rest, the program reads no other group
             check_rules("run", run, restart=True)
-            return {"run": run, "materials": [], "walls": [], "driven": [], "path": nml,
-                    "restart": True}
+            return {"run": run, "materials": [], "walls": [], "driven": [], "sources": [],
+                    "sinks": [], "path": nml, "restart": True}
         check_rules("run", run)
         mats = []
         for _ in range(run["nmaterials"]):
@@ -396,6 +404,12 @@ def read_program_input(nml: PathLike) -> dict:
             if groups[k][0] == "driven":
                 driven.append(apply_schema("driven", groups[k][1]))
                 check_rules("driven", driven[-1])
+        exchange = {"source": [], "sink": []}
+        for gname in ("source", "sink"):
+            for k in range(pos, len(groups)):
+                if groups[k][0] == gname:
+                    exchange[gname].append(apply_schema(gname, groups[k][1]))
+                    check_rules(gname, exchange[gname][-1])
         bonds = None
         if any(g[0] == "bonds" for g in groups[pos:]):
             bonds = apply_schema("bonds", take("bonds"))
@@ -406,7 +420,8 @@ def read_program_input(nml: PathLike) -> dict:
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
     return {"run": run, "materials": mats, "walls": walls, "driven": driven, "bonds": bonds,
-            "periodic": periodic, "path": nml, "restart": False}
+            "periodic": periodic, "sources": exchange["source"], "sinks": exchange["sink"],
+            "path": nml, "restart": False}
 
 
 # ---- running ---------------------------------------------------------------------------
