@@ -18,9 +18,10 @@ Measured (each on its own small scene, see the functions below):
   initial mass| / initial mass with a sink recycling into a source;
 * energy_closure: the ledger's closure error / the energy that flowed, the largest of a
   driven pile and a fed and drained box;
-* cundall_shell_regions: particles x steps / s of a 10^5 shell on a rigid core under
-  central gravity with an outward band at the pole and an inward band at the equator
-  (one thread, wall clock);
+* cundall_shell_regions: particles x steps / s of the settled 10^5 shell of
+  ``examples/shell.py --long`` (from the packing cache) on its rigid core under central
+  gravity, its ridge and trench driven and its sink recycling into its source (one
+  thread, no division, wall clock);
 * cundall_no_regions: bench/cundall.py --n 100000 with this build (a scene without
   regions; compare with the main branch's build on the same machine, docs/performance.md).
 
@@ -168,25 +169,14 @@ def recycling():
     return err, abs(e["closure_error"]) / flow(e, pe0)
 
 
-def shell_scene(n):
-    """The cached 2e5 shell packing (r = 4.8 mm in 1.005-1.024 m about a core of 1 m),
-    its first n spheres, on a rigid core under central gravity, an outward cap at the
-    pole and an inward band along the equator."""
-    cache = _HERE / "results" / "shell_200000_0.npz"
-    if not cache.exists():
-        cache = Path("/work/main/bench/results/shell_200000_0.npz")
-    d = np.load(cache)
-    pos, rad = d["pos"][:n], d["rad"][:n]
-    sim = hidem.Simulation(law="hertz", dt="auto", sort_every=1000)
-    sim.set_central_gravity((0, 0, 0), 9.81)
-    sim.add_material(hidem.Material(young=5e7, poisson=0.25, density=2650.0,
-                                    restitution=0.5, friction=0.5))
-    sim.add_wall(hidem.Sphere((0, 0, 0), 1.0, inside=False))
-    sim.add_particles(pos, rad)
-    sim.add_driven_region(sources.Cap((0, 0, 0), (0, 0, 1), 0.15, 1.03, 0.025),
-                          velocity=sources.Radial(0.01))
-    sim.add_driven_region(sources.Band((0, 0, 0), (0, 0, 1), 0.05, 1.03, 0.025),
-                          velocity=sources.Radial(-0.01))
+def shell_scene(n=100000, regions=1):
+    """The settled shell of ``examples/shell.py --long`` (n spheres of 2-3 cm on a core of
+    0.6 sqrt(n / 3000) m under central gravity, settled once and kept in the packing
+    cache, bench/results/shell_settled_*.npz: the first run settles it, minutes), with
+    its ridge and trench driven at 0.05 m/s and the recycling sink and source."""
+    from hidem import scenes
+    sim, info = scenes.shell(n=n, core_radius=0.6 * (n / 3000) ** 0.5, speed=0.05,
+                             regions=regions, cache=True)
     return sim
 
 

@@ -757,11 +757,14 @@ def exchange_namelist_groups(sim) -> tuple:
         items = [("shape", src.region.kind)] + src.region.namelist_items()
         items.append(("rate", p["amount"]) if src.mode == "rate"
                      else ("count", int(p["amount"])))
+        # the program's clock starts at 0: the times relative to now (the same numbers
+        # at time 0)
+        t0 = sim.time
         items += [("rmin", z.rmin), ("rmax", z.rmax), ("velocity", p["velocity"]),
                   ("source_material", p["material"]), ("seed", p["seed"]),
-                  ("start", p["start"])]
+                  ("start", p["start"] - t0)]
         if math.isfinite(p["stop"]):
-            items.append(("stop", p["stop"]))
+            items.append(("stop", p["stop"] - t0))
         items += [("tries", p["tries"]), ("distribution", z.kind)]
         if z.kind == "lognormal":
             items += [("median", z.median), ("sigma", z.sigma)]

@@ -59,10 +59,12 @@ OUTSIDE = sources.Box((0.2, 0.2, 0.2), (0.3, 0.3, 0.3))
     (shell, lambda s: s.add_source(sources.Band((0, 0, 0), (0, 0, 1), 0.01, 0.07, 0.02),
                                    rate=0.1, radius=1e-3), "outside the space"),
     # of no size (thinner than any sample of its bounding box)
-    (box, lambda s: s.add_source(sources.Box((0, 0, 0.1), (0.1, 0.1, 0.1 + 1e-13)),
-                                 rate=0.1, radius=R0), "zero size"),
-    (box, lambda s: s.add_sink(sources.Cylinder((0.05, 0.05, 0.1), (0, 0, 1), 1e-9, 0.01)),
-     "zero size"),
+    (box, lambda s: s.add_source(sources.Box((0, 0, 0.1), (0.1, 0.1, 0.1)),
+                                 rate=0.1, radius=R0), "zero or negative size"),
+    (box, lambda s: s.add_sink(sources.Band((0.05, 0.05, 0.1), (0, 0, 1), 1e-9, 0.04,
+                                            0.01)), "zero size"),
+    (box, lambda s: s.add_source(sources.Band((0.05, 0.05, 0.1), (0, 0, 1), 1e-9, 0.04,
+                                              0.01), rate=0.1, radius=R0), "zero size"),
     # non-finite values
     (box, lambda s: s.add_source(TOP, rate=0.1, radius=R0, velocity=(math.inf, 0, 0)),
      "not finite"),

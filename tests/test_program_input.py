@@ -29,6 +29,10 @@ def _scene_input(folder: Path) -> Path:
     # a driven region (issue 20), so that &driven's rules are broken too
     sim.add_driven_region(hidem.sources.Box((0, 0, 0), (0.02, 0.02, 0.005)),
                           velocity=(0.0, 0.0, 0.01))
+    # a source and a sink recycling into it, so that &source's and &sink's are too
+    src = sim.add_source(hidem.sources.Box((0, 0, 0.014), (0.02, 0.02, 0.02)), rate=1e-4,
+                         radius=("lognormal", 1e-3, 0.1), seed=1)
+    sim.add_sink(hidem.sources.Box((0, 0, 0.006), (0.02, 0.02, 0.008)), recycle_to=src)
     nml = program.write_program_input(sim, folder, steps=20, output_every=10,
                                       checkpoint_every=10)
     sim.close()
