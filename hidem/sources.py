@@ -113,12 +113,17 @@ class _Region:
         return self.depth(x) >= 0
 
     def sample(self, m: int = 4096, rng=0) -> np.ndarray:
-        """Up to m points [m] inside the region (uniform in its bounding box, rejected
-        outside), for checks."""
+        """Points [m] inside the region (uniform in its bounding box, rejected outside),
+        for checks: those of m draws, or, when fewer than 16 of them fall inside (a thin
+        band on a large sphere fills ~1e-4 of its box), of further batches of m up to
+        2^20 draws."""
+        return _sample_draws(self, m, rng)[0]
+
+    def volume(self, m: int = 8192) -> float:
+        """The region's volume [m^3], estimated from ``sample``'s draws."""
+        pts, draws = _sample_draws(self, m, 0)
         lo, hi = self.bounds()
-        gen = np.random.default_rng(rng)
-        p = lo + (hi - lo) * gen.random((m, 3))
-        return p[self.contains(p)]
+        return float(np.prod(hi - lo)) * len(pts) / draws
 
     def bounds(self):
         """An axis-aligned box (lo, hi) [m] holding the region."""
@@ -127,6 +132,20 @@ class _Region:
     def namelist_items(self) -> list:
         """The region's keys of the program's &driven group."""
         raise NotImplementedError
+
+
+def _sample_draws(region: _Region, m: int, rng):
+    """(points inside region, draws made): see _Region.sample."""
+    lo, hi = region.bounds()
+    gen = np.random.default_rng(rng)
+    pts, draws = [], 0
+    while True:
+        p = lo + (hi - lo) * gen.random((m, 3))
+        draws += m
+        pts.append(p[region.contains(p)])
+        if sum(len(q) for q in pts) >= 16 or draws >= 2 ** 20:
+            break
+    return np.concatenate(pts), draws
 
 
 class Box(_Region):
@@ -651,8 +670,7 @@ def add_source(sim, region: _Region, rate: Optional[float] = None,
     _check_walls(sim, region, pts)
     # what the region can hold: its volume (Monte Carlo over its bounding box) at a
     # random close packing fraction of 0.64
-    lo, hi = region.bounds()
-    vol = float(np.prod(hi - lo)) * len(pts) / 8192
+    vol = region.volume(8192)
     rho = mats[material].density
     cap_mass = 0.64 * vol * rho
     if rate is not None:

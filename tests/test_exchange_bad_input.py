@@ -121,3 +121,23 @@ def test_a_run_of_no_particles_keeps_the_clock():
     with pytest.raises(ValueError, match="no particles"):
         sim.run(duration=0.01, progress=False)
     assert sim.time == 0.0 and sim.step == 0
+
+
+def test_a_thin_band_on_a_large_shell_is_not_taken_for_zero_size():
+    """The ridge of examples/shell.py --long (a band 0.12 m wide and 0.15 m deep along a
+    1.2 rad arc of a 3.56 m sphere) fills ~2e-4 of its bounding box: the sample draws on
+    until it holds points, and the volume estimate is the band's (analytic, for a depth
+    small against the radius: width x depth x arc length at mid-depth; 30 %: the
+    estimate rests on ~20 points, a relative spread of ~1 / sqrt(20) = 22 %)."""
+    r_out, width, depth, half_arc = 3.564, 0.12, 0.15, 0.6
+    band = sources.Band((0, 0, 0), (1, 0, 0), width, r_out, depth, along=(0, 0, 1),
+                        half_arc=half_arc)
+    pts = band.sample(8192)
+    assert len(pts) >= 16 and band.contains(pts).all()
+    exact = width * depth * 2 * half_arc * (r_out - depth / 2)
+    assert abs(band.volume() - exact) < 0.3 * exact
+    sim = hidem.Simulation(law="hertz", dt="auto")
+    sim.add_material(hidem.GLASS)
+    sim.add_wall(hidem.Sphere((0, 0, 0), r_out - depth, inside=False))
+    sim.add_driven_region(band, velocity=sources.Radial(0.05))
+    assert len(sources.driven_regions(sim)) == 1
