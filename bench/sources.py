@@ -10,6 +10,9 @@ Measured (each on its own small scene, see the functions below):
 * driven_velocity_max_err: max |v - field| over the driven particles, sampled every
   ms of a pile through which a layer is driven down [m/s] (the field is imposed: 0.0);
 * mass_rate_rel_err: |inserted - rate t| / (rate t) over >= 1000 insertions;
+* mass_rate_rel_err_size_laws, insertions_size_laws_min: the same, the largest over
+  the size laws uniform in volume, lognormal, discrete by mass and by number (each
+  >= 1000 insertions, the fewest printed);
 * max_insertion_overlap: the largest overlap [m] of any two spheres or a sphere and a
   wall among 600 spheres inserted at rest without gravity (0.0: none, ever);
 * restart_mid_insertion_bit_identical: a run checkpointed while a source inserts and
@@ -114,6 +117,28 @@ def mass_rate():
     return abs(rep["inserted_mass"] - rate * stop) / (rate * stop), rep["inserted"]
 
 
+SIZE_LAWS = {"volume": ("volume", R0, R1),
+             "lognormal": ("lognormal", 1.2e-3, 0.12, R0, R1),
+             "discrete_mass": ("discrete", [R0, 1.25e-3, R1], [0.2, 0.3, 0.5]),
+             "discrete_number": ("discrete", [R0, 1.25e-3, R1], [0.2, 0.3, 0.5], "number")}
+
+
+def mass_rate_sizes():
+    """mass_rate's measure for each size law (no gravity, 0.6 kg/s over 0.05 s, run to
+    0.06 s): {law: (relative error, insertions)}."""
+    out = {}
+    for name, law in SIZE_LAWS.items():
+        sim = box(gravity=(0, 0, 0))
+        pos, r = hidem.packing.random_box(50, R1, LO, HI * [1, 1, 0.1], rng=0)
+        sim.add_particles(pos, r)
+        rate, stop = 0.6, 0.05
+        src = sim.add_source(TOP, rate=rate, radius=law, seed=3, stop=stop)
+        sim.run(duration=0.06, progress=False)
+        rep = src.report()
+        out[name] = (abs(rep["inserted_mass"] - rate * stop) / (rate * stop), rep["inserted"])
+    return out
+
+
 def insertion_overlap():
     sim = box(gravity=(0, 0, 0))
     pos, r = hidem.packing.random_box(100, R1, TOP.lo, TOP.hi, rng=1)
@@ -201,6 +226,9 @@ def main(argv=None):
     res = {}
     res["driven_velocity_max_err"], e1 = driven(a.quick)
     res["mass_rate_rel_err"], res["insertions"] = mass_rate()
+    sizes = mass_rate_sizes()
+    res["mass_rate_rel_err_size_laws"] = max(v[0] for v in sizes.values())
+    res["insertions_size_laws_min"] = min(v[1] for v in sizes.values())
     res["max_insertion_overlap"] = insertion_overlap()
     res["restart_mid_insertion_bit_identical"] = restart_mid_insertion()
     res["recycled_mass_rel_err"], e2 = recycling()
