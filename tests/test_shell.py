@@ -63,3 +63,22 @@ def test_shell_scene_keeps_its_mass_and_circulates(small_shell, tmp_path):
         geo = g.find("Geometry/DataItem")
         assert geo.get("Dimensions") == f"{n} 3"
         assert geo.text.startswith("s.h5:/frames/")
+
+
+def test_a_settled_shell_is_kept_in_the_packing_cache(tmp_path):
+    """scenes.shell(cache=folder) settles once and writes the settled positions; the
+    next call with the same arguments reads them back (no settling) and builds the same
+    scene; other arguments make another file."""
+    kw = dict(n=300, core_radius=0.6 * (300 / 3000) ** 0.5, settle_time=0.3, seed=2)
+    a, ia = scenes.shell(cache=tmp_path, **kw)
+    files = list(tmp_path.glob("shell_settled_n300_s2_*.npz"))
+    assert len(files) == 1 and not ia["settle"]["cached"]
+    b, ib = scenes.shell(cache=tmp_path, **kw)
+    assert ib["settle"]["cached"] and ib["settle"]["time"] == ia["settle"]["time"]
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.radii, b.radii)
+    assert not b.velocities.any() and b.time == 0.0
+    assert np.array_equal(ia["tracer_ids"], ib["tracer_ids"])
+    assert scenes.shell_cache_file(300, kw["core_radius"], (0.02, 0.03), 9.81,
+                                   scenes.SHELL_MATERIAL, "hertz", 2, 0.3, tmp_path) == files[0]
+    c, ic = scenes.shell(cache=tmp_path, **dict(kw, seed=3))
+    assert not ic["settle"]["cached"] and len(list(tmp_path.glob("*.npz"))) == 2
