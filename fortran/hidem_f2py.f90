@@ -1242,7 +1242,6 @@ subroutine hd_get_periodic(h, axis, lo, hi, rate, offset, ierr, errmsg)
     errmsg = err%msg
 end subroutine hd_get_periodic
 
-<<<<<<< HEAD
 ! ---- the live view (hidem.view.frames) ------------------------------------------------
 
 !> One frame of the live view: pts(:, k) the position [m] of particle order(k) (1-based)
@@ -1288,7 +1287,16 @@ subroutine hd_yield(h, ierr, errmsg)
     use hidem_errors, only: error_type
     implicit none
     integer(c_int), intent(in) :: h
-=======
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_yield(sim)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_yield
+
 ! ---- issue 20 (what remained): sources' size distributions ---------------------------
 
 !> Give source k (1-based) a size distribution (hidem_sources_sim sim_set_source_sizes):
@@ -1303,21 +1311,13 @@ subroutine hd_set_source_sizes(h, k, dist, par, nl, radii, fractions, by_mass, i
     implicit none
     integer(c_int), intent(in) :: h, k, dist, nl, by_mass
     real(c_double), intent(in) :: par(2), radii(16), fractions(16)
->>>>>>> issue20b
     integer(c_int), intent(out) :: ierr
     character(len=1024), intent(out) :: errmsg
     type(sim_type), pointer :: sim
     type(error_type) :: err
     call handle_get(h, sim, err)
-<<<<<<< HEAD
-    if (err%code == 0) call sim_yield(sim)
-    ierr = err%code
-    errmsg = err%msg
-end subroutine hd_yield
-=======
     if (err%code == 0) call sim_set_source_sizes(sim, k, dist, par, nl, radii, fractions, &
         by_mass /= 0, err)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_set_source_sizes
->>>>>>> issue20b
