@@ -27,6 +27,7 @@ module hidem_checkpoint
     use hidem_cards, only: pool_enable_bonds
     use hidem_bonds, only: nbond_state
     use hidem_state, only: e_bond, e_bond_released
+    use hidem_loads, only: loads_sizes, loads_pack, loads_unpack
     implicit none
     private
 
@@ -103,6 +104,9 @@ contains
         integer(i4) :: layout(2), pw(6)
         real(dp) :: pr(9)
         type(card_type), pointer :: c
+        integer(i4), allocatable :: ld_i(:)
+        real(dp), allocatable :: ld_r(:)
+        integer :: ld_ni, ld_nr
 
         n = sim%p%n
         nh = sim%pool%nhist
@@ -229,6 +233,17 @@ contains
                 end if
             end associate
         end if
+        ! version 3, pressure loads (flag bit 17, hidem_loads): sizes, ints, reals
+        if (btest(iset(13), 17)) then
+            call loads_sizes(sim%loads, ld_ni, ld_nr)
+            allocate(ld_i(ld_ni), ld_r(ld_nr))
+            call loads_pack(sim%loads, ld_i, ld_r)
+            if (ios == 0) write(u, iostat=ios, iomsg=msg) int(ld_ni, i4), int(ld_nr, i4), &
+                ld_i, ld_r
+            call mix(s, [int(ld_ni, i4), int(ld_nr, i4)])
+            call mix(s, ld_i)
+            call mix(s, ld_r)
+        end if
         if (ios == 0) write(u, iostat=ios, iomsg=msg) s%a, s%b, endmark
         call files_close_checked(u, path, ios, msg)
         if (ios /= 0) then
@@ -338,6 +353,9 @@ contains
         real(dp), allocatable :: src_r(:)
         integer(i4) :: src_n(2)
         integer(i1), allocatable :: seen(:)
+        integer(i4), allocatable :: ld_i(:)
+        real(dp), allocatable :: ld_r(:)
+        integer(i4) :: ld_n(2)
         integer(i4) :: layout(2), pw(6)
         real(dp) :: pr(9)
         integer(i4), allocatable :: pimg(:, :)
@@ -588,6 +606,22 @@ contains
             if (pw(5) > 0) call mix(s, pimg)
             if (pw(6) > 0) call mix(s, int(pshift, i4))
         end if
+        if (version >= 3 .and. btest(iset(13), 17)) then
+            read(u, iostat=ios) ld_n
+            if (ios /= 0 .or. any(ld_n < 1) .or. 4_i8 * ld_n(1) + 8_i8 * ld_n(2) > fsize) then
+                call fail(trim(path) // ' is truncated or corrupt (pressure loads)')
+                return
+            end if
+            allocate(ld_i(ld_n(1)), ld_r(ld_n(2)))
+            read(u, iostat=ios) ld_i, ld_r
+            if (ios /= 0) then
+                call fail(trim(path) // ' is truncated (pressure loads)')
+                return
+            end if
+            call mix(s, ld_n)
+            call mix(s, ld_i)
+            call mix(s, ld_r)
+        end if
         read(u, iostat=ios) sa, sb, em
         close(u)
         if (ios /= 0 .or. em /= endmark) then
@@ -724,6 +758,13 @@ contains
         end if
         if (allocated(src_i)) then
             call sim_sources_restore(sim, src_i, src_r, err)
+            if (err%code /= 0) then
+                call sim_reset(sim)
+                return
+            end if
+        end if
+        if (allocated(ld_i)) then
+            call loads_unpack(sim%loads, ld_i, ld_r, n, err)
             if (err%code /= 0) then
                 call sim_reset(sim)
                 return

@@ -1238,3 +1238,111 @@ subroutine hd_get_periodic(h, axis, lo, hi, rate, offset, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_periodic
+
+! ---- pressure loads (hidem_loads, hidem_loads_sim) ----
+
+!> Set the pressure load on n particles by user index ids(n) (1-based), each pushed
+!! along dirs(3, n) (normalised by the core) with the pressure acting on areas(n) [m^2]:
+!! P(t) = P0 xi (exp(-alpha (t - t0)) - exp(-beta (t - t0))), peak p0 [Pa], rates
+!! alpha < beta [1/s], start t0 [s].
+subroutine hd_set_pressure_load(h, n, ids, dirs, areas, p0, alpha, beta, t0, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_loads_sim, only: sim_set_pressure_load
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, n
+    integer(c_int), intent(in) :: ids(n)
+    real(c_double), intent(in) :: dirs(3, n), areas(n), p0, alpha, beta, t0
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call sim_set_pressure_load(sim, n, ids, dirs, areas, p0, alpha, &
+        beta, t0, err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_pressure_load
+
+!> The pressure load's size n (0: none) and pulse par(5) = p0 [Pa], alpha, beta [1/s],
+!! t0 [s], xi.
+subroutine hd_pressure_load_info(h, n, par, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h
+    integer(c_int), intent(out) :: n
+    real(c_double), intent(out) :: par(5)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    n = 0
+    par = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. sim%loads%on) then
+        n = sim%loads%n
+        par = [sim%loads%p0, sim%loads%alpha, sim%loads%beta, sim%loads%t0, sim%loads%xi]
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_pressure_load_info
+
+!> The pressure load's particles ids(n) (user indices, 1-based), unit directions
+!! dirs(3, n), areas(n) [m^2] and the load forces of the last force phase (3, n) [N].
+subroutine hd_pressure_load_get(h, n, ids, dirs, areas, forces, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_loads_sim, only: sim_get_pressure_load
+    use hidem_errors, only: error_type, raise, err_input
+    implicit none
+    integer(c_int), intent(in) :: h, n
+    integer(c_int), intent(out) :: ids(n)
+    real(c_double), intent(out) :: dirs(3, n), areas(n), forces(3, n)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    ids = 0
+    dirs = 0.0_c_double
+    areas = 0.0_c_double
+    forces = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. n /= sim%loads%n) call raise(err, err_input, &
+        'wrong pressure load count')
+    if (err%code == 0) call sim_get_pressure_load(sim, n, ids, dirs, areas, forces)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_pressure_load_get
+
+!> The core's pulse P(t) [Pa] at m times t(m) [s] (zeros without a load).
+subroutine hd_load_pressure(h, m, t, p, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_loads, only: loads_pressure
+    use hidem_errors, only: error_type
+    implicit none
+    integer(c_int), intent(in) :: h, m
+    real(c_double), intent(in) :: t(m)
+    real(c_double), intent(out) :: p(m)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    integer :: k
+    p = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0 .and. sim%loads%on) then
+        do k = 1, m
+            p(k) = loads_pressure(sim%loads, t(k))
+        end do
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_load_pressure

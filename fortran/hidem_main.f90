@@ -21,6 +21,7 @@ program hidem_main
     use hidem_checkpoint, only: checkpoint_read
     use hidem_integrator, only: integrator_select, scheme_verlet, scheme_symplectic_euler
     use hidem_sources_sim, only: sim_add_driven
+    use hidem_loads_sim, only: sim_read_load_file
     implicit none
 
     integer, parameter :: maxv = 64
@@ -82,6 +83,11 @@ program hidem_main
     character(len=512) :: bond_file = ''
     namelist /bonds/ bond_file
     character(len=*), parameter :: bonds_keys = 'bond_file'
+    ! &loads (optional, after the walls): the pressure load's file and pulse (hidem_loads)
+    character(len=512) :: load_file = ''
+    real(dp) :: p0 = 1.0e8_dp, alpha = 1.0e4_dp, beta = 1.0e5_dp, t0 = 0.0_dp
+    namelist /loads/ load_file, p0, alpha, beta, t0
+    character(len=*), parameter :: loads_keys = 'load_file, p0, alpha, beta, t0'
     character(len=*), parameter :: wall_keys = 'kind, point, normal, wall_radius, ' // &
         'half_length, inside, nv, vertices, wall_material, velocity, angular_velocity, center'
     character(len=*), parameter :: driven_keys = 'shape, lo, hi, origin, axis, radius, ' // &
@@ -179,6 +185,10 @@ program hidem_main
     read(u, nml=bonds, iostat=ios, iomsg=msg)
     if (ios > 0) call bad_group('bonds', 1, bonds_keys)
     rewind(u)
+    read(u, nml=loads, iostat=ios, iomsg=msg)
+    if (ios > 0) call bad_group('loads', 1, loads_keys)
+    if (ios == 0) call check_loads()
+    rewind(u)
     call read_driven()
     ! &periodic, when the input has one
     rewind(u)
@@ -208,6 +218,9 @@ program hidem_main
         trim(integrator) == 'symplectic_euler'), err)
     call check()
     if (len_trim(bond_file) > 0) call sim_bonds_read_file(sim, trim(bond_file), err)
+    call check()
+    if (len_trim(load_file) > 0) call sim_read_load_file(sim, trim(load_file), p0, alpha, &
+        beta, t0, err)
     call check()
     call sim_prepare(sim, err)
     call check()
@@ -509,6 +522,8 @@ contains
             read(buf, nml=material, iostat=ios2, iomsg=msg2)
         case ('driven')
             read(buf, nml=driven, iostat=ios2, iomsg=msg2)
+        case ('loads')
+            read(buf, nml=loads, iostat=ios2, iomsg=msg2)
         case default
             read(buf, nml=wall, iostat=ios2, iomsg=msg2)
         end select
@@ -525,7 +540,7 @@ contains
         case ('central', 'check_dt', 'inside', 'axes')
             words = 'a logical (.true./.false.)'
         case ('law', 'kernel', 'integrator', 'particle_file', 'output_prefix', &
-              'checkpoint_file', 'restart_file', 'kind', 'shape', 'field')
+              'checkpoint_file', 'restart_file', 'kind', 'shape', 'field', 'load_file')
             words = 'a quoted string'
         case default
             words = 'a real number'
@@ -578,6 +593,14 @@ contains
             call die('&run: regions = ' // trim(t))
         end if
     end subroutine check_run
+
+    !> &loads: the pulse's rules (the core checks alpha < beta and the load file's values)
+    subroutine check_loads()
+        call need_real('loads', 'p0', p0, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_real('loads', 'alpha', alpha, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_real('loads', 'beta', beta, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+        call need_finite('loads', 't0', [t0])
+    end subroutine check_loads
 
     subroutine check_material()
         call need_real('material', 'young', young, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')

@@ -13,6 +13,7 @@ module hidem_state
         division_free
     use hidem_sources, only: sources_type, sources_free
     use hidem_periodic, only: periodic_type
+    use hidem_loads, only: loads_type
     implicit none
     private
 
@@ -79,6 +80,7 @@ module hidem_state
         integer(i4), allocatable :: cand(:), candl(:)
         type(sources_type) :: src             !< driven regions (hidem_sources)
         type(bonds_type) :: bonds                !< bonded particles (hidem_bonds)
+        type(loads_type) :: loads             !< external pressure loads (hidem_loads)
     end type sim_type
 
     interface
@@ -100,6 +102,7 @@ contains
         if (allocated(sim%mats)) deallocate(sim%mats)
         if (allocated(sim%pairs)) deallocate(sim%pairs)
         sim%bonds = bonds_type()
+        sim%loads = loads_type()
         sim%nwall = 0
         sim%nmat = 0
         sim%p%n = 0
@@ -153,7 +156,7 @@ contains
     !! 6 tangential, 7 rolling, 8 energy guard, 9:10 rotation mode + 1, 11 the scalar
     !! pair kernel, 12 driven regions: their checkpoint section follows, 13 bonds: their
     !! section follows, 14 periodic: its section follows, 15:16 the integration scheme
-    !! id, hidem_integrator), 14 cards,
+    !! id, hidem_integrator, 17 pressure loads: their section follows), 14 cards,
     !! 15 division stored, 16 step of the last spatial sort.
     !! rset: 1 time, 2 dt, 3 skin, 4 max_overlap, 5 initial_overlap, 6:8 gravity,
     !! 9:11 central centre, 12 central mu, 13:22 energy accounts 1:10 (the entries
@@ -184,6 +187,7 @@ contains
         if (sim%src%nd + sim%src%nsink + sim%src%nsrc > 0) f = ibset(f, 12)
         if (sim%bonds%on) f = ibset(f, 13)
         if (sim%per%on) f = ibset(f, 14)
+        if (sim%loads%on) f = ibset(f, 17)
         iset(1:8) = [int(sim%model%law, i8), int(sim%nmat, i8), int(sim%p%n, i8), &
             int(sim%nwall, i8), int(sim%pool%nhist, i8), int(sim%div%nx, i8), &
             int(sim%div%ny, i8), int(sim%div%nz, i8)]

@@ -26,6 +26,7 @@ module hidem_step
     use hidem_diagnostics, only: sim_energy_now
     use hidem_bonds, only: bonds_forces
     use hidem_bonding, only: sim_bonds_attach, sim_bonds_check_run
+    use hidem_loads, only: loads_apply, loads_check_run
     implicit none
     private
 
@@ -107,6 +108,8 @@ contains
             sim%prepared = .true.
         end if
         call sim_bonds_check_run(sim, err)
+        if (err%code /= 0) return
+        call loads_check_run(sim%loads, sim%src%nsink + sim%src%nsrc, err)
         if (err%code /= 0) return
         if (sim%per%on .and. sim%p%n > 0) then
             call periodic_check(sim%per, maxval(sim%p%radius(1:sim%p%n)), sim%skin, &
@@ -429,6 +432,9 @@ contains
                 sim%dt, sim%time + sim%dt, incr, erel)
             if (incr) sim%acc(e_bond_released) = sim%acc(e_bond_released) + erel
         end if
+        ! pressure loads at the time of these positions, their work booked as external
+        if (sim%loads%on .and. sim%p%n > 0) call loads_apply(sim%loads, sim%p, &
+            merge(sim%time + sim%dt, sim%time, incr), sim%dt, incr, sim%acc(e_external))
         do w = 1, sim%nwall
             sim%walls(w)%force = wf(:, w)
             sim%walls(w)%torque = wt(:, w)

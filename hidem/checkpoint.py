@@ -48,12 +48,14 @@ CHECKPOINT_VERSION = 3
 #: the versions ``read`` and the core accept (1: without the card pool's layout; 2:
 #: without the features' sections; 3: with them, in this order: the driven regions when
 #: bit 12 of iset[12] is set, the bonds' section when bit 13 is set, the periodic
-#: section when bit 14 is set)
+#: section when bit 14 is set, the pressure loads' section when bit 17 is set)
 READABLE_VERSIONS = (1, 2, 3)
 #: the flag bit (of iset[12], 0-based) of the driven regions' section (issue 20)
 _SOURCES_BIT = 12
 #: the flag bit of the bonds' section (issue 21)
 _BOND_BIT = 13
+#: the flag bit of the pressure loads' section (issue 21, fortran/hidem_loads.f90)
+_LOADS_BIT = 17
 #: version of the HDF5 layout written by ``to_hdf5`` (root attribute
 #: ``hidem_checkpoint_hdf5_version``)
 HDF5_VERSION = 1
@@ -465,6 +467,13 @@ def read(path: PathLike) -> dict:
         codes = r.take("i1", int(pw[5]), "periodic", mix=False).astype("<i4")
         r.mixed.append(codes.tobytes())
         out["periodic"]["halo_shift"] = codes
+    out["loads"] = None
+    if version >= 3 and (int(iset[12]) >> _LOADS_BIT) & 1:
+        ni, nr = (int(x) for x in r.take("<i4", 2, "pressure loads"))
+        if ni < 2 or nr != 5 + 7 * (ni - 1):
+            raise HidemError(f"{path} is corrupt (pressure loads): refused")
+        out["loads"] = {"ints": r.take("<i4", ni, "pressure loads"),
+                        "reals": r.take("<f8", nr, "pressure loads")}
     if r.off + 24 > len(data) or data[r.off + 16:r.off + 24] != END_MARKER:
         raise HidemError(f"{path} is truncated (no end marker): refused")
     sa, sb = (int(x) for x in np.frombuffer(data, "<i8", 2, r.off))
@@ -579,6 +588,14 @@ def _encode(d: dict) -> bytes:
         body.append(put(img, "<i4", img.shape, "periodic/images"))
         mixed.append(np.ascontiguousarray(codes, dtype="<i4").tobytes())
         body.append(np.ascontiguousarray(codes, dtype="i1").tobytes())
+    ld = d.get("loads")
+    if (ld is not None) != (version >= 3 and bool((int(iset[12]) >> _LOADS_BIT) & 1)):
+        raise ValueError("the pressure loads are present exactly when bit 17 of iset[12] "
+                         "(0-based) is set, in version 3")
+    if ld is not None:
+        body.append(put([len(ld["ints"]), len(ld["reals"])], "<i4", (2,), "loads/sizes"))
+        body.append(put(ld["ints"], "<i4", (len(ld["ints"]),), "loads/ints"))
+        body.append(put(ld["reals"], "<f8", (len(ld["reals"]),), "loads/reals"))
     a, b = _fletcher(mixed)
     head = [MAGIC, np.array([version], "<i4").tobytes()]
     tail = [np.array([a, b], dtype="<i8").tobytes(), END_MARKER]
@@ -730,6 +747,14 @@ def to_hdf5(checkpoint_path: PathLike, h5_path: PathLike) -> Path:
                 pg.attrs["units"] = "lo, hi, offset, drift: m; shear_rate: 1/s"
                 for key in ("axis", "lo", "hi", "images", "halo_shift"):
                     pg.create_dataset(key, data=per[key])
+            if d.get("loads") is not None:
+                lg = f.create_group("loads")
+                lg.create_dataset("ints", data=d["loads"]["ints"])
+                lg.create_dataset("reals", data=d["loads"]["reals"])
+                lg.attrs["note"] = ("the pressure load (fortran/hidem_loads.f90 loads_pack): "
+                                    "ints [n, user index (1-based) per load], reals [P0 (Pa), "
+                                    "alpha, beta (1/s), xi, t0 (s), directions (3 n), areas "
+                                    "(n, m^2), forces of the last force phase (3 n, N)]")
 
     return _atomic(h5_path, produce)
 
@@ -804,6 +829,9 @@ def from_hdf5(h5_path: PathLike, checkpoint_path: PathLike) -> Path:
             d["periodic"].update({"lees_edwards": bool(pg.attrs["lees_edwards"]),
                                   **{key: float(pg.attrs[key]) for key in
                                      ("shear_rate", "offset", "drift")}})
+        d["loads"] = None
+        if "loads" in f:
+            d["loads"] = {"ints": f["loads"]["ints"][()], "reals": f["loads"]["reals"][()]}
     return write_raw(d, checkpoint_path)
 
 

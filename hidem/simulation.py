@@ -1303,6 +1303,20 @@ class Simulation(PeriodicMixin):
         from . import bonds as _bonds
         return _bonds.fragments(self)
 
+    def add_pressure_load(self, ids, directions, areas, P0: float, alpha: float,
+                          beta: float, t0: Optional[float] = None) -> int:
+        """Push particles ids along directions (m, 3) with the pressure pulse
+        P(t) = P0 xi (exp(-alpha (t - t0)) - exp(-beta (t - t0))) [Pa] on areas (m,)
+        [m^2] (hidem.loads.add_pressure_load; docs/loads.md); returns m."""
+        from . import loads as _loads
+        return _loads.add_pressure_load(self, ids, directions, areas, P0, alpha, beta, t0)
+
+    def pressure_load(self):
+        """The pressure load (ids, directions, areas, last forces [N], pulse), or None
+        (hidem.loads.pressure_load)."""
+        from . import loads as _loads
+        return _loads.pressure_load(self)
+
     def contacts(self) -> dict:
         """Touching contacts now: i, j (particle indices; a wall w as j = -(w+1)),
         force (m, 3) [N] on particle i, point (m, 3) [m]."""

@@ -96,6 +96,13 @@ SCHEMA = {
     "bonds": {
         "bond_file": ("s", (), ""),
     },
+    "loads": {
+        "load_file": ("s", (), ""),
+        "p0": ("f", (), 1.0e8),
+        "alpha": ("f", (), 1.0e4),
+        "beta": ("f", (), 1.0e5),
+        "t0": ("f", (), 0.0),
+    },
     "periodic": {
         "axes": ("l", (3,), False),
         "box_lo": ("f", (3,), 0.0),
@@ -180,6 +187,12 @@ RULES = {
         "edge": {"lo": 0.0},
     },
     "bonds": {},
+    "loads": {
+        "p0": {"lo": 0.0, "lo_open": True},
+        "alpha": {"lo": 0.0, "lo_open": True},
+        "beta": {"lo": 0.0, "lo_open": True},
+        "t0": {},
+    },
     "periodic": {
         "box_lo": {},
         "box_hi": {},

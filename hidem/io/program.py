@@ -35,7 +35,7 @@ from .namelist import NamelistError, apply_schema, check_rules, format_group, pa
 __all__ = ["program_path", "write_program_input", "read_program_input", "run_program",
            "ProgramResult", "read_snapshot", "snapshot_paths", "snapshots_to_hdf5",
            "write_particle_file", "read_particle_file", "PARTICLE_MAGIC",
-           "SNAPSHOT_MAGIC", "SNAPSHOT_VERSION", "write_bond_file"]
+           "SNAPSHOT_MAGIC", "SNAPSHOT_VERSION", "write_bond_file", "write_load_file"]
 
 PARTICLE_MAGIC = b"HIDEMP01"
 SNAPSHOT_MAGIC = b"HIDEMS01"
@@ -286,6 +286,14 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
                         np.concatenate([r[1] for r in req]))
         text.append("! the bonds asked for with Simulation.bond\n")
         text.append(format_group("bonds", [("bond_file", "bonds.bin")]))
+    lreq = getattr(sim, "_load_request", None)
+    if lreq is not None:
+        ids, dirs, areas, P0, alpha, beta, t0 = lreq
+        write_load_file(directory / "loads.bin", ids, dirs, areas)
+        text.append("! the pressure load of Simulation.add_pressure_load\n")
+        text.append(format_group("loads", [("load_file", "loads.bin"), ("p0", float(P0)),
+                                           ("alpha", float(alpha)), ("beta", float(beta)),
+                                           ("t0", float(t0))]))
     if any(sim.periodic):
         lo, hi = sim.box
         text.append("! periodic boundaries (hidem.periodic)\n")
@@ -313,6 +321,26 @@ def write_bond_file(path: PathLike, pairs, props) -> Path:
         f.write(np.array([np.finfo(np.float64).max], "<f8").tobytes())
         f.write(np.ascontiguousarray(p + 1, dtype="<i4").tobytes())
         f.write(np.ascontiguousarray(q, dtype="<f8").tobytes())
+    return path
+
+
+def write_load_file(path: PathLike, ids, directions, areas) -> Path:
+    """Write the program's load file (docs/formats.md): ids (m,) 0-based particle
+    indices, directions (m, 3) as given to Simulation.add_pressure_load (the core
+    normalises them), areas (m,) [m^2]; the pulse is in the &loads group."""
+    i = np.asarray(ids, dtype=np.int64).ravel()
+    d = np.asarray(directions, dtype=np.float64)
+    a = np.asarray(areas, dtype=np.float64).ravel()
+    if d.shape != (len(i), 3) or a.shape != (len(i),) or len(i) == 0:
+        raise ValueError(f"ids must be (m,), directions (m, 3) and areas (m,) with m >= 1, "
+                         f"got {i.shape}, {d.shape}, {a.shape}")
+    path = Path(path)
+    with open(path, "wb") as f:
+        f.write(b"HIDEML01")
+        f.write(np.array([1, len(i)], "<i4").tobytes())
+        f.write(np.ascontiguousarray(i + 1, dtype="<i4").tobytes())
+        f.write(np.ascontiguousarray(d, dtype="<f8").tobytes())
+        f.write(np.ascontiguousarray(a, dtype="<f8").tobytes())
     return path
 
 
@@ -399,6 +427,10 @@ def read_program_input(nml: PathLike) -> dict:
         bonds = None
         if any(g[0] == "bonds" for g in groups[pos:]):
             bonds = apply_schema("bonds", take("bonds"))
+        ldg = [g for g in groups[pos:] if g[0] == "loads"]
+        loads = apply_schema("loads", ldg[0][1]) if ldg else None
+        if loads is not None:
+            check_rules("loads", loads)
         per = [g for g in groups if g[0] == "periodic"]
         periodic = apply_schema("periodic", per[0][1]) if per else None
         if periodic is not None:
@@ -406,7 +438,7 @@ def read_program_input(nml: PathLike) -> dict:
     except NamelistError as e:
         raise NamelistError(f"{nml}: {e}") from None
     return {"run": run, "materials": mats, "walls": walls, "driven": driven, "bonds": bonds,
-            "periodic": periodic, "path": nml, "restart": False}
+            "periodic": periodic, "loads": loads, "path": nml, "restart": False}
 
 
 # ---- running ---------------------------------------------------------------------------
