@@ -107,7 +107,7 @@ contains
         if (.not. allocated(bd%ev_time)) then
             allocate(bd%ev_time(64), bd%ev_ij(2, 64), bd%ev_mode(64))
         else if (bd%nev == size(bd%ev_time)) then
-            cap = 2 * size(bd%ev_time)
+            cap = max(64, 2 * size(bd%ev_time))   ! a restart leaves size 0 when none broke yet
             allocate(tt(cap), ij(2, cap), mm(cap))
             tt(1:bd%nev) = bd%ev_time(1:bd%nev)
             ij(:, 1:bd%nev) = bd%ev_ij(:, 1:bd%nev)

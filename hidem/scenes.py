@@ -980,3 +980,13 @@ def shell_sink_asymmetry(sim, info) -> float:
     mp = float(m[sel & (h > 0)].sum())
     mm = float(m[sel & (h < 0)].sum())
     return 0.0 if mp + mm == 0 else (mp - mm) / (mp + mm)
+
+
+# ----------------------------------------------------------------------------------
+# rock blasting (issue 21): built in hidem/scenes_blasting.py
+# ----------------------------------------------------------------------------------
+
+from .scenes_blasting import (ROCK, ROCK_CEMENT, blasting, fragment_sizes,  # noqa: E402
+                              mass_passing, throw)
+
+__all__ += ["blasting", "ROCK", "ROCK_CEMENT", "fragment_sizes", "mass_passing", "throw"]

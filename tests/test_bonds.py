@@ -498,3 +498,22 @@ def test_bond_network_xdmf(tmp_path):
     assert np.allclose(m.points, sim.positions)
     lab = m.point_data["fragment"]
     assert lab[0] == lab[2] == lab[4] and lab[1] == lab[3] and lab[0] != lab[1]
+
+
+def test_restart_before_any_bond_broke_then_breaking(tmp_path):
+    """A checkpoint of a bonded block with no bond broken yet restores an empty event
+    list; the events that come after the restart are recorded (the list grows from
+    nothing: a size-0 list once made the growth write past its end) and the run
+    continues bit for bit."""
+    from hidem import checkpoint
+    sim = _pulled_bar()
+    sim.run(steps=200, progress=False)
+    assert len(sim.broken_bonds()["time"]) == 0
+    path = tmp_path / "intact.chk"
+    checkpoint.write(sim, path)
+    back = hidem.Simulation.restart(path)
+    for s in (sim, back):
+        s.run(steps=2300, progress=False)
+    assert len(back.broken_bonds()["time"]) > 0
+    for u, v in zip(_state(sim), _state(back)):
+        assert np.array_equal(u, v)

@@ -1,0 +1,164 @@
+#!/usr/bin/env python
+"""HiDEM's rock-blasting scene: a bonded block of polydisperse spheres (Weibull bond
+strengths), a vertical borehole near the free face, the hole's lining loaded by a
+detonation's pressure pulse P(t) = P0 xi (exp(-alpha t) - exp(-beta t)); run at two
+peak pressures, the fragments and their throw compared (docs/loads.md).
+
+    .venv/bin/python examples/blasting.py [--n 20000] [--steps 1500] [--out out/blasting]
+    .venv/bin/python examples/blasting.py --p0 1.5e8 4.5e8
+
+Writes out/blasting/: for each peak pressure P (in MPa, e.g. p150):
+blast_pP.h5 + blast_pP.xmf (HDF5 frames of position, velocity, angular velocity;
+ParaView: open the .xmf), network_pP_NN.xmf (the intact-bond network as lines, point
+data fragment id, at each frame), frame_pP_*.png (a slice through the hole's
+mid-height, coloured by the broken-bond density around each sphere); and
+fragments.png (cumulative mass passing against fragment size for both pressures, and
+the throw distribution of the fragments beyond the free face), summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import hidem
+from hidem import scenes
+
+
+def broken_density(sim, n0_bonds):
+    """Per particle: the share of its bonds at the start that are broken now."""
+    b = sim.bonds()["pairs"]
+    now = np.bincount(b.ravel(), minlength=sim.n)
+    return np.where(n0_bonds > 0, 1.0 - now / np.maximum(n0_bonds, 1), 0.0)
+
+
+def render(sim, info, dens, path, title):
+    """A slab through the hole's mid-height (|z - zc| < one spacing), seen from +z,
+    spheres coloured by broken-bond density (0 intact .. 1 all broken)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import EllipseCollection
+    from matplotlib.figure import Figure
+    x, r = sim.positions, sim.radii
+    zc = 0.5 * info["hi"][2]
+    sel = np.abs(x[:, 2] - zc) < 0.03
+    fig = Figure(figsize=(6.4, 5.6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    d = 2 * r[sel]
+    ec = EllipseCollection(d, d, np.zeros_like(d), units="xy", offsets=x[sel][:, :2],
+                           offset_transform=ax.transData, cmap="inferno_r",
+                           edgecolors="none")
+    ec.set_array(dens[sel])
+    ec.set_clim(0.0, 1.0)
+    ax.add_collection(ec)
+    hx, hy, rh = info["hole"]
+    ax.add_patch(__import__("matplotlib.patches", fromlist=["Circle"]).Circle(
+        (hx, hy), rh, fill=False, color="tab:blue", lw=1.0, ls="--"))
+    ax.axvline(info["free_face_x"], color="tab:green", lw=0.8, ls=":")
+    ax.set_xlim(-0.02, info["hi"][0] + 0.25)
+    ax.set_ylim(-0.02, info["hi"][1] + 0.02)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (free face: dotted)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(ec, ax=ax, label="broken-bond density")
+    fig.savefig(path)
+
+
+def run_one(P0, args, out):
+    sim, info = scenes.blasting(n=args.n, P0=P0, seed=args.seed)
+    tag = f"p{P0 / 1e6:.0f}"
+    # the bonds join their cards at the first run: count them after one step
+    sim.run(steps=1, progress=False)
+    n0 = np.bincount(sim.bonds()["pairs"].ravel(), minlength=sim.n)
+    nb0 = int(n0.sum() // 2)
+    frames = max(1, args.steps // args.frames)
+    sim.output(out / f"blast_{tag}.h5", every=frames)
+    hidem.bonds.write_network(sim, out / f"network_{tag}_00.xmf")
+    t0 = time.perf_counter()
+    k = 0
+    done = 1
+    while done < args.steps:
+        chunk = min(frames, args.steps - done)
+        sim.run(steps=chunk, progress=False)
+        done += chunk
+        k += 1
+        render(sim, info, broken_density(sim, n0), out / f"frame_{tag}_{k:02d}.png",
+               f"P0 = {P0 / 1e6:.0f} MPa, t = {sim.time * 1e3:.2f} ms")
+        hidem.bonds.write_network(sim, out / f"network_{tag}_{k:02d}.xmf")
+    wall = time.perf_counter() - t0
+    fr = scenes.fragment_sizes(sim)
+    e = sim.energies()
+    nbroken = len(sim.broken_bonds()["time"])
+    th = scenes.throw(fr, info["free_face_x"], min_size=0.0)
+    res = {"P0": P0, "particles": sim.n, "bonds": nb0, "broken": nbroken,
+           "broken_fraction": nbroken / nb0, "fragments": int(len(fr["mass"])),
+           "steps": args.steps, "time": sim.time, "dt": sim.dt, "wall_s": wall,
+           "cundall": sim.n * (args.steps - 1) / wall,
+           "x50": float(np.interp(0.5, *scenes.mass_passing(fr["size"], fr["mass"])[::-1])),
+           "throw_max": float(th.max()) if th.size else 0.0,
+           "throw_count": int(th.size),
+           "external_work": e["external_work"], "closure_error": e["closure_error"]}
+    sim.close()
+    return res, fr, info
+
+
+def plot(results, path):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(10, 4.2), dpi=100)
+    FigureCanvasAgg(fig)
+    a1, a2 = fig.subplots(1, 2)
+    for res, fr, info in results:
+        s, f = scenes.mass_passing(fr["size"], fr["mass"])
+        a1.step(s * 100, f * 100, where="post",
+                label=f"P0 = {res['P0'] / 1e6:.0f} MPa: {res['broken']} bonds broken, "
+                      f"x50 = {res['x50'] * 100:.1f} cm")
+        th = scenes.throw(fr, info["free_face_x"])
+        if th.size:
+            a2.hist(th * 100, bins=25, alpha=0.6, weights=None,
+                    label=f"P0 = {res['P0'] / 1e6:.0f} MPa (max {th.max() * 100:.1f} cm)")
+    a1.set_xscale("log")
+    a1.set_xlabel("fragment size (equivalent sphere diameter) [cm]")
+    a1.set_ylabel("cumulative mass passing [%]")
+    a1.legend(fontsize=8, loc="upper left")
+    a1.set_title("fragment size distribution", fontsize=10)
+    a2.set_xlabel("fragment centre of mass beyond the free face [cm]")
+    a2.set_ylabel("fragments")
+    a2.set_title(f"throw at t = {results[0][0]['time'] * 1e3:.2f} ms", fontsize=10)
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--p0", type=float, nargs=2, default=(1.5e8, 4.5e8))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="out/blasting")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results = []
+    for P0 in args.p0:
+        res, fr, info = run_one(P0, args, out)
+        print(json.dumps(res), flush=True)
+        results.append((res, fr, info))
+    plot(results, out / "fragments.png")
+    summary = {"runs": [r[0] for r in results], "wall_s": time.perf_counter() - t0}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"wrote {out}/ in {summary['wall_s']:.0f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

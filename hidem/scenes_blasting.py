@@ -1,0 +1,137 @@
+"""HiDEM's rock-blasting scene (docs/loads.md): a bonded block of polydisperse spheres
+with a vertical borehole near one face (the free face), the borehole's lining loaded by
+a detonation's pressure pulse; the bonds break into fragments, which are thrown out of
+the free face.
+
+``blasting`` builds the scene; ``fragment_sizes``, ``mass_passing`` and ``throw`` measure
+its outcome (fragment size distribution, cumulative mass passing against size, the
+distance of each fragment's centre of mass beyond the free face).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from . import _checks as chk
+from . import loads as _loads
+from . import packing
+from .bonds import BondMaterial
+from .materials import Material
+from .simulation import Simulation
+
+__all__ = ["blasting", "ROCK", "ROCK_CEMENT", "fragment_sizes", "mass_passing", "throw"]
+
+#: The rock's grains: granite-like density; linear contacts about as stiff as the
+#: cement's bonds (kn ~ pi E_c R / 2 for R = 1 cm), some damping and friction.
+ROCK = Material(young=3.0e10, poisson=0.25, density=2700.0, restitution=0.3,
+                friction=0.5, kn=5.0e8)
+#: The cement: E_c 30 GPa, strengths of a weak rock (tension 10 MPa, shear 20 MPa)
+#: with Weibull scatter (modulus 3) per bond.
+ROCK_CEMENT = BondMaterial(young=3.0e10, tensile_strength=1.0e7, shear_strength=2.0e7,
+                           stiffness_ratio=2.5, radius_factor=1.0, weibull_modulus=3.0,
+                           seed=1)
+
+
+def blasting(n: int = 20000, P0: float = 3.0e8, alpha: float = 2.0e3, beta: float = 2.0e4,
+             spacing: float = 0.02, radius_spread: float = 0.25, jitter: float = 0.04,
+             hole_radius: Optional[float] = None, burden: Optional[float] = None,
+             material: Material = ROCK, cement: BondMaterial = ROCK_CEMENT,
+             seed: int = 0, dt="auto"):
+    """The blasting scene: a block of at least n spheres on a jittered simple-cubic
+    lattice of the given spacing [m] (x and y twice the height z), radii uniform in
+    [(1 - radius_spread), 1] x 0.45 spacing, bonded to every neighbour within 0.3
+    spacing of surface gap with the cement (Weibull strengths); a vertical borehole of
+    hole_radius [m] (default 2.5 spacing) at distance burden [m] (default a third of
+    the block's length) from the free face x = max; the back face's layer (x = 0) held
+    fixed (the rock behind); the pulse P(t) = P0 xi (exp(-alpha t) - exp(-beta t)) [Pa]
+    (peak P0, alpha < beta [1/s]) on the hole's lining from t = 0, each lining sphere
+    pushed radially outward with its share of the hole's wall area. No gravity (the
+    run lasts milliseconds).
+
+    Returns (sim, info): info holds free_face_x [m], hole (centre x, y, radius) [m],
+    lining (ids), block lo, hi [m], P0, alpha, beta, peak_time [s]."""
+    n = chk.integer("n", n, lo=100)
+    P0 = chk.real("P0", P0, lo=0.0, lo_open=True, unit="Pa")
+    spacing = chk.real("spacing", spacing, lo=0.0, lo_open=True, unit="m")
+    radius_spread = chk.real("radius_spread", radius_spread, lo=0.0, hi=0.5)
+    jitter = chk.real("jitter", jitter, lo=0.0, hi=0.05)
+    if not isinstance(cement, BondMaterial):
+        raise ValueError(f"cement must be a hidem.BondMaterial, got {cement!r}")
+    _loads.peak_time(alpha, beta)                     # checks 0 < alpha < beta
+    nz = max(4, math.ceil((1.08 * n / 4.0) ** (1.0 / 3.0)))
+    while True:
+        nx = ny = 2 * nz
+        rh = 2.5 * spacing if hole_radius is None else chk.real(
+            "hole_radius", hole_radius, lo=0.0, lo_open=True, unit="m")
+        lx = nx * spacing
+        b = lx / 3.0 if burden is None else chk.real("burden", burden, lo=0.0,
+                                                     lo_open=True, unit="m")
+        if not rh + spacing < b < lx - rh - spacing:
+            raise ValueError(f"burden = {b!r} m must leave the hole (radius {rh!r} m) "
+                             f"inside the block of length {lx!r} m")
+        g = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz),
+                                 indexing="ij"), -1).reshape(-1, 3)
+        rng = np.random.default_rng(seed)
+        x = (g + 0.5) * spacing + rng.uniform(-jitter, jitter, g.shape) * spacing
+        hx, hy = lx - b, 0.5 * ny * spacing
+        rho = np.hypot(x[:, 0] - hx, x[:, 1] - hy)
+        keep = rho > rh
+        if keep.sum() >= n:
+            break
+        nz += 1
+    x, g = x[keep], g[keep]
+    rad = 0.45 * spacing * rng.uniform(1.0 - radius_spread, 1.0, len(x))
+    fixed = g[:, 0] == 0
+    sim = Simulation(law="linear", dt=dt, skin=0.05 * spacing)
+    sim.add_material(material)
+    sim.add_particles(x, rad, fixed=fixed)
+    sim.bond(within=0.3 * spacing, material=cement)
+    ids, dirs, areas = _loads.borehole_lining(x, rad, (hx, hy, 0.0), (0.0, 0.0, 1.0), rh,
+                                              shell=spacing)
+    sim.add_pressure_load(ids, dirs, areas, P0=P0, alpha=alpha, beta=beta, t0=0.0)
+    lo = np.zeros(3)
+    hi = np.array([nx, ny, nz], float) * spacing
+    info = {"free_face_x": float((x[:, 0] + rad).max()), "hole": (hx, hy, rh),
+            "lining": ids, "lo": lo, "hi": hi, "P0": P0, "alpha": float(alpha),
+            "beta": float(beta), "peak_time": _loads.peak_time(alpha, beta),
+            "n": int(len(x)), "fixed": np.flatnonzero(fixed)}
+    return sim, info
+
+
+def fragment_sizes(sim, density: Optional[float] = None) -> dict:
+    """The fragments now (connected components of the intact bonds): label per
+    particle, mass [kg] per fragment, size [m] = the diameter of the sphere of the
+    fragment's volume (its spheres' volume), centre of mass [m] (k, 3), centre-of-mass
+    velocity [m/s] (k, 3)."""
+    fr = sim.fragments()
+    lab = fr["label"]
+    m = sim.masses
+    k = int(lab.max()) + 1 if len(lab) else 0
+    mass = np.bincount(lab, weights=m, minlength=k)
+    vol = np.bincount(lab, weights=4.0 / 3.0 * math.pi * sim.radii ** 3, minlength=k)
+    x, v = sim.positions, sim.velocities
+    com = np.stack([np.bincount(lab, weights=m * x[:, d], minlength=k) for d in range(3)],
+                   1) / mass[:, None]
+    vcom = np.stack([np.bincount(lab, weights=m * v[:, d], minlength=k) for d in range(3)],
+                    1) / mass[:, None]
+    return {"label": lab, "mass": mass, "size": (6.0 * vol / math.pi) ** (1.0 / 3.0),
+            "com": com, "velocity": vcom}
+
+
+def mass_passing(sizes, masses):
+    """Cumulative mass passing: (sorted sizes [m], fraction of the mass in fragments of
+    that size or smaller)."""
+    s = np.asarray(sizes, float)
+    w = np.asarray(masses, float)
+    o = np.argsort(s, kind="stable")
+    return s[o], np.cumsum(w[o]) / w.sum()
+
+
+def throw(frag: dict, free_face_x: float, min_size: float = 0.0) -> np.ndarray:
+    """Distance [m] of each fragment's centre of mass beyond the free face (x), for the
+    fragments beyond it and at least min_size [m] large (the fly-rock's throw)."""
+    d = frag["com"][:, 0] - free_face_x
+    return d[(d > 0) & (frag["size"] >= min_size)]
