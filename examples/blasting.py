@@ -4,16 +4,17 @@ strengths), a vertical borehole near the free face, the hole's lining loaded by 
 detonation's pressure pulse P(t) = P0 xi (exp(-alpha t) - exp(-beta t)); run at two
 peak pressures, the fragments and their throw compared (docs/loads.md).
 
-    .venv/bin/python examples/blasting.py [--n 20000] [--steps 1500] [--out out/blasting]
-    .venv/bin/python examples/blasting.py --p0 1.5e8 4.5e8
+    .venv/bin/python examples/blasting.py [--n 20000] [--steps 6000] [--out out/blasting]
+    .venv/bin/python examples/blasting.py --p0 3e7 1e8
 
-Writes out/blasting/: for each peak pressure P (in MPa, e.g. p150):
+Writes out/blasting/: for each peak pressure P (in MPa, e.g. p30):
 blast_pP.h5 + blast_pP.xmf (HDF5 frames of position, velocity, angular velocity;
 ParaView: open the .xmf), network_pP_NN.xmf (the intact-bond network as lines, point
 data fragment id, at each frame), frame_pP_*.png (a slice through the hole's
 mid-height, coloured by the broken-bond density around each sphere); and
 fragments.png (cumulative mass passing against fragment size for both pressures, and
-the throw distribution of the fragments beyond the free face), summary.json.
+the throw distribution of the fragments beyond the free face), fragments_pP.npz (label
+per sphere; mass, size, centre of mass and its velocity per fragment), summary.json.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def render(sim, info, dens, path, title):
     ax.add_patch(__import__("matplotlib.patches", fromlist=["Circle"]).Circle(
         (hx, hy), rh, fill=False, color="tab:blue", lw=1.0, ls="--"))
     ax.axvline(info["free_face_x"], color="tab:green", lw=0.8, ls=":")
-    ax.set_xlim(-0.02, info["hi"][0] + 0.25)
+    ax.set_xlim(-0.02, info["hi"][0] + 0.12)
     ax.set_ylim(-0.02, info["hi"][1] + 0.02)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m] (free face: dotted)")
@@ -94,6 +95,7 @@ def run_one(P0, args, out):
         hidem.bonds.write_network(sim, out / f"network_{tag}_{k:02d}.xmf")
     wall = time.perf_counter() - t0
     fr = scenes.fragment_sizes(sim)
+    np.savez(out / f"fragments_{tag}.npz", **{k: v for k, v in fr.items()})
     e = sim.energies()
     nbroken = len(sim.broken_bonds()["time"])
     th = scenes.throw(fr, info["free_face_x"], min_size=0.0)
@@ -104,6 +106,8 @@ def run_one(P0, args, out):
            "x50": float(np.interp(0.5, *scenes.mass_passing(fr["size"], fr["mass"])[::-1])),
            "throw_max": float(th.max()) if th.size else 0.0,
            "throw_count": int(th.size),
+           "throw_speed_max": float(fr["velocity"][fr["com"][:, 0] > info["free_face_x"], 0]
+                                    .max()) if th.size else 0.0,
            "external_work": e["external_work"], "closure_error": e["closure_error"]}
     sim.close()
     return res, fr, info
@@ -124,7 +128,10 @@ def plot(results, path):
         if th.size:
             a2.hist(th * 100, bins=25, alpha=0.6, weights=None,
                     label=f"P0 = {res['P0'] / 1e6:.0f} MPa (max {th.max() * 100:.1f} cm)")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
     a1.set_xscale("log")
+    a1.xaxis.set_major_formatter(ScalarFormatter())
+    a1.xaxis.set_minor_formatter(NullFormatter())
     a1.set_xlabel("fragment size (equivalent sphere diameter) [cm]")
     a1.set_ylabel("cumulative mass passing [%]")
     a1.legend(fontsize=8, loc="upper left")
@@ -140,9 +147,9 @@ def plot(results, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20000)
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--frames", type=int, default=6)
-    ap.add_argument("--p0", type=float, nargs=2, default=(1.5e8, 4.5e8))
+    ap.add_argument("--p0", type=float, nargs=2, default=(3e7, 1e8))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/blasting")
     args = ap.parse_args(argv)

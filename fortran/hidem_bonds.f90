@@ -195,7 +195,16 @@ contains
                         mode = 2
                     end if
                     if (mode /= 0) then
-                        released = released + bond_energy_of(s)
+                        ! the energy the bond held at these positions, and the work its
+                        ! force would have done over the half step that velocity Verlet
+                        ! now leaves out (the trapezoid's second end): without it each
+                        ! break leaves dt/2 F . v unbooked (docs/bonds.md)
+                        f = fn * nv + fs
+                        mv = mt * nv + mb
+                        released = released + bond_energy_of(s) + 0.5_dp * dt * ( &
+                            dot_product(f, vel(:, i) - vel(:, j)) &
+                            + dot_product(cross(ai * nv, f) + mv, omega(:, i)) &
+                            + dot_product(cross((-aj) * nv, -f) - mv, omega(:, j)))
                         call bonds_add_event(bd, t, id(i), id(j), mode)
                         s = 0.0_dp
                         c => c%next

@@ -278,7 +278,7 @@ contains
         ld%on = .true.
     end subroutine loads_unpack
 
-    !> The program's load file (docs/formats.md): 'HIDEML01', version 1 (int32), n
+    !> The program's load file (docs/loads.md): 'HIDEML01', version 1 (int32), n
     !! (int32), then user indices (n int32, 1-based), directions (3 n float64), areas
     !! (n float64), little-endian as the machine writes it. The pulse comes from &loads.
     subroutine loads_read_file(ld, path, p0, alpha, beta, t0, npart, err)

@@ -26,16 +26,17 @@ __all__ = ["blasting", "ROCK", "ROCK_CEMENT", "fragment_sizes", "mass_passing", 
 
 #: The rock's grains: granite-like density; linear contacts about as stiff as the
 #: cement's bonds (kn ~ pi E_c R / 2 for R = 1 cm), some damping and friction.
-ROCK = Material(young=3.0e10, poisson=0.25, density=2700.0, restitution=0.3,
-                friction=0.5, kn=5.0e8)
-#: The cement: E_c 30 GPa, strengths of a weak rock (tension 10 MPa, shear 20 MPa)
-#: with Weibull scatter (modulus 3) per bond.
-ROCK_CEMENT = BondMaterial(young=3.0e10, tensile_strength=1.0e7, shear_strength=2.0e7,
-                           stiffness_ratio=2.5, radius_factor=1.0, weibull_modulus=3.0,
+ROCK = Material(young=1.0e10, poisson=0.25, density=2700.0, restitution=0.3,
+                friction=0.5, kn=1.5e8)
+#: The cement: E_c 10 GPa (a soft rock: the time step is sqrt(3) that of granite's
+#: 30 GPa), mean strengths tension 30 MPa, shear 60 MPa, with Weibull scatter (modulus
+#: 5) per bond.
+ROCK_CEMENT = BondMaterial(young=1.0e10, tensile_strength=3.0e7, shear_strength=6.0e7,
+                           stiffness_ratio=2.5, radius_factor=1.0, weibull_modulus=5.0,
                            seed=1)
 
 
-def blasting(n: int = 20000, P0: float = 3.0e8, alpha: float = 2.0e3, beta: float = 2.0e4,
+def blasting(n: int = 20000, P0: float = 1.0e8, alpha: float = 1.0e4, beta: float = 1.0e5,
              spacing: float = 0.02, radius_spread: float = 0.25, jitter: float = 0.04,
              hole_radius: Optional[float] = None, burden: Optional[float] = None,
              material: Material = ROCK, cement: BondMaterial = ROCK_CEMENT,

@@ -325,7 +325,7 @@ def write_bond_file(path: PathLike, pairs, props) -> Path:
 
 
 def write_load_file(path: PathLike, ids, directions, areas) -> Path:
-    """Write the program's load file (docs/formats.md): ids (m,) 0-based particle
+    """Write the program's load file (docs/loads.md): ids (m,) 0-based particle
     indices, directions (m, 3) as given to Simulation.add_pressure_load (the core
     normalises them), areas (m,) [m^2]; the pulse is in the &loads group."""
     i = np.asarray(ids, dtype=np.int64).ravel()

@@ -1,0 +1,125 @@
+"""The rock-blasting scene (hidem/scenes_blasting.py, examples/blasting.py;
+docs/loads.md): a small, fast version of the scene at two peak pressures."""
+
+import math
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem import scenes
+from hidem import loads as hl
+
+STEPS = 3000      # 0.34 ms of simulated time: the pulse (peak at 26 us) has acted and
+                  # fragments have begun to leave the free face
+
+
+@pytest.fixture(scope="module")
+def two_blasts():
+    out = {}
+    for P0 in (3e7, 1e8):
+        sim, info = scenes.blasting(n=3000, P0=P0, seed=0)
+        sim.run(steps=1, progress=False)
+        nb = len(sim.bonds()["pairs"])
+        sim.run(steps=STEPS - 1, progress=False)
+        fr = scenes.fragment_sizes(sim)
+        out[P0] = {"sim": sim, "info": info, "bonds": nb,
+                   "broken": len(sim.broken_bonds()["time"]), "frag": fr,
+                   "energies": sim.energies()}
+    yield out
+    for v in out.values():
+        v["sim"].close()
+
+
+def test_scene_geometry():
+    """At least n spheres, polydisperse, a hole (no centre within its radius of the
+    axis), the lining loaded radially outward with the hole wall's area shared, the
+    back layer fixed, every neighbour bonded."""
+    sim, info = scenes.blasting(n=3000, P0=1e8)
+    assert sim.n >= 3000
+    r = sim.radii
+    assert r.max() / r.min() > 1.2
+    hx, hy, rh = info["hole"]
+    x = sim.positions
+    rho = np.hypot(x[:, 0] - hx, x[:, 1] - hy)
+    assert rho.min() > rh
+    ld = sim.pressure_load()
+    assert set(ld["ids"]) == set(info["lining"])
+    radial = (x[ld["ids"], :2] - [hx, hy]) / rho[ld["ids"], None]
+    assert np.allclose(ld["directions"][:, :2], radial, atol=1e-12)
+    height = info["hi"][2]
+    # the areas sum to the hole's wall over the lining's span (docs/loads.md)
+    assert ld["areas"].sum() == pytest.approx(2 * math.pi * rh * height, rel=0.1)
+    assert ld["P0"] == 1e8 and ld["t0"] == 0.0
+    assert np.all(sim.fixed[info["fixed"]])
+    assert np.all(x[info["fixed"], 0] < 0.05)
+    sim.run(steps=1, progress=False)
+    nb = len(sim.bonds()["pairs"])
+    assert nb > 2.5 * sim.n            # close to 3 per sphere on a cubic lattice
+
+
+def test_higher_peak_pressure_breaks_more_and_finer(two_blasts):
+    """The blasting trend: a higher peak pressure breaks more bonds, makes more and
+    finer fragments (smaller mass-median size x50) and throws more fragments past the
+    free face, farther."""
+    lo, hi = two_blasts[3e7], two_blasts[1e8]
+    assert hi["broken"] / hi["bonds"] > lo["broken"] / lo["bonds"] + 0.1
+
+    def x50(v):
+        s, f = scenes.mass_passing(v["frag"]["size"], v["frag"]["mass"])
+        return float(np.interp(0.5, f, s))
+    assert x50(hi) < 0.5 * x50(lo)
+    assert len(hi["frag"]["mass"]) > len(lo["frag"]["mass"])
+    th_lo = scenes.throw(lo["frag"], lo["info"]["free_face_x"])
+    th_hi = scenes.throw(hi["frag"], hi["info"]["free_face_x"])
+    assert th_hi.size > th_lo.size and th_hi.size > 5
+    assert th_hi.max() > (th_lo.max() if th_lo.size else 0.0)
+
+
+def test_mass_passing_and_fragment_sizes(two_blasts):
+    """Fragment sizes are the diameters of spheres of the fragments' volume: their
+    volumes add up to the spheres'; the mass passing curve rises to 1."""
+    v = two_blasts[1e8]
+    sim, fr = v["sim"], v["frag"]
+    vol = (math.pi / 6) * fr["size"] ** 3
+    assert vol.sum() == pytest.approx((4 / 3 * math.pi * sim.radii ** 3).sum(), rel=1e-12)
+    assert fr["mass"].sum() == pytest.approx(sim.masses.sum(), rel=1e-12)
+    s, f = scenes.mass_passing(fr["size"], fr["mass"])
+    assert np.all(np.diff(s) >= 0) and np.all(np.diff(f) >= 0) and f[-1] == pytest.approx(1)
+
+
+def test_blast_books_the_pulse_work(two_blasts):
+    """The pulse's work is booked as external work and it is what came in; the ledger
+    closes within 1 % of it with the scene's damped contacts (measured 2e-3 and 6e-3:
+    the contact law's first-order residual, see the next test)."""
+    for v in two_blasts.values():
+        e = v["energies"]
+        assert e["external_work"] > 0
+        assert abs(e["closure_error"]) < 1e-2 * e["external_work"]
+
+
+def test_ledger_closes_with_elastic_contacts():
+    """With elastic, frictionless contacts the blast's ledger closes within 1e-3 of the
+    pulse's work, breakage included (measured 7e-5 at 1e8 Pa; 2.5e-3 before each break
+    booked the half step of work velocity Verlet leaves out, docs/bonds.md). With the
+    scene's damped, frictional contacts the residual is the contact law's (first order
+    in dt: 5.5e-3 at the scene's dt, 2.7e-3 at dt/2), not the load's or the bonds'."""
+    import dataclasses
+    mat = dataclasses.replace(scenes.ROCK, restitution=1.0, friction=0.0)
+    sim, _ = scenes.blasting(n=3000, P0=1e8, material=mat)
+    sim.run(steps=STEPS, progress=False)
+    e = sim.energies()
+    assert len(sim.broken_bonds()["time"]) > 1000
+    assert abs(e["closure_error"]) < 1e-3 * e["external_work"]
+    sim.close()
+
+
+def test_bad_scene_arguments():
+    with pytest.raises(ValueError, match="P0"):
+        scenes.blasting(n=500, P0=-1.0)
+    with pytest.raises(ValueError, match="must be < beta"):
+        scenes.blasting(n=500, alpha=1e5, beta=1e4)
+    with pytest.raises(ValueError, match="burden"):
+        scenes.blasting(n=500, burden=1e-3)
+    with pytest.raises(ValueError, match="cement"):
+        scenes.blasting(n=500, cement="granite")
