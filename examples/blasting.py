@@ -8,8 +8,8 @@ peak pressures, the fragments and their throw compared (docs/loads.md).
     .venv/bin/python examples/blasting.py --p0 3e7 1e8
 
 Writes out/blasting/: for each peak pressure P (in MPa, e.g. p30):
-blast_pP.h5 + blast_pP.xmf (HDF5 frames of position, velocity, angular velocity;
-ParaView: open the .xmf), network_pP_NN.xmf (the intact-bond network as lines, point
+blast_pP.h5 + blast_pP.xmf (HDF5 frames of position, velocity, angular velocity,
+and the broken-bond events in /bond_events; ParaView: open the .xmf), network_pP_NN.xmf (the intact-bond network as lines, point
 data fragment id, at each frame), frame_pP_*.png (a slice through the hole's
 mid-height, coloured by the broken-bond density around each sphere); and
 fragments.png (cumulative mass passing against fragment size for both pressures, and
@@ -109,7 +109,16 @@ def run_one(P0, args, out):
            "throw_speed_max": float(fr["velocity"][fr["com"][:, 0] > info["free_face_x"], 0]
                                     .max()) if th.size else 0.0,
            "external_work": e["external_work"], "closure_error": e["closure_error"]}
+    ev = sim.broken_bonds()
     sim.close()
+    # the broken-bond events beside the frames (time [s], particle ids, mode)
+    import h5py
+    with h5py.File(out / f"blast_{tag}.h5", "a") as f:
+        g = f.create_group("bond_events")
+        g.create_dataset("time", data=ev["time"])
+        g.create_dataset("ids", data=ev["ids"])
+        g.create_dataset("mode", data=np.array([str(m) for m in ev["mode"]], dtype="S8"))
+        g.attrs["note"] = "broken bonds: time [s], the pair's particle ids, tension/shear"
     return res, fr, info
 
 
@@ -130,6 +139,7 @@ def plot(results, path):
                     label=f"P0 = {res['P0'] / 1e6:.0f} MPa (max {th.max() * 100:.1f} cm)")
     from matplotlib.ticker import NullFormatter, ScalarFormatter
     a1.set_xscale("log")
+    a1.set_xticks([1, 2, 5, 10, 20, 50])
     a1.xaxis.set_major_formatter(ScalarFormatter())
     a1.xaxis.set_minor_formatter(NullFormatter())
     a1.set_xlabel("fragment size (equivalent sphere diameter) [cm]")

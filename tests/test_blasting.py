@@ -123,3 +123,28 @@ def test_bad_scene_arguments():
         scenes.blasting(n=500, burden=1e-3)
     with pytest.raises(ValueError, match="cement"):
         scenes.blasting(n=500, cement="granite")
+
+
+def test_example_writes_its_outputs(tmp_path):
+    """examples/blasting.py at a tiny size writes every output it promises."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    import h5py
+    ex = Path(__file__).resolve().parents[1] / "examples" / "blasting.py"
+    out = tmp_path / "blast"
+    r = subprocess.run([sys.executable, str(ex), "--n", "500", "--steps", "300",
+                        "--frames", "2", "--out", str(out)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    for tag in ("p30", "p100"):
+        for name in (f"blast_{tag}.h5", f"blast_{tag}.xmf", f"network_{tag}_00.xmf",
+                     f"network_{tag}_02.xmf", f"frame_{tag}_02.png", f"fragments_{tag}.npz"):
+            assert (out / name).is_file(), name
+        with h5py.File(out / f"blast_{tag}.h5") as f:
+            assert "bond_events" in f and "particles" in f
+    assert (out / "fragments.png").is_file()
+    runs = json.loads((out / "summary.json").read_text())["runs"]
+    assert [r["P0"] for r in runs] == [3e7, 1e8]
+    assert runs[1]["broken"] > runs[0]["broken"]
