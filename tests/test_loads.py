@@ -233,3 +233,33 @@ def test_loads_with_sinks_refused_at_the_run():
     sim.add_sink(hidem.sources.Box((-1, -1, -1), (-0.5, -0.5, -0.5)))
     with pytest.raises(HidemError, match="sinks or sources"):
         sim.run(steps=1, progress=False)
+
+
+def test_program_input_mid_run_refused(tmp_path):
+    """Mid-run a loaded scene goes to the program through a checkpoint (the program's
+    clock starts at 0): write_program_input says so."""
+    from hidem.io.program import write_program_input
+    sim = _gas(n=2, velocities=False)
+    sim.add_pressure_load([0], [[1, 0, 0]], [1e-6], P0=P0, alpha=ALPHA, beta=BETA)
+    sim.run(steps=2, progress=False)
+    with pytest.raises(ValueError, match="through a checkpoint"):
+        write_program_input(sim, tmp_path, steps=10)
+
+
+def test_program_restarts_a_checkpoint_mid_pulse(tmp_path):
+    """A Python checkpoint taken while the pulse acts, continued by the program
+    (restart_file), gives the bits the Python run gives."""
+    from hidem import checkpoint as hc
+    from hidem.io.program import read_snapshot, run_program
+    sim = _bonded_block(P=4e7)
+    sim.run(steps=500, progress=False)
+    ck = tmp_path / "mid.chk"
+    hc.write(sim, ck)
+    nml = hc.write_restart_input(ck, tmp_path / "p", 1000)
+    sim.run(steps=1000, progress=False)
+    res = run_program(nml, timeout=120)
+    assert res.returncode == 0, res.stderr
+    snap = read_snapshot(res.final)
+    assert np.array_equal(snap["position"], sim.positions)
+    assert np.array_equal(snap["velocity"], sim.velocities)
+    assert snap["energies"]["external_work"] == sim.energies()["external_work"]

@@ -288,6 +288,10 @@ def write_program_input(sim, directory: PathLike, steps: int, output_every: int 
         text.append(format_group("bonds", [("bond_file", "bonds.bin")]))
     lreq = getattr(sim, "_load_request", None)
     if lreq is not None:
+        if sim.step > 0:
+            raise ValueError("a scene with a pressure load goes to the program mid-run "
+                             "through a checkpoint (checkpoint.write, then restart_file): "
+                             "the program's clock starts at 0, the pulse's at t0")
         ids, dirs, areas, P0, alpha, beta, t0 = lreq
         write_load_file(directory / "loads.bin", ids, dirs, areas)
         text.append("! the pressure load of Simulation.add_pressure_load\n")
