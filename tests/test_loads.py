@@ -103,6 +103,23 @@ def test_loads_follow_their_particles_through_spatial_sorts():
     assert np.array_equal(out[0][1], out[1][1])
 
 
+def test_loads_in_a_divided_run_as_undivided():
+    """The load is applied after the division's boundary forces are delivered: a divided
+    run of particles moving alone gives the undivided run's bits."""
+    out = []
+    for regions in (1, (2, 2, 1)):
+        rng = np.random.default_rng(3)
+        x = np.stack(np.meshgrid(*(np.arange(4),) * 3, indexing="ij"), -1).reshape(-1, 3)
+        sim = hidem.Simulation(law="linear", dt=1e-7, skin=0.5 * R, regions=regions)
+        sim.add_material(_material())
+        sim.add_particles(x * 10.0 * R, R, velocities=rng.normal(0, 1.0, x.shape))
+        sim.add_pressure_load([0, 21, 63], [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
+                              [1e-6] * 3, P0=P0, alpha=ALPHA, beta=BETA)
+        sim.run(steps=1500, progress=False)
+        out.append(sim.velocities)
+    assert np.array_equal(out[0], out[1])
+
+
 def _bonded_block(nx=6, load=True, P=P0, restitution=1.0):
     """A small SC bonded block, the pulse on the particles of one face pushing inwards."""
     a = 2 * R + 1e-3 * R
