@@ -20,7 +20,7 @@
 !! sort reorders the particles). A particle whose motion is prescribed (p%fixed /= 0)
 !! carries no load. Cost: a scene without loads never calls this module (ld%on false).
 module hidem_loads
-    use hidem_kinds, only: dp, i4
+    use hidem_kinds, only: dp, i4, i8
     use hidem_errors, only: error_type, raise, err_input, err_state
     use hidem_particles, only: particles_type
     use, intrinsic :: ieee_arithmetic, only: ieee_is_finite
@@ -289,7 +289,7 @@ contains
         type(error_type), intent(inout) :: err
         character(len=8) :: mg
         integer(i4) :: version, n
-        integer(kind=8) :: fsize
+        integer(i8) :: fsize
         integer(i4), allocatable :: user(:)
         real(dp), allocatable :: dir(:, :), area(:)
         integer :: u, ios
@@ -302,7 +302,7 @@ contains
         inquire(unit=u, size=fsize)
         read(u, iostat=ios) mg, version, n
         if (ios /= 0 .or. mg /= 'HIDEML01' .or. version /= 1 .or. n < 1 &
-                .or. 16_8 + 36_8 * n /= fsize) then
+                .or. 16_i8 + 36_i8 * n /= fsize) then
             close(u)
             call raise(err, err_input, path // ' is not a hidem load file of version 1 ' &
                 // '(or is truncated)')
