@@ -9,7 +9,8 @@ peak pressures, the fragments and their throw compared (docs/loads.md).
 
 Writes out/blasting/: for each peak pressure P (in MPa, e.g. p30):
 blast_pP.h5 + blast_pP.xmf (HDF5 frames of position, velocity, angular velocity,
-and the broken-bond events in /bond_events; ParaView: open the .xmf), network_pP_NN.xmf (the intact-bond network as lines, point
+the broken-bond events in /bond_events and the intact network and fragment labels of
+each frame in /bond_network; ParaView: open the .xmf), network_pP_NN.xmf (the intact-bond network as lines, point
 data fragment id, at each frame), frame_pP_*.png (a slice through the hole's
 mid-height, coloured by the broken-bond density around each sphere); and
 fragments.png (cumulative mass passing against fragment size for both pressures, and
@@ -37,6 +38,13 @@ def broken_density(sim, n0_bonds):
     b = sim.bonds()["pairs"]
     now = np.bincount(b.ravel(), minlength=sim.n)
     return np.where(n0_bonds > 0, 1.0 - now / np.maximum(n0_bonds, 1), 0.0)
+
+
+def snapshot_network(sim):
+    """The intact-bond network now: step, time [s], pairs (m, 2), fragment labels."""
+    return {"step": sim.step, "time": sim.time,
+            "pairs": sim.bonds()["pairs"].astype(np.int32),
+            "fragment": sim.fragments()["label"].astype(np.int32)}
 
 
 def render(sim, info, dens, path, title):
@@ -82,17 +90,18 @@ def run_one(P0, args, out):
     frames = max(1, args.steps // args.frames)
     sim.output(out / f"blast_{tag}.h5", every=frames)
     hidem.bonds.write_network(sim, out / f"network_{tag}_00.xmf")
+    network = [snapshot_network(sim)]
     t0 = time.perf_counter()
     k = 0
-    done = 1
-    while done < args.steps:
-        chunk = min(frames, args.steps - done)
+    while sim.step < args.steps:
+        # to the next multiple of `frames`: where the trajectory's frames are written
+        chunk = min(frames - sim.step % frames, args.steps - sim.step)
         sim.run(steps=chunk, progress=False)
-        done += chunk
         k += 1
         render(sim, info, broken_density(sim, n0), out / f"frame_{tag}_{k:02d}.png",
                f"P0 = {P0 / 1e6:.0f} MPa, t = {sim.time * 1e3:.2f} ms")
         hidem.bonds.write_network(sim, out / f"network_{tag}_{k:02d}.xmf")
+        network.append(snapshot_network(sim))
     wall = time.perf_counter() - t0
     fr = scenes.fragment_sizes(sim)
     np.savez(out / f"fragments_{tag}.npz", **{k: v for k, v in fr.items()})
@@ -111,7 +120,7 @@ def run_one(P0, args, out):
            "external_work": e["external_work"], "closure_error": e["closure_error"]}
     ev = sim.broken_bonds()
     sim.close()
-    # the broken-bond events beside the frames (time [s], particle ids, mode)
+    # the broken-bond events and the intact network of each frame, beside the frames
     import h5py
     with h5py.File(out / f"blast_{tag}.h5", "a") as f:
         g = f.create_group("bond_events")
@@ -119,6 +128,14 @@ def run_one(P0, args, out):
         g.create_dataset("ids", data=ev["ids"])
         g.create_dataset("mode", data=np.array([str(m) for m in ev["mode"]], dtype="S8"))
         g.attrs["note"] = "broken bonds: time [s], the pair's particle ids, tension/shear"
+        g = f.create_group("bond_network")
+        g.attrs["note"] = ("per frame k (the k-th frame of /particles): step, time [s], "
+                           "pairs (m, 2) of the intact bonds (particle indices), fragment "
+                           "label per particle (0 the largest)")
+        for k, nf in enumerate(network):
+            h = g.create_group(f"frame_{k:04d}")
+            for key, val in nf.items():
+                h.create_dataset(key, data=val)
     return res, fr, info
 
 

@@ -144,6 +144,13 @@ def test_example_writes_its_outputs(tmp_path):
             assert (out / name).is_file(), name
         with h5py.File(out / f"blast_{tag}.h5") as f:
             assert "bond_events" in f and "particles" in f
+            frames = f["particles/all/position/value"].shape[0]
+            net = f["bond_network"]
+            assert len(net) == frames          # one network per frame of /particles
+            steps = f["particles/all/position/step"][()]
+            assert [int(net[k]["step"][()]) for k in sorted(net)] == list(steps)
+            first, last = (net[k] for k in (sorted(net)[0], sorted(net)[-1]))
+            assert len(last["pairs"]) + len(f["bond_events/time"]) == len(first["pairs"])
     assert (out / "fragments.png").is_file()
     runs = json.loads((out / "summary.json").read_text())["runs"]
     assert [r["P0"] for r in runs] == [3e7, 1e8]
