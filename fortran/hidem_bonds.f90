@@ -107,7 +107,7 @@ contains
         if (.not. allocated(bd%ev_time)) then
             allocate(bd%ev_time(64), bd%ev_ij(2, 64), bd%ev_mode(64))
         else if (bd%nev == size(bd%ev_time)) then
-            cap = 2 * size(bd%ev_time)
+            cap = max(64, 2 * size(bd%ev_time))   ! a restart leaves size 0 when none broke yet
             allocate(tt(cap), ij(2, cap), mm(cap))
             tt(1:bd%nev) = bd%ev_time(1:bd%nev)
             ij(:, 1:bd%nev) = bd%ev_ij(:, 1:bd%nev)
@@ -195,7 +195,16 @@ contains
                         mode = 2
                     end if
                     if (mode /= 0) then
-                        released = released + bond_energy_of(s)
+                        ! the energy the bond held at these positions, and the work its
+                        ! force would have done over the half step that velocity Verlet
+                        ! now leaves out (the trapezoid's second end): without it each
+                        ! break leaves dt/2 F . v unbooked (docs/bonds.md)
+                        f = fn * nv + fs
+                        mv = mt * nv + mb
+                        released = released + bond_energy_of(s) + 0.5_dp * dt * ( &
+                            dot_product(f, vel(:, i) - vel(:, j)) &
+                            + dot_product(cross(ai * nv, f) + mv, omega(:, i)) &
+                            + dot_product(cross((-aj) * nv, -f) - mv, omega(:, j)))
                         call bonds_add_event(bd, t, id(i), id(j), mode)
                         s = 0.0_dp
                         c => c%next

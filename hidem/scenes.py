@@ -1040,3 +1040,13 @@ def shell_sink_asymmetry(sim, info) -> float:
 from .scenes_gouge import ShearCell, direct_shear, gouge, wave_probe  # noqa: E402
 
 __all__ += ["gouge", "direct_shear", "ShearCell", "wave_probe"]
+
+
+# ----------------------------------------------------------------------------------
+# rock blasting (issue 21): built in hidem/scenes_blasting.py
+# ----------------------------------------------------------------------------------
+
+from .scenes_blasting import (ROCK, ROCK_CEMENT, blasting, fragment_sizes,  # noqa: E402
+                              mass_passing, throw)
+
+__all__ += ["blasting", "ROCK", "ROCK_CEMENT", "fragment_sizes", "mass_passing", "throw"]

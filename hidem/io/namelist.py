@@ -147,6 +147,13 @@ SCHEMA = {
     "bonds": {
         "bond_file": ("s", (), ""),
     },
+    "loads": {
+        "load_file": ("s", (), ""),
+        "p0": ("f", (), 1.0e8),
+        "alpha": ("f", (), 1.0e4),
+        "beta": ("f", (), 1.0e5),
+        "t0": ("f", (), 0.0),
+    },
     "periodic": {
         "axes": ("l", (3,), False),
         "box_lo": ("f", (3,), 0.0),
@@ -278,6 +285,12 @@ RULES = {
         "recycle_to": {"lo": -1},
     },
     "bonds": {},
+    "loads": {
+        "p0": {"lo": 0.0, "lo_open": True},
+        "alpha": {"lo": 0.0, "lo_open": True},
+        "beta": {"lo": 0.0, "lo_open": True},
+        "t0": {},
+    },
     "periodic": {
         "box_lo": {},
         "box_hi": {},
