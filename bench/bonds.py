@@ -20,7 +20,9 @@ turn (docs/performance.md); pass it with --unbonded-change when known, else null
 
 The last line is one JSON object: sc_young_rel_err, sc_tensile_rel_err,
 fcc_young_rel_err, fcc_poisson_abs_err, chain_dispersion_rel_err, pair_order_max_diff,
-energy_closure, bonded_cundall, unbonded_cundall_change.
+energy_closure, chain_energy_swing, chain_verlet_invariant_drift (10^4 undamped steps
+of a bonded chain: the energy's O(dt^2) swing, and the drift of velocity Verlet's
+discrete invariant, conserved to round-off), bonded_cundall, unbonded_cundall_change.
 """
 
 from __future__ import annotations
@@ -120,6 +122,9 @@ def main() -> None:
     a, b = tb._pair_run([0, 1]), tb._pair_run([1, 0])
     out["pair_order_max_diff"] = float(max(np.max(np.abs(u - v)) for u, v in zip(a[:4], b[:4])))
     out["energy_closure"] = tb._lattice_energy_error(5e-8, 10_000, 500)
+    # an undamped chain's energy: its O(dt^2) swing and velocity Verlet's invariant
+    out["chain_energy_swing"], out["chain_verlet_invariant_drift"] = \
+        tb.chain_verlet_invariant()
     out["bonded_cundall"] = bonded_block(args.n, args.steps, args.repeats)
     out["unbonded_cundall_change"] = args.unbonded_change
     for k, v in out.items():

@@ -517,3 +517,69 @@ def test_restart_before_any_bond_broke_then_breaking(tmp_path):
     assert len(back.broken_bonds()["time"]) > 0
     for u, v in zip(_state(sim), _state(back)):
         assert np.array_equal(u, v)
+
+
+def chain_verlet_invariant(n=24, steps=10_000, every=500):
+    """(largest |E/E0 - 1|, largest |H/H0 - 1|) of an undamped bonded chain in axial
+    motion over ``steps`` steps (shared with bench/bonds.py; see the test below).
+
+    An undamped bonded chain in axial motion is a linear system M u'' = -K u (the
+    normal term kn A (d - d0) along the chain, nothing else engaged), and velocity Verlet
+    conserves its discrete invariant exactly: H = 1/2 m v.v + 1/2 u.K u
+    - dt^2 / (8 m) (K u).(K u) (the scalar case is 1/2 m v^2 + 1/2 k u^2 (1 - (omega
+    dt)^2 / 4); e.g. Hairer, Lubich & Wanner, Geometric Numerical Integration, 2006,
+    sec. I.4 and IX). Over 10^4 steps with every mode excited the plain energy varies by
+    O((omega dt)^2) while H must stay constant to the round-off of the displacements:
+    u ~ 2e-7 m read from coordinates ~ 3e-2 m (ulp 3.5e-18 m) gives ~1e-11 per step,
+    so 1e-9 over the run bounds round-off, far below the energy's own swing."""
+    gap = 1.0e-3 * R
+    a = 2 * R + gap
+    x0 = np.zeros((n, 3))
+    x0[:, 0] = np.arange(n) * a
+    fixed = np.zeros(n, bool)
+    fixed[[0, -1]] = True
+    dt = 2.0e-8
+    sim = _new(x0, fixed=fixed, dt=dt)
+    sim.bond(within=2 * gap, material=BondMaterial(young=EC, tensile_strength=1e12,
+                                                     shear_strength=1e12))
+    sim.run(steps=1, progress=False)                   # the bonds attach at rest
+    rng = np.random.default_rng(11)
+    m_p = float(sim.masses[1])
+    kb = EC / (2 * R) * math.pi * R ** 2                # kn A, lambda = 1
+    inner = np.arange(1, n - 1)
+    x = x0.copy()
+    x[inner, 0] += rng.uniform(-0.2, 0.2, n - 2) * gap  # far inside the gap: no contact
+    v = np.zeros((n, 3))
+    v[inner, 0] = rng.uniform(-1.0, 1.0, n - 2) * 0.2 * gap * math.sqrt(kb / m_p)
+    sim.positions = x
+    sim.velocities = v
+    k_mat = kb * (2 * np.eye(n - 2) - np.eye(n - 2, k=1) - np.eye(n - 2, k=-1))
+
+    def energies():
+        u = sim.positions[inner, 0] - x0[inner, 0]
+        w = sim.velocities[inner, 0]
+        ku = k_mat @ u
+        e = 0.5 * m_p * w @ w + 0.5 * u @ ku
+        return e, e - dt ** 2 / (8 * m_p) * ku @ ku
+    e0, h0 = energies()
+    e_swing, h_drift = 0.0, 0.0
+    for _ in range(steps // every):
+        sim.run(steps=every, progress=False)
+        e, h = energies()
+        # the core's force is -K u (the model this test assumes), to the displacements'
+        # digits
+        u = sim.positions[inner, 0] - x0[inner, 0]
+        assert np.allclose(sim.forces[inner, 0], -(k_mat @ u), rtol=0,
+                           atol=1e-9 * kb * gap)
+        e_swing = max(e_swing, abs(e / e0 - 1))
+        h_drift = max(h_drift, abs(h / h0 - 1))
+    assert sim.broken_bonds()["time"].size == 0
+    return e_swing, h_drift
+
+
+def test_chain_conserves_the_verlet_invariant_to_round_off():
+    """10^4 steps: the plain energy moves by O((omega dt)^2), velocity Verlet's invariant
+    stays to round-off (chain_verlet_invariant says why 1e-9)."""
+    e_swing, h_drift = chain_verlet_invariant()
+    assert e_swing > 1e-5
+    assert h_drift < 1e-9, (h_drift, e_swing)
