@@ -142,6 +142,8 @@ def rheology_study(n: int = 1000, seed: int = 1, points=None, rescale_n: Optiona
                          weights=[1.0 / max(r["mu_err"], 1e-3) ** 2 for r in tab])
     mono = monotonic([r["mu"] for r in tab], [r["mu_err"] for r in tab], +1)
     phi_falls = monotonic([r["phi"] for r in tab], [r["phi_err"] for r in tab], -1)
+    strict_mu = bool(np.all(np.diff([r["mu"] for r in tab]) > 0))
+    strict_phi = bool(np.all(np.diff([r["phi"] for r in tab]) < 0))
     # rescaling: the same I at (P, rate) and (4 P, 2 rate), each from its own packing
     resc = []
     for factor in (1.0, 4.0):
@@ -160,10 +162,12 @@ def rheology_study(n: int = 1000, seed: int = 1, points=None, rescale_n: Optiona
                                             "strain", "steps", "wall_s")} for r in tab],
             "mu_fit": fit, "mu_fit_published": PUBLISHED,
             "mu_monotonic": mono, "phi_falls": phi_falls,
+            "mu_monotonic_strict": strict_mu, "phi_falls_strict": strict_phi,
             "mu_rescaling_rel_err": float(rel),
             "mu_rescaling": [{k: r[k] for k in ("I", "mu", "mu_err", "shear_rate",
                                                  "sigma_yy_over_P")} for r in resc],
             "force_tail_slope": tail["slope"], "force_tail_r2": tail["r2"],
+            "force_tail_points": [tail["f_over_mean"], tail["ln_density"]],
             "force_tail_I": tab[0]["I"], "force_tail_count": tail["count"],
             "force_tail_published": FORCE_TAIL_PUBLISHED,
             "force_tail_in_range": bool(FORCE_TAIL_RANGE[0] <= tail["slope"]
