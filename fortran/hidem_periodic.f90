@@ -18,9 +18,9 @@
 !!   - Lees-Edwards: the image across the y faces (sy = +-1) is displaced along x by
 !!     sy * offset, offset = rate L_y t (taken back into [-L_x/2, L_x/2] at each
 !!     rebuild, when the images are listed anew: then the x shifts sx in {-1, 0, 1}
-!!     reach every image of a y crossing within the halo), and moves faster along x by sy * rate L_y; a particle
-!!     that leaves through a y face re-enters with its x position and x velocity remapped
-!!     by the same offsets (periodic_wrap, its kinetic energy change booked as boundary
+!!     reach every image of a y crossing within the halo), and moves faster along x by
+!!     sy * rate L_y; a particle that leaves through a y face re-enters with its x
+!!     position and x velocity remapped by the same offsets (periodic_wrap, its kinetic energy change booked as boundary
 !!     work, as is the work of the images' forces, periodic_image_work).
 module hidem_periodic
     use hidem_kinds, only: dp, i4, i1, i8
