@@ -20,8 +20,9 @@
 !!     rebuild, when the images are listed anew: then the x shifts sx in {-1, 0, 1}
 !!     reach every image of a y crossing within the halo), and moves faster along x by
 !!     sy * rate L_y; a particle that leaves through a y face re-enters with its x
-!!     position and x velocity remapped by the same offsets (periodic_wrap, its kinetic energy change booked as boundary
-!!     work, as is the work of the images' forces, periodic_image_work).
+!!     position and x velocity remapped by the same offsets (periodic_wrap, its
+!!     kinetic energy change booked as boundary work, as is the work of the images'
+!!     forces, periodic_image_work).
 module hidem_periodic
     use hidem_kinds, only: dp, i4, i1, i8
     use hidem_errors, only: error_type, raise, err_input
