@@ -139,7 +139,7 @@ def test_pair_across_the_sliding_face_and_an_x_face_is_never_missed():
         c = sim.contacts()
         lv = rh.branch_vectors(sim, c["i"], c["j"])
         found.append(len(c["i"]))
-        assert np.linalg.norm(sim.positions[0] - xi) < 1e-5, (sim.step, sim.positions, sim.shear_offset)
+        assert np.linalg.norm(sim.positions[0] - xi) < 1e-5, sim.step
         if len(lv):
             assert np.linalg.norm(lv[0]) == pytest.approx(2 * r - 1e-4, abs=1e-5)
     assert found == [1] * 25, found
