@@ -27,8 +27,11 @@ What it measures (each as in tests/test_periodic.py, larger where it says so):
   the mu(I) study of bench/_rheology.py (--rheology-n spheres, default 1000; homogeneous
   Lees-Edwards shear at constant sigma_yy; docs/rheology.md), its figure with --mu-plot.
 
-The gouge and direct-shear scenes and the wave probe are not built yet: their keys are
-null and ``not_done`` says so. The last line is one JSON object.
+* wave_probe_arrivals: the transmitted-wave probe of hidem.scenes.gouge (a velocity
+  pulse from the bottom plate, its arrival at the top one) repeated during shear: the
+  travel times [s] against shear strain (scenes_gouge.wave_probe_bench; docs/gouge.md).
+
+The last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -206,11 +209,8 @@ def main(argv=None) -> int:
     if not a.skip_cundall:
         out.update(cundall(a.n, a.steps, a.repeats, say))
     out.update(_rheology.rheology_study(n=a.rheology_n, plot_path=a.mu_plot, say=say))
-    out.update({"wave_probe_arrivals": None,
-                "not_done": "scenes.gouge and direct_shear, wave probe (issue 22 parts "
-                            "3-4)",
-                "machine": _common.machine_info()})
     out.update(scenes_gouge.wave_probe_bench())    # travel times during shear (issue 22)
+    out["machine"] = _common.machine_info()
     _common.print_json_last(out)
     return 0
 
