@@ -11,7 +11,8 @@ PIP_DEPS := numpy h5py matplotlib tqdm pytest hypothesis psutil meshio meson-pyt
 # the live view (hidem[view]) and its browser test's driver
 VIEW_DEPS := viser selenium
 
-.PHONY: demo test test-all bench gfortran venv-module paraview chromium install clean help
+.PHONY: demo test test-all bench gfortran venv-module paraview chromium install clean help \
+	openmpi mpi
 
 help:
 	@echo "make demo      run the lottery drum, outputs under out/lottery/"
@@ -70,6 +71,30 @@ chromium:
 	  fi; \
 	fi
 
+# Open MPI (Debian's libopenmpi-dev, openmpi-bin) for the MPI build of the program that
+# tests/test_mpi.py runs under mpirun; when it cannot be installed those tests skip and say why
+openmpi:
+	@if ! command -v mpifort >/dev/null 2>&1 || ! command -v mpirun >/dev/null 2>&1; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "== installing libopenmpi-dev and openmpi-bin with apt-get (the MPI tests)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libopenmpi-dev openmpi-bin \
+	      || echo "warning: Open MPI not installed: the MPI tests will skip"; \
+	  else \
+	    echo "note: mpifort/mpirun missing (Debian: sudo apt-get install libopenmpi-dev openmpi-bin): the MPI tests will skip"; \
+	  fi; \
+	fi
+
+# The MPI variant (meson -Dmpi=enabled) in its own build folder, for the MPI tests only:
+# the installed package stays the build without MPI
+MPI_BUILD := build-mpi
+mpi: install openmpi
+	@if command -v mpifort >/dev/null 2>&1; then \
+	  if [ ! -f $(MPI_BUILD)/build.ninja ]; then \
+	    PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/meson setup $(MPI_BUILD) -Dmpi=enabled; \
+	  fi; \
+	  PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/ninja -C $(MPI_BUILD) hidem-run; \
+	fi
+
 $(VPY): | venv-module
 	$(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
@@ -84,10 +109,10 @@ install: gfortran $(STAMP)
 demo: install
 	$(VPY) examples/lottery_drum.py --out out/lottery
 
-test: install chromium
+test: install chromium mpi
 	cd tests && ../$(VPY) -m pytest -q -ra
 
-test-all: install paraview chromium
+test-all: install paraview chromium mpi
 	cd tests && ../$(VPY) -m pytest -q -ra -m "slow or not slow"
 
 bench: install
@@ -96,4 +121,4 @@ bench: install
 	$(VPY) bench/cundall.py --n 10000
 
 clean:
-	rm -rf build builddir out $(STAMP)
+	rm -rf build builddir $(MPI_BUILD) out $(STAMP)

@@ -62,6 +62,7 @@ core_sources = files(
   'fortran/hidem_sources.f90',
   'fortran/hidem_sort.f90',
   'fortran/hidem_state.f90',
+  'fortran/hidem_parallel.f90',
   'fortran/hidem_sources_sim.f90',
   'fortran/hidem_bonding.f90',
   'fortran/hidem_critical_step.f90',
@@ -72,6 +73,11 @@ core_sources = files(
   'fortran/hidem_checkpoint.f90',
   'fortran/hidem_program_io.f90',
 )
+# The communication layer (hidem_comm): Open MPI through mpi_f08 with -Dmpi=enabled
+# (docs/scaling.md), otherwise one process and no MPI needed to build or run.
+mpi_dep = dependency('mpi', language: 'fortran', required: get_option('mpi'))
+core_sources += files(mpi_dep.found() ? 'fortran/hidem_comm_mpi.f90'
+                                      : 'fortran/hidem_comm_serial.f90')
 
 # OpenMP runs the sub-regions of the internal division on several threads (the sums
 # are taken in region order, so the result does not depend on the thread count).
@@ -93,7 +99,7 @@ hidem_loops = static_library('hidem_loops', 'fortran/hidem_integrator_loops.f90'
   pic: true, dependencies: omp, fortran_args: ['-ffp-contract=off'], install: false)
 hidem_core = static_library('hidem_core', core_sources,
   pic: true,
-  dependencies: omp,
+  dependencies: [omp, mpi_dep],
   fortran_args: core_lto,
   link_with: hidem_loops,
   install: false,
@@ -151,7 +157,7 @@ py.extension_module('_core',
   c_args: f2py_c_args,
   objects: core_objects,   # first: the linker takes the core from it, not the archive
   link_with: [hidem_core, hidem_loops, hidem_malloc, fortranobject],
-  dependencies: [py_dep, omp],
+  dependencies: [py_dep, omp, mpi_dep],
   subdir: 'hidem',
   install: true,
 )
@@ -160,7 +166,7 @@ py.extension_module('_core',
 hidem_program = executable('hidem-run', 'fortran/hidem_main.f90',
   objects: core_objects,
   link_with: [hidem_core, hidem_loops, hidem_malloc],
-  dependencies: omp,
+  dependencies: [omp, mpi_dep],
   install: true,
   install_dir: get_option('bindir'),   # the wheel's scripts: on PATH beside `hidem`
 )

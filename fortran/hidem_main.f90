@@ -21,6 +21,8 @@ program hidem_main
     use hidem_checkpoint, only: checkpoint_read
     use hidem_integrator, only: integrator_select, scheme_verlet, scheme_symplectic_euler
     use hidem_sources_sim, only: sim_add_driven
+    use hidem_comm, only: comm_start, comm_end, comm_abort
+    use hidem_parallel, only: par_sync_cards
     implicit none
 
     integer, parameter :: maxv = 64
@@ -89,15 +91,21 @@ program hidem_main
         'drive_velocity, speed, field_center, edge'
 
     call hidem_malloc_policy()
+    ! MPI (a build with -Dmpi=enabled, under mpirun): every rank runs this program on the
+    ! same input; rank 0 writes the files (hidem_parallel, docs/scaling.md)
+    call comm_start(sim%comm, -1, ios, msg)
+    if (ios /= 0) call die(trim(msg))
     nargs = command_argument_count()
     input = ''
     if (nargs >= 1) call get_command_argument(1, input)
     if (nargs == 1 .and. (trim(input) == '-h' .or. trim(input) == '--help')) then
         call usage(output_unit)
+        call comm_end(sim%comm)
         stop
     end if
     if (nargs /= 1 .or. input(1:1) == '-') then
         call usage(error_unit)
+        call comm_end(sim%comm)
         stop 2, quiet=.true.
     end if
     open(newunit=u, file=trim(input), status='old', action='read', iostat=ios, iomsg=msg)
@@ -245,7 +253,7 @@ contains
                 ! the next calls: about every / 4 seconds of steps at the speed so far
                 if (elapsed > 0.0_dp) pchunk = max(1_i8, int(0.25_dp * every * &
                     real(s, dp) / elapsed, i8))
-                if (elapsed - last >= every .and. s < nsteps) then
+                if (elapsed - last >= every .and. s < nsteps .and. sim%comm%rank == 0) then
                     last = elapsed
                     write(error_unit, '(a,i0,a,i0,a,f5.1,a,es11.4,a,es9.2,a,i0,a)') &
                         'hidem-run: step ', sim%step, ' (', s, ' of this run, ', &
@@ -260,16 +268,22 @@ contains
             end if
             if (checkpoint_every > 0) then
                 if (mod(sim%step, checkpoint_every) == 0) then
-                    call write_checkpoint_atomic(sim, trim(checkpoint_file), err)
+                    call par_sync_cards(sim)
+                    if (sim%comm%rank == 0) &
+                        call write_checkpoint_atomic(sim, trim(checkpoint_file), err)
                     call check()
                 end if
             end if
         end do
-        call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
+        call par_sync_cards(sim)
+        if (sim%comm%rank == 0) &
+            call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
         call check()
         call sim_energies(sim, e)
-        write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', sim%step, &
-            ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+        if (sim%comm%rank == 0) &
+            write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', &
+            sim%step, ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+        call comm_end(sim%comm)
     end subroutine time_loop
 
     !> Seconds between progress lines: HIDEM_PROGRESS from the environment, default 10.
@@ -287,7 +301,8 @@ contains
     subroutine snapshot()
         character(len=40) :: tag
         write(tag, '(a,i10.10,a)') '_', sim%step, '.bin'
-        call write_snapshot(sim, trim(output_prefix) // trim(tag), err)
+        call par_sync_cards(sim)
+        if (sim%comm%rank == 0) call write_snapshot(sim, trim(output_prefix) // trim(tag), err)
         call check()
     end subroutine snapshot
 
@@ -297,6 +312,14 @@ contains
 
     subroutine die(text)
         character(len=*), intent(in) :: text
+        if (sim%comm%size > 1) then
+            ! every rank says it (the state is the same on all, so they agree), then the
+            ! job ends on all of them: no rank is left waiting for the others
+            write(error_unit, '(a,i0,a,i0,a)') 'hidem-run: error (rank ', sim%comm%rank, &
+                ' of ', sim%comm%size, '): ' // text
+            flush(error_unit)
+            call comm_abort(sim%comm, 1)
+        end if
         write(error_unit, '(a)') 'hidem-run: error: ' // text
         stop 1, quiet=.true.
     end subroutine die

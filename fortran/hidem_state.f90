@@ -13,6 +13,7 @@ module hidem_state
         division_free
     use hidem_sources, only: sources_type, sources_free
     use hidem_periodic, only: periodic_type
+    use hidem_comm, only: comm_type
     implicit none
     private
 
@@ -79,6 +80,7 @@ module hidem_state
         integer(i4), allocatable :: cand(:), candl(:)
         type(sources_type) :: src             !< driven regions (hidem_sources)
         type(bonds_type) :: bonds                !< bonded particles (hidem_bonds)
+        type(comm_type) :: comm               !< the MPI ranks of a run (hidem_comm, hidem_parallel)
     end type sim_type
 
     interface

@@ -26,6 +26,7 @@ module hidem_step
     use hidem_diagnostics, only: sim_energy_now
     use hidem_bonds, only: bonds_forces
     use hidem_bonding, only: sim_bonds_attach, sim_bonds_check_run
+    use hidem_parallel, only: par_check, par_split, par_exchange_forces, par_sync_cards
     implicit none
     private
 
@@ -107,6 +108,8 @@ contains
             sim%prepared = .true.
         end if
         call sim_bonds_check_run(sim, err)
+        if (err%code /= 0) return
+        if (sim%comm%on) call par_check(sim, err)
         if (err%code /= 0) return
         if (sim%per%on .and. sim%p%n > 0) then
             call periodic_check(sim%per, maxval(sim%p%radius(1:sim%p%n)), sim%skin, &
@@ -196,6 +199,8 @@ contains
             sim%cards_valid = .true.
             return
         end if
+        ! MPI ranks: every card's history on every rank before the plan changes
+        if (sim%comm%on) call par_sync_cards(sim)
         ! periodic axes: positions back into the box (the images are listed anew below)
         if (sim%per%on) then
             call periodic_wrap(sim%per, sim%p%n, sim%p%pos, sim%p%vel, sim%p%mass, &
@@ -323,7 +328,7 @@ contains
         logical :: clear
         type(force_tally_type) :: t
         type(force_tally_type), allocatable :: rt(:)
-        integer :: r, w, nown, stat, nw, nreg, mh, nth, base
+        integer :: r, w, nown, stat, nw, nreg, mh, nth, base, r0, r1
         integer(i4) :: dummy(1)
         real(dp), allocatable :: wf(:, :), wt(:, :), rwf(:, :, :), rwt(:, :, :)
         real(dp) :: erel
@@ -353,6 +358,14 @@ contains
                 ! slots, and every sum is then taken in region order (the same result
                 ! whatever the thread count)
                 nreg = sim%div%nreg
+                ! MPI ranks: this rank's regions r0..r1 (hidem_parallel)
+                r0 = 1
+                r1 = nreg
+                if (sim%comm%on) then
+                    call par_split(sim)
+                    r0 = sim%comm%r0
+                    r1 = sim%comm%r1
+                end if
                 mh = max_halo(sim%div)
                 nth = max(1, min(sim%threads, nreg))
                 !$ nth = min(nth, omp_get_num_procs())
@@ -374,7 +387,7 @@ contains
                         .not. (sim%pool%owners .and. sim%div%segs)) &
                     call division_segments(sim%div, sim%pool, sim%heads, sim%p%n, stat)
                 !$omp parallel do schedule(dynamic, 1) num_threads(nth) private(r, nown, base)
-                do r = 1, nreg
+                do r = r0, r1
                     call tally_reset(rt(r))
                     rt(r)%limit = limit
                     nown = sim%div%start(r + 1) - sim%div%start(r)
@@ -404,6 +417,7 @@ contains
                     call halo_pack(sim%div, r, sim%p, sim%rotation, base, sim%msg)
                 end do
                 !$omp end parallel do
+                if (sim%comm%on) call par_exchange_forces(sim, rt, rwf, rwt)
                 call message_deliver(sim%msg, sim%p, sim%rotation)
                 if (incr .and. sim%per%le) sim%acc(e_boundary) = sim%acc(e_boundary) &
                     + periodic_image_work(sim%per, sim%msg%n, sim%div%hshift, sim%msg%f, sim%dt)

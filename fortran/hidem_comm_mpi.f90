@@ -1,0 +1,176 @@
+!> The communication layer of a build with MPI (meson -Dmpi=enabled): Open MPI through
+!! the mpi_f08 bindings. The same names as hidem_comm_serial.f90 (the build without MPI),
+!! which this file replaces; the core calls only these.
+!!
+!! A run with more than one rank: every rank holds the whole particle state and
+!! computes the forces of its own contiguous share of the regions (hidem_parallel);
+!! comm_allgatherv is the one collective of a step. Errors found by the core happen on
+!! every rank at once (the state they follow is the same everywhere); an error found on
+!! one rank alone ends the whole job through comm_abort (MPI_Abort), never a hang.
+module hidem_comm
+    use hidem_kinds, only: dp, i8
+    use mpi_f08, only: MPI_Comm, MPI_COMM_WORLD, MPI_DOUBLE_PRECISION, MPI_Init, &
+        MPI_Initialized, MPI_Finalized, MPI_Finalize, MPI_Comm_rank, MPI_Comm_size, &
+        MPI_Allgatherv, MPI_Abort, MPI_SUCCESS, &
+        MPI_Comm_test_inter, MPI_Comm_dup, MPI_Comm_free, MPI_Request, MPI_Ibarrier, &
+        MPI_Test, MPI_Wtime, MPI_STATUS_IGNORE
+    implicit none
+    private
+
+    public :: comm_type, comm_start, comm_end, comm_abort, comm_allgatherv
+    public :: comm_has_mpi, comm_launcher_size
+
+    !> True in a build with MPI.
+    logical, parameter :: comm_has_mpi = .true.
+
+    !> The processes a simulation runs on. on: more than one rank takes part (only then
+    !! does any exchange happen; a one-rank run is the serial run). rfirst(q + 1) is the
+    !! first region of rank q (q = 0 .. size - 1), rfirst(size + 1) = nreg + 1: the
+    !! contiguous share of the regions each rank computes (hidem_parallel's par_split).
+    type :: comm_type
+        logical :: on = .false.
+        integer :: rank = 0, size = 1
+        integer :: r0 = 1, r1 = 0             !< this rank's regions r0 .. r1
+        integer, allocatable :: rfirst(:)     !< (size + 1)
+        integer(i8) :: bytes_sent = 0         !< bytes this rank has sent to the others
+        integer(i8) :: exchanges = 0          !< force exchanges so far
+        real(dp), allocatable :: sbuf(:), rbuf(:) !< this rank's piece, every rank's pieces
+        type(MPI_Comm) :: h                   !< a duplicate of the communicator given
+        logical :: own_init = .false.         !< comm_start called MPI_Init
+    end type comm_type
+
+contains
+
+    !> Take part in a run on the communicator with Fortran handle handle (-1:
+    !! MPI_COMM_WORLD), initialising MPI when nobody has. Refused (stat /= 0, msg says
+    !! why) for a handle that is not an intra-communicator.
+    subroutine comm_start(c, handle, stat, msg)
+        type(comm_type), intent(inout) :: c
+        integer, intent(in) :: handle
+        integer, intent(out) :: stat
+        character(len=*), intent(out) :: msg
+        logical :: ok, inter
+        type(MPI_Comm) :: given
+        integer :: ierr
+        stat = 0
+        msg = ''
+        call MPI_Initialized(ok)
+        if (.not. ok) then
+            call MPI_Init(ierr)
+            c%own_init = .true.
+        end if
+        if (handle == -1) then
+            given = MPI_COMM_WORLD
+        else
+            given%MPI_VAL = handle
+        end if
+        call MPI_Comm_test_inter(given, inter, ierr)
+        if (ierr /= MPI_SUCCESS .or. inter) then
+            stat = 1
+            write(msg, '(a,i0,a)') 'communicator handle ', handle, ' is not an MPI ' // &
+                'intra-communicator (pass MPI.COMM_WORLD or a communicator split from it)'
+            return
+        end if
+        call MPI_Comm_dup(given, c%h, ierr)
+        call MPI_Comm_rank(c%h, c%rank, ierr)
+        call MPI_Comm_size(c%h, c%size, ierr)
+        c%on = c%size > 1
+    end subroutine comm_start
+
+    !> The number of ranks an MPI launcher (Open MPI, MPICH/PMI, Slurm) says this job
+    !! has, from the environment it sets; 1 when none.
+    integer function comm_launcher_size() result(k)
+        character(len=32) :: v
+        integer :: length, status, ios, j
+        character(len=*), parameter :: names(3) = [character(len=20) :: &
+            'OMPI_COMM_WORLD_SIZE', 'PMI_SIZE', 'PMIX_SIZE']
+        k = 1
+        do j = 1, size(names)
+            call get_environment_variable(trim(names(j)), v, length, status)
+            if (status /= 0 .or. length == 0) cycle
+            read(v, *, iostat=ios) k
+            if (ios /= 0) k = 1
+            if (k > 1) return
+        end do
+        k = 1
+    end function comm_launcher_size
+
+    !> Leave the run: free the communicator, and finalise MPI when comm_start began it.
+    subroutine comm_end(c)
+        type(comm_type), intent(inout) :: c
+        logical :: done
+        integer :: ierr
+        call MPI_Finalized(done)
+        if (done) return
+        if (c%size >= 1 .and. c%h%MPI_VAL /= MPI_COMM_WORLD%MPI_VAL) then
+            call MPI_Comm_free(c%h, ierr)
+        end if
+        c%on = .false.
+        if (c%own_init) call MPI_Finalize(ierr)
+        c%own_init = .false.
+    end subroutine comm_end
+
+    !> End the whole job with exit code code (the caller has said why on this rank).
+    !! An error the core finds is found by every rank at once (they hold the same
+    !! state): when every rank arrives here within 10 s, the ranks leave together
+    !! (MPI_Finalize, each having printed its message); an error on some ranks only
+    !! (a file one rank cannot write) ends the job with MPI_Abort, which stops every
+    !! rank, so no rank waits forever.
+    subroutine comm_abort(c, code)
+        type(comm_type), intent(in) :: c
+        integer, intent(in) :: code
+        logical :: ok, done
+        integer :: ierr
+        type(MPI_Request) :: req
+        real(dp) :: t0
+        call MPI_Initialized(ok)
+        if (ok) then
+            call MPI_Finalized(done)
+            ok = .not. done
+        end if
+        if (ok .and. c%size > 1) then
+            call MPI_Ibarrier(c%h, req, ierr)
+            t0 = MPI_Wtime()
+            done = .false.
+            do while (.not. done .and. MPI_Wtime() - t0 < 10.0_dp)
+                call MPI_Test(req, done, MPI_STATUS_IGNORE, ierr)
+                if (.not. done) call sleep_ms(10)
+            end do
+            if (done) then
+                call MPI_Finalize(ierr)
+            else
+                call MPI_Abort(MPI_COMM_WORLD, code, ierr)
+            end if
+        else if (ok) then
+            call MPI_Abort(MPI_COMM_WORLD, code, ierr)
+        end if
+        stop code, quiet=.true.
+    contains
+        subroutine sleep_ms(ms)
+            integer, intent(in) :: ms
+            real(dp) :: t
+            t = MPI_Wtime()
+            do while (MPI_Wtime() - t < 1.0e-3_dp * ms)
+            end do
+        end subroutine sleep_ms
+    end subroutine comm_abort
+
+    !> Every rank's piece send(1:counts(q + 1)) of rank q, concatenated in rank order into
+    !! recv on every rank (MPI_Allgatherv). Adds the bytes this rank sent to the others
+    !! to c%bytes_sent.
+    subroutine comm_allgatherv(c, send, counts, recv)
+        type(comm_type), intent(inout) :: c
+        real(dp), intent(in) :: send(:)
+        integer, intent(in) :: counts(:)
+        real(dp), intent(inout) :: recv(:)
+        integer :: displs(size(counts)), q, ierr
+        displs(1) = 0
+        do q = 2, size(counts)
+            displs(q) = displs(q - 1) + counts(q - 1)
+        end do
+        call MPI_Allgatherv(send, counts(c%rank + 1), MPI_DOUBLE_PRECISION, recv, counts, &
+            displs, MPI_DOUBLE_PRECISION, c%h, ierr)
+        c%bytes_sent = c%bytes_sent + 8_i8 * counts(c%rank + 1) * (c%size - 1)
+        c%exchanges = c%exchanges + 1
+    end subroutine comm_allgatherv
+end module hidem_comm

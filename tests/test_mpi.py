@@ -1,0 +1,231 @@
+"""The program under MPI (``mpirun -n K hidem-run run.nml``, a build with -Dmpi=enabled):
+the regions of the internal division on K ranks give the very same run as the same
+regions computed one after another by the build without MPI (fortran/hidem_parallel.f90).
+
+The MPI build is the one ``make mpi`` (a dependency of ``make test``) leaves in
+``build-mpi/`` (or the executable named by $HIDEM_MPI_RUN); the serial reference is the
+installed program. Every comparison is of whole files, byte for byte: the final snapshot
+(step, time, positions, velocities, angular velocities, wall state, the energy ledger)
+and the checkpoint (everything, contact histories included). No tolerance: the design
+promises bit identity (every sum that crosses ranks is taken per region, in region order),
+so one differing bit is a failure.
+
+Skipped, with the reason, when mpirun or the MPI build is absent.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hidem
+from hidem.io import program_path, write_program_input
+
+ROOT = Path(__file__).resolve().parents[1]
+MPIRUN = shutil.which("mpirun")
+MPI_EXE = Path(os.environ.get("HIDEM_MPI_RUN", ROOT / "build-mpi" / "hidem-run"))
+
+pytestmark = [
+    pytest.mark.skipif(MPIRUN is None, reason="mpirun is not installed (Debian: "
+                       "apt-get install openmpi-bin libopenmpi-dev; make test does it "
+                       "when root)"),
+    pytest.mark.skipif(not MPI_EXE.is_file(), reason=f"no MPI build at {MPI_EXE} "
+                       "(make mpi builds it when Open MPI is installed)"),
+]
+
+SOFT = hidem.Material(young=5e6, poisson=0.25, density=2500.0, restitution=0.6,
+                      friction=0.4, kn=2e3)
+
+
+def mpirun_cmd(k: int, exe: Path, nml: Path) -> list:
+    """mpirun -n k exe nml, oversubscribed (this machine has 2 cores)."""
+    cmd = [MPIRUN, "-n", str(k), "--oversubscribe"]
+    if os.geteuid() == 0:
+        cmd.append("--allow-run-as-root")
+    return cmd + [str(exe), str(nml)]
+
+
+def box(n: int = 1500, regions=(2, 2, 1), seed: int = 3) -> hidem.Simulation:
+    """n frictional spheres with random velocities (0.3 m/s) on a lattice in a box whose
+    lid moves down at 0.5 m/s: contacts form and break, tangential springs carry history,
+    the walls take forces, and the particles cross region borders between rebuilds."""
+    rng = np.random.default_rng(seed)
+    sim = hidem.Simulation(law="hertz", gravity=(0.0, 0.0, -9.81), regions=regions)
+    m = sim.add_material(SOFT)
+    r = 0.004
+    k = int(round(n ** (1 / 3))) + 1
+    side = k * 2.2 * r + 0.02
+    walls = hidem.walls.box((0, 0, 0), (side, side, 1.5 * side))
+    walls[-1].motion.velocity[:] = (0.0, 0.0, -0.5)
+    sim.add_walls(walls)
+    pos, rad = hidem.packing.lattice(n, r, origin=(0.01, 0.01, 0.01), spacing=2.2 * r)
+    sim.add_particles(pos, rad * rng.uniform(0.9, 1.0, n), material=m,
+                      velocities=rng.normal(0.0, 0.3, (n, 3)))
+    return sim
+
+
+def run(cmd: list, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def scene_dir(tmp_path: Path, name: str, steps: int, regions=(2, 2, 1), n: int = 1500,
+              checkpoint_every: int = 0) -> Path:
+    d = tmp_path / name
+    write_program_input(box(n, regions), d, steps, checkpoint_every=checkpoint_every)
+    return d
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    """The reference: the build without MPI, 2 x 2 x 1 regions, 300 steps, with a
+    checkpoint at step 150 and at the end."""
+    tmp = tmp_path_factory.mktemp("serial")
+    d = scene_dir(tmp, "s", 300, checkpoint_every=150)
+    res = run([str(program_path()), "run.nml"], d)
+    assert res.returncode == 0, res.stderr
+    shutil.copy(d / "checkpoint.bin", d / "final_checkpoint.bin")
+    return d
+
+
+def same_bytes(a: Path, b: Path) -> bool:
+    return a.read_bytes() == b.read_bytes()
+
+
+@pytest.mark.parametrize("ranks", [2, 4])
+def test_k_ranks_bit_identical_to_serial_regions(serial, tmp_path, ranks):
+    """2 ranks (two regions each) and 4 ranks (one each, oversubscribed on 2 cores): the
+    final snapshot and the checkpoint are byte for byte those of the serial run."""
+    d = scene_dir(tmp_path, f"p{ranks}", 300, checkpoint_every=150)
+    res = run(mpirun_cmd(ranks, MPI_EXE, d / "run.nml"), d)
+    assert res.returncode == 0, res.stdout + res.stderr
+    # one "done" line: only rank 0 speaks and writes
+    assert res.stdout.count("hidem-run: done, step 300") == 1, res.stdout
+    assert same_bytes(d / "snap_final.bin", serial / "snap_final.bin")
+    assert same_bytes(d / "checkpoint.bin", serial / "final_checkpoint.bin")
+
+
+def test_the_comparison_can_fail(serial, tmp_path):
+    """The same scene with other regions (one region, the undivided path) changes the
+    order of the force sums: the files differ, so identity above is not vacuous."""
+    d = scene_dir(tmp_path, "undivided", 300, regions=(1, 1, 1), checkpoint_every=150)
+    res = run([str(program_path()), "run.nml"], d)
+    assert res.returncode == 0, res.stderr
+    assert not same_bytes(d / "snap_final.bin", serial / "snap_final.bin")
+
+
+def test_eight_ranks_oversubscribed(tmp_path):
+    """A simulated many-rank run: 8 ranks on this 2-core machine, 2 x 2 x 2 regions,
+    checked for bit identity (not speed) against the serial regions."""
+    ref = scene_dir(tmp_path, "ref", 120, regions=(2, 2, 2))
+    res = run([str(program_path()), "run.nml"], ref)
+    assert res.returncode == 0, res.stderr
+    d = scene_dir(tmp_path, "p8", 120, regions=(2, 2, 2))
+    res = run(mpirun_cmd(8, MPI_EXE, d / "run.nml"), d, timeout=400)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert same_bytes(d / "snap_final.bin", ref / "snap_final.bin")
+
+
+@pytest.mark.parametrize("ranks", [1, 2, 4])
+def test_restart_on_other_rank_counts(serial, tmp_path, ranks):
+    """The serial run's checkpoint at step 150, continued for 150 steps on 1, 2 and 4
+    ranks: the end is the serial run's end, bit for bit (a checkpoint holds the whole
+    state, the contact histories synchronised from their ranks before it is written)."""
+    d = tmp_path / f"restart{ranks}"
+    d.mkdir()
+    # the serial run's checkpoint at step 150: rerun its first half
+    half = scene_dir(tmp_path, f"half{ranks}", 150, checkpoint_every=150)
+    res = run(mpirun_cmd(2, MPI_EXE, half / "run.nml"), half)   # written by 2 ranks
+    assert res.returncode == 0, res.stdout + res.stderr
+    shutil.copy(half / "checkpoint.bin", d / "ck.bin")
+    (d / "run.nml").write_text("&run restart_file = 'ck.bin', nsteps = 150 /\n")
+    res = run(mpirun_cmd(ranks, MPI_EXE, d / "run.nml"), d)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert same_bytes(d / "snap_final.bin", serial / "snap_final.bin")
+
+
+def test_fewer_regions_than_ranks(tmp_path):
+    """2 ranks and one region: refused before any step, the message on every rank,
+    no hang."""
+    d = scene_dir(tmp_path, "one", 10, regions=(1, 1, 1), n=200)
+    res = run(mpirun_cmd(2, MPI_EXE, d / "run.nml"), d, timeout=60)
+    assert res.returncode != 0
+    for rank in (0, 1):
+        assert re.search(rf"error \(rank {rank} of 2\): regions = 1 x 1 x 1 = 1 is fewer "
+                         r"than the 2 MPI ranks", res.stderr), res.stderr
+    assert not (d / "snap_final.bin").exists()
+
+
+def test_serial_build_under_mpirun(tmp_path):
+    """The build without MPI started by mpirun (a mixed build) refuses on every rank and
+    says how to build with MPI, rather than running the job twice."""
+    d = scene_dir(tmp_path, "mixed", 10, n=200)
+    res = run(mpirun_cmd(2, program_path(), d / "run.nml"), d, timeout=60)
+    assert res.returncode != 0
+    assert res.stderr.count("this hidem was built without MPI") == 2, res.stderr
+    assert "-Dmpi=enabled" in res.stderr
+    assert not (d / "snap_final.bin").exists()
+
+
+def _rank_pids(parent: int) -> dict:
+    """{rank: pid} of the processes below parent that Open MPI started as ranks."""
+    out = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            env = (proc / "environ").read_bytes().split(b"\0")
+            stat = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        ppid = int(stat[1])
+        rank = [e for e in env if e.startswith(b"OMPI_COMM_WORLD_RANK=")]
+        if rank and ppid != 1 and _descends(int(proc.name), parent):
+            out[int(rank[0].split(b"=")[1])] = int(proc.name)
+    return out
+
+
+def _descends(pid: int, ancestor: int) -> bool:
+    for _ in range(8):
+        try:
+            pid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        except OSError:
+            return False
+        if pid == ancestor:
+            return True
+        if pid <= 1:
+            return False
+    return False
+
+
+def test_killed_rank_ends_the_job(tmp_path):
+    """Rank 1 killed (SIGKILL) in the middle of a long run: the job ends within a minute
+    with a non-zero status and a message naming the rank, rank 0 does not wait forever
+    in the exchange."""
+    d = scene_dir(tmp_path, "kill", 10_000_000, n=1000)
+    proc = subprocess.Popen(mpirun_cmd(2, MPI_EXE, d / "run.nml"), cwd=d,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        pids = {}
+        t0 = time.monotonic()
+        while len(pids) < 2 and time.monotonic() - t0 < 60:
+            time.sleep(0.5)
+            pids = _rank_pids(proc.pid)
+        assert len(pids) == 2, f"the ranks did not start: {pids}"
+        time.sleep(2.0)   # well into the steps
+        assert proc.poll() is None, proc.stdout.read()
+        os.kill(pids[1], signal.SIGKILL)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode != 0
+    assert re.search(r"rank 1 with PID \d+ .*exited on signal 9", out.replace("\n", " ")), out
