@@ -93,6 +93,8 @@ mpi: install openmpi
 	    PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/meson setup $(MPI_BUILD) -Dmpi=enabled; \
 	  fi; \
 	  PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/ninja -C $(MPI_BUILD) hidem-run; \
+	  $(VPY) -c "import mpi4py" 2>/dev/null || $(VPY) -m pip install -q mpi4py \
+	    || echo "warning: mpi4py not installed: its test will skip"; \
 	fi
 
 $(VPY): | venv-module

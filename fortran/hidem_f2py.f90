@@ -1238,3 +1238,53 @@ subroutine hd_get_periodic(h, axis, lo, hi, rate, offset, ierr, errmsg)
     ierr = err%code
     errmsg = err%msg
 end subroutine hd_get_periodic
+
+! ---- MPI ranks (hidem_comm, hidem_parallel; docs/scaling.md) ---------------------------
+
+!> Run on the MPI communicator with Fortran handle fcomm (mpi4py: comm.py2f(); -1:
+!! MPI_COMM_WORLD). Refused by a build without MPI, and once particles were added.
+subroutine hd_set_comm(h, fcomm, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    use hidem_parallel, only: par_set_comm
+    implicit none
+    integer(c_int), intent(in) :: h, fcomm
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    call handle_get(h, sim, err)
+    if (err%code == 0) call par_set_comm(sim, int(fcomm), err)
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_set_comm
+
+!> The ranks and the load balance: info = [has MPI (0/1), ranks, this rank, largest and
+!! mean particles of a rank's share, largest and mean particles of a region].
+subroutine hd_parallel_info(h, info, ierr, errmsg)
+    use, intrinsic :: iso_c_binding, only: c_int, c_double
+    use hidem_handles, only: handle_get
+    use hidem_simulation, only: sim_type
+    use hidem_errors, only: error_type
+    use hidem_parallel, only: par_balance
+    implicit none
+    integer(c_int), intent(in) :: h
+    real(c_double), intent(out) :: info(7)
+    integer(c_int), intent(out) :: ierr
+    character(len=1024), intent(out) :: errmsg
+    type(sim_type), pointer :: sim
+    type(error_type) :: err
+    logical :: has_mpi
+    integer :: ranks, rank
+    info = 0.0_c_double
+    call handle_get(h, sim, err)
+    if (err%code == 0) then
+        call par_balance(sim, has_mpi, ranks, rank, info(4), info(5), info(6), info(7))
+        info(1:3) = [merge(1.0_c_double, 0.0_c_double, has_mpi), real(ranks, c_double), &
+            real(rank, c_double)]
+    end if
+    ierr = err%code
+    errmsg = err%msg
+end subroutine hd_parallel_info

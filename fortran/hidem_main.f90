@@ -22,7 +22,7 @@ program hidem_main
     use hidem_integrator, only: integrator_select, scheme_verlet, scheme_symplectic_euler
     use hidem_sources_sim, only: sim_add_driven
     use hidem_comm, only: comm_start, comm_end, comm_abort
-    use hidem_parallel, only: par_sync_cards
+    use hidem_parallel, only: par_sync_cards, par_load
     implicit none
 
     integer, parameter :: maxv = 64
@@ -283,8 +283,21 @@ contains
         if (sim%comm%rank == 0) &
             write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', &
             sim%step, ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+        if (sim%comm%on) call rank_report()
         call comm_end(sim%comm)
     end subroutine time_loop
+
+    !> One line per rank after an MPI run: its regions, the particles it computed at the
+    !! last plan, the bytes it sent to the other ranks (bench/mpi.py reads them).
+    subroutine rank_report()
+        integer(i8) :: load(sim%comm%size)
+        call par_load(sim, load)
+        write(output_unit, '(a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a)') 'hidem-run: rank ', &
+            sim%comm%rank, ' of ', sim%comm%size, ': regions ', sim%comm%r0, ' to ', &
+            sim%comm%r1, ', ', load(sim%comm%rank + 1), ' particles, ', sim%comm%bytes_sent, &
+            ' bytes sent in ', sim%comm%exchanges, ' exchanges over ', s, ' steps'
+        flush(output_unit)
+    end subroutine rank_report
 
     !> Seconds between progress lines: HIDEM_PROGRESS from the environment, default 10.
     real(dp) function progress_interval() result(every)

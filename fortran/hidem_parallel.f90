@@ -22,15 +22,81 @@ module hidem_parallel
     use hidem_errors, only: error_type, raise, err_input, err_state
     use hidem_cards, only: card_type, flag_touch
     use hidem_forces, only: force_tally_type
-    use hidem_comm, only: comm_type, comm_allgatherv
+    use hidem_comm, only: comm_type, comm_allgatherv, comm_start, comm_has_mpi
     use hidem_state, only: sim_type
     implicit none
     private
 
     public :: par_check, par_split, par_exchange_forces, par_sync_cards, par_region_rank
-    public :: par_load
+    public :: par_load, par_set_comm, par_balance
 
 contains
+
+    !> Take part in a run on the MPI communicator with Fortran handle handle (-1:
+    !! MPI_COMM_WORLD; mpi4py's comm.py2f()). Refused (err_input, nothing changed) by a
+    !! build without MPI, for a handle that is not an intra-communicator, and once the
+    !! simulation has particles (every rank must build the same state from the start).
+    !! A communicator of more than one rank is refused here in this version (the program
+    !! runs on several ranks; the Python layer's outputs are not rank-aware yet).
+    subroutine par_set_comm(sim, handle, err)
+        type(sim_type), intent(inout) :: sim
+        integer, intent(in) :: handle
+        type(error_type), intent(inout) :: err
+        integer :: stat
+        character(len=400) :: m
+        type(comm_type) :: c
+        if (sim%p%n > 0 .or. sim%prepared) then
+            call raise(err, err_state, 'the communicator must be given when the ' // &
+                'simulation is created, before any particle is added')
+            return
+        end if
+        call comm_start(c, handle, stat, m)
+        if (stat /= 0) then
+            call raise(err, err_input, m)
+            return
+        end if
+        if (c%size > 1) then
+            ! the Python layer's outputs and diagnostics are not rank-aware yet
+            write(m, '(a,i0,a,a)') 'a Python run on ', c%size, ' MPI ranks is not in ', &
+                'this version: write the input with hidem.io.write_program_input and run ' &
+                // 'mpirun -n K hidem-run run.nml (or pass a one-rank communicator)'
+            call raise(err, err_state, m)
+            return
+        end if
+        sim%comm = c
+    end subroutine par_set_comm
+
+    !> The load balance: ranks, this rank, the largest and the mean particle count of
+    !! the ranks' shares at the last split (one rank: n), and of the regions of the
+    !! current plan [particles]; has_mpi: this build has MPI.
+    subroutine par_balance(sim, has_mpi, ranks, rank, rank_max, rank_mean, reg_max, reg_mean)
+        type(sim_type), intent(in) :: sim
+        logical, intent(out) :: has_mpi
+        integer, intent(out) :: ranks, rank
+        real(dp), intent(out) :: rank_max, rank_mean, reg_max, reg_mean
+        integer(i8) :: load(max(sim%comm%size, 1))
+        integer :: r, nreg
+        has_mpi = comm_has_mpi
+        ranks = sim%comm%size
+        rank = sim%comm%rank
+        rank_max = real(sim%p%n, dp)
+        rank_mean = real(sim%p%n, dp)
+        reg_max = rank_max
+        reg_mean = rank_mean
+        if (.not. allocated(sim%div%start)) return
+        nreg = sim%div%nreg
+        if (sim%div%start(nreg + 1) /= sim%p%n) return
+        reg_max = 0.0_dp
+        do r = 1, nreg
+            reg_max = max(reg_max, real(sim%div%start(r + 1) - sim%div%start(r), dp))
+        end do
+        reg_mean = real(sim%p%n, dp) / nreg
+        if (sim%comm%on .and. allocated(sim%comm%rfirst)) then
+            call par_load(sim, load)
+            rank_max = real(maxval(load), dp)
+            rank_mean = real(sim%p%n, dp) / sim%comm%size
+        end if
+    end subroutine par_balance
 
     !> Refuse what a run on several ranks cannot do (nothing changed; every rank gives
     !! the same error): fewer regions than ranks, and the features whose state is not

@@ -36,6 +36,18 @@ AUTO_DT_FRACTION = 0.2
 MAX_REGIONS = chk.MAX_REGIONS
 
 from ._ledger import ENERGY_KEYS as _ENERGY_KEYS  # noqa: E402  (the one list of names)
+def _comm_handle(comm):
+    """The Fortran handle of an mpi4py communicator (None for None); ValueError for
+    anything else."""
+    if comm is None:
+        return None
+    py2f = getattr(comm, "py2f", None)
+    if not callable(py2f) or not callable(getattr(comm, "Get_size", None)):
+        raise ValueError(f"comm = {comm!r} must be an mpi4py communicator "
+                         "(e.g. mpi4py.MPI.COMM_WORLD) or None")
+    return int(py2f())
+
+
 _COUNT_KEYS = ("particles", "step", "rebuilds", "cards", "pair_contacts", "wall_contacts",
                "cards_added", "cards_removed", "pool_blocks", "walls", "regions",
                "history_per_card")
@@ -254,6 +266,11 @@ class Simulation(PeriodicMixin):
         (1, 8, 27, ... regions) that fits is chosen.
     integrator : "verlet" or "symplectic_euler"
         Time integration scheme (``integrator``; docs/integrators.md). Default "verlet".
+    comm : mpi4py communicator, optional
+        Run the regions on the ranks of this MPI communicator (docs/scaling.md): every
+        rank runs the same script, holds the whole state and computes its share of the
+        regions. Needs hidem built with MPI (meson -Dmpi=enabled); None (default): one
+        process, as without MPI.
     """
 
     def __init__(self, law: str = "hertz", dt: Union[float, str] = "auto",
@@ -261,7 +278,8 @@ class Simulation(PeriodicMixin):
                  max_overlap: float = 0.5, initial_overlap: float = 0.01,
                  check_dt: bool = True, memory_limit: Optional[int] = None,
                  rotation: Optional[bool] = None, sort_every: int = 1000,
-                 threads: int = 1, integrator: str = "verlet", periodic=None, box=None):
+                 threads: int = 1, integrator: str = "verlet", periodic=None, box=None,
+                 comm=None):
         if not isinstance(law, str) or law not in LAWS:
             raise ValueError(f"law = {law!r} is unknown: use one of {sorted(LAWS)}")
         _check_integrator(integrator)
@@ -279,7 +297,14 @@ class Simulation(PeriodicMixin):
         chk.integer("sort_every", sort_every, lo=0, unit="steps")
         chk.integer("threads", threads, lo=1)
         check_periodic(periodic, box)
+        fcomm = _comm_handle(comm)
         self._h = call_core(_core.hd_create)
+        if fcomm is not None:
+            try:
+                call_core(_core.hd_set_comm, self._h, fcomm)
+            except BaseException:
+                call_core(_core.hd_destroy, self._h)
+                raise
         self._closed = False
         self._law = law
         self._materials: list[Material] = []
@@ -1255,9 +1280,19 @@ class Simulation(PeriodicMixin):
 
     def counts(self) -> dict:
         """Counters: particles, step, rebuilds, cards, pair_contacts, wall_contacts,
-        cards_added, cards_removed, pool_blocks, walls, regions, history_per_card."""
+        cards_added, cards_removed, pool_blocks, walls, regions, history_per_card; and the
+        load balance: ranks (MPI ranks of the run, 1 without), max_over_mean_load (the
+        largest particle count of a rank's share of the regions over the mean, at the
+        last plan; 1.0 on one rank) and region_max_over_mean_load (the same over the
+        regions of the plan)."""
         c = call_core(_core.hd_counts, self.handle)
-        return dict(zip(_COUNT_KEYS, (int(x) for x in c)))
+        out = dict(zip(_COUNT_KEYS, (int(x) for x in c)))
+        info = call_core(_core.hd_parallel_info, self.handle)
+        out["ranks"] = int(info[1])
+        out["max_over_mean_load"] = float(info[3] / info[4]) if info[4] > 0 else 1.0
+        out["region_max_over_mean_load"] = (float(info[5] / info[6]) if info[6] > 0
+                                            else 1.0)
+        return out
 
     def memory(self) -> dict:
         """Bytes held by the core: particles, card_pool, chain_heads, division (lists and
