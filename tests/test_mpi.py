@@ -72,8 +72,9 @@ def box(n: int = 1500, regions=(2, 2, 1), seed: int = 3) -> hidem.Simulation:
     return sim
 
 
-def run(cmd: list, cwd: Path, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+def run(cmd: list, cwd: Path, timeout: float = 240, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                          env=env)
 
 
 def scene_dir(tmp_path: Path, name: str, steps: int, regions=(2, 2, 1), n: int = 1500,
@@ -99,12 +100,16 @@ def same_bytes(a: Path, b: Path) -> bool:
     return a.read_bytes() == b.read_bytes()
 
 
-@pytest.mark.parametrize("ranks", [2, 4])
-def test_k_ranks_bit_identical_to_serial_regions(serial, tmp_path, ranks):
-    """2 ranks (two regions each) and 4 ranks (one each, oversubscribed on 2 cores): the
-    final snapshot and the checkpoint are byte for byte those of the serial run."""
+@pytest.mark.parametrize("ranks, threads", [(2, 1), (4, 1), (2, 2)])
+def test_k_ranks_bit_identical_to_serial_regions(serial, tmp_path, ranks, threads):
+    """2 ranks (two regions each), 4 ranks (one each, oversubscribed on 2 cores) and 2
+    ranks of 2 threads each: the final snapshot and the checkpoint are byte for byte
+    those of the serial run on one thread."""
     d = scene_dir(tmp_path, f"p{ranks}", 300, checkpoint_every=150)
-    res = run(mpirun_cmd(ranks, MPI_EXE, d / "run.nml"), d)
+    nml = d / "run.nml"
+    nml.write_text(nml.read_text().replace("&run\n", f"&run\n  threads = {threads}\n", 1))
+    res = run(mpirun_cmd(ranks, MPI_EXE, nml), d, env=dict(os.environ,
+                                                            OMP_NUM_THREADS=str(threads)))
     assert res.returncode == 0, res.stdout + res.stderr
     # one "done" line: only rank 0 speaks and writes
     assert res.stdout.count("hidem-run: done, step 300") == 1, res.stdout
@@ -229,3 +234,31 @@ def test_killed_rank_ends_the_job(tmp_path):
             proc.wait()
     assert proc.returncode != 0
     assert re.search(r"rank 1 with PID \d+ .*exited on signal 9", out.replace("\n", " ")), out
+
+
+RANK_LINE = re.compile(r"hidem-run: rank (\d+) of (\d+): regions (\d+) to (\d+), (\d+) "
+                       r"particles, (\d+) bytes sent in (\d+) exchanges over (\d+) steps")
+
+
+@pytest.mark.parametrize("ranks, regions", [(2, (2, 2, 1)), (3, (3, 1, 1)),
+                                            (3, (2, 2, 2))])
+def test_load_per_rank(tmp_path, ranks, regions):
+    """Particles falling and pushed together by the lid: the ranks' shares at the last
+    re-plan add up to n, and the largest is within what equal-count regions allow: 10 %
+    of the mean when the regions divide evenly among the ranks, ceil(R / k) regions of
+    the largest size otherwise (8 regions on 3 ranks: 3 of 8 on the largest, 1.125 of
+    the mean and a particle a region)."""
+    n = 1500
+    d = scene_dir(tmp_path, "load", 200, regions=regions, n=n)
+    res = run(mpirun_cmd(ranks, MPI_EXE, d / "run.nml"), d)
+    assert res.returncode == 0, res.stdout + res.stderr
+    lines = [tuple(int(x) for x in m.groups()) for m in RANK_LINE.finditer(res.stdout)]
+    assert sorted(q for q, *_ in lines) == list(range(ranks))
+    loads = [ld for (_, _, _, _, ld, _, _, _) in lines]
+    assert sum(loads) == n
+    nreg = int(np.prod(regions))
+    # the regions hold floor or ceil of their nested equal shares (hidem_division)
+    largest_region = -(-n // nreg) + 1
+    assert max(loads) <= max(1.10 * n / ranks, -(-nreg // ranks) * largest_region), loads
+    # every rank sent something every step (one exchange per force phase at least)
+    assert all(ex >= steps for (_, _, _, _, _, _, ex, steps) in lines)
