@@ -45,6 +45,7 @@ from hidem.scenes import dense_box
 
 RANK_LINE = re.compile(r"hidem-run: rank (\d+) of (\d+): regions (\d+) to (\d+), (\d+) "
                        r"particles, (\d+) bytes sent in (\d+) exchanges over (\d+) steps")
+EXCHANGE_SECONDS = re.compile(r"exchanges over \d+ steps, ([0-9.]+) s in them")
 PROGRESS = re.compile(r"Cundall number\s+([0-9.Ee+-]+)")
 
 
@@ -65,7 +66,7 @@ def run_one(cmd, cwd: Path, threads: int, steps: int, n: int) -> dict:
     prog = PROGRESS.findall(res.stderr)
     ranks = [tuple(int(x) for x in m.groups()) for m in RANK_LINE.finditer(res.stdout)]
     return {"cundall": float(prog[-1]) if prog else n * steps / wall, "wall": wall,
-            "cpu": cpu,
+            "cpu": cpu, "exchange_s": [float(x) for x in EXCHANGE_SECONDS.findall(res.stdout)],
             "from_progress": bool(prog), "ranks": ranks,
             "final": (cwd / "snap_final.bin").read_bytes()}
 
@@ -159,6 +160,10 @@ def main() -> None:
         "bytes_per_particle_per_step": (sum(bytes_step) / sum(loads) if loads
                                         else float("nan")),
         "max_over_mean_load": max(loads) / mean_load if loads else float("nan"),
+        # wall seconds per step each rank spent in the exchanges (waiting for the
+        # others included), last round
+        "exchange_seconds_per_step_each_rank": [x / a.steps for x in
+                                                mpi_runs[-1]["exchange_s"]],
         "cundall_each": {k: [r["cundall"] for r in v] for k, v in results.items()},
         "timed_from_progress": all(r["from_progress"] for v in results.values() for r in v),
         "load_average": os.getloadavg()[0],

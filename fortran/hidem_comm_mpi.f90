@@ -34,6 +34,7 @@ module hidem_comm
         integer, allocatable :: rfirst(:)     !< (size + 1)
         integer(i8) :: bytes_sent = 0         !< bytes this rank has sent to the others
         integer(i8) :: exchanges = 0          !< force exchanges so far
+        real(dp) :: seconds = 0.0_dp          !< wall time spent in the exchanges [s]
         real(dp), allocatable :: sbuf(:), rbuf(:) !< this rank's piece, every rank's pieces
         type(MPI_Comm) :: h                   !< a duplicate of the communicator given
         logical :: own_init = .false.         !< comm_start called MPI_Init
@@ -164,6 +165,8 @@ contains
         integer, intent(in) :: counts(:)
         real(dp), intent(inout) :: recv(:)
         integer :: displs(size(counts)), q, ierr
+        real(dp) :: t0
+        t0 = MPI_Wtime()
         displs(1) = 0
         do q = 2, size(counts)
             displs(q) = displs(q - 1) + counts(q - 1)
@@ -172,5 +175,6 @@ contains
             displs, MPI_DOUBLE_PRECISION, c%h, ierr)
         c%bytes_sent = c%bytes_sent + 8_i8 * counts(c%rank + 1) * (c%size - 1)
         c%exchanges = c%exchanges + 1
+        c%seconds = c%seconds + (MPI_Wtime() - t0)
     end subroutine comm_allgatherv
 end module hidem_comm

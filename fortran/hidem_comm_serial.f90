@@ -27,6 +27,7 @@ module hidem_comm
         integer, allocatable :: rfirst(:)     !< (size + 1)
         integer(i8) :: bytes_sent = 0         !< bytes this rank has sent to the others
         integer(i8) :: exchanges = 0          !< force exchanges so far
+        real(dp) :: seconds = 0.0_dp          !< wall time spent in the exchanges [s]
         real(dp), allocatable :: sbuf(:), rbuf(:) !< this rank's piece, every rank's pieces
     end type comm_type
 

@@ -292,10 +292,11 @@ contains
     subroutine rank_report()
         integer(i8) :: load(sim%comm%size)
         call par_load(sim, load)
-        write(output_unit, '(a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a)') 'hidem-run: rank ', &
-            sim%comm%rank, ' of ', sim%comm%size, ': regions ', sim%comm%r0, ' to ', &
-            sim%comm%r1, ', ', load(sim%comm%rank + 1), ' particles, ', sim%comm%bytes_sent, &
-            ' bytes sent in ', sim%comm%exchanges, ' exchanges over ', s, ' steps'
+        write(output_unit, '(a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,f0.3,a)') &
+            'hidem-run: rank ', sim%comm%rank, ' of ', sim%comm%size, ': regions ', &
+            sim%comm%r0, ' to ', sim%comm%r1, ', ', load(sim%comm%rank + 1), &
+            ' particles, ', sim%comm%bytes_sent, ' bytes sent in ', sim%comm%exchanges, &
+            ' exchanges over ', s, ' steps, ', sim%comm%seconds, ' s in them'
         flush(output_unit)
     end subroutine rank_report
 
