@@ -25,6 +25,8 @@ program hidem_main
     use hidem_sources_sim, only: sim_add_driven, sim_add_source, sim_add_sink, &
         sim_set_source_sizes
     use hidem_loads_sim, only: sim_read_load_file
+    use hidem_comm, only: comm_start, comm_end, comm_abort
+    use hidem_parallel, only: par_sync_cards, par_load
     implicit none
 
     integer, parameter :: maxv = 64
@@ -116,15 +118,21 @@ program hidem_main
         'drive_velocity, speed, field_center, edge'
 
     call hidem_malloc_policy()
+    ! MPI (a build with -Dmpi=enabled, under mpirun): every rank runs this program on the
+    ! same input; rank 0 writes the files (hidem_parallel, docs/scaling.md)
+    call comm_start(sim%comm, -1, ios, msg)
+    if (ios /= 0) call die(trim(msg))
     nargs = command_argument_count()
     input = ''
     if (nargs >= 1) call get_command_argument(1, input)
     if (nargs == 1 .and. (trim(input) == '-h' .or. trim(input) == '--help')) then
         call usage(output_unit)
+        call comm_end(sim%comm)
         stop
     end if
     if (nargs /= 1 .or. input(1:1) == '-') then
         call usage(error_unit)
+        call comm_end(sim%comm)
         stop 2, quiet=.true.
     end if
     open(newunit=u, file=trim(input), status='old', action='read', iostat=ios, iomsg=msg)
@@ -280,7 +288,7 @@ contains
                 ! the next calls: about every / 4 seconds of steps at the speed so far
                 if (elapsed > 0.0_dp) pchunk = max(1_i8, int(0.25_dp * every * &
                     real(s, dp) / elapsed, i8))
-                if (elapsed - last >= every .and. s < nsteps) then
+                if (elapsed - last >= every .and. s < nsteps .and. sim%comm%rank == 0) then
                     last = elapsed
                     write(error_unit, '(a,i0,a,i0,a,f5.1,a,es11.4,a,es9.2,a,i0,a)') &
                         'hidem-run: step ', sim%step, ' (', s, ' of this run, ', &
@@ -295,17 +303,37 @@ contains
             end if
             if (checkpoint_every > 0) then
                 if (mod(sim%step, checkpoint_every) == 0) then
-                    call write_checkpoint_atomic(sim, trim(checkpoint_file), err)
+                    call par_sync_cards(sim)
+                    if (sim%comm%rank == 0) &
+                        call write_checkpoint_atomic(sim, trim(checkpoint_file), err)
                     call check()
                 end if
             end if
         end do
-        call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
+        call par_sync_cards(sim)
+        if (sim%comm%rank == 0) &
+            call write_snapshot(sim, trim(output_prefix) // '_final.bin', err)
         call check()
         call sim_energies(sim, e)
-        write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', sim%step, &
-            ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+        if (sim%comm%rank == 0) &
+            write(output_unit, '(a,i0,a,es14.6,a,es12.4,a)') 'hidem-run: done, step ', &
+            sim%step, ', t = ', sim%time, ' s, energy closure ', e(e_closure), ' J'
+        if (sim%comm%on) call rank_report()
+        call comm_end(sim%comm)
     end subroutine time_loop
+
+    !> One line per rank after an MPI run: its regions, the particles it computed at the
+    !! last plan, the bytes it sent to the other ranks (bench/mpi.py reads them).
+    subroutine rank_report()
+        integer(i8) :: load(sim%comm%size)
+        call par_load(sim, load)
+        write(output_unit, '(a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,i0,a,f0.3,a)') &
+            'hidem-run: rank ', sim%comm%rank, ' of ', sim%comm%size, ': regions ', &
+            sim%comm%r0, ' to ', sim%comm%r1, ', ', load(sim%comm%rank + 1), &
+            ' particles, ', sim%comm%bytes_sent, ' bytes sent in ', sim%comm%exchanges, &
+            ' exchanges over ', s, ' steps, ', sim%comm%seconds, ' s in them'
+        flush(output_unit)
+    end subroutine rank_report
 
     !> Seconds between progress lines: HIDEM_PROGRESS from the environment, default 10.
     real(dp) function progress_interval() result(every)
@@ -322,7 +350,8 @@ contains
     subroutine snapshot()
         character(len=40) :: tag
         write(tag, '(a,i10.10,a)') '_', sim%step, '.bin'
-        call write_snapshot(sim, trim(output_prefix) // trim(tag), err)
+        call par_sync_cards(sim)
+        if (sim%comm%rank == 0) call write_snapshot(sim, trim(output_prefix) // trim(tag), err)
         call check()
     end subroutine snapshot
 
@@ -332,6 +361,14 @@ contains
 
     subroutine die(text)
         character(len=*), intent(in) :: text
+        if (sim%comm%size > 1) then
+            ! every rank says it (the state is the same on all, so they agree), then the
+            ! job ends on all of them: no rank is left waiting for the others
+            write(error_unit, '(a,i0,a,i0,a)') 'hidem-run: error (rank ', sim%comm%rank, &
+                ' of ', sim%comm%size, '): ' // text
+            flush(error_unit)
+            call comm_abort(sim%comm, 1)
+        end if
         write(error_unit, '(a)') 'hidem-run: error: ' // text
         stop 1, quiet=.true.
     end subroutine die

@@ -15,6 +15,7 @@ module hidem_state
     use hidem_sources, only: sources_type, sources_free
     use hidem_periodic, only: periodic_type
     use hidem_loads, only: loads_type
+    use hidem_comm, only: comm_type
     implicit none
     private
 
@@ -84,6 +85,7 @@ module hidem_state
         type(sources_type) :: src             !< driven regions (hidem_sources)
         type(bonds_type) :: bonds                !< bonded particles (hidem_bonds)
         type(loads_type) :: loads             !< external pressure loads (hidem_loads)
+        type(comm_type) :: comm               !< the MPI ranks of a run (hidem_comm, hidem_parallel)
     end type sim_type
 
     interface
