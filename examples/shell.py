@@ -6,6 +6,11 @@ the trench takes down recycled into the ridge; a line of tracers on the initial 
 
     .venv/bin/python examples/shell.py [--n 3000] [--time 20] [--out out/shell]
     .venv/bin/python examples/shell.py --long        # 10^5 spheres, internal division
+    .venv/bin/python examples/shell.py --long --time 1.5 --frames 3   # what fits an hour
+
+--long settles its shell once (about 1.5 s of simulated time, 15 min on a shared core)
+and keeps it in the packing cache (bench/results/shell_settled_n100000_*.npz, or
+$HIDEM_CACHE_DIR), which bench/sources.py's Cundall number of the shell reads too.
 
 Writes out/shell/: shell.h5 + shell.xmf (frames of a varying particle count,
 hidem.io.varying; ParaView: open shell.xmf), frame_*.png (seen from outside, tracers

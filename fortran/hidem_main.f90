@@ -777,7 +777,7 @@ contains
             call check_region('source')
             call need_real('source', 'rate', rate, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
             call need_int('source', 'count', count, 0_i8, huge(1_i8), 'must be >= 0')
-            call need_real('source', 'rmin', rmin, 0.0_dp, .true., huge(1.0_dp), 'must be > 0')
+            call need_real('source', 'rmin', rmin, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
             call need_real('source', 'rmax', rmax, 0.0_dp, .false., huge(1.0_dp), 'must be >= 0')
             call need_finite('source', 'velocity', velocity)
             call need_int('source', 'source_material', int(source_material, i8), 0_i8, &
@@ -814,6 +814,11 @@ contains
                 dist = 2
             case ('lognormal')
                 dist = 3
+                ! no truncation given: median exp(-/+ 3 sigma), as hidem.sources' default
+                if (rmin == 0.0_dp .and. rmax == 0.0_dp) then
+                    rmin = median * exp(-3.0_dp * sigma)
+                    rmax = median * exp(3.0_dp * sigma)
+                end if
             case ('discrete')
                 dist = 4
                 nl = count_list()

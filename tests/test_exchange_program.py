@@ -132,3 +132,40 @@ def test_the_core_refuses_what_the_rules_let_through(tmp_path):
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 1 and words in r.stderr, r.stderr
         assert not any(p.name.startswith("snap") for p in tmp_path.iterdir())
+
+
+def test_hand_written_groups_run_with_their_defaults(tmp_path):
+    """A hand-written input: a discrete source without rmin/rmax (taken from its radii),
+    a lognormal one without a truncation (median exp(-/+ 3 sigma)), a sink recycling
+    into the first; the program runs it and inserts sizes of those laws only."""
+    sim = fed_and_drained()
+    nml = write_program_input(sim, tmp_path, steps=400)
+    ids0 = sim.ids.copy()
+    sim.close()
+    text = nml.read_text()
+    head = text[:text.index("! source 0")]
+    groups = """&source
+  shape = 'box', lo = 0.005, 0.005, 0.15, hi = 0.095, 0.095, 0.195, rate = 0.05,
+  velocity = 0.0, 0.0, -0.5, seed = 11, distribution = 'discrete',
+  radii = 0.001, 0.0015, fractions = 0.5, 0.5
+/
+&source
+  shape = 'cylinder', origin = 0.05, 0.05, 0.1, axis = 0.0, 0.0, 1.0, radius = 0.03,
+  half_length = 0.02, count = 100, stop = 0.05, distribution = 'lognormal',
+  median = 0.0012, sigma = 0.05
+/
+&sink
+  shape = 'box', lo = 0.0, 0.0, 0.0, hi = 0.1, 0.1, 0.02, recycle_to = 0
+/
+"""
+    nml.write_text(head + groups)
+    back = program.read_program_input(nml)
+    assert len(back["sources"]) == 2 and len(back["sinks"]) == 1
+    res = run_program(nml, timeout=300)
+    snap = read_snapshot(res.final)
+    new = ~np.isin(snap["id"], ids0)
+    r = snap["radius"][new]
+    assert len(r) > 20
+    lo, hi = 0.0012 * np.exp(-3 * 0.05), 0.0012 * np.exp(3 * 0.05)
+    assert np.all(np.isin(r, [0.001, 0.0015]) | ((r >= lo) & (r <= hi)))
+    assert np.isin(r, [0.001, 0.0015]).any() and (~np.isin(r, [0.001, 0.0015])).any()

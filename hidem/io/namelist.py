@@ -247,7 +247,7 @@ RULES = {
         "half_arc": {"lo": 0.0},
         "rate": {"lo": 0.0},
         "count": {"lo": 0},
-        "rmin": {"lo": 0.0, "lo_open": True},
+        "rmin": {"lo": 0.0},
         "rmax": {"lo": 0.0},
         "velocity": {},
         "source_material": {"lo": 0},
