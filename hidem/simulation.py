@@ -1082,10 +1082,10 @@ class Simulation(PeriodicMixin):
             chk.integer("chunk", chunk, lo=1, unit="steps")
 
     def _steps_for(self, duration, steps) -> int:
-        if not math.isfinite(self.dt) and (steps is None or steps > 0):
-            raise ValueError("the simulation has no particles and dt='auto' has no step "
-                             "yet (it comes from the particles): add particles first or "
-                             "give dt [s]")
+        if not math.isfinite(self.dt) and steps is None:
+            raise ValueError(f"duration = {duration!r} s: the simulation has no particles "
+                             f"and dt='auto' has no step yet (it comes from the particles):"
+                             f" add particles first, give dt [s] or run steps=")
         if steps is not None:
             return int(steps)
         n = round(float(duration) / self.dt)
@@ -1113,7 +1113,7 @@ class Simulation(PeriodicMixin):
         once).
         """
         self._check_run_args(duration, steps, progress, chunk)
-        if not math.isfinite(self.dt):
+        if not math.isfinite(self.dt) and steps is None:
             self._steps_for(duration, steps)       # refused before anything is touched
         self.prepare()
         nsteps = self._steps_for(duration, steps)
