@@ -245,10 +245,12 @@ def test_ensemble_crossing_of_the_spread():
     assert p["fraction_above_spread"] is None and p["dt_above_spread"] is None
 
 
-def test_measure_cost_times_both_schemes():
+def test_measure_cost_times_both_schemes(tmp_path, monkeypatch):
     """The cost scene: a poured (not cached, not settled) packing of 2000 spheres timed
     with both schemes; per-step times > 0 of the same order (the schemes do the same
-    passes over the particles), and run_seconds = step / (fraction dtc)."""
+    passes over the particles), and run_seconds = step / (fraction dtc). An empty cache
+    folder, so that a packing another test settled and cached is not found."""
+    monkeypatch.setenv("HIDEM_CACHE_DIR", str(tmp_path))
     c = A.measure_cost(2000, steps=3, rounds=1, settle=False)
     assert c["settled"] is False and c["measured_n"] == 2000
     v, e = c["step_seconds"]["verlet"], c["step_seconds"]["symplectic_euler"]

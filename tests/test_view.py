@@ -400,7 +400,8 @@ def test_yield_chunk_ends_the_chunk_at_once_and_leaves_the_bits_unchanged():
     400 steps are bit for bit those of the same run without it (a shorter chunk is the
     same steps: sim_advance's contract)."""
     from hidem import scenes
-    a, b = scenes.dense_box(2000), scenes.dense_box(2000)
+    # poured, not settled: nothing cached, and the same start for both
+    a, b = scenes.dense_box(2000, settle=False), scenes.dense_box(2000, settle=False)
     a.run(steps=400, progress=False)
     seen = []
     obs = b.attach(lambda s: seen.append(s.step), every=10**6)
@@ -425,7 +426,7 @@ def test_yield_chunk_ends_the_chunk_at_once_and_leaves_the_bits_unchanged():
 
 def test_yield_chunk_before_a_run_is_taken_after_its_first_step():
     from hidem import scenes
-    sim = scenes.dense_box(500)
+    sim = scenes.dense_box(500, settle=False)
     seen = []
     obs = sim.attach(lambda s: seen.append(s.step), every=1000)
     sim.yield_chunk(obs)
