@@ -719,30 +719,7 @@ contains
             if (ios /= 0) call bad_group('driven', nd + 1, driven_keys)
             nd = nd + 1
             call check_driven()
-            g = 0
-            select case (trim(shape))
-            case ('box')
-                code = 1
-                g(1:3) = lo
-                g(4:6) = hi
-            case ('cylinder')
-                code = 2
-                g(1:3) = origin
-                g(4:6) = axis
-                g(7:8) = [radius, half_length]
-            case ('cap')
-                code = 3
-                g(1:3) = origin
-                g(4:6) = axis
-                g(7:9) = [half_angle, outer_radius, depth]
-            case default
-                code = 4
-                g(1:3) = origin
-                g(4:6) = axis
-                g(7:9) = [width, outer_radius, depth]
-                g(10:12) = along
-                g(13) = half_arc
-            end select
+            call region_geometry(code, g)
             mode = merge(1, 2, trim(field) == 'constant')
             call sim_add_driven(sim, code, g, mode, drive_velocity, speed, field_center, &
                 edge, kk, err)

@@ -167,6 +167,22 @@ MAX_VERTICES = 64
 #: the most sub-regions in all (the Python layer's rule)
 MAX_REGIONS = _MAX_REGIONS
 
+# the region keys of &driven, &source and &sink (hidem.sources' Box, Cylinder, Cap, Band)
+_REGION_KEYS = {
+    "lo": {},
+    "hi": {},
+    "origin": {},
+    "axis": {},
+    "radius": {"lo": 0.0},
+    "half_length": {"lo": 0.0},
+    "half_angle": {"lo": 0.0},
+    "outer_radius": {"lo": 0.0},
+    "depth": {"lo": 0.0},
+    "width": {"lo": 0.0},
+    "along": {},
+    "half_arc": {"lo": 0.0},
+}
+
 #: the rules every value must keep, after the defaults are filled in: group -> name ->
 #: {"lo": bound, "lo_open": bool, "hi": bound, "hi_open": bool} (reals also finite), or
 #: {"choices": (...)}. "restart": also checked when restart_file is set (only &run is
@@ -220,18 +236,7 @@ RULES = {
     "driven": {
         "shape": {"choices": ("box", "cylinder", "cap", "band")},
         "field": {"choices": ("constant", "radial")},
-        "lo": {},
-        "hi": {},
-        "origin": {},
-        "axis": {},
-        "radius": {"lo": 0.0},
-        "half_length": {"lo": 0.0},
-        "half_angle": {"lo": 0.0},
-        "outer_radius": {"lo": 0.0},
-        "depth": {"lo": 0.0},
-        "width": {"lo": 0.0},
-        "along": {},
-        "half_arc": {"lo": 0.0},
+        **_REGION_KEYS,
         "drive_velocity": {},
         "speed": {},
         "field_center": {},
@@ -240,18 +245,7 @@ RULES = {
     # "stop" may be infinite (the default: no end): its rule is the cross rule below
     "source": {
         "shape": {"choices": ("box", "cylinder", "cap", "band")},
-        "lo": {},
-        "hi": {},
-        "origin": {},
-        "axis": {},
-        "radius": {"lo": 0.0},
-        "half_length": {"lo": 0.0},
-        "half_angle": {"lo": 0.0},
-        "outer_radius": {"lo": 0.0},
-        "depth": {"lo": 0.0},
-        "width": {"lo": 0.0},
-        "along": {},
-        "half_arc": {"lo": 0.0},
+        **_REGION_KEYS,
         "rate": {"lo": 0.0},
         "count": {"lo": 0},
         "rmin": {"lo": 0.0},
@@ -270,18 +264,7 @@ RULES = {
     },
     "sink": {
         "shape": {"choices": ("box", "cylinder", "cap", "band")},
-        "lo": {},
-        "hi": {},
-        "origin": {},
-        "axis": {},
-        "radius": {"lo": 0.0},
-        "half_length": {"lo": 0.0},
-        "half_angle": {"lo": 0.0},
-        "outer_radius": {"lo": 0.0},
-        "depth": {"lo": 0.0},
-        "width": {"lo": 0.0},
-        "along": {},
-        "half_arc": {"lo": 0.0},
+        **_REGION_KEYS,
         "recycle_to": {"lo": -1},
     },
     "bonds": {},
