@@ -587,6 +587,10 @@ contains
             read(buf, nml=sink, iostat=ios2, iomsg=msg2)
         case ('loads')
             read(buf, nml=loads, iostat=ios2, iomsg=msg2)
+        case ('bonds')
+            read(buf, nml=bonds, iostat=ios2, iomsg=msg2)
+        case ('periodic')
+            read(buf, nml=periodic, iostat=ios2, iomsg=msg2)
         case default
             read(buf, nml=wall, iostat=ios2, iomsg=msg2)
         end select

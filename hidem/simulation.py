@@ -1376,7 +1376,11 @@ class Simulation(PeriodicMixin):
 
     def contacts(self) -> dict:
         """Touching contacts now: i, j (particle indices; a wall w as j = -(w+1)),
-        force (m, 3) [N] on particle i, point (m, 3) [m]."""
+        force (m, 3) [N] on particle i, point (m, 3) [m]. The state is prepared first
+        (as ``run`` would), so a restarted or changed state lists its contacts too (after
+        a diverged run, the contacts it stopped with)."""
+        if self.n and not self._failed:
+            self.prepare()
         m = max(self.counts()["cards"], 1)
         ij, f, cp, mc = call_core(_core.hd_get_contacts, self.handle, m)
         mc = min(mc, m)

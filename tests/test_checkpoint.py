@@ -636,3 +636,27 @@ def test_restart_keeps_sort_every(tmp_path):
         new.run(steps=1500, progress=False)
         assert_same(state(new), state(ref), "restart with sort_every=300")
     ref.close()
+
+
+def test_restarted_state_lists_its_contacts_and_runs_the_same(tmp_path):
+    """contacts() of a restarted simulation: the contacts the run had when it wrote the
+    checkpoint (the cards are rebuilt by the prepare contacts() does first), and asking
+    for them changes nothing that follows (the run prepares the same way itself)."""
+    from hidem import scenes
+    sim = scenes.dense_box(500, cache_dir=tmp_path)
+    sim.run(steps=50, progress=False)
+    before = sim.contacts()
+    assert len(before["i"]) > 500                    # a settled bed: many contacts
+    path = tmp_path / "bed.chk"
+    sim.checkpoint(path)
+    a = hidem.Simulation.restart(path)
+    after = a.contacts()
+    order = np.lexsort((before["j"], before["i"]))
+    order2 = np.lexsort((after["j"], after["i"]))
+    assert np.array_equal(before["i"][order], after["i"][order2])
+    assert np.array_equal(before["force"][order], after["force"][order2])
+    b = hidem.Simulation.restart(path)
+    a.run(steps=30, progress=False)
+    b.run(steps=30, progress=False)
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.velocities, b.velocities)

@@ -194,3 +194,18 @@ def test_a_particle_file_whose_header_lies_is_refused_before_allocating(tmp_path
     assert r.returncode == 1, r
     assert "is truncated: the header says 300000000 particles" in r.stderr, r.stderr
     assert _outputs(tmp_path) == []
+
+
+@pytest.mark.parametrize("group,text,bad", [
+    ("periodic", "axes = .true., .true., .false.\n  box_lo = 'x', 0, 0", "box_lo")])
+def test_a_bad_value_in_an_optional_group_is_named_by_its_own_reader(tmp_path, group, text,
+                                                                     bad):
+    """A mistyped value in &periodic (or &bonds) is found by reading that group's keys
+    one by one, not with &wall's reader, which refused every key of theirs, the valid
+    first one included (it named axes)."""
+    nml = _scene_input(tmp_path)
+    with open(nml, "a") as f:
+        f.write(f"\n&{group}\n  {text}\n/\n")
+    r = _run([nml.name], tmp_path)
+    assert r.returncode == 1 and "STOP" not in r.stderr, r.stderr
+    assert f"&{group}: {bad} = " in r.stderr, r.stderr
