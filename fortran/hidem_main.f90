@@ -212,10 +212,12 @@ program hidem_main
     ! the optional groups after the walls, each looked for from the top of the file
     rewind(u)
     read(u, nml=bonds, iostat=ios, iomsg=msg)
-    if (ios > 0) call bad_group('bonds', 1, bonds_keys)
+    if (ios > 0 .or. (ios < 0 .and. group_present('bonds', 1))) &
+        call bad_group('bonds', 1, bonds_keys)
     rewind(u)
     read(u, nml=loads, iostat=ios, iomsg=msg)
-    if (ios > 0) call bad_group('loads', 1, loads_keys)
+    if (ios > 0 .or. (ios < 0 .and. group_present('loads', 1))) &
+        call bad_group('loads', 1, loads_keys)
     if (ios == 0) call check_loads()
     rewind(u)
     call read_driven()
@@ -223,7 +225,8 @@ program hidem_main
     ! &periodic, when the input has one
     rewind(u)
     read(u, nml=periodic, iostat=ios, iomsg=msg)
-    if (ios /= 0 .and. ios /= iostat_end) call bad_group('periodic', 1, periodic_keys)
+    if (ios > 0 .or. (ios < 0 .and. group_present('periodic', 1))) &
+        call bad_group('periodic', 1, periodic_keys)
     close(u)
     if (ios == 0) then
         call need_finite('periodic', 'box_lo', box_lo)
@@ -423,6 +426,17 @@ contains
         call die('reading &' // group // ' from ' // trim(input) // ': ' // trim(msg) // &
             '; the keys of &' // group // ' are: ' // keys)
     end subroutine bad_group
+
+    !> Whether the input has an nth '&group' with something in it: a read that ended at
+    !! the end of the input met a value it could not take (gfortran may report a quoted
+    !! string for a real as the end of the file) rather than no group at all.
+    logical function group_present(group, nth)
+        character(len=*), intent(in) :: group
+        integer, intent(in) :: nth
+        character(len=:), allocatable :: text
+        call group_text(group, nth, text)
+        group_present = len_trim(text) > 0
+    end function group_present
 
     !> The text between the nth '&group' of the input and its closing '/', comments
     !! removed ('' when it cannot be found).
@@ -719,6 +733,8 @@ contains
             outer_radius = 0; depth = 0; width = 0; along = 0; half_arc = 4.0_dp
             drive_velocity = 0; speed = 0; field_center = 0; edge = 0
             read(u, nml=driven, iostat=ios, iomsg=msg)
+            if (is_iostat_end(ios) .and. group_present('driven', nd + 1)) &
+                call bad_group('driven', nd + 1, driven_keys)
             if (is_iostat_end(ios)) exit
             if (ios /= 0) call bad_group('driven', nd + 1, driven_keys)
             nd = nd + 1
@@ -812,6 +828,8 @@ contains
             distribution = 'uniform'
             median = 0; sigma = 0; radii = 0; fractions = 0; fractions_by = 'mass'
             read(u, nml=source, iostat=ios, iomsg=msg)
+            if (is_iostat_end(ios) .and. group_present('source', nsrc_read + 1)) &
+                call bad_group('source', nsrc_read + 1, source_keys)
             if (is_iostat_end(ios)) exit
             if (ios /= 0) call bad_group('source', nsrc_read + 1, source_keys)
             nsrc_read = nsrc_read + 1
@@ -881,6 +899,8 @@ contains
             call region_defaults()
             recycle_to = -1
             read(u, nml=sink, iostat=ios, iomsg=msg)
+            if (is_iostat_end(ios) .and. group_present('sink', k + 1)) &
+                call bad_group('sink', k + 1, sink_keys)
             if (is_iostat_end(ios)) exit
             if (ios /= 0) call bad_group('sink', k + 1, sink_keys)
             k = k + 1

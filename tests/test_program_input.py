@@ -197,7 +197,9 @@ def test_a_particle_file_whose_header_lies_is_refused_before_allocating(tmp_path
 
 
 @pytest.mark.parametrize("group,text,bad", [
-    ("periodic", "axes = .true., .true., .false.\n  box_lo = 'x', 0, 0", "box_lo")])
+    ("periodic", "axes = .true., .true., .false.\n  box_lo = 'x', 0, 0", "box_lo"),
+    # gfortran ends this read as at the end of the file: the group was silently ignored
+    ("periodic", "axes = .true., .true., .false.\n  shear_rate = 'fast'", "shear_rate")])
 def test_a_bad_value_in_an_optional_group_is_named_by_its_own_reader(tmp_path, group, text,
                                                                      bad):
     """A mistyped value in &periodic (or &bonds) is found by reading that group's keys
