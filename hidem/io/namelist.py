@@ -20,6 +20,24 @@ from .._checks import MAX_REGIONS as _MAX_REGIONS
 __all__ = ["SCHEMA", "RULES", "MAX_VERTICES", "MAX_REGIONS", "format_value",
            "format_group", "parse_groups", "apply_schema", "check_rules", "NamelistError"]
 
+# the region variables of &driven, &source and &sink (hidem.sources' Box, Cylinder, Cap,
+# Band), first in each of the three groups
+_REGION_SCHEMA = {
+    "shape": ("s", (), "box"),
+    "lo": ("f", (3,), 0.0),
+    "hi": ("f", (3,), 0.0),
+    "origin": ("f", (3,), 0.0),
+    "axis": ("f", (3,), (0.0, 0.0, 1.0)),
+    "radius": ("f", (), 0.0),
+    "half_length": ("f", (), 0.0),
+    "half_angle": ("f", (), 0.0),
+    "outer_radius": ("f", (), 0.0),
+    "depth": ("f", (), 0.0),
+    "width": ("f", (), 0.0),
+    "along": ("f", (3,), 0.0),
+    "half_arc": ("f", (), 4.0),
+}
+
 #: the program's namelist variables: group -> name -> (type, shape, default).
 #: type: "f" real(dp), "i" integer, "l" logical, "s" character. shape () is a scalar.
 SCHEMA = {
@@ -75,19 +93,7 @@ SCHEMA = {
     # issue 20: a driven region (hidem.sources, docs/sources.md); any number of groups
     # after the walls
     "driven": {
-        "shape": ("s", (), "box"),
-        "lo": ("f", (3,), 0.0),
-        "hi": ("f", (3,), 0.0),
-        "origin": ("f", (3,), 0.0),
-        "axis": ("f", (3,), (0.0, 0.0, 1.0)),
-        "radius": ("f", (), 0.0),
-        "half_length": ("f", (), 0.0),
-        "half_angle": ("f", (), 0.0),
-        "outer_radius": ("f", (), 0.0),
-        "depth": ("f", (), 0.0),
-        "width": ("f", (), 0.0),
-        "along": ("f", (3,), 0.0),
-        "half_arc": ("f", (), 4.0),
+        **_REGION_SCHEMA,
         "field": ("s", (), "constant"),
         "drive_velocity": ("f", (3,), 0.0),
         "speed": ("f", (), 0.0),
@@ -98,19 +104,7 @@ SCHEMA = {
     # &driven, then what goes in or out; any number of each after the walls, the
     # sources numbered from 0 in file order
     "source": {
-        "shape": ("s", (), "box"),
-        "lo": ("f", (3,), 0.0),
-        "hi": ("f", (3,), 0.0),
-        "origin": ("f", (3,), 0.0),
-        "axis": ("f", (3,), (0.0, 0.0, 1.0)),
-        "radius": ("f", (), 0.0),
-        "half_length": ("f", (), 0.0),
-        "half_angle": ("f", (), 0.0),
-        "outer_radius": ("f", (), 0.0),
-        "depth": ("f", (), 0.0),
-        "width": ("f", (), 0.0),
-        "along": ("f", (3,), 0.0),
-        "half_arc": ("f", (), 4.0),
+        **_REGION_SCHEMA,
         "rate": ("f", (), 0.0),
         "count": ("i", (), 0),
         "rmin": ("f", (), 0.0),
@@ -129,19 +123,7 @@ SCHEMA = {
         "fractions_by": ("s", (), "mass"),
     },
     "sink": {
-        "shape": ("s", (), "box"),
-        "lo": ("f", (3,), 0.0),
-        "hi": ("f", (3,), 0.0),
-        "origin": ("f", (3,), 0.0),
-        "axis": ("f", (3,), (0.0, 0.0, 1.0)),
-        "radius": ("f", (), 0.0),
-        "half_length": ("f", (), 0.0),
-        "half_angle": ("f", (), 0.0),
-        "outer_radius": ("f", (), 0.0),
-        "depth": ("f", (), 0.0),
-        "width": ("f", (), 0.0),
-        "along": ("f", (3,), 0.0),
-        "half_arc": ("f", (), 4.0),
+        **_REGION_SCHEMA,
         "recycle_to": ("i", (), -1),
     },
     "bonds": {
