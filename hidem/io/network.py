@@ -21,6 +21,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from .varying import write_frames_xdmf, xdmf_attribute
+
 __all__ = ["pair_network", "NetworkWriter", "write_network_xdmf"]
 
 
@@ -96,38 +98,18 @@ class NetworkWriter:
 def write_network_xdmf(h5path, xmfpath=None) -> Path:
     """The XDMF 3 file of the contact network frames in ``h5path``: a temporal
     collection of Polyline grids (2 nodes per element) with cell attributes."""
-    h5path = Path(h5path)
-    xmfpath = h5path.with_suffix(".xmf") if xmfpath is None else Path(xmfpath)
-    ref = h5path.name if xmfpath.parent.resolve() == h5path.parent.resolve() \
-        else str(h5path.resolve())
-    out = ['<?xml version="1.0" ?>', '<Xdmf Version="3.0">', "<Domain>",
-           '<Grid Name="contacts" GridType="Collection" CollectionType="Temporal">']
-    with h5py.File(h5path, "r") as f:
-        for key in sorted(f["frames"]):
-            g = f["frames"][key]
-            m = int(g["lines"].shape[0])
-            base = f"{ref}:/frames/{key}"
-            out.append(f'<Grid Name="frame{key}" GridType="Uniform">')
-            out.append(f'<Time Value="{float(g.attrs["time"])!r}"/>')
-            out.append(f'<Topology TopologyType="Polyline" NumberOfElements="{m}" '
-                       f'NodesPerElement="2"><DataItem Dimensions="{m} 2" NumberType="Int" '
-                       f'Precision="8" Format="HDF">{base}/lines</DataItem></Topology>')
-            out.append(f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{2 * m} 3" '
-                       f'NumberType="Float" Precision="8" Format="HDF">{base}/points'
-                       f'</DataItem></Geometry>')
-            for name in ("normal_force", "force", "particle_i", "particle_j"):
-                ds = g[name]
-                kind = "Vector" if name == "force" else "Scalar"
-                dims = " ".join(str(x) for x in ds.shape)
-                nt = "Float" if ds.dtype.kind == "f" else "Int"
-                out.append(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Cell">'
-                           f'<DataItem Dimensions="{dims}" NumberType="{nt}" '
-                           f'Precision="{ds.dtype.itemsize}" Format="HDF">{base}/{name}'
-                           f'</DataItem></Attribute>')
-            out.append("</Grid>")
-    out += ["</Grid>", "</Domain>", "</Xdmf>"]
-    xmfpath.write_text("\n".join(out) + "\n")
-    return xmfpath
+    def frame(g, base):
+        m = int(g["lines"].shape[0])
+        lines = [f'<Topology TopologyType="Polyline" NumberOfElements="{m}" '
+                 f'NodesPerElement="2"><DataItem Dimensions="{m} 2" NumberType="Int" '
+                 f'Precision="8" Format="HDF">{base}/lines</DataItem></Topology>',
+                 f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{2 * m} 3" '
+                 f'NumberType="Float" Precision="8" Format="HDF">{base}/points'
+                 f'</DataItem></Geometry>']
+        for name in ("normal_force", "force", "particle_i", "particle_j"):
+            lines.append(xdmf_attribute(name, g[name], base, "Cell", name == "force"))
+        return lines
+    return write_frames_xdmf(h5path, xmfpath, "contacts", frame)
 
 
 def render_network(sim, path, net: dict | None = None, title: str = "",

@@ -20,7 +20,7 @@ from typing import Optional
 import h5py
 import numpy as np
 
-__all__ = ["FrameWriter", "write_xdmf"]
+__all__ = ["FrameWriter", "write_xdmf", "write_frames_xdmf", "xdmf_attribute"]
 
 
 class FrameWriter:
@@ -58,39 +58,55 @@ class FrameWriter:
         return sim.attach(self.write, every=every)
 
 
-def write_xdmf(h5path, xmfpath=None) -> Path:
-    """The XDMF 3 file of the frames in ``h5path`` (default: beside it, .xmf)."""
+def xdmf_attribute(name: str, ds, base: str, center: str, vector: bool) -> str:
+    """One XDMF Attribute naming the HDF5 dataset ``ds`` (at ``base``/``name``) whole."""
+    dims = " ".join(str(x) for x in ds.shape)
+    nt = "Float" if ds.dtype.kind == "f" else "Int"
+    kind = "Vector" if vector else "Scalar"
+    return (f'<Attribute Name="{name}" AttributeType="{kind}" Center="{center}">'
+            f'<DataItem Dimensions="{dims}" NumberType="{nt}" '
+            f'Precision="{ds.dtype.itemsize}" Format="HDF">{base}/{name}'
+            f'</DataItem></Attribute>')
+
+
+def write_frames_xdmf(h5path, xmfpath, collection: str, frame) -> Path:
+    """The XDMF 3 temporal collection ``collection`` of the groups /frames/<key> of
+    ``h5path`` (each its own length): ``frame(g, base)`` gives a frame's topology,
+    geometry and attribute lines (``base`` the group's path as XDMF names it). Written
+    to ``xmfpath`` (default: beside the HDF5 file, .xmf); returns its path."""
     h5path = Path(h5path)
     xmfpath = h5path.with_suffix(".xmf") if xmfpath is None else Path(xmfpath)
     ref = h5path.name if xmfpath.parent.resolve() == h5path.parent.resolve() \
         else str(h5path.resolve())
     out = ['<?xml version="1.0" ?>', '<Xdmf Version="3.0">', "<Domain>",
-           '<Grid Name="frames" GridType="Collection" CollectionType="Temporal">']
+           f'<Grid Name="{collection}" GridType="Collection" CollectionType="Temporal">']
     with h5py.File(h5path, "r") as f:
         for key in sorted(f["frames"]):
             g = f["frames"][key]
-            n = int(g["radius"].shape[0])
-            base = f"{ref}:/frames/{key}"
             out.append(f'<Grid Name="frame{key}" GridType="Uniform">')
             out.append(f'<Time Value="{float(g.attrs["time"])!r}"/>')
-            out.append(f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" '
-                       f'NodesPerElement="1"><DataItem Dimensions="{n} 1" NumberType="Int" '
-                       f'Precision="8" Format="HDF">{base}/connectivity</DataItem></Topology>')
-            out.append(f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" '
-                       f'NumberType="Float" Precision="8" Format="HDF">{base}/position'
-                       f'</DataItem></Geometry>')
-            for name in g:
-                if name in ("position", "connectivity"):
-                    continue
-                ds = g[name]
-                kind = "Vector" if ds.ndim == 2 and ds.shape[1] == 3 else "Scalar"
-                dims = " ".join(str(x) for x in ds.shape)
-                nt = "Float" if ds.dtype.kind == "f" else "Int"
-                out.append(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Node">'
-                           f'<DataItem Dimensions="{dims}" NumberType="{nt}" '
-                           f'Precision="{ds.dtype.itemsize}" Format="HDF">{base}/{name}'
-                           f'</DataItem></Attribute>')
+            out += frame(g, f"{ref}:/frames/{key}")
             out.append("</Grid>")
     out += ["</Grid>", "</Domain>", "</Xdmf>"]
     xmfpath.write_text("\n".join(out) + "\n")
     return xmfpath
+
+
+def write_xdmf(h5path, xmfpath=None) -> Path:
+    """The XDMF 3 file of the frames in ``h5path`` (default: beside it, .xmf)."""
+    def frame(g, base):
+        n = int(g["radius"].shape[0])
+        lines = [f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" '
+                 f'NodesPerElement="1"><DataItem Dimensions="{n} 1" NumberType="Int" '
+                 f'Precision="8" Format="HDF">{base}/connectivity</DataItem></Topology>',
+                 f'<Geometry GeometryType="XYZ"><DataItem Dimensions="{n} 3" '
+                 f'NumberType="Float" Precision="8" Format="HDF">{base}/position'
+                 f'</DataItem></Geometry>']
+        for name in g:
+            if name in ("position", "connectivity"):
+                continue
+            ds = g[name]
+            lines.append(xdmf_attribute(name, ds, base, "Node",
+                                        ds.ndim == 2 and ds.shape[1] == 3))
+        return lines
+    return write_frames_xdmf(h5path, xmfpath, "frames", frame)
